@@ -1,0 +1,39 @@
+# Parameters of the walker and its guidance, SI units (REP 103).
+# Defaults are the values of the paper's Section VII; the choices the paper
+# leaves open are marked "ours" (walkassist_ros/control/params.py says why).
+# ROS 2 parameter-file layout: `ros2 run walkassist_ros <node> --ros-args
+# --params-file config/walkassist.yaml`, and `walkassist sim --params` reads it too.
+/**:
+  ros__parameters:
+    mode: active            # active (brakes + gravity compensation) or passive (brakes only)
+    robot:
+      mass: 30.0            # kg
+      inertia_11: 2.61      # kg m^2
+      inertia_22: 2.61      # kg m^2
+      inertia_33: 5.22      # kg m^2
+      inertia_13: 1.74      # kg m^2
+      wheel_radius: 0.0605  # m
+      half_track: 0.295     # m, half the distance between the wheels (b)
+      gravity: 9.81         # m/s^2
+    guidance:
+      period: 0.25          # s, MPC period dt
+      v_bar: 0.3            # m/s
+      omega_bar: 0.3        # rad/s
+      force_tol: 0.1        # N
+      v_tol: 0.03           # m/s
+      p_min: 0.1
+      p_max: 0.3
+      beta: 0.95
+      rho_d: 0.98
+      rho_i: 1.02
+      gamma: 1.0            # s, eq. (26) time constant (ours)
+      max_iterations: 200   # bound on n in the gain loops (ours)
+      turn_radius: 2.0      # m, tangent-circle radius c (ours)
+      max_arc_angle: 1.5707963267948966  # rad, theta_m = pi/2 (ours)
+      index_evaluation: period  # start | period | plan (ours)
+      waypoint_tolerance: 0.01  # m (ours)
+    terrain:
+      kind: sigmoid         # sigmoid | flat | table (with file: surveyed.csv)
+      height: 0.3           # m
+      steepness: 2.0        # 1/m
+      center: 3.0           # m

@@ -1,0 +1,31 @@
+"""ament_python set-up of walkassist_ros: `colcon build` on a robot PC, `pip install -e .` in a venv."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'walkassist_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*')),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML'],
+    python_requires='>=3.11',
+    zip_safe=True,
+    maintainer='walkassist_ros developers',
+    maintainer_email='walkassist@example.org',
+    description='Active and passive guidance of a walk-assist robot on a slope, with ROS 2 nodes.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'walkassist = walkassist_ros.cli:main',
+        ],
+    },
+)

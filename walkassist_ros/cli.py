@@ -1,0 +1,198 @@
+"""The ``walkassist`` command: simulate a guided walk, benchmark the guidance."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from walkassist_ros.control.errors import ControlError
+from walkassist_ros.control.params import Config, Mode, load_config
+from walkassist_ros.sim.walk import LOG_COLUMNS, PAPER, SCENARIOS, SimOptions, SimResult, run_walk
+
+__all__ = ['main']
+
+log = logging.getLogger('walkassist')
+
+
+def _config(args: argparse.Namespace) -> Config:
+    config = load_config(args.params)
+    if getattr(args, 'mode', None):
+        config = config.replace(mode=Mode(args.mode))
+    return config
+
+
+def _fmt(value: Any, unit: str = '', digits: int = 3) -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, float):
+        if value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4):
+            return f'{value:.{digits}g}{unit}' if abs(value) >= 1e4 else f'{value:.2e}{unit}'
+        return f'{value:.{digits}f}{unit}'
+    return f'{value}{unit}'
+
+
+def result_table(result: SimResult) -> str:
+    """Our figures beside the paper's (Section VII), as text."""
+    paper = PAPER.get(result.scenario, {})
+    err = result.final_error
+    pe = paper.get('final_error') or (None, None, None)
+    rows = [
+        ('waypoints before the goal', len(result.path.waypoints) - 1, paper.get('waypoints'), ''),
+        ('goal reached', result.goal_reached, True, ''),
+        ('final error x', abs(err['x']), pe[0], ' m'),
+        ('final error y', abs(err['y']), pe[1], ' m'),
+        ('final error theta', abs(err['theta']), pe[2], ' rad'),
+        ('duration', result.duration, None, ' s'),
+        ('mean speed', result.mean_speed, paper.get('mean_speed'), ' m/s'),
+        ('max turn rate', result.max_turn_rate, paper.get('max_turn_rate'), ' rad/s'),
+        ('user energy', result.user_energy, paper.get('user_energy') if result.mode == 'active' else
+         paper.get('user_energy_brakes_only'), ' J'),
+        ('user energy, brakes only', result.user_energy_brakes_only, paper.get('user_energy_brakes_only'), ' J'),
+        ('m g (z_end - z_start)', result.gravity_energy,
+         (paper['user_energy_brakes_only'] - paper['user_energy']) if paper.get('user_energy') else None, ' J'),
+        ('min brake gain K', result.min_gain, None, ' N m s/rad'),
+        ('MPC step p50', result.mpc_step_ms['p50'], 0.2, ' ms'),
+    ]
+    width = max(len(r[0]) for r in rows)
+    lines = [f'walkassist sim: {result.scenario}, {result.mode} mode: {result.message}',
+             f'{"":{width}}  {"ours":>14}  {"paper":>14}']
+    for name, ours, theirs, unit in rows:
+        lines.append(f'{name:{width}}  {_fmt(ours, unit):>14}  {_fmt(theirs, unit):>14}')
+    return '\n'.join(lines)
+
+
+def write_log(result: SimResult, path: Path) -> None:
+    """The plant's time series as CSV with a header row (t,x,y,z,theta,v,omega,tau_r,tau_l,K_r,K_l,F)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open('w', newline='', encoding='utf-8') as fh:
+        w = csv.writer(fh)
+        w.writerow(LOG_COLUMNS)
+        cols = [result.log[c] for c in LOG_COLUMNS]
+        for row in zip(*cols):
+            w.writerow([f'{v:.9g}' for v in row])
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Simulate a guided walk and print the result table or JSON."""
+    config = _config(args)
+    opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
+                      accel_noise=args.accel_noise)
+    result = run_walk(args.scenario, config, opts)
+    if args.log:
+        write_log(result, Path(args.log))
+    if args.plot:
+        from walkassist_ros.control.terrain import terrain_from_config
+        from walkassist_ros.sim.plots import write_figures
+
+        terrain = terrain_from_config(config.terrain, config.base_dir)
+        files = write_figures(result.log, Path(args.plot), waypoints=[(w.x, w.y, w.theta) for w in result.path.waypoints],
+                              height=terrain.height, path_xy=result.path.sample(0.05),
+                              title=f'{result.scenario}, {result.mode} mode')
+        if not args.json:
+            print('figures: ' + ', '.join(str(f) for f in files))
+    if args.json:
+        print(json.dumps(result.summary(), default=_json_default))
+    else:
+        print(result_table(result))
+        if args.log:
+            print(f'time series: {args.log}')
+    return 0 if (result.goal_reached or config.mode is Mode.PASSIVE) else 1
+
+
+def _json_default(o: object) -> Any:
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, np.generic):
+        return o.item()
+    msg = f'not JSON serialisable: {type(o).__name__}'
+    raise TypeError(msg)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Time the guidance step and whole closed-loop runs; print JSON."""
+    config = _config(args)
+    steps: list[float] = []
+    runs: dict[str, Any] = {}
+    for name in SCENARIOS:
+        walls = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            result = run_walk(name, config)
+            walls.append(time.perf_counter() - t0)
+            steps.extend(_step_times(result))
+        wall = float(np.median(walls))
+        runs[name] = {'sim_duration_s': result.duration, 'wall_s_median': wall,
+                      'real_time_factor': result.duration / wall, 'goal_reached': bool(result.goal_reached)}
+    a = np.asarray(steps)
+    out = {
+        'guidance_step_ms': {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)),
+                             'p99': float(np.percentile(a, 99)), 'count': len(a)},
+        'closed_loop': runs,
+        'repeat': args.repeat,
+        'python': sys.version.split()[0],
+        'numpy': np.__version__,
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _step_times(result: SimResult) -> list[float]:
+    return list(result.step_times_ms)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``walkassist``."""
+    parser = argparse.ArgumentParser(prog='walkassist', description=__doc__)
+    parser.add_argument('-v', '--verbose', action='store_true', help='log debug messages')
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    sim = sub.add_parser('sim', help='simulate a guided walk (the paper\'s Section VII)')
+    sim.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
+    sim.add_argument('--mode', choices=[m.value for m in Mode], default=None,
+                     help='active (brakes + gravity compensation) or passive (brakes only); default from --params')
+    sim.add_argument('--params', type=Path, default=None, help='parameter YAML (default: config/walkassist.yaml)')
+    sim.add_argument('--force-noise', type=float, default=0.0, metavar='FRACTION',
+                     help='force sensor noise, uniform within this fraction of F, drawn each period')
+    sim.add_argument('--seed', type=int, default=0)
+    sim.add_argument('--encoder-counts', type=int, default=0, help='encoder counts per wheel revolution (0: ideal)')
+    sim.add_argument('--accel-noise', type=float, default=0.0, help='accelerometer noise, m/s^2 per axis')
+    sim.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
+    sim.add_argument('--plot', type=Path, default=None, metavar='DIR', help='write PNG figures like Figs. 5-10')
+    sim.add_argument('--log', type=Path, default=None, metavar='FILE', help='write the time series as CSV')
+    sim.set_defaults(func=cmd_sim)
+
+    bench = sub.add_parser('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
+    bench.add_argument('--params', type=Path, default=None)
+    bench.add_argument('--repeat', type=int, default=3)
+    bench.set_defaults(func=cmd_bench, mode=None)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``walkassist``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format='%(levelname)s %(name)s: %(message)s')
+    if getattr(args, 'force_noise', 0.0) and not 0.0 <= args.force_noise < 1.0:
+        parser.error(f'--force-noise must be a fraction in [0, 1), got {args.force_noise}')
+    try:
+        return int(args.func(args))
+    except ControlError as err:
+        print(f'walkassist: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
+

@@ -1,0 +1,414 @@
+"""Slope guidance with model predictive control, Section VI.
+
+:class:`Guidance` is stepped by its caller every period dt with the measured
+state, user force and slope angle; it has no clock of its own. Each step it
+fits the predictive slope of eqs. (30)-(31) between the walker and the
+current waypoint, plans the constant-speed trajectory (21)-(24), runs the
+brake-gain algorithm of Section V (time transform (25)-(28), index (29)) and
+returns the gains K(t) for the coming period, computed by eq. (20), as a
+:class:`GainSchedule`. It moves through the waypoints (the slope guidance
+algorithm's steps 3-6) and says when the goal is reached.
+
+Choices the paper leaves open, and ours:
+
+- The waypoint test: a waypoint is reached when the walker is no further
+  than ``waypoint_tolerance``, or than the distance it covers in 30 % of a
+  period, from the line through the waypoint normal to its heading (or past
+  it). When the plan reaches a waypoint inside the coming period, the rest of
+  the period follows the plan to the next waypoint from the predicted state
+  there, so that the gains never jump to a plan that ends within a few
+  milliseconds.
+- The goal: when the plan reaches the goal within 1.3 periods the guidance
+  commits to that plan (no further re-planning) and the goal is reached at
+  the planned arrival time, which is when the final error is measured.
+- Start from rest: with v < v_tol, K = 0 (the paper's first branch).
+- Safety beyond the paper: a force below F_tol means the handles are
+  released; the walker then brakes to a standstill with ``release_gain``
+  instead of rolling freely (the paper's K = 0). At a standstill where the
+  push cannot move the walker forwards (brakes only, uphill) the holding
+  brake is engaged, and the walker never rolls back.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+
+from walkassist_ros.control.errors import PlanningError
+from walkassist_ros.control.flatness import brake_gains, flat_state, passive_index
+from walkassist_ros.control.gains import Selection, select_trajectory
+from walkassist_ros.control.law import net_push
+from walkassist_ros.control.params import Config, IndexEvaluation
+from walkassist_ros.control.path import Pose2D, StaticPath, plan_path
+from walkassist_ros.control.terrain import CubicSlope, Terrain, terrain_from_config
+from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, plan_constant_speed
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+__all__ = ['Action', 'GainSchedule', 'Guidance', 'GuidanceOutput', 'Measurement', 'PlanPiece']
+
+log = logging.getLogger(__name__)
+
+#: Fraction of a period within which a waypoint counts as reached, or the goal as committed.
+COMMIT_FRACTION = 0.3
+#: Brake gain [N m s/rad] used to stop the walker when the handles are released or the goal is reached.
+RELEASE_GAIN = 0.12
+#: Brake gain [N m s/rad] of the holding brake while it engages.
+HOLD_GAIN = 2.0
+
+
+class Action(str, Enum):
+    """What the guidance does in a period."""
+
+    #: No route set.
+    IDLE = 'idle'
+    #: Moving slower than v_tol: K = 0 so that the user's push speeds the walker up.
+    START = 'start'
+    #: Following the planned trajectory with the selected gains.
+    GUIDE = 'guide'
+    #: The user's force is below F_tol: braking to a standstill.
+    RELEASED = 'released'
+    #: Standing, and the push cannot move the walker forwards: holding brake.
+    HOLD = 'hold'
+    #: The goal is reached: braking to a standstill.
+    GOAL = 'goal'
+    #: The measurement was not usable (not finite): braking to a standstill.
+    INVALID = 'invalid'
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """What the guidance is given each period.
+
+    t [s] on the caller's clock; pose x, y [m], heading theta [rad]; speed v
+    [m/s], turn rate omega [rad/s]; user force F [N] along the heading; slope
+    angle alpha [rad] (positive when the walker's +y is uphill); height z [m]
+    (None: from the terrain map at y).
+    """
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    force: float
+    slope: float
+    z: float | None = None
+
+    def invalid_fields(self) -> list[str]:
+        """Names of the fields that are not finite numbers."""
+        names = ('t', 'x', 'y', 'theta', 'v', 'omega', 'force', 'slope')
+        bad = [n for n in names if not _finite(getattr(self, n))]
+        if self.z is not None and not _finite(self.z):
+            bad.append('z')
+        return bad
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanPiece:
+    """Gains over [start, end] [s, absolute], sampled uniformly: K_r, K_l [N m s/rad]."""
+
+    start: float
+    end: float
+    K_r: tuple[float, ...]
+    K_l: tuple[float, ...]
+    #: The trajectory of this piece and the absolute time [s] of its t = 0.
+    trajectory: QuinticTrajectory | ScaledTrajectory | None = None
+    origin: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class GainSchedule:
+    """Brake gains K(t) for a period, and whether the holding brake is wanted.
+
+    ``gains(t)`` [N m s/rad] interpolates linearly within a piece and holds
+    the last value after the end. ``brake`` is a constant gain used when
+    there are no pieces (release, goal, hold, invalid input).
+    """
+
+    pieces: tuple[PlanPiece, ...] = ()
+    brake: float = 0.0
+    hold: bool = False
+    _starts: tuple[float, ...] = field(default=(), repr=False)
+
+    def __post_init__(self) -> None:
+        """Index the piece starts."""
+        object.__setattr__(self, '_starts', tuple(p.start for p in self.pieces))
+
+    @property
+    def end(self) -> float:
+        """Absolute time [s] up to which the schedule was planned (-inf without pieces)."""
+        return self.pieces[-1].end if self.pieces else -math.inf
+
+    def gains(self, t: float) -> tuple[float, float]:
+        """K_r, K_l [N m s/rad] at absolute time t [s]."""
+        if not self.pieces:
+            return self.brake, self.brake
+        i = max(bisect.bisect_right(self._starts, t) - 1, 0)
+        piece = self.pieces[i]
+        n = len(piece.K_r) - 1
+        span = piece.end - piece.start
+        s = (t - piece.start) / span * n if span > 0 else 0.0
+        if s <= 0.0:
+            return piece.K_r[0], piece.K_l[0]
+        if s >= n:
+            return piece.K_r[n], piece.K_l[n]
+        j = int(s)
+        f = s - j
+        kr, kl = piece.K_r, piece.K_l
+        return kr[j] + f * (kr[j + 1] - kr[j]), kl[j] + f * (kl[j + 1] - kl[j])
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceOutput:
+    """The result of a guidance step.
+
+    The gains for the coming period (``schedule``); the passive index p,
+    speed scaling a and planner chosen for the current waypoint; which
+    waypoint is current (index into the route); whether the goal is reached
+    and, when the plan reaches the goal, the absolute arrival time [s].
+    """
+
+    t: float
+    action: Action
+    schedule: GainSchedule
+    waypoint_index: int
+    goal_reached: bool = False
+    arrival_time: float | None = None
+    p: float = math.nan
+    a: float = 1.0
+    n: int = 0
+    planner: str = 'none'
+    t_f: float = math.nan
+    saturated: bool = False
+    message: str = ''
+
+    @property
+    def hold(self) -> bool:
+        """Whether the holding brake is wanted this period."""
+        return self.schedule.hold
+
+    def predicted(self, samples_per_piece: int = 20) -> dict[str, NDArray]:
+        """Predicted t [s], x, y [m], theta [rad], v [m/s] along the planned pieces (the whole plan to each waypoint)."""
+        keys = ('t', 'x', 'y', 'theta', 'v')
+        cols: dict[str, list[NDArray]] = {k: [] for k in keys}
+        for piece in self.schedule.pieces:
+            if piece.trajectory is None:
+                continue
+            tf = piece.trajectory.tf
+            ts = np.linspace(max(piece.start - piece.origin, 0.0), tf, samples_per_piece)
+            out = piece.trajectory.eval(ts)
+            cols['t'].append(piece.origin + ts)
+            cols['x'].append(out.y1)
+            cols['y'].append(out.y2)
+            cols['theta'].append(np.arctan2(out.y2d, out.y1d))
+            cols['v'].append(np.hypot(out.y1d, out.y2d))
+            break
+        return {k: (np.concatenate(v) if v else np.empty(0)) for k, v in cols.items()}
+
+
+class Guidance:
+    """The slope guidance algorithm with MPC (Section VI), stepped by the caller.
+
+    ``config`` gives the robot, the algorithm's parameters, the mode and the
+    terrain map (used for the slope at waypoints and the boundary conditions
+    there); ``terrain`` overrides the map.
+    """
+
+    def __init__(self, config: Config, terrain: Terrain | None = None) -> None:
+        """Set up the guidance without a route."""
+        self.config = config
+        self.robot = config.robot
+        self.params = config.guidance
+        self.mode = config.mode
+        self.terrain = terrain if terrain is not None else terrain_from_config(config.terrain, config.base_dir)
+        self.route: tuple[Pose2D, ...] = ()
+        self.path: StaticPath | None = None
+        self.index = 0
+        self.goal_reached = False
+        self._committed: GuidanceOutput | None = None
+        dt = self.params.period
+        self._period_times = np.linspace(0.0, dt, self.params.period_samples)
+
+    # -- route -------------------------------------------------------------
+
+    def plan_route(self, start: Pose2D, goal: Pose2D) -> StaticPath:
+        """Plan the static path (Section IV-A) and take its waypoints as the route (steps 1-3)."""
+        slope = self._slope_of
+        self.path = plan_path(start, goal, turn_radius=self.params.turn_radius,
+                              max_arc_angle=self.params.max_arc_angle, slope=slope)
+        self.set_route(self.path.waypoints)
+        return self.path
+
+    def _slope_of(self, y: float) -> float:
+        return self.terrain.eval_scalar(y)[1]
+
+    def set_route(self, waypoints: Sequence[Pose2D]) -> None:
+        """Follow these waypoints [m, m, rad] in order, the last being the goal; restarts the guidance."""
+        for k, w in enumerate(waypoints):
+            if not all(_finite(c) for c in (w.x, w.y, w.theta)):
+                msg = f'waypoint {k} is not finite: {w}'
+                raise PlanningError(msg)
+        self.route = tuple(waypoints)
+        self.index = 0
+        self.goal_reached = not self.route
+        self._committed = None
+
+    @property
+    def waypoint(self) -> Pose2D | None:
+        """The current waypoint, or None when the goal is reached or there is no route."""
+        return self.route[self.index] if self.index < len(self.route) else None
+
+    # -- the step ------------------------------------------------------------
+
+    def step(self, m: Measurement) -> GuidanceOutput:
+        """One MPC step (steps 4-6): gains for the period starting at m.t [s]."""
+        bad = m.invalid_fields()
+        if bad:
+            return self._brake(m, Action.INVALID, f'measurement not finite: {", ".join(bad)}')
+        if not self.route:
+            return self._brake(m, Action.IDLE, 'no route')
+        if self._committed is not None:
+            arrival = self._committed.arrival_time
+            assert arrival is not None
+            if m.t < arrival - 1e-9:
+                c = self._committed
+                return GuidanceOutput(m.t, c.action, c.schedule, c.waypoint_index, False, arrival, c.p, c.a,
+                                      c.n, c.planner, c.t_f, c.saturated, 'final approach')
+            self._committed = None
+            self.goal_reached = True
+            self.index = len(self.route)
+        if self.goal_reached:
+            return self._brake(m, Action.GOAL, 'goal reached')
+        self._advance(m)
+        p = self.params
+        if m.force < p.force_tol:
+            return self._brake(m, Action.RELEASED, f'user force {m.force:.3g} N below F_tol: braking')
+        push = net_push(m.force, m.theta, m.slope, self.robot, self.mode)
+        if m.v < p.v_tol:
+            if m.v < p.standstill_speed and push <= p.force_tol:
+                need = m.force - push
+                return self._brake(m, Action.HOLD,
+                                   f'push {m.force:.3g} N cannot move the walker (gravity {need:.3g} N): holding',
+                                   hold=True)
+            return GuidanceOutput(m.t, Action.START, GainSchedule(), self.index,
+                                  message='starting: K = 0 below v_tol')
+        try:
+            return self._guide(m)
+        except PlanningError as err:
+            log.warning('planning failed: %s', err)
+            return self._brake(m, Action.RELEASED, f'planning failed: {err}')
+
+    def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False) -> GuidanceOutput:
+        standing = _finite(m.v) and abs(m.v) < self.params.standstill_speed
+        schedule = GainSchedule(brake=HOLD_GAIN if hold else RELEASE_GAIN, hold=hold or standing)
+        return GuidanceOutput(m.t if _finite(m.t) else math.nan, action, schedule, self.index,
+                              goal_reached=self.goal_reached, message=message)
+
+    def _along(self, w: Pose2D, x: float, y: float) -> float:
+        """Distance [m] from (x, y) to the line through w normal to its planar heading (negative: past it)."""
+        z1 = self.terrain.eval_scalar(w.y)[1]
+        phi = math.atan2(math.sin(w.theta) / math.sqrt(1.0 + z1 * z1), math.cos(w.theta))
+        return (w.x - x) * math.cos(phi) + (w.y - y) * math.sin(phi)
+
+    def _advance(self, m: Measurement) -> None:
+        last = len(self.route) - 1
+        reach = max(self.params.waypoint_tolerance, COMMIT_FRACTION * self.params.period * max(m.v, 0.0))
+        while self.index < last and self._along(self.route[self.index], m.x, m.y) <= reach:
+            log.debug('waypoint %d reached at t = %.3f s', self.index, m.t)
+            self.index += 1
+
+    def _slope_model(self, m: Measurement, w: Pose2D) -> Terrain:
+        """The predictive slope of eqs. (30)-(31) from the walker to the waypoint."""
+        z_now = m.z if m.z is not None else self.terrain.eval_scalar(m.y)[0]
+        z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
+        return CubicSlope.fit(m.y, z_now, m.slope, w.y, z_w, math.atan(z1_w))
+
+    def _guide(self, m: Measurement) -> GuidanceOutput:
+        dt = self.params.period
+        pieces: list[PlanPiece] = []
+        first: Selection | None = None
+        first_tf = math.nan
+        arrival: float | None = None
+        state = (m.x, m.y, m.theta, m.v, m.omega)
+        slope_alpha = m.slope
+        z_now = m.z
+        t_rel = 0.0
+        index = self.index
+        horizon = dt
+        while True:
+            w = self.route[index]
+            meas = Measurement(m.t + t_rel, state[0], state[1], state[2], state[3], state[4], m.force,
+                               slope_alpha, z_now)
+            terrain = self._slope_model(meas, w)
+            base = plan_constant_speed(*state, w, terrain, search=self.params.tf_search,
+                                       candidates=self.params.tf_candidates, samples=self.params.cost_samples)
+            sel = select_trajectory(base, m.force, self._index_times(base.tf), terrain, self.robot,
+                                    self.params, self.mode)
+            tf = sel.trajectory.tf
+            if first is None:
+                first, first_tf = sel, tf
+            is_goal = index == len(self.route) - 1
+            if is_goal and t_rel + tf <= (1.0 + COMMIT_FRACTION) * dt:
+                horizon = t_rel + tf
+            end = min(horizon, t_rel + tf)
+            pieces.append(self._piece(sel, terrain, m.t + t_rel, m.t + end, m.force))
+            if t_rel + tf > horizon - 1e-9 or is_goal:
+                if is_goal and t_rel + tf <= horizon + 1e-9:
+                    arrival = m.t + t_rel + tf
+                break
+            # the plan reaches this waypoint inside the period: continue from the predicted state there
+            out = sel.trajectory.eval(np.array([tf]))
+            v_arr = float(np.hypot(out.y1d[0], out.y2d[0] * math.sqrt(1.0 + terrain.eval_scalar(w.y)[1] ** 2)))
+            state = (w.x, w.y, w.theta, max(v_arr, self.params.v_tol), 0.0)
+            z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
+            slope_alpha, z_now = math.atan(z1_w), z_w
+            t_rel += tf
+            index += 1
+        assert first is not None
+        out = GuidanceOutput(
+            m.t, Action.GUIDE, GainSchedule(tuple(pieces)), self.index, False, arrival, first.p, first.a,
+            first.n, first.planner, first_tf, first.saturated,
+            'approaching the goal' if arrival is not None else '',
+        )
+        if arrival is not None:
+            self._committed = out
+        return out
+
+    def _index_times(self, tf: float) -> NDArray:
+        how = self.params.index_evaluation
+        if how is IndexEvaluation.START:
+            return self._period_times[:1]
+        if how is IndexEvaluation.PLAN:
+            return np.linspace(0.0, tf, self.params.period_samples)
+        return np.linspace(0.0, min(self.params.period, tf), 6)
+
+    def _piece(self, sel: Selection, terrain: Terrain, start: float, end: float, force: float) -> PlanPiece:
+        origin = start
+        n = max(3, int(math.ceil((end - start) / self.params.period * (self.params.period_samples - 1))) + 1)
+        ts = np.linspace(0.0, end - start, n)
+        out = sel.trajectory.eval(ts)
+        fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
+        g = brake_gains(fs, force, self.robot, self.mode)
+        return PlanPiece(start, end, tuple(g.K_r.tolist()), tuple(g.K_l.tolist()), sel.trajectory, origin)
+
+    def passive_index_of(self, out: GuidanceOutput, force: float) -> float:
+        """Passive index (29) of the output's first planned sample (nan without a plan)."""
+        if not out.schedule.pieces or out.schedule.pieces[0].trajectory is None:
+            return math.nan
+        piece = out.schedule.pieces[0]
+        o = piece.trajectory.eval(np.array([0.0]))
+        fs = flat_state(o.y1d, o.y1dd, o.y1ddd, o.y2, o.y2d, o.y2dd, o.y2ddd, self.terrain)
+        return float(passive_index(brake_gains(fs, force, self.robot, self.mode), force, self.robot)[0])

@@ -1,0 +1,140 @@
+"""The simulated walker: eq. (12) integrated with the torques actually applied.
+
+The plant is a fixed-step fourth-order Runge-Kutta integrator of eq. (12).
+The torques come from a callback evaluated at every stage, so that the brake
+law (13) acts on the wheel speed of each instant, not on the controller's
+prediction. A holding brake locks the wheels while it is engaged and the
+walker stands.
+
+State: x, y, z [m], theta [rad], v [m/s], omega [rad/s]; two integrals ride
+along: the user's work integral F v dt [J], and the work the gravity
+compensation would otherwise ask of the user, integral m g v sin(theta)
+sin(alpha) dt [J].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
+
+from walkassist_ros.control.params import RobotParams
+
+if TYPE_CHECKING:
+    from walkassist_ros.control.terrain import Terrain
+
+__all__ = ['Plant', 'PlantState', 'TorqueFn']
+
+#: A torque callback: (t [s], state) -> (tau_r, tau_l) [N m].
+TorqueFn = Callable[[float, 'PlantState'], tuple[float, float]]
+
+
+@dataclass(slots=True)
+class PlantState:
+    """The walker's state; angles in rad, lengths in m, speeds in m/s and rad/s, energies in J."""
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    theta: float = 0.0
+    v: float = 0.0
+    omega: float = 0.0
+    user_work: float = 0.0
+    gravity_work: float = 0.0
+    locked: bool = False
+
+    def copy(self) -> PlantState:
+        """An independent copy."""
+        return PlantState(self.x, self.y, self.z, self.theta, self.v, self.omega,
+                          self.user_work, self.gravity_work, self.locked)
+
+
+class Plant:
+    """Eq. (12) on a terrain z(y), with the user's force F(t) [N] given by ``force``."""
+
+    def __init__(self, robot: RobotParams, terrain: Terrain, force: Callable[[float], float],
+                 state: PlantState | None = None, *, step: float = 1e-3) -> None:
+        """Start at ``state`` (default: rest at the origin); ``step`` [s] is the integrator's step."""
+        self.robot = robot
+        self.terrain = terrain
+        self.force = force
+        self.state = state if state is not None else PlantState()
+        self.h = step
+        self.t = 0.0
+        r = robot
+        self._k_v = 1.0 / (r.mass * r.wheel_radius)
+        self._k_w = r.half_track / (r.inertia_33 * r.wheel_radius)
+        self._c_11 = (r.inertia_11 - r.inertia_22) / r.inertia_33
+        self._c_13 = r.inertia_13 / r.inertia_33
+
+    def slope(self, y: float) -> float:
+        """Slope angle alpha = atan z'(y) [rad] at world y [m]."""
+        return math.atan(self.terrain.eval_scalar(y)[1])
+
+    def accelerations(self, t: float, s: PlantState, tau_r: float, tau_l: float) -> tuple[float, float]:
+        """v_dot [m/s^2] and omega_dot [rad/s^2] of eq. (12) for given torques [N m]."""
+        _, z1, z2, _ = self.terrain.eval_scalar(s.y)
+        sec = math.sqrt(1.0 + z1 * z1)
+        cos_a, sin_a = 1.0 / sec, z1 / sec
+        st, ct = math.sin(s.theta), math.cos(s.theta)
+        alpha_d = z2 / (1.0 + z1 * z1) * s.v * st * cos_a
+        f = self.force(t)
+        g = self.robot.gravity
+        v_dot = (tau_r + tau_l) * self._k_v + f / self.robot.mass - g * st * sin_a
+        w_dot = (tau_r - tau_l) * self._k_w - alpha_d * alpha_d * ct * st * self._c_11 - alpha_d * st * s.omega * self._c_13
+        return v_dot, w_dot
+
+    def _deriv(self, t: float, s: PlantState, torques: TorqueFn) -> tuple[float, ...]:
+        _, z1, z2, _ = self.terrain.eval_scalar(s.y)
+        sec = math.sqrt(1.0 + z1 * z1)
+        cos_a, sin_a = 1.0 / sec, z1 / sec
+        st, ct = math.sin(s.theta), math.cos(s.theta)
+        v, w = s.v, s.omega
+        y_dot = v * st * cos_a
+        f = self.force(t)
+        g = self.robot.gravity
+        z_dot = v * st * sin_a
+        if s.locked:
+            return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        tau_r, tau_l = torques(t, s)
+        alpha_d = z2 / (1.0 + z1 * z1) * y_dot
+        v_dot = (tau_r + tau_l) * self._k_v + f / self.robot.mass - g * st * sin_a
+        w_dot = (tau_r - tau_l) * self._k_w - alpha_d * alpha_d * ct * st * self._c_11 - alpha_d * st * w * self._c_13
+        return (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, self.robot.mass * g * z_dot)
+
+    def advance(self, duration: float, torques: TorqueFn,
+                on_step: Callable[[float, PlantState], None] | None = None) -> None:
+        """Integrate eq. (12) over ``duration`` [s] (RK4; the last step is shortened to land on time)."""
+        end = self.t + duration
+        while self.t < end - 1e-12:
+            h = min(self.h, end - self.t)
+            self._rk4(h, torques)
+            if on_step is not None:
+                on_step(self.t, self.state)
+
+    def _rk4(self, h: float, torques: TorqueFn) -> None:
+        s, t = self.state, self.t
+        k1 = self._deriv(t, s, torques)
+        k2 = self._deriv(t + 0.5 * h, _add(s, k1, 0.5 * h), torques)
+        k3 = self._deriv(t + 0.5 * h, _add(s, k2, 0.5 * h), torques)
+        k4 = self._deriv(t + h, _add(s, k3, h), torques)
+        d = [(a + 2.0 * b + 2.0 * c + e) * (h / 6.0) for a, b, c, e in zip(k1, k2, k3, k4)]
+        self.state = PlantState(s.x + d[0], s.y + d[1], s.z + d[2], s.theta + d[3], s.v + d[4],
+                                s.omega + d[5], s.user_work + d[6], s.gravity_work + d[7], s.locked)
+        self.t = t + h
+
+    def lock(self) -> None:
+        """Engage the holding brake on a standing walker: the wheels stop."""
+        s = self.state
+        s.v = 0.0
+        s.omega = 0.0
+        s.locked = True
+
+    def unlock(self) -> None:
+        """Release the holding brake."""
+        self.state.locked = False
+
+
+def _add(s: PlantState, k: tuple[float, ...], h: float) -> PlantState:
+    return PlantState(s.x + h * k[0], s.y + h * k[1], s.z + h * k[2], s.theta + h * k[3], s.v + h * k[4],
+                      s.omega + h * k[5], s.user_work, s.gravity_work, s.locked)

@@ -1,0 +1,276 @@
+"""A guided walk of the simulated walker: the closed loop of Section VII.
+
+Every period dt the guidance is stepped with the measured state, force and
+slope; the plant then integrates eq. (12) over the period with the brake law
+(13) evaluated at each integrator stage from the gain schedule and the wheel
+speeds of that instant. The run ends at the planned arrival at the goal, when
+the walker has been held for two seconds because the user cannot push it on
+(brakes only, uphill), or at a time limit.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
+from walkassist_ros.control.law import torque_law
+from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.control.path import Pose2D, StaticPath
+from walkassist_ros.control.slope import slope_from_specific_force
+from walkassist_ros.control.terrain import Terrain, terrain_from_config
+from walkassist_ros.sim.plant import Plant, PlantState
+from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
+from walkassist_ros.sim.user import UserForce
+
+__all__ = ['LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'run_walk']
+
+log = logging.getLogger(__name__)
+
+LOG_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'K_r', 'K_l', 'F')
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """A guidance run: start and goal poses [m, m, rad]."""
+
+    name: str
+    start: Pose2D
+    goal: Pose2D
+
+
+SCENARIOS = {
+    's_shape': Scenario('s_shape', Pose2D(0.0, 0.0, math.pi / 2), Pose2D(6.0, 6.0, math.pi / 2)),
+    'turn_around': Scenario('turn_around', Pose2D(3.0, 0.0, math.pi), Pose2D(6.0, 0.0, -math.pi / 2)),
+}
+
+#: The paper's Section VII figures, for comparison (None where the paper gives none).
+PAPER: dict[str, dict[str, Any]] = {
+    's_shape': {'waypoints': 2, 'final_error': (9.22e-6, 8.68e-5, 5.15e-4), 'mean_speed': 0.315,
+                'max_turn_rate': 0.139, 'user_energy': 97.59, 'user_energy_brakes_only': 185.4},
+    'turn_around': {'waypoints': 4, 'final_error': (1.72e-6, 3.83e-4, 9.6e-5), 'mean_speed': 0.375,
+                    'max_turn_rate': 0.223, 'user_energy': None, 'user_energy_brakes_only': None},
+}
+
+
+@dataclass(frozen=True, slots=True)
+class SimOptions:
+    """Options of a simulated walk.
+
+    force_noise: the force sensor's noise as a fraction of F, drawn each
+    reading (the paper's 25 % test); seed; encoder_counts per wheel
+    revolution (0: ideal); accel_noise [m/s^2]; step [s] of the integrator;
+    log_rate [Hz] of the time series; t_max [s] (None: from the path length).
+    """
+
+    force_noise: float = 0.0
+    seed: int = 0
+    encoder_counts: int = 0
+    accel_noise: float = 0.0
+    step: float = 1e-3
+    log_rate: float = 200.0
+    t_max: float | None = None
+    user: UserForce = field(default_factory=UserForce)
+
+
+@dataclass
+class SimResult:
+    """What a simulated walk measured; SI units throughout (m, rad, s, J, ms for step times)."""
+
+    scenario: str
+    mode: str
+    path: StaticPath
+    goal_reached: bool
+    stalled: bool
+    final_error: dict[str, float]
+    duration: float
+    path_length: float
+    mean_speed: float
+    max_turn_rate: float
+    user_energy: float
+    user_energy_brakes_only: float | None
+    gravity_energy: float
+    min_gain: float
+    torque_sign_ok: bool
+    mpc_step_ms: dict[str, float]
+    message: str
+    log: dict[str, np.ndarray]
+    outputs: list[GuidanceOutput] = field(repr=False, default_factory=list)
+    step_times_ms: list[float] = field(repr=False, default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON-ready figures of the run (no time series)."""
+        return {
+            'scenario': self.scenario,
+            'mode': self.mode,
+            'waypoints': [[w.x, w.y, w.theta] for w in self.path.waypoints],
+            'goal_reached': self.goal_reached,
+            'stalled': self.stalled,
+            'final_error': self.final_error,
+            'duration': self.duration,
+            'path_length': self.path_length,
+            'mean_speed': self.mean_speed,
+            'max_turn_rate': self.max_turn_rate,
+            'user_energy': self.user_energy,
+            'user_energy_brakes_only': self.user_energy_brakes_only,
+            'm_g_dz': self.gravity_energy,
+            'min_gain': self.min_gain,
+            'active_torque_sign_ok': self.torque_sign_ok,
+            'mpc_steps': len(self.outputs),
+            'mpc_step_ms': self.mpc_step_ms,
+            'message': self.message,
+        }
+
+
+def _stats_ms(samples_ns: list[int]) -> dict[str, float]:
+    if not samples_ns:
+        return {'mean': math.nan, 'p50': math.nan, 'p99': math.nan}
+    a = np.asarray(samples_ns, dtype=float) / 1e6
+    return {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99))}
+
+
+def run_walk(scenario: Scenario | str, config: Config | None = None, options: SimOptions | None = None,
+             *, terrain: Terrain | None = None) -> SimResult:
+    """Simulate a guided walk of ``scenario`` with ``config`` (default: the paper's parameters)."""
+    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    config = config or Config()
+    opts = options or SimOptions()
+    robot, params, mode = config.robot, config.guidance, config.mode
+    terrain = terrain or terrain_from_config(config.terrain, config.base_dir)
+    guidance = Guidance(config, terrain)
+    path = guidance.plan_route(sc.start, sc.goal)
+    z0 = terrain.eval_scalar(sc.start.y)[0]
+    plant = Plant(robot, terrain, opts.user, PlantState(sc.start.x, sc.start.y, z0, sc.start.theta),
+                  step=opts.step)
+    force_sensor = ForceSensor(opts.force_noise, opts.seed)
+    accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 1)
+    enc_r, enc_l = Encoder(opts.encoder_counts), Encoder(opts.encoder_counts)
+    r, b = robot.wheel_radius, robot.half_track
+    t_max = opts.t_max if opts.t_max is not None else 20.0 + 4.0 * path.length / params.v_tol * 0.1 + 60.0
+    dt = params.period
+    log_dt = 1.0 / opts.log_rate
+    rows: list[tuple[float, ...]] = []
+    step_ns: list[int] = []
+    outputs: list[GuidanceOutput] = []
+    schedule_out: list[GuidanceOutput] = []
+    hold_since: float | None = None
+    arrival: float | None = None
+    next_log = [0.0]
+    last_cmd = [0.0, 0.0, 0.0, 0.0]
+    v_dot_est = 0.0
+
+    def torques(t: float, s: PlantState) -> tuple[float, float]:
+        out = schedule_out[0]
+        k_r, k_l = out.schedule.gains(t)
+        alpha = plant.slope(s.y)
+        w_r, w_l = (s.v + b * s.omega) / r, (s.v - b * s.omega) / r
+        cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, robot, mode, hold=out.schedule.hold,
+                         hold_gain=2.0)
+        last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
+        return cmd.tau_r, cmd.tau_l
+
+    def record(t: float, s: PlantState) -> None:
+        if t + 1e-12 >= next_log[0]:
+            rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *last_cmd, opts.user(t)))
+            next_log[0] += log_dt
+
+    t = 0.0
+    message = ''
+    while t < t_max:
+        s = plant.state
+        # sensors: ideal pose, encoder speeds, accelerometer slope, noisy force
+        _, w_r = enc_r.read(0.0, (s.v + b * s.omega) / r, t)
+        _, w_l = enc_l.read(0.0, (s.v - b * s.omega) / r, t)
+        v_meas, w_meas = r * (w_r + w_l) / 2.0, r * (w_r - w_l) / (2.0 * b)
+        alpha_true = plant.slope(s.y)
+        f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
+        alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
+        m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas, s.z)
+        t0 = time.perf_counter_ns()
+        out = guidance.step(m)
+        step_ns.append(time.perf_counter_ns() - t0)
+        outputs.append(out)
+        schedule_out[:] = [out]
+        if out.schedule.hold and abs(s.v) < params.standstill_speed:
+            plant.lock()
+        elif s.locked and not out.schedule.hold:
+            plant.unlock()
+        if out.action is Action.HOLD:
+            hold_since = t if hold_since is None else hold_since
+            if t - hold_since >= 2.0:
+                message = out.message
+                break
+        else:
+            hold_since = None
+        if out.action is Action.GOAL:
+            break
+        span = dt
+        if out.arrival_time is not None and out.arrival_time - t <= dt * 1.3 + 1e-9:
+            span = out.arrival_time - t
+            arrival = out.arrival_time
+        v_before = s.v
+        if rows == []:
+            record(t, s)
+        plant.advance(span, torques, record)
+        v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
+        t = plant.t
+        if arrival is not None and t >= arrival - 1e-9:
+            break
+    s = plant.state
+    goal = sc.goal
+    goal_reached = arrival is not None and t >= arrival - 1e-9
+    err = {'x': s.x - goal.x, 'y': s.y - goal.y, 'theta': _wrap(s.theta - goal.theta)}
+    cols = np.asarray(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+    series = {name: cols[:, k] for k, name in enumerate(LOG_COLUMNS)}
+    path_length = float(_trapz(np.abs(series['v']), series['t']))
+    duration = float(t)
+    z_end = terrain.eval_scalar(s.y)[0]
+    gravity_energy = robot.mass * robot.gravity * (z_end - z0)
+    stalled = hold_since is not None and not goal_reached
+    if stalled and not message:
+        message = 'held: the user force cannot move the walker'
+    if not goal_reached and not message:
+        message = f'time limit {t_max:.0f} s reached'
+    if goal_reached:
+        message = 'goal reached'
+    ks = np.concatenate([series['K_r'], series['K_l']]) if len(series['t']) else np.zeros(1)
+    return SimResult(
+        scenario=sc.name, mode=mode.value, path=path, goal_reached=goal_reached, stalled=stalled,
+        final_error=err, duration=duration, path_length=path_length,
+        mean_speed=path_length / duration if duration > 0 else 0.0,
+        max_turn_rate=float(np.max(np.abs(series['omega']))) if len(series['t']) else 0.0,
+        user_energy=s.user_work,
+        user_energy_brakes_only=(s.user_work + s.gravity_work) if mode is Mode.ACTIVE else s.user_work,
+        gravity_energy=gravity_energy, min_gain=float(ks.min()),
+        torque_sign_ok=_torque_signs_ok(series, robot, mode),
+        mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
+        step_times_ms=[n / 1e6 for n in step_ns],
+    )
+
+
+def _torque_signs_ok(series: dict[str, np.ndarray], robot: Any, mode: Mode) -> bool:
+    """The active torque (tau + K w) is positive uphill and negative downhill."""
+    if mode is not Mode.ACTIVE or not len(series['t']):
+        return True
+    r, b = robot.wheel_radius, robot.half_track
+    w_r = (series['v'] + b * series['omega']) / r
+    active = series['tau_r'] + series['K_r'] * w_r
+    z = series['z']
+    dz = np.gradient(z, series['t']) if len(z) > 2 else np.zeros_like(z)
+    moving = np.abs(dz) > 1e-4
+    return bool(np.all(np.sign(active[moving]) == np.sign(dz[moving])))
+
+
+def _trapz(y: np.ndarray, x: np.ndarray) -> float:
+    if len(x) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
