@@ -32,6 +32,10 @@
       max_arc_angle: 1.5707963267948966  # rad, theta_m = pi/2 (ours)
       index_evaluation: period  # start | period | plan (ours)
       waypoint_tolerance: 0.01  # m (ours)
+      standstill_speed: 0.005   # m/s, below it the holding brake may engage (ours)
+      release_gain: 0.12        # N m s/rad, braking when released / at the goal (ours)
+      hold_gain: 2.0            # N m s/rad, holding brake while it engages (ours)
+      torque_limit: 10.0        # N m per wheel (ours)
     terrain:
       kind: sigmoid         # sigmoid | flat | table (with file: surveyed.csv)
       height: 0.3           # m

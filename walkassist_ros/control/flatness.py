@@ -15,6 +15,7 @@ control period, or a set of candidate trajectories, is evaluated in one call.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -40,25 +41,39 @@ __all__ = [
 
 #: Below this wheel speed [rad/s] eq. (20) is treated as singular and that wheel's K is 0.
 SINGULAR_WHEEL_SPEED = 1e-3
+#: Speed floor [m/s] in the divisions of eq. (19).
+_TINY_SPEED = 1e-9
 
 
 @dataclass(slots=True)
 class FlatState:
     """States of the walker along a flat-output trajectory, eqs. (17)-(19).
 
-    Arrays of one shape: theta [rad], v [m/s], omega [rad/s], v_dot [m/s^2],
-    omega_dot [rad/s^2], alpha [rad] (slope angle), alpha_dot [rad/s], and
-    y2 [m] (world y, for the slope) and z [m] (height).
+    Arrays of one shape: sin and cos of the heading theta, v [m/s],
+    omega [rad/s], v_dot [m/s^2], omega_dot [rad/s^2], tan and sin of the
+    slope angle alpha, alpha_dot [rad/s], and the height z [m].
     """
 
-    theta: NDArray
+    sin_theta: NDArray
+    cos_theta: NDArray
     v: NDArray
     omega: NDArray
     v_dot: NDArray
     omega_dot: NDArray
-    alpha: NDArray
+    tan_alpha: NDArray
+    sin_alpha: NDArray
     alpha_dot: NDArray
     z: NDArray
+
+    @property
+    def theta(self) -> NDArray:
+        """Heading theta [rad], eq. (19): atan2(s_dot, y1_dot)."""
+        return np.arctan2(self.sin_theta, self.cos_theta)
+
+    @property
+    def alpha(self) -> NDArray:
+        """Slope angle alpha = atan z'(y2) [rad], eq. (17)."""
+        return np.arctan(self.tan_alpha)
 
 
 @dataclass(slots=True)
@@ -101,10 +116,10 @@ def boundary_conditions(
     """
     _, z1, z2, _ = terrain.eval_scalar(y)
     sec2 = 1.0 + z1 * z1
-    cos_a = 1.0 / np.sqrt(sec2)
+    cos_a = 1.0 / math.sqrt(sec2)
     sin_a = z1 * cos_a
     alpha_prime = z2 / sec2
-    st, ct = np.sin(theta), np.cos(theta)
+    st, ct = math.sin(theta), math.cos(theta)
     y1 = (x, v * ct, v_dot * ct - v * omega * st)
     y2 = (
         y,
@@ -135,30 +150,31 @@ def flat_state(
     Eq. (19): theta = atan2(s_d, y1d), v = hypot(y1d, s_d),
     omega = (y1d s_dd - y1dd s_d) / v^2, v_dot = (y1d y1dd + s_d s_dd) / v,
     omega_dot = (-y1ddd sin theta + s_ddd cos theta - 2 v_dot omega) / v.
-    Where v = 0 the map is singular; omega and omega_dot are then 0.
+    Where v = 0 the map is singular; there v is floored at 1e-9 m/s in the divisions.
     """
     z, z1, z2, z3 = terrain.eval(y2)
     sec2 = 1.0 + z1 * z1
+    inv_sec2 = 1.0 / sec2
     sigma = np.sqrt(sec2)
-    alpha = np.arctan(z1)
-    alpha_d = z2 * y2d / sec2
-    alpha_dd = (z3 * y2d * y2d + z2 * y2dd) / sec2 - 2.0 * z1 * z2 * z2 * y2d * y2d / (sec2 * sec2)
+    y2d2 = y2d * y2d
+    alpha_d = z2 * y2d * inv_sec2
+    ad2 = alpha_d * alpha_d
+    # 2 z' z''^2 y2d^2 / (1 + z'^2)^2 = 2 z' alpha_dot^2
+    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
+    z1ad = z1 * alpha_d
     s_d = sigma * y2d
-    s_dd = sigma * (y2dd + y2d * z1 * alpha_d)
-    s_ddd = sigma * (
-        y2ddd + 2.0 * y2dd * z1 * alpha_d + (2.0 * z1 * z1 + 1.0) * y2d * alpha_d * alpha_d + y2d * z1 * alpha_dd
-    )
-    v2 = y1d * y1d + s_d * s_d
-    v = np.sqrt(v2)
-    theta = np.arctan2(s_d, y1d)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        inv_v = np.where(v > 0.0, 1.0 / v, 0.0)
-    omega = (y1d * s_dd - y1dd * s_d) * inv_v * inv_v
+    s_dd = sigma * (y2dd + y2d * z1ad)
+    # 2 z'^2 + 1 = 2 sigma^2 - 1
+    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
+    v = np.sqrt(y1d * y1d + s_d * s_d)
+    inv_v = 1.0 / np.maximum(v, _TINY_SPEED)
+    ct = y1d * inv_v
+    st = s_d * inv_v
+    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
     v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
-    # sin(theta) = s_d / v, cos(theta) = y1d / v
-    omega_dot = ((-y1ddd * s_d + s_ddd * y1d) * inv_v - 2.0 * v_dot * omega) * inv_v
-    return FlatState(theta=theta, v=v, omega=omega, v_dot=v_dot, omega_dot=omega_dot,
-                     alpha=alpha, alpha_dot=alpha_d, z=z)
+    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    return FlatState(sin_theta=st, cos_theta=ct, v=v, omega=omega, v_dot=v_dot, omega_dot=omega_dot,
+                     tan_alpha=z1, sin_alpha=z1 / sigma, alpha_dot=alpha_d, z=z)
 
 
 def wheel_speeds(v: NDArray | float, omega: NDArray | float, robot: RobotParams) -> tuple[NDArray, NDArray]:
@@ -186,28 +202,29 @@ def brake_gains(
     """
     m, r, b = robot.mass, robot.wheel_radius, robot.half_track
     i33 = robot.inertia_33
-    st, ct = np.sin(fs.theta), np.cos(fs.theta)
+    st, ct = fs.sin_theta, fs.cos_theta
     b1 = np.asarray(force) / m
     if mode is Mode.PASSIVE:
-        b1 = b1 - robot.gravity * st * np.sin(fs.alpha)
-    b2 = (-fs.alpha_dot * fs.alpha_dot * ct * st * (robot.inertia_11 - robot.inertia_22) / i33
-          - fs.alpha_dot * st * fs.omega * robot.inertia_13 / i33)
-    total = -m * r * (fs.v_dot - b1)
-    diff = -(i33 * r / b) * (fs.omega_dot - b2)
+        b1 = b1 - robot.gravity * st * fs.sin_alpha
+    # -B2 = alpha_dot (alpha_dot cos sin (I11 - I22) + sin omega I13) / I33
+    minus_b2 = fs.alpha_dot * st * (fs.alpha_dot * ct * ((robot.inertia_11 - robot.inertia_22) / i33)
+                                     + fs.omega * (robot.inertia_13 / i33))
+    total = (b1 - fs.v_dot) * (m * r)
+    diff = (fs.omega_dot + minus_b2) * (-i33 * r / b)
     p_r = 0.5 * (total + diff)
     p_l = 0.5 * (total - diff)
-    w_r = (fs.v + b * fs.omega) / r
-    w_l = (fs.v - b * fs.omega) / r
-    sing_r = np.abs(w_r) < SINGULAR_WHEEL_SPEED
-    sing_l = np.abs(w_l) < SINGULAR_WHEEL_SPEED
-    with np.errstate(divide='ignore', invalid='ignore'):
-        raw_r = np.where(sing_r, 0.0, p_r / np.where(sing_r, 1.0, w_r))
-        raw_l = np.where(sing_l, 0.0, p_l / np.where(sing_l, 1.0, w_l))
+    bw = b * fs.omega
+    w_r = (fs.v + bw) * (1.0 / r)
+    w_l = (fs.v - bw) * (1.0 / r)
+    ok_r = np.abs(w_r) >= SINGULAR_WHEEL_SPEED
+    ok_l = np.abs(w_l) >= SINGULAR_WHEEL_SPEED
+    raw_r = np.divide(p_r, w_r, out=np.zeros_like(p_r), where=ok_r)
+    raw_l = np.divide(p_l, w_l, out=np.zeros_like(p_l), where=ok_l)
     if clip:
         k_r, k_l = np.maximum(raw_r, 0.0), np.maximum(raw_l, 0.0)
     else:
         k_r, k_l = raw_r, raw_l
-    return Gains(K_r=k_r, K_l=k_l, w_r=w_r, w_l=w_l, raw_r=raw_r, raw_l=raw_l, singular=sing_r | sing_l)
+    return Gains(K_r=k_r, K_l=k_l, w_r=w_r, w_l=w_l, raw_r=raw_r, raw_l=raw_l, singular=~(ok_r & ok_l))
 
 
 def passive_index(gains: Gains, force: float, robot: RobotParams) -> NDArray:
@@ -215,5 +232,4 @@ def passive_index(gains: Gains, force: float, robot: RobotParams) -> NDArray:
 
     ``force`` F [N] must be positive (the paper computes p only then).
     """
-    r = robot.wheel_radius
-    return np.minimum(gains.K_r * np.abs(gains.w_r), gains.K_l * np.abs(gains.w_l)) / (force * r)
+    return np.minimum(gains.K_r * np.abs(gains.w_r), gains.K_l * np.abs(gains.w_l)) * (1.0 / (force * robot.wheel_radius))

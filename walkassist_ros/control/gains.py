@@ -6,8 +6,10 @@ brakes would do too little (p < p_min) or the walker goes too fast it slows the
 plan with the time transform a = rho_d^n, and when the brakes would waste the
 user's effort (p > p_max) at a low speed it speeds the plan up with
 a = rho_i^n. The paper's while-loops have no bound; here n runs to at most
-``max_iterations`` and the candidates are evaluated in vectorised batches
-(1-8, 9-40, then the rest), which gives the same first n as the loop.
+``max_iterations``. The constant-speed plan is evaluated first (it is the
+common case), then the loop's candidates in vectorised batches, n = 1-8,
+9-40, then the rest; the first n that ends the loop is the one the loop
+would find.
 """
 
 from __future__ import annotations
@@ -27,18 +29,31 @@ if TYPE_CHECKING:
     from walkassist_ros.control.params import GuidanceParams, Mode, RobotParams
     from walkassist_ros.control.terrain import Terrain
 
-__all__ = ['Selection', 'evaluate_index', 'select_trajectory']
+__all__ = ['Evaluation', 'Selection', 'evaluate_candidates', 'select_trajectory']
 
 log = logging.getLogger(__name__)
 
+#: Batches of n evaluated at once: the loops mostly end within the first.
 _BATCHES = ((1, 8), (9, 40), (41, 10**9))
+_ONE = np.ones(1)
 
 Planner = Literal['constant', 'decelerate', 'accelerate']
 
 
+@dataclass(slots=True)
+class Evaluation:
+    """Worst p (minimum), v [m/s] (maximum), |omega| [rad/s] (maximum) per candidate, and K [N m s/rad] per sample."""
+
+    p: NDArray
+    v: NDArray
+    omega: NDArray
+    K_r: NDArray
+    K_l: NDArray
+
+
 @dataclass(frozen=True, slots=True)
 class Selection:
-    """The algorithm's choice: which planner, n and a = rho^n, and p, v [m/s], omega [rad/s] there."""
+    """The algorithm's choice: planner, n and a = rho^n; p, v [m/s], omega [rad/s] there; K at the evaluation times."""
 
     planner: Planner
     n: int
@@ -49,28 +64,31 @@ class Selection:
     #: True when the loop reached its bound without meeting its condition.
     saturated: bool
     trajectory: QuinticTrajectory | ScaledTrajectory
+    #: K_r, K_l [N m s/rad] of the chosen trajectory at the evaluation times.
+    K_r: NDArray
+    K_l: NDArray
 
 
-def evaluate_index(
-    base: QuinticTrajectory, a: NDArray | None, times: NDArray, force: float,
+def evaluate_candidates(
+    base: QuinticTrajectory, a: NDArray, times: NDArray, force: float,
     terrain: Terrain, robot: RobotParams, mode: Mode, gamma: float,
-) -> tuple[NDArray, NDArray, NDArray]:
-    """Worst p (minimum), v [m/s] (maximum) and |omega| [rad/s] (maximum) over ``times`` [s].
+) -> Evaluation:
+    """p (29), v and omega (19) and K (20) of the N time-transformed plans y^c(u(t)) of eq. (25) at once.
 
-    With ``a`` None, the constant-speed trajectory; with an array of N speed
-    scalings, the N transformed trajectories of eq. (25) at once (results of
-    shape (N,)). The time-transformed plan is held at the end of the base
-    plan once u(t) passes t_f.
+    ``a`` (N,) are speed scalings (the array ``_ONE`` is the constant-speed plan itself),
+    ``times`` (S,) [s] where the plans are evaluated, ``force`` F [N] > 0.
+    The transformed plan is held at the end of the base plan once u(t)
+    passes t_f.
     """
-    if a is None:
-        out = base.eval(times)
+    if a is _ONE:
+        out = base.eval(times[None, :])
     else:
         u, ud, udd, uddd = TimeTransform(a[:, None], gamma).eval(times[None, :])
         out = _chain(base, np.minimum(u, base.tf), ud, udd, uddd)
     fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
     gains = brake_gains(fs, force, robot, mode)
     p = passive_index(gains, force, robot)
-    return p.min(axis=-1), fs.v.max(axis=-1), np.abs(fs.omega).max(axis=-1)
+    return Evaluation(p.min(axis=-1), fs.v.max(axis=-1), np.abs(fs.omega).max(axis=-1), gains.K_r, gains.K_l)
 
 
 def select_trajectory(
@@ -83,33 +101,37 @@ def select_trajectory(
     caller's to check (the algorithm's first branch, K = 0). ``times`` [s]
     are where p, v and omega are evaluated (see ``index_evaluation``).
     """
-    p, v, w = (float(x) for x in evaluate_index(base, None, times, force, terrain, robot, mode, params.gamma))
-    slow = p < params.p_min or v > params.v_bar or w > params.omega_bar
-    fast = p > params.p_max and v < params.beta * params.v_bar and w < params.beta * params.omega_bar
+    pr = params
+    ev = evaluate_candidates(base, _ONE, times, force, terrain, robot, mode, pr.gamma)
+    p, v, w = float(ev.p[0]), float(ev.v[0]), float(ev.omega[0])
+    slow = p < pr.p_min or v > pr.v_bar or w > pr.omega_bar
+    fast = p > pr.p_max and v < pr.beta * pr.v_bar and w < pr.beta * pr.omega_bar
     if not (slow or fast):
-        return Selection('constant', 0, 1.0, p, v, w, False, base)
-    rho = params.rho_d if slow else params.rho_i
-    n_max = params.max_iterations
+        return Selection('constant', 0, 1.0, p, v, w, False, base, ev.K_r[0], ev.K_l[0])
+    rho = pr.rho_d if slow else pr.rho_i
+    ns = np.empty(0)
+    pn = vn = np.empty(0)
     for first, last in _BATCHES:
-        if first > n_max:
+        if first > pr.max_iterations:
             break
-        n = np.arange(first, min(last, n_max) + 1)
-        a = rho ** n.astype(float)
-        pn, vn, wn = evaluate_index(base, a, times, force, terrain, robot, mode, params.gamma)
+        ns = np.arange(first, min(last, pr.max_iterations) + 1)
+        ev = evaluate_candidates(base, rho ** ns.astype(float), times, force, terrain, robot, mode, pr.gamma)
+        pn, vn, wn = ev.p, ev.v, ev.omega
         if slow:
-            going = (pn < params.p_min) | (vn > params.v_bar) | (wn > params.omega_bar)
+            going = (pn < pr.p_min) | (vn > pr.v_bar) | (wn > pr.omega_bar)
         else:
-            going = (pn > params.p_max) & (vn < params.beta * params.v_bar) & (wn < params.beta * params.omega_bar)
+            going = (pn > pr.p_max) & (vn < pr.beta * pr.v_bar) & (wn < pr.beta * pr.omega_bar)
         stop = np.flatnonzero(~going)
         if stop.size:
-            k = int(stop[0])
-            return _selection(slow, int(n[k]), float(a[k]), pn[k], vn[k], wn[k], False, base, params.gamma)
-    k = -1
-    log.debug('gain selection hit its bound n = %d (p = %.3f, v = %.3f m/s)', n_max, pn[k], vn[k])
-    return _selection(slow, int(n[k]), float(a[k]), pn[k], vn[k], wn[k], True, base, params.gamma)
+            return _selection(slow, int(ns[stop[0]]), ev, int(stop[0]), False, base, pr.gamma, rho)
+    k = len(ns) - 1
+    log.debug('gain selection hit its bound n = %d (p = %.3f, v = %.3f m/s)', ns[k], pn[k], vn[k])
+    return _selection(slow, int(ns[k]), ev, k, True, base, pr.gamma, rho)
 
 
-def _selection(slow: bool, n: int, a: float, p: float, v: float, w: float, saturated: bool,
-               base: QuinticTrajectory, gamma: float) -> Selection:
+def _selection(slow: bool, n: int, ev: Evaluation, i: int, saturated: bool,
+               base: QuinticTrajectory, gamma: float, rho: float) -> Selection:
+    a = float(rho ** n)
     traj = ScaledTrajectory(base, TimeTransform(a, gamma))
-    return Selection('decelerate' if slow else 'accelerate', n, a, float(p), float(v), float(w), saturated, traj)
+    return Selection('decelerate' if slow else 'accelerate', n, a, float(ev.p[i]), float(ev.v[i]),
+                     float(ev.omega[i]), saturated, traj, ev.K_r[i], ev.K_l[i])

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from walkassist_ros.control.errors import PlanningError
-from walkassist_ros.control.flatness import brake_gains, flat_state, passive_index
+from walkassist_ros.control.flatness import brake_gains, flat_state
 from walkassist_ros.control.gains import Selection, select_trajectory
 from walkassist_ros.control.law import net_push
 from walkassist_ros.control.params import Config, IndexEvaluation
@@ -58,10 +58,6 @@ log = logging.getLogger(__name__)
 
 #: Fraction of a period within which a waypoint counts as reached, or the goal as committed.
 COMMIT_FRACTION = 0.3
-#: Brake gain [N m s/rad] used to stop the walker when the handles are released or the goal is reached.
-RELEASE_GAIN = 0.12
-#: Brake gain [N m s/rad] of the holding brake while it engages.
-HOLD_GAIN = 2.0
 
 
 class Action(str, Enum):
@@ -313,7 +309,8 @@ class Guidance:
 
     def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False) -> GuidanceOutput:
         standing = _finite(m.v) and abs(m.v) < self.params.standstill_speed
-        schedule = GainSchedule(brake=HOLD_GAIN if hold else RELEASE_GAIN, hold=hold or standing)
+        p = self.params
+        schedule = GainSchedule(brake=p.hold_gain if hold else p.release_gain, hold=hold or standing)
         return GuidanceOutput(m.t if _finite(m.t) else math.nan, action, schedule, self.index,
                               goal_reached=self.goal_reached, message=message)
 
@@ -355,7 +352,8 @@ class Guidance:
             terrain = self._slope_model(meas, w)
             base = plan_constant_speed(*state, w, terrain, search=self.params.tf_search,
                                        candidates=self.params.tf_candidates, samples=self.params.cost_samples)
-            sel = select_trajectory(base, m.force, self._index_times(base.tf), terrain, self.robot,
+            span = min(horizon - t_rel, base.tf)
+            sel = select_trajectory(base, m.force, self._index_times(span, base.tf), terrain, self.robot,
                                     self.params, self.mode)
             tf = sel.trajectory.tf
             if first is None:
@@ -364,7 +362,11 @@ class Guidance:
             if is_goal and t_rel + tf <= (1.0 + COMMIT_FRACTION) * dt:
                 horizon = t_rel + tf
             end = min(horizon, t_rel + tf)
-            pieces.append(self._piece(sel, terrain, m.t + t_rel, m.t + end, m.force))
+            if self.params.index_evaluation is IndexEvaluation.PERIOD and abs(end - t_rel - span) < 1e-9:
+                pieces.append(PlanPiece(m.t + t_rel, m.t + end, tuple(sel.K_r.tolist()), tuple(sel.K_l.tolist()),
+                                        sel.trajectory, m.t + t_rel))
+            else:
+                pieces.append(self._piece(sel, terrain, m.t + t_rel, m.t + end, m.force))
             if t_rel + tf > horizon - 1e-9 or is_goal:
                 if is_goal and t_rel + tf <= horizon + 1e-9:
                     arrival = m.t + t_rel + tf
@@ -387,13 +389,16 @@ class Guidance:
             self._committed = out
         return out
 
-    def _index_times(self, tf: float) -> NDArray:
+    def _index_times(self, span: float, tf: float) -> NDArray:
+        """Where p, v, omega are evaluated [s]: the coming period (``span``), its start, or the whole plan."""
         how = self.params.index_evaluation
         if how is IndexEvaluation.START:
             return self._period_times[:1]
         if how is IndexEvaluation.PLAN:
             return np.linspace(0.0, tf, self.params.period_samples)
-        return np.linspace(0.0, min(self.params.period, tf), 6)
+        if span == self.params.period:
+            return self._period_times
+        return np.linspace(0.0, span, self.params.period_samples)
 
     def _piece(self, sel: Selection, terrain: Terrain, start: float, end: float, force: float) -> PlanPiece:
         origin = start
@@ -403,12 +408,3 @@ class Guidance:
         fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
         g = brake_gains(fs, force, self.robot, self.mode)
         return PlanPiece(start, end, tuple(g.K_r.tolist()), tuple(g.K_l.tolist()), sel.trajectory, origin)
-
-    def passive_index_of(self, out: GuidanceOutput, force: float) -> float:
-        """Passive index (29) of the output's first planned sample (nan without a plan)."""
-        if not out.schedule.pieces or out.schedule.pieces[0].trajectory is None:
-            return math.nan
-        piece = out.schedule.pieces[0]
-        o = piece.trajectory.eval(np.array([0.0]))
-        fs = flat_state(o.y1d, o.y1dd, o.y1ddd, o.y2, o.y2d, o.y2dd, o.y2ddd, self.terrain)
-        return float(passive_index(brake_gains(fs, force, self.robot, self.mode), force, self.robot)[0])

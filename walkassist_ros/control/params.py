@@ -159,20 +159,30 @@ class GuidanceParams:
     #: Samples of a control period at which the plan is evaluated (p, v, omega, K).
     period_samples: int = 26
     #: Samples of the plan used for the integral of eq. (24).
-    cost_samples: int = 32
+    cost_samples: int = 16
     #: Candidate final times t_f, as multiples of distance / speed, searched for eq. (24).
     tf_search: tuple[float, float] = (0.6, 3.0)
-    #: Number of t_f candidates per search pass (two passes: coarse, then fine).
-    tf_candidates: int = 48
+    #: Number of t_f candidates of the search for eq. (24) (a geometric grid).
+    tf_candidates: int = 24
     #: A waypoint is reached when the walker is within this distance of the line
     #: through it normal to its heading (or past it), m. Not in the paper.
     waypoint_tolerance: float = 0.01
     #: Speed below which the walker counts as standing, for the holding brake, m/s.
     standstill_speed: float = 0.005
+    #: Brake gain used to stop the walker when the handles are released, the goal
+    #: is reached or the input is invalid, N m s/rad. Not in the paper (its K = 0
+    #: there would let the walker roll); 0.12 stops it within about a second.
+    release_gain: float = 0.12
+    #: Brake gain of the holding brake while it engages, N m s/rad.
+    hold_gain: float = 2.0
+    #: Largest torque a wheel drive may apply, N m (each wheel, brake and motor).
+    torque_limit: float = 10.0
 
     def __post_init__(self) -> None:
         """Validate every field."""
         for name in ('period', 'v_bar', 'omega_bar', 'v_tol', 'gamma', 'turn_radius', 'waypoint_tolerance'):
+            _check_positive(f'guidance.{name}', getattr(self, name))
+        for name in ('release_gain', 'hold_gain', 'torque_limit'):
             _check_positive(f'guidance.{name}', getattr(self, name))
         for name in ('force_tol', 'p_min', 'p_max', 'standstill_speed'):
             _check_nonnegative(f'guidance.{name}', getattr(self, name))

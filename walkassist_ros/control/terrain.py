@@ -280,14 +280,18 @@ class CubicSlope:
 
     def eval(self, y: npt.ArrayLike) -> TerrainArrays:
         """Return (z [m], z' [1], z'' [1/m], z''' [1/m^2]) at y [m], arrays of y's shape."""
-        flat, shape = _flat(y)
-        vals: FloatArray = self._matrix @ ((flat - self._y_ref) ** _CUBIC_POWERS)  # (4, n)
-        return (
-            vals[0].reshape(shape),
-            vals[1].reshape(shape),
-            vals[2].reshape(shape),
-            vals[3].reshape(shape),
+        # Horner's scheme on the array as given: a handful of ufunc calls (this runs in the 0.2 ms step).
+        t = np.asarray(y, dtype=np.float64) - self._y_ref
+        d1, d2, d3 = self._d1, self._d2, self._d3
+        out = (
+            (((t * d3) + d2) * t + d1) * t + self._d0,
+            ((t * (3.0 * d3)) + 2.0 * d2) * t + d1,
+            t * (6.0 * d3) + 2.0 * d2,
+            t * 0.0 + 6.0 * d3,
         )
+        if t.ndim == 0:
+            return tuple(np.asarray(v) for v in out)  # type: ignore[return-value]
+        return out
 
     def eval_scalar(self, y: float) -> TerrainScalars:
         """Return (z [m], z' [1], z'' [1/m], z''' [1/m^2]) at one y [m] as floats."""

@@ -14,7 +14,7 @@ through ``eval(t)``, in the manner of python-control's flatsys.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,7 +34,9 @@ __all__ = [
     'ScaledTrajectory',
     'TimeTransform',
     'plan_constant_speed',
+    'derivative_matrix',
     'quintic_coefficients',
+    'SpeedCost',
     'speed_cost',
 ]
 
@@ -74,25 +76,45 @@ def quintic_coefficients(
     a4 = c4 - 2 c5 t_f, a5 = c5. Inputs broadcast (e.g. over candidate t_f).
     """
     tf = np.asarray(tf, dtype=float)
-    c0 = np.asarray(y0, dtype=float) + 0.0 * tf
-    c1 = yd0 + 0.0 * tf
-    c2 = 0.5 * np.asarray(ydd0) + 0.0 * tf
+    c0 = np.asarray(y0, dtype=float)
+    c1 = np.asarray(yd0, dtype=float)
+    c2 = 0.5 * np.asarray(ydd0, dtype=float)
     tf2 = tf * tf
-    tf3 = tf2 * tf
-    c3 = (yf - c0 - tf * c1 - tf2 * c2) / tf3
-    c4 = (ydf - c1 - 2.0 * tf * c2 - 3.0 * tf2 * c3) / tf3
-    c5 = (0.5 * np.asarray(yddf) - c2 - 3.0 * tf * c3 - 3.0 * tf2 * c4) / tf3
+    inv3 = 1.0 / (tf2 * tf)
+    c3 = (yf - c0 - tf * c1 - tf2 * c2) * inv3
+    c4 = (ydf - c1 - 2.0 * tf * c2 - 3.0 * tf2 * c3) * inv3
+    c5 = (0.5 * np.asarray(yddf) - c2 - 3.0 * tf * c3 - 3.0 * tf2 * c4) * inv3
+    c0, c1, c2 = np.broadcast_arrays(c0, c1, c2, c3)[:3]
     return np.stack([c0, c1, c2, c3 - c4 * tf + c5 * tf2, c4 - 2.0 * c5 * tf, c5], axis=-1)
 
 
-def _poly(a: NDArray, t: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Value and first three derivatives of the quintic with coefficients a (..., 6) at t."""
-    a0, a1, a2, a3, a4, a5 = (a[..., k, None] if a.ndim > 1 else a[k] for k in range(6))
-    y = a0 + t * (a1 + t * (a2 + t * (a3 + t * (a4 + t * a5))))
-    yd = a1 + t * (2.0 * a2 + t * (3.0 * a3 + t * (4.0 * a4 + t * 5.0 * a5)))
-    ydd = 2.0 * a2 + t * (6.0 * a3 + t * (12.0 * a4 + t * 20.0 * a5))
-    yddd = 6.0 * a3 + t * (24.0 * a4 + t * 60.0 * a5)
-    return y, yd, ydd, yddd
+def _powers_of(t: NDArray) -> NDArray:
+    """t^0 .. t^5 along a new last axis."""
+    out = np.empty((*t.shape, 6))
+    out[..., 0] = 1.0
+    out[..., 1:] = t[..., None]
+    np.cumprod(out[..., 1:], axis=-1, out=out[..., 1:])
+    return out
+
+
+def derivative_matrix(a1: NDArray, a2: NDArray) -> NDArray:
+    """(6, 8) matrix D: [t^0..t^5] @ D gives x, dx/dt, d2x/dt2, d3x/dt3, then y likewise, for coefficients a1, a2."""
+    d = np.zeros((6, 8))
+    for col, a in ((0, a1), (4, a2)):
+        d[:, col] = a
+        d[:5, col + 1] = a[1:] * _D1
+        d[:4, col + 2] = a[2:] * _D2
+        d[:3, col + 3] = a[3:] * _D3
+    return d
+
+
+_D1 = np.arange(1.0, 6.0)
+_D2 = _D1[:-1] * _D1[1:]
+_D3 = _D2[:-1] * np.arange(3.0, 6.0)
+
+
+def _outputs(y: NDArray) -> FlatOutputs:
+    return FlatOutputs(*(y[..., k] for k in range(8)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,11 +124,16 @@ class QuinticTrajectory:
     a1: NDArray
     a2: NDArray
     tf: float
+    #: The derivative matrix of :func:`derivative_matrix`, computed once.
+    D: NDArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        """Precompute the derivative matrix."""
+        object.__setattr__(self, 'D', derivative_matrix(self.a1, self.a2))
 
     def eval(self, t: NDArray | float) -> FlatOutputs:
         """Flat outputs and their first three derivatives at times t [s] from the plan's start."""
-        t = np.asarray(t, dtype=float)
-        return FlatOutputs(*_poly(self.a1, t), *_poly(self.a2, t))
+        return _outputs(_powers_of(np.asarray(t, dtype=float)) @ self.D)
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,88 +192,151 @@ class ScaledTrajectory:
 
 
 def _chain(base: QuinticTrajectory, u: NDArray, ud: NDArray, udd: NDArray, uddd: NDArray) -> FlatOutputs:
-    y1, y1d, y1dd, y1ddd = _poly(base.a1, u)
-    y2, y2d, y2dd, y2ddd = _poly(base.a2, u)
+    """Eq. (28): the derivatives of y^c(u(t)) from those of y^c at u."""
+    y = _powers_of(u) @ base.D
     ud2 = ud * ud
-    return FlatOutputs(
-        y1, y1d * ud, y1dd * ud2 + y1d * udd, y1ddd * ud2 * ud + 3.0 * y1dd * ud * udd + y1d * uddd,
-        y2, y2d * ud, y2dd * ud2 + y2d * udd, y2ddd * ud2 * ud + 3.0 * y2dd * ud * udd + y2d * uddd,
-    )
+    d1, d2, d3 = y[..., 1::4], y[..., 2::4], y[..., 3::4]
+    first = d1 * ud[..., None]
+    second = d2 * ud2[..., None] + d1 * udd[..., None]
+    third = d3 * (ud2 * ud)[..., None] + d2 * (3.0 * ud * udd)[..., None] + d1 * uddd[..., None]
+    return FlatOutputs(y[..., 0], first[..., 0], second[..., 0], third[..., 0],
+                       y[..., 4], first[..., 1], second[..., 1], third[..., 1])
 
 
-def speed_cost(a1: NDArray, a2: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: int) -> NDArray:
-    """J(t_f) = 1/t_f * integral_0^t_f (v(t) - v(0))^2 dt of eq. (24), in m^2/s^2, for each candidate.
+_UNIT_GRIDS: dict[tuple[float, float, int], NDArray] = {}
 
-    a1, a2: (N, 6) coefficients of x and y for N candidate final times ``tf`` [s];
-    v0 [m/s]. The integral uses Gauss-Legendre quadrature with ``samples`` nodes.
+
+def _unit_grid(search: tuple[float, float], n: int) -> NDArray:
+    key = (search[0], search[1], n)
+    if key not in _UNIT_GRIDS:
+        _UNIT_GRIDS[key] = np.geomspace(search[0], search[1], n)
+    return _UNIT_GRIDS[key]
+
+
+def _tf_polynomials(bc: NDArray) -> NDArray:
+    """Normalised coefficients b_k = a_k t_f^k of eq. (21) as polynomials in t_f, shape (2 axes, 3 powers, 6).
+
+    With x = t / t_f, the quintic is y = sum_k b_k x^k. From eq. (22), with
+    e0 = c3 t_f^3, e1 = c4 t_f^4, e2 = c5 t_f^5: b0 = y0, b1 = y0' t_f,
+    b2 = y0''/2 t_f^2, b3 = e0 - e1 + e2, b4 = e1 - 2 e2, b5 = e2, where
+    e0 = (yf - y0) - y0' t_f - y0''/2 t_f^2, e1 = (yf' - y0') t_f - y0'' t_f^2 - 3 e0,
+    e2 = (yf'' - y0'')/2 t_f^2 - 3 e0 - 3 e1. ``bc``: rows x0, y0, xf, yf; columns
+    value [m], first [m/s] and second [m/s^2] derivative (eq. 23).
     """
-    x, w = _gauss(samples)
-    t = tf[:, None] * x[None, :]
-    _, y1d, _, _ = _poly(a1, t)
-    y2, y2d, _, _ = _poly(a2, t)
-    _, z1, _, _ = terrain.eval(y2)
-    v = np.sqrt(y1d * y1d + (1.0 + z1 * z1) * y2d * y2d)
-    dv = v - v0
-    return (dv * dv) @ w
+    out = np.zeros((2, 3, 6))
+    for axis in (0, 1):
+        y0, yd0, ydd0 = (float(v) for v in bc[axis])
+        yf, ydf, yddf = (float(v) for v in bc[axis + 2])
+        e0 = (yf - y0, -yd0, -0.5 * ydd0)
+        e1 = (-3.0 * e0[0], ydf - yd0 - 3.0 * e0[1], -ydd0 - 3.0 * e0[2])
+        e2 = (-3.0 * (e0[0] + e1[0]), -3.0 * (e0[1] + e1[1]), 0.5 * (yddf - ydd0) - 3.0 * (e0[2] + e1[2]))
+        o = out[axis]
+        o[0, 0], o[1, 1], o[2, 2] = y0, yd0, 0.5 * ydd0
+        for j in range(3):
+            o[j, 3] = e0[j] - e1[j] + e2[j]
+            o[j, 4] = e1[j] - 2.0 * e2[j]
+            o[j, 5] = e2[j]
+    return out
+
+
+#: (x^k, k x^(k-1)) at the Gauss-Legendre nodes on [0, 1], by node count: shape (6, S) each, and weights.
+_POWERS: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
+
+
+def _powers(n: int) -> tuple[NDArray, NDArray, NDArray]:
+    if n not in _POWERS:
+        x, w = _gauss(n)
+        k = np.arange(6.0)[:, None]
+        p0 = x[None, :] ** k
+        p1 = k * np.vstack([np.zeros_like(x)[None, :], p0[:-1]])
+        _POWERS[n] = (p0, p1, w)
+    return _POWERS[n]
+
+
+class SpeedCost:
+    """J(t_f) = 1/t_f * integral_0^t_f (v(t) - v(0))^2 dt of eq. (24) [m^2/s^2] for fixed boundary conditions.
+
+    ``bc`` holds the boundary conditions of eq. (23) (rows x0, y0, xf, yf;
+    columns value [m], first [m/s] and second [m/s^2] derivative); v0 [m/s].
+    The integral uses Gauss-Legendre quadrature with ``samples`` nodes in
+    normalised time x = t/t_f; there the quintic's values at the nodes are
+    fixed matrices times powers of t_f, so a batch of candidate t_f costs a
+    few small matrix products. v follows eq. (19), s_dot = y2_dot / cos(alpha).
+    """
+
+    def __init__(self, bc: NDArray, v0: float, terrain: Terrain, samples: int = 16) -> None:
+        """Precompute the node matrices for these boundary conditions."""
+        p0, p1, w = _powers(samples)
+        self.polynomials = c = _tf_polynomials(bc)
+        self._q1d = c[0] @ p1
+        self._q2 = c[1] @ p0
+        self._q2d = c[1] @ p1
+        self._w = w
+        self._v0 = v0
+        self._terrain = terrain
+
+    def __call__(self, tf: NDArray) -> NDArray:
+        """J [m^2/s^2] for each candidate final time in ``tf`` (N,) [s]."""
+        powers = np.empty((tf.shape[0], 3))
+        powers[:, 0] = 1.0
+        powers[:, 1] = tf
+        powers[:, 2] = tf * tf
+        inv_t = (1.0 / tf)[:, None]
+        y1d = (powers @ self._q1d) * inv_t
+        y2d = (powers @ self._q2d) * inv_t
+        z1 = self._terrain.eval(powers @ self._q2)[1]
+        dv = np.sqrt(y1d * y1d + (1.0 + z1 * z1) * (y2d * y2d)) - self._v0
+        return (dv * dv) @ self._w
+
+
+def speed_cost(bc: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: int = 16) -> NDArray:
+    """J(t_f) of eq. (24) [m^2/s^2] for candidate final times ``tf`` [s]; see :class:`SpeedCost`."""
+    return SpeedCost(bc, v0, terrain, samples)(np.asarray(tf, dtype=float))
 
 
 def plan_constant_speed(
     x: float, y: float, theta: float, v: float, omega: float, goal: Pose2D, terrain: Terrain, *,
-    search: tuple[float, float] = (0.6, 3.0), candidates: int = 48, samples: int = 32,
+    search: tuple[float, float] = (0.6, 3.0), candidates: int = 24, samples: int = 16,
 ) -> QuinticTrajectory:
     """The constant-speed trajectory from a state to a waypoint, eqs. (21)-(24).
 
     The start is the state x, y [m], theta [rad], v [m/s], omega [rad/s] with
     v_dot(0) = 0; the end is the waypoint with v(t_f) = v(0), omega(t_f) = 0,
     v_dot(t_f) = 0 (Section IV-B). Boundary conditions by eq. (23), the
-    coefficients by eq. (22), t_f [s] by minimising J of eq. (24) over
-    candidates between search[0] and search[1] times distance / speed: a
-    geometric grid, then a uniform one around its best point, then a parabola
-    through the best three.
+    coefficients by eq. (22), t_f [s] by minimising J of eq. (24) over a
+    geometric grid of candidates between search[0] and search[1] times
+    distance / speed (extended once when the best lies at an end), refined
+    to the vertex of the parabola through the best three.
     """
     if not v > 0.0:
         msg = f'a constant-speed trajectory needs a positive speed, got v = {v!r} m/s'
         raise PlanningError(msg)
-    start = boundary_conditions(x, y, theta, v, omega, 0.0, terrain)
-    end = boundary_conditions(goal.x, goal.y, goal.theta, v, 0.0, 0.0, terrain)
     distance = math.hypot(goal.x - x, goal.y - y)
     if distance < 1e-9:
         msg = 'the waypoint coincides with the current position'
         raise PlanningError(msg)
+    start = boundary_conditions(x, y, theta, v, omega, 0.0, terrain)
+    end = boundary_conditions(goal.x, goal.y, goal.theta, v, 0.0, 0.0, terrain)
+    bc = np.array([start.y1, start.y2, end.y1, end.y2])  # rows: x0, y0, xf, yf; columns: value, d/dt, d2/dt2
     t_nominal = distance / v
-    grid = t_nominal * np.geomspace(search[0], search[1], candidates)
-    best = _best(grid, start, end, v, terrain, samples)
-    lo = grid[max(best - 1, 0)]
-    hi = grid[min(best + 1, candidates - 1)]
-    grid = np.linspace(lo, hi, candidates)
-    cost = _costs(grid, start, end, v, terrain, samples)
+    unit = _unit_grid(search, candidates)
+    cost_of = SpeedCost(bc, v, terrain, samples)
+    grid = t_nominal * unit
+    cost = cost_of(grid)
     k = int(np.argmin(cost))
+    if k in (0, candidates - 1):
+        # the minimum lies at an end of the search range: search beyond it once
+        factor = unit[-1] / unit[0]
+        grid = grid * (factor if k else 1.0 / factor)
+        cost = cost_of(grid)
+        k = int(np.argmin(cost))
     tf = float(grid[k])
     if 0 < k < candidates - 1:
-        c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
+        # vertex of the parabola through the best three, in log t_f (the grid is geometric)
+        c0, c1, c2 = float(cost[k - 1]), float(cost[k]), float(cost[k + 1])
         denom = c0 - 2.0 * c1 + c2
         if denom > 0:
-            tf += 0.5 * (c0 - c2) / denom * (grid[1] - grid[0])
-    a = quintic_coefficients(
-        np.array([start.y1[0], start.y2[0]]), np.array([start.y1[1], start.y2[1]]),
-        np.array([start.y1[2], start.y2[2]]), np.array([end.y1[0], end.y2[0]]),
-        np.array([end.y1[1], end.y2[1]]), np.array([end.y1[2], end.y2[2]]), tf,
-    )
+            tf *= math.exp(0.5 * (c0 - c2) / denom * math.log(unit[1] / unit[0]))
+    b = np.array([1.0, tf, tf * tf]) @ cost_of.polynomials  # (2, 6) normalised coefficients
+    a = b / tf ** np.arange(6.0)
     return QuinticTrajectory(a1=a[0], a2=a[1], tf=tf)
-
-
-def _coeffs(grid: NDArray, start: object, end: object) -> tuple[NDArray, NDArray]:
-    s1, s2 = start.y1, start.y2  # type: ignore[attr-defined]
-    e1, e2 = end.y1, end.y2  # type: ignore[attr-defined]
-    a1 = quintic_coefficients(s1[0], s1[1], s1[2], e1[0], e1[1], e1[2], grid)
-    a2 = quintic_coefficients(s2[0], s2[1], s2[2], e2[0], e2[1], e2[2], grid)
-    return a1, a2
-
-
-def _costs(grid: NDArray, start: object, end: object, v: float, terrain: Terrain, samples: int) -> NDArray:
-    a1, a2 = _coeffs(grid, start, end)
-    return speed_cost(a1, a2, grid, v, terrain, samples)
-
-
-def _best(grid: NDArray, start: object, end: object, v: float, terrain: Terrain, samples: int) -> int:
-    return int(np.argmin(_costs(grid, start, end, v, terrain, samples)))

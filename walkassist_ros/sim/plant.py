@@ -9,7 +9,8 @@ walker stands.
 State: x, y, z [m], theta [rad], v [m/s], omega [rad/s]; two integrals ride
 along: the user's work integral F v dt [J], and the work the gravity
 compensation would otherwise ask of the user, integral m g v sin(theta)
-sin(alpha) dt [J].
+sin(alpha) dt [J]. A third, the signed distance integral v dt [m], gives
+the wheel angles for encoders (:meth:`Plant.wheel_angles`).
 """
 
 from __future__ import annotations
@@ -42,18 +43,20 @@ class PlantState:
     user_work: float = 0.0
     gravity_work: float = 0.0
     locked: bool = False
+    #: Signed distance travelled along the heading, integral v dt [m].
+    distance: float = 0.0
 
     def copy(self) -> PlantState:
         """An independent copy."""
         return PlantState(self.x, self.y, self.z, self.theta, self.v, self.omega,
-                          self.user_work, self.gravity_work, self.locked)
+                          self.user_work, self.gravity_work, self.locked, self.distance)
 
 
 class Plant:
     """Eq. (12) on a terrain z(y), with the user's force F(t) [N] given by ``force``."""
 
     def __init__(self, robot: RobotParams, terrain: Terrain, force: Callable[[float], float],
-                 state: PlantState | None = None, *, step: float = 1e-3) -> None:
+                 state: PlantState | None = None, *, step: float = 2e-3) -> None:
         """Start at ``state`` (default: rest at the origin); ``step`` [s] is the integrator's step."""
         self.robot = robot
         self.terrain = terrain
@@ -61,6 +64,7 @@ class Plant:
         self.state = state if state is not None else PlantState()
         self.h = step
         self.t = 0.0
+        self._theta0 = self.state.theta
         r = robot
         self._k_v = 1.0 / (r.mass * r.wheel_radius)
         self._k_w = r.half_track / (r.inertia_33 * r.wheel_radius)
@@ -95,12 +99,12 @@ class Plant:
         g = self.robot.gravity
         z_dot = v * st * sin_a
         if s.locked:
-            return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         tau_r, tau_l = torques(t, s)
         alpha_d = z2 / (1.0 + z1 * z1) * y_dot
         v_dot = (tau_r + tau_l) * self._k_v + f / self.robot.mass - g * st * sin_a
         w_dot = (tau_r - tau_l) * self._k_w - alpha_d * alpha_d * ct * st * self._c_11 - alpha_d * st * w * self._c_13
-        return (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, self.robot.mass * g * z_dot)
+        return (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, self.robot.mass * g * z_dot, v)
 
     def advance(self, duration: float, torques: TorqueFn,
                 on_step: Callable[[float, PlantState], None] | None = None) -> None:
@@ -120,7 +124,8 @@ class Plant:
         k4 = self._deriv(t + h, _add(s, k3, h), torques)
         d = [(a + 2.0 * b + 2.0 * c + e) * (h / 6.0) for a, b, c, e in zip(k1, k2, k3, k4)]
         self.state = PlantState(s.x + d[0], s.y + d[1], s.z + d[2], s.theta + d[3], s.v + d[4],
-                                s.omega + d[5], s.user_work + d[6], s.gravity_work + d[7], s.locked)
+                                s.omega + d[5], s.user_work + d[6], s.gravity_work + d[7], s.locked,
+                                s.distance + d[8])
         self.t = t + h
 
     def lock(self) -> None:
@@ -133,6 +138,22 @@ class Plant:
     def unlock(self) -> None:
         """Release the holding brake."""
         self.state.locked = False
+
+    def wheel_speeds(self, state: PlantState | None = None) -> tuple[float, float]:
+        """Wheel speeds (w_r, w_l) = ((v + b omega) / r, (v - b omega) / r) [rad/s] of ``state`` (default: now)."""
+        s = self.state if state is None else state
+        r, b = self.robot.wheel_radius, self.robot.half_track
+        return (s.v + b * s.omega) / r, (s.v - b * s.omega) / r
+
+    def wheel_angles(self) -> tuple[float, float]:
+        """Wheel angles (phi_r, phi_l) [rad] turned since the start, the integrals of :meth:`wheel_speeds`.
+
+        phi = (distance +- b (theta - theta_0)) / r, exact for the integrated distance and heading.
+        """
+        s = self.state
+        r, b = self.robot.wheel_radius, self.robot.half_track
+        turn = b * (s.theta - self._theta0)
+        return (s.distance + turn) / r, (s.distance - turn) / r
 
 
 def _add(s: PlantState, k: tuple[float, ...], h: float) -> PlantState:

@@ -72,7 +72,7 @@ class SimOptions:
     seed: int = 0
     encoder_counts: int = 0
     accel_noise: float = 0.0
-    step: float = 1e-3
+    step: float = 2e-3
     log_rate: float = 200.0
     t_max: float | None = None
     user: UserForce = field(default_factory=UserForce)
@@ -170,7 +170,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         alpha = plant.slope(s.y)
         w_r, w_l = (s.v + b * s.omega) / r, (s.v - b * s.omega) / r
         cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, robot, mode, hold=out.schedule.hold,
-                         hold_gain=2.0)
+                         hold_gain=params.hold_gain, torque_limit=params.torque_limit)
         last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
         return cmd.tau_r, cmd.tau_l
 

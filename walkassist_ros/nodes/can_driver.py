@@ -1,0 +1,220 @@
+"""can_driver: the wheel drives at topic level: torque commands in, wheel states out.
+
+Topic side (final): subscribes ``wheel_torque_cmd`` (sensor_msgs/JointState,
+effort N m per wheel by name; a 2-entry ``position`` asks for the holding
+brake), checks each command (names, finite, stamped and fresh), clips it to
+``torque_limit`` and hands it to the drives; a command watchdog gives zero
+torque and the holding brake when no valid command came for
+``command_timeout`` s. Publishes ``wheel_states`` (position rad, velocity
+rad/s, effort N m applied) from the drives' feedback, checked (finite, speed
+within ``max_wheel_speed``), and reports on /diagnostics: command timeout,
+invalid commands, silent or out-of-range drives.
+
+Device side: a :class:`~walkassist_ros.nodes.sources.WheelDrive` handed to the
+constructor (today the mock hardware's simulated drives; the CAN issue adds the
+bus). Without one the node reports "no drive" and publishes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from builtin_interfaces.msg import Time as TimeMsg
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.common import ERROR, OK, WARN, Diagnostics, ParamSpec, check_fresh, \
+    declare_parameters, install_validator, now_sec, run_node, to_sec, to_time_msg
+from walkassist_ros.nodes.sources import WheelDrive, WheelSample
+
+__all__ = ['CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command', 'torque_command']
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueRequest:
+    """A checked torque command: tau_r, tau_l [N m], holding brake wanted, stamp [s]."""
+
+    tau_r: float
+    tau_l: float
+    hold: bool
+    stamp: float
+
+
+def torque_command(stamp: TimeMsg | float, tau_r: float, tau_l: float, hold: bool = False) -> JointState:
+    """The ``wheel_torque_cmd`` message: efforts [N m] by wheel name; ``hold`` asks for the holding brake.
+
+    The holding brake is signalled by a 2-entry ``position`` (zeros: no target angle is implied).
+    """
+    msg = JointState()
+    msg.header.stamp = stamp if isinstance(stamp, TimeMsg) else to_time_msg(stamp)
+    msg.name = list(topics.WHEEL_NAMES)
+    msg.effort = [float(tau_r), float(tau_l)]
+    msg.position = [0.0, 0.0] if hold else []
+    return msg
+
+
+def parse_torque_command(msg: JointState) -> TorqueRequest | str:
+    """Check a ``wheel_torque_cmd``: a :class:`TorqueRequest`, or the reason it is refused.
+
+    Both wheel names must be present (in any order), with one finite effort each;
+    ``position`` is empty (torque) or has one entry per name (holding brake).
+    """
+    names = list(msg.name)
+    effort = list(msg.effort)
+    if len(effort) != len(names):
+        return f'{len(effort)} efforts for {len(names)} names'
+    if len(set(names)) != len(names):
+        return f'duplicate joint names {names}'
+    index = {}
+    for wheel in topics.WHEEL_NAMES:
+        if wheel not in names:
+            return f'joint {wheel} missing (names {names})'
+        index[wheel] = names.index(wheel)
+    if len(msg.position) not in (0, len(names)):
+        return f'position must be empty (torque) or have {len(names)} entries (hold), got {len(msg.position)}'
+    tau = [float(effort[index[w]]) for w in topics.WHEEL_NAMES]
+    for wheel, value in zip(topics.WHEEL_NAMES, tau):
+        if not math.isfinite(value):
+            return f'effort of {wheel} is not finite ({value!r})'
+    return TorqueRequest(tau[0], tau[1], len(msg.position) > 0, to_sec(msg.header.stamp))
+
+
+def joint_state_message(sample: WheelSample, stamp: TimeMsg) -> JointState:
+    """The ``wheel_states`` message of a drive sample (no checks)."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(topics.WHEEL_NAMES)
+    msg.position = [float(v) for v in sample.position]
+    msg.velocity = [float(v) for v in sample.velocity]
+    msg.effort = [float(v) for v in sample.effort]
+    return msg
+
+
+def clip(value: float, limit: float) -> float:
+    """``value`` limited to [-limit, limit]."""
+    return max(-limit, min(limit, value))
+
+
+def _specs() -> list[ParamSpec]:
+    return [
+        ParamSpec('rate', 200.0, 'rate at which drive feedback is read and wheel_states published', 'Hz',
+                  1.0, 5000.0, read_only=True),
+        ParamSpec('command_timeout', 0.1, 'no valid command for this long: zero torque and holding brake', 's',
+                  0.001, 10.0),
+        ParamSpec('torque_limit', 10.0, 'largest torque per wheel sent to a drive', 'N m', 1e-6, 1000.0),
+        ParamSpec('max_wheel_speed', 60.0, 'feedback with a larger wheel speed is refused as out of range',
+                  'rad/s', 1e-3, 1e4),
+        ParamSpec('feedback_timeout', 0.1, 'no valid drive feedback for this long: drives reported silent', 's',
+                  0.001, 10.0),
+        ParamSpec('source', 'external', 'where the drives are: external = a WheelDrive handed to the node in '
+                  'process (the mock hardware); the CAN issue adds the bus', '', choices=('external',),
+                  read_only=True),
+    ]
+
+
+class CanDriver(Node):
+    """The wheel drives' topic side; see the module docstring."""
+
+    def __init__(self, drive: WheelDrive | None = None, *, node_name: str = 'can_driver', **kwargs: Any) -> None:
+        """Declare the parameters (descriptors, validation), subscribe, start the timer.
+
+        ``drive`` is the device side; ``kwargs`` go to rclpy's Node (context=, parameter_overrides=, ...).
+        """
+        super().__init__(node_name, **kwargs)
+        self._specs = _specs()
+        self._p = declare_parameters(self, self._specs)
+        install_validator(self, self._specs, on_change=self._p.update)
+        self._drive = drive
+        self._diag = Diagnostics(self, hardware_id='wheel_drives')
+        self._pub = self.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
+        self._sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
+                                             topics.CONTROL_QOS)
+        self._start = now_sec(self)
+        self._last_cmd: float | None = None
+        self._last_feedback: float | None = None
+        self._timed_out = True
+        #: Counters: commands applied / refused, feedback published / refused (for tests and diagnostics).
+        self.counts = {'commands': 0, 'refused_commands': 0, 'published': 0, 'refused_feedback': 0}
+        if drive is None:
+            self._diag.set('drive', ERROR, 'no drive: no data source configured')
+        else:
+            drive.command(0.0, 0.0, True)
+        self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
+        self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
+
+    def _on_command(self, msg: JointState) -> None:
+        now = now_sec(self)
+        req = parse_torque_command(msg)
+        reason = req if isinstance(req, str) else check_fresh('torque command', msg.header.stamp, now,
+                                                              self._p['command_timeout'])
+        if reason is not None or isinstance(req, str):
+            self.counts['refused_commands'] += 1
+            self._diag.set('command', WARN, f'refused: {reason}', {'refused': self.counts['refused_commands']})
+            return
+        limit = self._p['torque_limit']
+        self._last_cmd = now
+        self._timed_out = False
+        self.counts['commands'] += 1
+        if self._drive is not None:
+            self._drive.command(clip(req.tau_r, limit), clip(req.tau_l, limit), req.hold)
+        self._diag.set('command', OK, 'commands arriving')
+
+    def _on_timer(self) -> None:
+        now = now_sec(self)
+        self._watchdog(now)
+        if self._drive is None:
+            return
+        sample = self._drive.read()
+        if sample is None:
+            since = self._last_feedback if self._last_feedback is not None else self._start
+            if now - since > self._p['feedback_timeout']:
+                self._diag.set('drive', ERROR, f'drives silent for more than {self._p["feedback_timeout"]:.3f} s')
+            return
+        reason = self._check(sample)
+        if reason is not None:
+            self.counts['refused_feedback'] += 1
+            self._diag.set('drive', ERROR, f'feedback refused: {reason}',
+                           {'refused': self.counts['refused_feedback']})
+            return
+        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
+        if stamp <= 0.0:
+            return  # no clock yet (simulated time not started): nothing can be stamped
+        self._pub.publish(joint_state_message(sample, to_time_msg(stamp)))
+        self._last_feedback = now
+        self.counts['published'] += 1
+        self._diag.set('drive', OK, 'feedback arriving')
+
+    def _watchdog(self, now: float) -> None:
+        since = self._last_cmd if self._last_cmd is not None else self._start
+        if not self._timed_out and now - since > self._p['command_timeout']:
+            self._timed_out = True
+            if self._drive is not None:
+                self._drive.command(0.0, 0.0, True)
+            self._diag.set('command', ERROR,
+                           f'no valid command for {self._p["command_timeout"]:.3f} s: zero torque, holding brake')
+
+    def _check(self, sample: WheelSample) -> str | None:
+        values: Sequence[float] = (*sample.position, *sample.velocity, *sample.effort)
+        if len(sample.position) != 2 or len(sample.velocity) != 2 or len(sample.effort) != 2:
+            return 'feedback must have 2 positions, velocities and efforts'
+        if not all(math.isfinite(v) for v in values):
+            return f'value not finite: {values}'
+        limit = self._p['max_wheel_speed']
+        for wheel, w in zip(topics.WHEEL_NAMES, sample.velocity):
+            if abs(w) > limit:
+                return f'{wheel} speed {w:.4g} rad/s beyond {limit:.4g} rad/s'
+        return None
+
+    @property
+    def timed_out(self) -> bool:
+        """Whether the command watchdog has tripped (zero torque, holding brake)."""
+        return self._timed_out
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console entry point: ``ros2 run walkassist_ros can_driver``."""
+    return run_node(CanDriver, args)

@@ -1,0 +1,570 @@
+"""Shared plumbing of the walker's nodes: parameters, validation, diagnostics, freshness, time, main.
+
+The nodes are thin shells over ``walkassist_ros.control`` / ``walkassist_ros.sim``;
+this module holds what every shell needs, so that none of them repeats it.
+The API below is stable (other nodes import it):
+
+Parameters
+    ``ParamSpec(name, default, description, unit='', low=None, high=None, choices=(), check=None,
+    read_only=False)``
+        one parameter: typed default (float/int/bool/str/list), description, unit
+        (appended to the description as ``[unit]``), an inclusive range (becomes a
+        FloatingPointRange / IntegerRange), string choices, and an optional
+        ``check(value) -> reason | None``.
+    ``declare_parameters(node, specs) -> dict[str, value]``
+        declares each with a ParameterDescriptor (YAML overrides win) and returns the values.
+    ``install_validator(node, specs, cross_check=None, on_change=None) -> ParameterValidator``
+        an ``add_on_set_parameters_callback`` that refuses a bad value with a reason
+        (type, range, choices, ``check``, then ``cross_check(all_values) -> reason | None``
+        over the proposed full set); the old value stays. ``on_change(changed_values)``
+        runs after a successful set (``add_post_set_parameters_callback``).
+    ``parameter_values(node, names) -> dict``  current values by name.
+    ``config_param_specs(config=None, prefix='') -> list[ParamSpec]``
+        the library's :class:`~walkassist_ros.control.params.Config` (robot.*, guidance.*,
+        mode, terrain.*) as specs with units and ranges.
+    ``config_from_values(values, prefix='') -> Config``  back to a Config (raises ParameterError).
+    ``config_cross_check(prefix='')``  a ``cross_check`` that builds the Config and
+        returns the library's ParameterError text as the reason.
+
+Diagnostics
+    ``Diagnostics(node, hardware_id='')``  a DiagnosticArray publisher on /diagnostics.
+        ``set(what, level, message, values=None) -> bool`` keeps the status
+        ``'<node>: <what>'`` and publishes at once when its level or message changed
+        (returns True then); ``publish()`` publishes all statuses (call it periodically).
+        Levels: ``OK, WARN, ERROR, STALE`` (module constants, bytes as in DiagnosticStatus).
+    ``make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus``.
+
+Input checks (each returns ``None`` when fine, else the reason as a string)
+    ``check_finite(what, values)``, ``check_range(what, value, low, high)``,
+    ``check_fresh(what, stamp, now, max_age)`` (age of a header stamp by the node's
+    clock: a zero stamp, an age above ``max_age`` s or a stamp more than ``max_age``
+    in the future are refused), ``stamp_age(stamp, now) -> float`` s.
+
+Time
+    ``to_sec(t) -> float`` (builtin_interfaces/Time, rclpy Time or Duration),
+    ``to_time_msg(seconds) -> builtin_interfaces/Time``, ``now_sec(node) -> float``.
+
+Main
+    ``run_node(node_cls, args=None, executor_cls=SingleThreadedExecutor) -> int``
+        ``rclpy.init(args)``, spin ``node_cls()`` until Ctrl-C or external shutdown,
+        destroy and shut down cleanly. ``spin_nodes(nodes, executor, context)``
+        does the same for several nodes already built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
+    SetParametersResult
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+
+from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.control.params import Config, GuidanceParams, IndexEvaluation, Mode, RobotParams, \
+    config_from_mapping
+from walkassist_ros.nodes import topics
+
+__all__ = [
+    'DIAGNOSTICS_QOS', 'ERROR', 'OK', 'STALE', 'WARN',
+    'Diagnostics', 'ParamSpec', 'ParameterValidator',
+    'check_finite', 'check_fresh', 'check_range', 'config_cross_check', 'config_from_values',
+    'config_param_specs', 'declare_parameters', 'install_validator', 'make_status', 'now_sec',
+    'parameter_values', 'run_node', 'spin_nodes', 'stamp_age', 'to_sec', 'to_time_msg',
+]
+
+OK: bytes = DiagnosticStatus.OK
+WARN: bytes = DiagnosticStatus.WARN
+ERROR: bytes = DiagnosticStatus.ERROR
+STALE: bytes = DiagnosticStatus.STALE
+_LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+
+#: /diagnostics: reliable, keep the last 10, volatile (as diagnostic_updater does).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+
+_PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter: name, typed default, description with unit, range, choices, check."""
+
+    #: Dotted parameter name, e.g. ``guidance.period``.
+    name: str
+    #: Typed default (its type is the parameter's type: float, int, bool, str, list of float/str).
+    default: Any
+    #: What the parameter means.
+    description: str
+    #: SI unit, appended to the description as ``[unit]`` ('' for dimensionless).
+    unit: str = ''
+    #: Inclusive lower bound (numbers), or None.
+    low: float | None = None
+    #: Inclusive upper bound (numbers), or None.
+    high: float | None = None
+    #: Allowed values of a string parameter (empty: any).
+    choices: tuple[str, ...] = ()
+    #: Extra check ``check(value) -> reason | None``.
+    check: Callable[[Any], str | None] | None = None
+    #: Refuse changes at run time.
+    read_only: bool = False
+
+    def ptype(self) -> int:
+        """The rcl_interfaces ParameterType of the default."""
+        if isinstance(self.default, (list, tuple)):
+            if all(isinstance(v, str) for v in self.default) and self.default:
+                return ParameterType.PARAMETER_STRING_ARRAY
+            if all(isinstance(v, int) and not isinstance(v, bool) for v in self.default) and self.default:
+                return ParameterType.PARAMETER_INTEGER_ARRAY
+            return ParameterType.PARAMETER_DOUBLE_ARRAY
+        return _PTYPE[type(self.default)]
+
+    def descriptor(self) -> ParameterDescriptor:
+        """A ParameterDescriptor with the description, unit, range and choices."""
+        text = self.description
+        if self.unit:
+            text = f'{text} [{self.unit}]'
+        if self.choices:
+            text = f'{text} (one of: {", ".join(self.choices)})'
+        desc = ParameterDescriptor(name=self.name, type=self.ptype(), description=text, read_only=self.read_only)
+        if self.low is not None or self.high is not None:
+            low = -math.inf if self.low is None else self.low
+            high = math.inf if self.high is None else self.high
+            if desc.type == ParameterType.PARAMETER_DOUBLE:
+                # rcl_interfaces ranges need finite ends; +-1e300 stands for unbounded.
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(max(low, -1e300)), to_value=float(min(high, 1e300)), step=0.0)]
+            elif desc.type == ParameterType.PARAMETER_INTEGER:
+                desc.integer_range = [IntegerRange(
+                    from_value=int(max(low, -2**62)), to_value=int(min(high, 2**62)), step=0)]
+        if desc.type == ParameterType.PARAMETER_DOUBLE_ARRAY:
+            desc.dynamic_typing = False
+        return desc
+
+    def validate(self, value: Any) -> str | None:
+        """Reason why ``value`` is refused, or None."""
+        if self.ptype() == ParameterType.PARAMETER_DOUBLE:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return f'{self.name} must be a number, got {value!r}'
+            if not math.isfinite(value):
+                return f'{self.name} must be finite, got {value!r}'
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if self.low is not None and value < self.low:
+                return f'{self.name} must be >= {self.low} {self.unit}'.rstrip() + f', got {value!r}'
+            if self.high is not None and value > self.high:
+                return f'{self.name} must be <= {self.high} {self.unit}'.rstrip() + f', got {value!r}'
+        if self.choices and value not in self.choices:
+            return f'{self.name} must be one of {", ".join(self.choices)}, got {value!r}'
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+def _plain(value: Any) -> Any:
+    """Parameter value as plain Python (arrays to lists)."""
+    if hasattr(value, 'tolist'):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare each spec on ``node`` with its descriptor; return the values (overrides applied).
+
+    A value from a parameter file that the spec refuses raises ParameterError
+    naming the parameter, so a bad YAML file stops the node at start.
+    """
+    values: dict[str, Any] = {}
+    for spec in specs:
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        try:
+            param = node.declare_parameter(spec.name, default, spec.descriptor())
+        except Exception as err:  # rclpy raises several exception types here
+            msg = f'parameter {spec.name}: {err}'
+            raise ParameterError(msg) from err
+        value = _plain(param.value)
+        reason = spec.validate(value)
+        if reason is not None:
+            msg = f'parameter {spec.name}: {reason}'
+            raise ParameterError(msg)
+        values[spec.name] = value
+    return values
+
+
+def parameter_values(node: Node, names: Iterable[str]) -> dict[str, Any]:
+    """Current values of the named parameters, as plain Python."""
+    return {name: _plain(node.get_parameter(name).value) for name in names}
+
+
+class ParameterValidator:
+    """Validates run-time parameter changes against specs; refused changes leave the old values."""
+
+    def __init__(self, node: Node, specs: Iterable[ParamSpec],
+                 cross_check: Callable[[dict[str, Any]], str | None] | None = None,
+                 on_change: Callable[[dict[str, Any]], None] | None = None) -> None:
+        """Register the callbacks on ``node`` (after the specs are declared)."""
+        self._node = node
+        self._specs = {s.name: s for s in specs}
+        self._cross_check = cross_check
+        self._on_change = on_change
+        #: Reason of the last refusal ('' if none yet), for tests and diagnostics.
+        self.last_refusal = ''
+        node.add_on_set_parameters_callback(self._validate)
+        if on_change is not None:
+            node.add_post_set_parameters_callback(self._changed)
+
+    def _validate(self, params: list[rclpy.parameter.Parameter]) -> SetParametersResult:
+        proposed = parameter_values(self._node, self._specs)
+        for param in params:
+            spec = self._specs.get(param.name)
+            value = _plain(param.value)
+            if spec is not None:
+                if spec.ptype() == ParameterType.PARAMETER_DOUBLE and isinstance(value, int) \
+                        and not isinstance(value, bool):
+                    value = float(value)
+                reason = spec.validate(value)
+                if reason is not None:
+                    return self._refuse(reason)
+            proposed[param.name] = value
+        if self._cross_check is not None:
+            reason = self._cross_check(proposed)
+            if reason is not None:
+                return self._refuse(reason)
+        return SetParametersResult(successful=True)
+
+    def _refuse(self, reason: str) -> SetParametersResult:
+        self.last_refusal = reason
+        self._node.get_logger().warning(f'parameter change refused: {reason}')
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _changed(self, params: list[rclpy.parameter.Parameter]) -> None:
+        assert self._on_change is not None
+        self._on_change({p.name: _plain(p.value) for p in params})
+
+
+def install_validator(node: Node, specs: Iterable[ParamSpec],
+                      cross_check: Callable[[dict[str, Any]], str | None] | None = None,
+                      on_change: Callable[[dict[str, Any]], None] | None = None) -> ParameterValidator:
+    """Refuse bad run-time values with a reason (see :class:`ParameterValidator`)."""
+    return ParameterValidator(node, specs, cross_check=cross_check, on_change=on_change)
+
+
+# Units, ranges and descriptions of the library's Config fields (params.py is the source of
+# the values and of the full validation; these make the descriptors informative).
+_ROBOT_META: dict[str, tuple[str, str, float | None, float | None]] = {
+    'mass': ('mass m of the walker (and the part of the user it carries)', 'kg', 0.0, None),
+    'inertia_11': ('body inertia I11 about the forward axis', 'kg m^2', 0.0, None),
+    'inertia_22': ('body inertia I22 about the lateral axis', 'kg m^2', 0.0, None),
+    'inertia_33': ('body inertia I33 about the vertical axis', 'kg m^2', 0.0, None),
+    'inertia_13': ('product of inertia I13', 'kg m^2', None, None),
+    'wheel_radius': ('wheel radius r', 'm', 0.0, None),
+    'half_track': ('half the distance b between the wheels', 'm', 0.0, None),
+    'gravity': ('gravitational acceleration g', 'm/s^2', 0.0, None),
+}
+_GUIDANCE_META: dict[str, tuple[str, str, float | None, float | None]] = {
+    'period': ('MPC period dt (the guidance step runs every period on the node clock)', 's', 0.0, None),
+    'v_bar': ('desired walking speed v_bar', 'm/s', 0.0, None),
+    'omega_bar': ('desired turning speed omega_bar', 'rad/s', 0.0, None),
+    'force_tol': ('handle force below which K = 0 (user not pushing)', 'N', 0.0, None),
+    'v_tol': ('speed below which K = 0 (start from rest)', 'm/s', 0.0, None),
+    'p_min': ('minimum passive index p_min, eq. (29)', '', 0.0, None),
+    'p_max': ('maximum passive index p_max, eq. (29)', '', 0.0, None),
+    'beta': ('speed-increase margin beta in (0.5, 1)', '', 0.5, 1.0),
+    'rho_d': ('deceleration factor rho_d in (0, 1)', '', 0.0, 1.0),
+    'rho_i': ('acceleration factor rho_i > 1', '', 1.0, None),
+    'gamma': ('time constant gamma of the speed scaling, eq. (26)', 's', 0.0, None),
+    'max_iterations': ('bound on n in the gain-selection loops', '', 1, None),
+    'turn_radius': ('radius c of the planner tangent circles', 'm', 0.0, None),
+    'max_arc_angle': ('largest arc angle theta_m before an arc is split', 'rad', 0.0, 2 * math.pi),
+    'index_evaluation': ('where p, v, omega are evaluated in the gain loops', '', None, None),
+    'period_samples': ('samples of a control period for p, v, omega, K', '', 3, None),
+    'cost_samples': ('samples of the plan for the integral of eq. (24)', '', 8, None),
+    'tf_search': ('t_f search interval as multiples of distance / speed', '', None, None),
+    'tf_candidates': ('t_f candidates per search pass', '', 8, None),
+    'waypoint_tolerance': ('distance to the waypoint normal line counted as reached', 'm', 0.0, None),
+    'standstill_speed': ('speed below which the holding brake may engage', 'm/s', 0.0, None),
+    'release_gain': ('brake gain when released, at the goal or on invalid input', 'N m s/rad', 0.0, None),
+    'hold_gain': ('holding-brake gain while it engages', 'N m s/rad', 0.0, None),
+    'torque_limit': ('largest torque per wheel (brake and motor)', 'N m', 0.0, None),
+}
+_TERRAIN_META: dict[str, tuple[Any, str, str]] = {
+    'kind': ('sigmoid', 'terrain kind', ''),
+    'height': (0.3, 'sigmoid slope height', 'm'),
+    'steepness': (2.0, 'sigmoid steepness', '1/m'),
+    'center': (3.0, 'sigmoid centre along y', 'm'),
+    'file': ('', "CSV of surveyed y,z points for kind 'table' (relative to the config directory)", ''),
+}
+_TERRAIN_KINDS = ('sigmoid', 'flat', 'table')
+
+
+def _dataclass_specs(section: str, obj: Any, meta: Mapping[str, tuple[str, str, Any, Any]],
+                     prefix: str) -> list[ParamSpec]:
+    specs = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        text, unit, low, high = meta.get(f.name, (f'{section}.{f.name} (see walkassist_ros/control/params.py)',
+                                                  '', None, None))
+        choices: tuple[str, ...] = ()
+        if isinstance(value, IndexEvaluation):
+            value, choices = value.value, tuple(m.value for m in IndexEvaluation)
+        elif isinstance(value, tuple):
+            value = [float(v) for v in value]
+        if isinstance(value, int) and not isinstance(value, bool) and low is not None:
+            low = int(math.ceil(low))
+        specs.append(ParamSpec(f'{prefix}{section}.{f.name}', value, text, unit, low, high, choices))
+    return specs
+
+
+def config_param_specs(config: Config | None = None, prefix: str = '') -> list[ParamSpec]:
+    """The library Config as parameter specs: ``robot.*``, ``guidance.*``, ``mode``, ``terrain.*``.
+
+    Defaults come from ``config`` (default: the library defaults, i.e. Section VII);
+    a parameter file overrides them. Ranges here are the simple bounds (inclusive);
+    the full validation (e.g. p_min <= p_max, strict positivity) is the library's, via
+    :func:`config_cross_check`.
+    """
+    config = config or Config()
+    specs = _dataclass_specs('robot', config.robot, _ROBOT_META, prefix)
+    specs += _dataclass_specs('guidance', config.guidance, _GUIDANCE_META, prefix)
+    specs.append(ParamSpec(f'{prefix}mode', config.mode.value,
+                           'active: brakes + gravity compensation; passive: brakes only', '',
+                           choices=tuple(m.value for m in Mode)))
+    terrain = dict(config.terrain)
+    for key, (default, text, unit) in _TERRAIN_META.items():
+        value = terrain.get(key, default)
+        if key == 'file' and config.base_dir is not None and value and not Path(value).is_absolute():
+            value = str(Path(config.base_dir) / value)
+        if isinstance(default, float):
+            value = float(value)
+        specs.append(ParamSpec(f'{prefix}terrain.{key}', value, text, unit,
+                               choices=_TERRAIN_KINDS if key == 'kind' else ()))
+    return specs
+
+
+def config_from_values(values: Mapping[str, Any], prefix: str = '') -> Config:
+    """Build the library Config from parameter values named as :func:`config_param_specs` names them.
+
+    Raises :class:`~walkassist_ros.control.errors.ParameterError` (the library's message).
+    """
+    robot_names = {f.name for f in dataclasses.fields(RobotParams)}
+    guidance_names = {f.name for f in dataclasses.fields(GuidanceParams)}
+    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'terrain': {}}
+    for name, value in values.items():
+        if not name.startswith(prefix):
+            continue
+        key = name[len(prefix):]
+        section, _, sub = key.partition('.')
+        if section == 'robot' and sub in robot_names:
+            data['robot'][sub] = value
+        elif section == 'guidance' and sub in guidance_names:
+            data['guidance'][sub] = value
+        elif key == 'mode':
+            data['mode'] = value
+        elif section == 'terrain' and sub in _TERRAIN_META:
+            data['terrain'][sub] = value
+    terrain = data['terrain']
+    kind = terrain.get('kind', 'sigmoid')
+    if kind == 'flat':
+        data['terrain'] = {'kind': 'flat'}
+    elif kind == 'table':
+        data['terrain'] = {'kind': 'table', 'file': terrain.get('file', '')}
+    else:
+        data['terrain'] = {k: v for k, v in terrain.items() if k != 'file'}
+    config = config_from_mapping(data)
+    from walkassist_ros.control.terrain import terrain_from_config
+    terrain_from_config(config.terrain)  # validate the terrain description too
+    return config
+
+
+def config_cross_check(prefix: str = '') -> Callable[[dict[str, Any]], str | None]:
+    """A ``cross_check`` for :func:`install_validator`: the library's ParameterError text, or None."""
+    def check(values: dict[str, Any]) -> str | None:
+        try:
+            config_from_values(values, prefix)
+        except ParameterError as err:
+            return str(err)
+        except (OSError, ValueError) as err:
+            return f'invalid configuration: {err}'
+        return None
+    return check
+
+
+# ---------------------------------------------------------------------------------------------
+# Diagnostics
+# ---------------------------------------------------------------------------------------------
+
+def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any] | None = None,
+                hardware_id: str = '') -> DiagnosticStatus:
+    """A DiagnosticStatus; values become KeyValue strings (floats with 6 significant digits)."""
+    kvs = []
+    for key, value in (values or {}).items():
+        text = f'{value:.6g}' if isinstance(value, float) else str(value)
+        kvs.append(KeyValue(key=str(key), value=text))
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id, values=kvs)
+
+
+class Diagnostics:
+    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand."""
+
+    def __init__(self, node: Node, hardware_id: str = '') -> None:
+        """Create the /diagnostics publisher of ``node``."""
+        self._node = node
+        self._hardware_id = hardware_id
+        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self._status: dict[str, DiagnosticStatus] = {}
+
+    def name(self, what: str) -> str:
+        """The status name for ``what``."""
+        return f'{self._node.get_name()}: {what}'
+
+    def set(self, what: str, level: bytes, message: str, values: Mapping[str, Any] | None = None) -> bool:
+        """Keep the status of ``what``; publish everything at once if its level or message changed."""
+        old = self._status.get(what)
+        status = make_status(self.name(what), level, message, values, self._hardware_id)
+        self._status[what] = status
+        changed = old is None or old.level != level or old.message != message
+        if changed:
+            self.publish()
+            if level in (WARN, ERROR):
+                self._node.get_logger().warning(f'{what}: {_LEVEL_NAMES[level]} {message}')
+            elif old is not None and old.level in (WARN, ERROR, STALE):
+                self._node.get_logger().info(f'{what}: recovered ({message})')
+        return changed
+
+    def level(self, what: str) -> bytes | None:
+        """Current level of ``what`` (None if never set)."""
+        status = self._status.get(what)
+        return None if status is None else status.level
+
+    def statuses(self) -> list[DiagnosticStatus]:
+        """All current statuses."""
+        return list(self._status.values())
+
+    def publish(self) -> None:
+        """Publish all statuses in one DiagnosticArray stamped with the node's clock."""
+        if not self._status:
+            return
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = list(self._status.values())
+        self._pub.publish(msg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Input checks and time
+# ---------------------------------------------------------------------------------------------
+
+def to_sec(t: TimeMsg | Time | Duration) -> float:
+    """Seconds of a builtin_interfaces/Time, an rclpy Time or an rclpy Duration."""
+    if isinstance(t, Time):
+        return t.nanoseconds * 1e-9
+    if isinstance(t, Duration):
+        return t.nanoseconds * 1e-9
+    return float(t.sec) + float(t.nanosec) * 1e-9
+
+
+def to_time_msg(seconds: float) -> TimeMsg:
+    """builtin_interfaces/Time of ``seconds`` (>= 0, finite)."""
+    if not (math.isfinite(seconds) and seconds >= 0.0):
+        msg = f'time must be finite and >= 0 s, got {seconds!r}'
+        raise ValueError(msg)
+    ns = int(round(seconds * 1e9))
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def now_sec(node: Node) -> float:
+    """The node's clock (sim time if use_sim_time), s."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+def stamp_age(stamp: TimeMsg, now: float | Time) -> float:
+    """Age of a header stamp at ``now`` (s, or an rclpy Time), s; negative if the stamp is in the future."""
+    now_s = to_sec(now) if isinstance(now, Time) else float(now)
+    return now_s - to_sec(stamp)
+
+
+def check_fresh(what: str, stamp: TimeMsg, now: float | Time, max_age: float) -> str | None:
+    """None if the stamp is set and at most ``max_age`` s old (and not further in the future), else why."""
+    if stamp.sec == 0 and stamp.nanosec == 0:
+        return f'{what}: message has no stamp'
+    age = stamp_age(stamp, now)
+    if age > max_age:
+        return f'{what}: stale, {age:.3f} s old (max {max_age:.3f} s)'
+    if age < -max_age:
+        return f'{what}: stamp {-age:.3f} s in the future (max {max_age:.3f} s)'
+    return None
+
+
+def check_finite(what: str, values: Iterable[float]) -> str | None:
+    """None if every value is a finite number, else why."""
+    for i, value in enumerate(values):
+        if not math.isfinite(value):
+            return f'{what}: value {i} is not finite ({value!r})'
+    return None
+
+
+def check_range(what: str, value: float, low: float, high: float) -> str | None:
+    """None if ``low <= value <= high`` (and finite), else why."""
+    if not math.isfinite(value):
+        return f'{what}: not finite ({value!r})'
+    if value < low or value > high:
+        return f'{what}: {value:.6g} out of range [{low:.6g}, {high:.6g}]'
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Main helpers
+# ---------------------------------------------------------------------------------------------
+
+def spin_nodes(nodes: Sequence[Node], executor: rclpy.executors.Executor,
+               context: rclpy.context.Context | None = None) -> int:
+    """Spin ``nodes`` on ``executor`` until Ctrl-C or external shutdown; clean up; return 0."""
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        if context is None:
+            rclpy.try_shutdown()
+        else:
+            rclpy.try_shutdown(context=context)
+    return 0
+
+
+def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
+             executor_cls: Callable[..., rclpy.executors.Executor] = SingleThreadedExecutor) -> int:
+    """``main()`` of a node: rclpy.init(args), spin ``node_cls()``, clean shutdown; exit code.
+
+    A ParameterError raised by the node's constructor (bad parameter file) is
+    logged and gives exit code 2.
+    """
+    rclpy.init(args=args)
+    try:
+        node = node_cls()
+    except ParameterError as err:
+        rclpy.logging.get_logger('walkassist_ros').error(f'cannot start: {err}')
+        rclpy.try_shutdown()
+        return 2
+    return spin_nodes([node], executor_cls())

@@ -1,0 +1,54 @@
+"""Topic names, message types, frames and QoS of the walker's node graph (the one place they are defined).
+
+Names are relative, so a namespace (``--ros-args -r __ns:=/walker1``) moves the
+whole graph; /diagnostics and /clock are absolute as ROS expects.
+
+| topic | type | units / content | publisher | subscribers |
+|---|---|---|---|---|
+| wheel_states | sensor_msgs/JointState | names wheel_right, wheel_left; position rad, velocity rad/s, effort N m (applied) | can_driver or mock_hardware | mpc_controller, recorder |
+| wheel_torque_cmd | sensor_msgs/JointState | names as above; effort N m (commanded); position non-empty (the wheel angles, rad) = holding brake engaged, empty = released; header.stamp = stamp of the wheel_states it answers | mpc_controller | can_driver or mock_hardware |
+| user_force | geometry_msgs/WrenchStamped | force.x N, the push along the heading (frame base_link) | force_sensor or mock_hardware | mpc_controller |
+| imu | sensor_msgs/Imu | linear_acceleration m/s^2 (specific force, body axes), angular_velocity rad/s; orientation unknown (covariance[0] = -1) | slope_sensor or mock_hardware | mpc_controller |
+| goal_pose | geometry_msgs/PoseStamped | goal x, y m and yaw, frame odom | user / tests | planner |
+| waypoints | nav_msgs/Path | the static path's waypoints, frame odom (transient local) | planner | mpc_controller |
+| odom | nav_msgs/Odometry | pose on the slope (z from the map), twist v, omega; odom -> base_link | mpc_controller | planner, recorder |
+| plan | nav_msgs/Path | predicted trajectory to the current waypoint, frame odom | mpc_controller | (viewers) |
+| guidance_status | diagnostic_msgs/DiagnosticStatus | key-values: action, K_r, K_l, p, a, n, planner, waypoint, goal_reached, mode, t_f | mpc_controller | recorder |
+| /diagnostics | diagnostic_msgs/DiagnosticArray | faults with level and reason | every node | (monitors) |
+| /clock | rosgraph_msgs/Clock | simulated time | mock_hardware (sim time) | every node with use_sim_time |
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = [
+    'CONTROL_QOS', 'FRAME_BASE', 'FRAME_ODOM', 'LATCHED_QOS', 'WHEEL_NAMES',
+    'CLOCK', 'DIAGNOSTICS', 'GOAL_POSE', 'GUIDANCE_STATUS', 'IMU', 'ODOM', 'PLAN', 'USER_FORCE',
+    'WAYPOINTS', 'WHEEL_STATES', 'WHEEL_TORQUE_CMD',
+]
+
+WHEEL_STATES = 'wheel_states'
+WHEEL_TORQUE_CMD = 'wheel_torque_cmd'
+USER_FORCE = 'user_force'
+IMU = 'imu'
+GOAL_POSE = 'goal_pose'
+WAYPOINTS = 'waypoints'
+ODOM = 'odom'
+PLAN = 'plan'
+GUIDANCE_STATUS = 'guidance_status'
+DIAGNOSTICS = '/diagnostics'
+CLOCK = '/clock'
+
+#: Joint names of the two wheels, in the order of every JointState.
+WHEEL_NAMES = ('wheel_right', 'wheel_left')
+FRAME_ODOM = 'odom'
+FRAME_BASE = 'base_link'
+
+#: Sensor and command streams: reliable (a lost torque command is not recovered by the next
+#: one in a lock-step simulation), keep the last 10, volatile.
+CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+#: Waypoints: a late joiner gets the current route.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
