@@ -71,14 +71,16 @@ class Selection:
 
 def evaluate_candidates(
     base: QuinticTrajectory, a: NDArray, times: NDArray, force: float,
-    terrain: Terrain, robot: RobotParams, mode: Mode, gamma: float,
+    terrain: Terrain, robot: RobotParams, mode: Mode, gamma: float, v_from: int = 0,
 ) -> Evaluation:
     """p (29), v and omega (19) and K (20) of the N time-transformed plans y^c(u(t)) of eq. (25) at once.
 
     ``a`` (N,) are speed scalings (the array ``_ONE`` is the constant-speed plan itself),
     ``times`` (S,) [s] where the plans are evaluated, ``force`` F [N] > 0.
     The transformed plan is held at the end of the base plan once u(t)
-    passes t_f.
+    passes t_f. p is the minimum over all times; v and |omega| the maximum
+    over ``times[v_from:]`` (the speed at t = 0 is the measured one, which no
+    time transform changes, since u'(0) = 1).
     """
     if a is _ONE:
         out = base.eval(times[None, :])
@@ -88,21 +90,23 @@ def evaluate_candidates(
     fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
     gains = brake_gains(fs, force, robot, mode)
     p = passive_index(gains, force, robot)
-    return Evaluation(p.min(axis=-1), fs.v.max(axis=-1), np.abs(fs.omega).max(axis=-1), gains.K_r, gains.K_l)
+    return Evaluation(p.min(axis=-1), fs.v[..., v_from:].max(axis=-1), np.abs(fs.omega[..., v_from:]).max(axis=-1),
+                      gains.K_r, gains.K_l)
 
 
 def select_trajectory(
     base: QuinticTrajectory, force: float, times: NDArray, terrain: Terrain,
-    robot: RobotParams, params: GuidanceParams, mode: Mode,
+    robot: RobotParams, params: GuidanceParams, mode: Mode, v_from: int = 0,
 ) -> Selection:
     """Run the algorithm for brake gain K selection (Section V) on a constant-speed plan.
 
     ``force`` F [N] >= F_tol and the walker moving at v >= v_tol are the
     caller's to check (the algorithm's first branch, K = 0). ``times`` [s]
-    are where p, v and omega are evaluated (see ``index_evaluation``).
+    are where p, v and omega are evaluated (see ``index_evaluation``), v and
+    omega from ``times[v_from]`` on.
     """
     pr = params
-    ev = evaluate_candidates(base, _ONE, times, force, terrain, robot, mode, pr.gamma)
+    ev = evaluate_candidates(base, _ONE, times, force, terrain, robot, mode, pr.gamma, v_from)
     p, v, w = float(ev.p[0]), float(ev.v[0]), float(ev.omega[0])
     slow = p < pr.p_min or v > pr.v_bar or w > pr.omega_bar
     fast = p > pr.p_max and v < pr.beta * pr.v_bar and w < pr.beta * pr.omega_bar
@@ -115,7 +119,8 @@ def select_trajectory(
         if first > pr.max_iterations:
             break
         ns = np.arange(first, min(last, pr.max_iterations) + 1)
-        ev = evaluate_candidates(base, rho ** ns.astype(float), times, force, terrain, robot, mode, pr.gamma)
+        ev = evaluate_candidates(base, rho ** ns.astype(float), times, force, terrain, robot, mode, pr.gamma,
+                                 v_from)
         pn, vn, wn = ev.p, ev.v, ev.omega
         if slow:
             going = (pn < pr.p_min) | (vn > pr.v_bar) | (wn > pr.omega_bar)

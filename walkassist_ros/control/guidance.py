@@ -43,7 +43,7 @@ import numpy as np
 from walkassist_ros.control.errors import PlanningError
 from walkassist_ros.control.flatness import brake_gains, flat_state
 from walkassist_ros.control.gains import Selection, select_trajectory
-from walkassist_ros.control.law import net_push
+from walkassist_ros.control.law import needs_hold, net_push
 from walkassist_ros.control.params import Config, IndexEvaluation
 from walkassist_ros.control.path import Pose2D, StaticPath, plan_path
 from walkassist_ros.control.terrain import CubicSlope, Terrain, terrain_from_config
@@ -258,6 +258,8 @@ class Guidance:
                 msg = f'waypoint {k} is not finite: {w}'
                 raise PlanningError(msg)
         self.route = tuple(waypoints)
+        if self.path is not None and self.path.waypoints != self.route:
+            self.path = None
         self.index = 0
         self.goal_reached = not self.route
         self._committed = None
@@ -275,6 +277,8 @@ class Guidance:
         if bad:
             return self._brake(m, Action.INVALID, f'measurement not finite: {", ".join(bad)}')
         if not self.route:
+            if self.goal_reached:
+                return self._brake(m, Action.GOAL, 'goal reached (start equals goal)')
             return self._brake(m, Action.IDLE, 'no route')
         if self._committed is not None:
             arrival = self._committed.arrival_time
@@ -294,7 +298,7 @@ class Guidance:
             return self._brake(m, Action.RELEASED, f'user force {m.force:.3g} N below F_tol: braking')
         push = net_push(m.force, m.theta, m.slope, self.robot, self.mode)
         if m.v < p.v_tol:
-            if m.v < p.standstill_speed and push <= p.force_tol:
+            if needs_hold(m.v, push, p.standstill_speed, p.force_tol):
                 need = m.force - push
                 return self._brake(m, Action.HOLD,
                                    f'push {m.force:.3g} N cannot move the walker (gravity {need:.3g} N): holding',
@@ -351,10 +355,11 @@ class Guidance:
                                slope_alpha, z_now)
             terrain = self._slope_model(meas, w)
             base = plan_constant_speed(*state, w, terrain, search=self.params.tf_search,
-                                       candidates=self.params.tf_candidates, samples=self.params.cost_samples)
+                                       candidates=self.params.tf_candidates, samples=self.params.cost_samples,
+                                       end_curvature=self._curvature(index))
             span = min(horizon - t_rel, base.tf)
-            sel = select_trajectory(base, m.force, self._index_times(span, base.tf), terrain, self.robot,
-                                    self.params, self.mode)
+            times, v_from = self._index_times(span, base.tf)
+            sel = select_trajectory(base, m.force, times, terrain, self.robot, self.params, self.mode, v_from)
             tf = sel.trajectory.tf
             if first is None:
                 first, first_tf = sel, tf
@@ -374,7 +379,7 @@ class Guidance:
             # the plan reaches this waypoint inside the period: continue from the predicted state there
             out = sel.trajectory.eval(np.array([tf]))
             v_arr = float(np.hypot(out.y1d[0], out.y2d[0] * math.sqrt(1.0 + terrain.eval_scalar(w.y)[1] ** 2)))
-            state = (w.x, w.y, w.theta, max(v_arr, self.params.v_tol), 0.0)
+            state = (w.x, w.y, w.theta, max(v_arr, self.params.v_tol), max(v_arr, self.params.v_tol) * self._curvature(index))
             z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
             slope_alpha, z_now = math.atan(z1_w), z_w
             t_rel += tf
@@ -389,16 +394,31 @@ class Guidance:
             self._committed = out
         return out
 
-    def _index_times(self, span: float, tf: float) -> NDArray:
-        """Where p, v, omega are evaluated [s]: the coming period (``span``), its start, or the whole plan."""
+    def _curvature(self, index: int) -> float:
+        """Signed curvature [1/m] of the static path where it reaches waypoint ``index`` (0 unless 'path')."""
+        if self.params.waypoint_turn_rate != 'path' or self.path is None or index >= len(self.path.segments):
+            return 0.0
+        seg = self.path.segments[index]
+        return seg.turn / self.params.turn_radius if seg.kind == 'arc' else 0.0
+
+    def _index_times(self, span: float, tf: float) -> tuple[NDArray, int]:
+        """Where p, v, omega are evaluated [s], and from which sample on v and omega count.
+
+        'period': p over the coming period [0, span], v and omega at its end
+        (where a speed change can show); 'start': t = 0 only (as the paper's
+        text reads; then a speed above v_bar cannot be corrected and the loop
+        runs to its bound); 'plan': p over the whole plan, v and omega from dt on.
+        """
         how = self.params.index_evaluation
+        n = self.params.period_samples
         if how is IndexEvaluation.START:
-            return self._period_times[:1]
+            return self._period_times[:1], 0
         if how is IndexEvaluation.PLAN:
-            return np.linspace(0.0, tf, self.params.period_samples)
+            times = np.linspace(0.0, tf, n)
+            return times, min(int(np.searchsorted(times, self.params.period)), n - 1)
         if span == self.params.period:
-            return self._period_times
-        return np.linspace(0.0, span, self.params.period_samples)
+            return self._period_times, n - 1
+        return np.linspace(0.0, span, n), n - 1
 
     def _piece(self, sel: Selection, terrain: Terrain, start: float, end: float, force: float) -> PlanPiece:
         origin = start

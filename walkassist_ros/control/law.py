@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from walkassist_ros.control.params import Mode, RobotParams
 
-__all__ = ['TorqueCommand', 'gravity_torque', 'net_push', 'torque_law']
+__all__ = ['TorqueCommand', 'gravity_torque', 'needs_hold', 'net_push', 'torque_law']
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +40,17 @@ def net_push(force: float, theta: float, alpha: float, robot: RobotParams, mode:
     if mode is Mode.ACTIVE:
         return force
     return force - robot.mass * robot.gravity * math.sin(theta) * math.sin(alpha)
+
+
+def needs_hold(v: float, push: float, standstill_speed: float, force_tol: float) -> bool:
+    """Whether the holding brake must engage now, at the wheel-state rate.
+
+    v [m/s] is the walker's speed, ``push`` [N] the net forward force of
+    :func:`net_push`. It engages when the walker stands (|v| < standstill_speed)
+    and the push cannot move it forwards (push <= force_tol), and whenever it
+    rolls backwards (v <= -standstill_speed): the walker never rolls away.
+    """
+    return v <= -standstill_speed or (abs(v) < standstill_speed and push <= force_tol)
 
 
 def torque_law(

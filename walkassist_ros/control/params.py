@@ -167,6 +167,10 @@ class GuidanceParams:
     #: A waypoint is reached when the walker is within this distance of the line
     #: through it normal to its heading (or past it), m. Not in the paper.
     waypoint_tolerance: float = 0.01
+    #: The turn rate planned at a waypoint: 'zero' as Section IV-B says
+    #: (omega(t_f) = 0), or 'path': v times the curvature of the static path's
+    #: segment that ends there (v/c at the end of an arc, 0 after a line).
+    waypoint_turn_rate: str = 'zero'
     #: Speed below which the walker counts as standing, for the holding brake, m/s.
     standstill_speed: float = 0.005
     #: Brake gain used to stop the walker when the handles are released, the goal
@@ -209,6 +213,9 @@ class GuidanceParams:
         lo, hi = self.tf_search
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
             msg = f'guidance.tf_search must be (low, high) with 0 < low < high, got {self.tf_search!r}'
+            raise ParameterError(msg)
+        if self.waypoint_turn_rate not in ('zero', 'path'):
+            msg = f"guidance.waypoint_turn_rate must be 'zero' or 'path', got {self.waypoint_turn_rate!r}"
             raise ParameterError(msg)
         if not isinstance(self.index_evaluation, IndexEvaluation):
             object.__setattr__(self, 'index_evaluation', _enum(IndexEvaluation, 'guidance.index_evaluation',

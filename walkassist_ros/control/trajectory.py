@@ -297,12 +297,14 @@ def speed_cost(bc: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: i
 def plan_constant_speed(
     x: float, y: float, theta: float, v: float, omega: float, goal: Pose2D, terrain: Terrain, *,
     search: tuple[float, float] = (0.6, 3.0), candidates: int = 24, samples: int = 16,
+    end_curvature: float = 0.0,
 ) -> QuinticTrajectory:
     """The constant-speed trajectory from a state to a waypoint, eqs. (21)-(24).
 
     The start is the state x, y [m], theta [rad], v [m/s], omega [rad/s] with
     v_dot(0) = 0; the end is the waypoint with v(t_f) = v(0), omega(t_f) = 0,
-    v_dot(t_f) = 0 (Section IV-B). Boundary conditions by eq. (23), the
+    v_dot(t_f) = 0 (Section IV-B); ``end_curvature`` [1/m] other than 0 asks
+    for omega(t_f) = v end_curvature instead. Boundary conditions by eq. (23), the
     coefficients by eq. (22), t_f [s] by minimising J of eq. (24) over a
     geometric grid of candidates between search[0] and search[1] times
     distance / speed (extended once when the best lies at an end), refined
@@ -316,7 +318,7 @@ def plan_constant_speed(
         msg = 'the waypoint coincides with the current position'
         raise PlanningError(msg)
     start = boundary_conditions(x, y, theta, v, omega, 0.0, terrain)
-    end = boundary_conditions(goal.x, goal.y, goal.theta, v, 0.0, 0.0, terrain)
+    end = boundary_conditions(goal.x, goal.y, goal.theta, v, v * end_curvature, 0.0, terrain)
     bc = np.array([start.y1, start.y2, end.y1, end.y2])  # rows: x0, y0, xf, yf; columns: value, d/dt, d2/dt2
     t_nominal = distance / v
     unit = _unit_grid(search, candidates)

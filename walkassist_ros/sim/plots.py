@@ -20,6 +20,7 @@ leaves no figures behind.
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -58,7 +59,56 @@ _MAIN_STYLE: dict[str, Any] = {'linestyle': '-', 'linewidth': 1.6}
 _COMPARE_STYLE: dict[str, Any] = {'linestyle': '--', 'linewidth': 1.3, 'alpha': 0.9}
 
 
+_LOCK = threading.Lock()
+
+
 def write_figures(
+    log: Mapping[str, NDArray[Any]],
+    out_dir: Path,
+    *,
+    waypoints: Sequence[tuple[float, float, float]],
+    height: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
+    path_xy: NDArray[Any] | None = None,
+    title: str = '',
+    compare: Mapping[str, NDArray[Any]] | None = None,
+    compare_label: str = 'replayed',
+    label: str = 'simulated',
+    prefix: str = '',
+) -> list[Path]:
+    """Write ``path.png``, ``states.png`` and ``torques.png`` into ``out_dir``.
+
+    Args:
+        log: Equal-length 1-D arrays keyed ``t`` [s], ``x``, ``y``, ``z`` [m],
+            ``theta`` [rad], ``v`` [m/s], ``omega`` [rad/s], ``tau_r``,
+            ``tau_l`` [N m], ``K_r``, ``K_l`` [N m s/rad] and ``F`` [N]; any
+            may be missing, and what is missing is not drawn.  Without ``t``
+            the sample index is used as the time axis.
+        out_dir: Directory of the figures, created if missing.
+        waypoints: Waypoints (x [m], y [m], theta [rad]); the last is the goal.
+        height: Slope height z [m] as a function of an array of y [m]; when
+            given, it shades the background of the path figure.
+        path_xy: Planned static path, an (N, 2) or (N, 3) array whose first
+            two columns are x and y [m]; drawn dashed.
+        title: Title put on top of every figure.
+        compare: A second log of the same form, drawn over ``log`` in every
+            panel with a dashed style.
+        compare_label: Legend name of ``compare``.
+        label: Legend name of ``log``.
+        prefix: Prefix of the three file names.
+
+    Returns:
+        The paths of the written files, in the order path, states, torques.
+
+    Raises:
+        RuntimeError: matplotlib is not installed.
+        ValueError: ``waypoints`` or ``path_xy`` has the wrong shape.
+    """
+    with _LOCK:  # matplotlib's text and font caches are not thread-safe: one drawing at a time
+        return _write_figures(log, out_dir, waypoints=waypoints, height=height, path_xy=path_xy, title=title,
+                              compare=compare, compare_label=compare_label, label=label, prefix=prefix)
+
+
+def _write_figures(
     log: Mapping[str, NDArray[Any]],
     out_dir: Path,
     *,

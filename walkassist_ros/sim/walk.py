@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
-from walkassist_ros.control.law import torque_law
+from walkassist_ros.control.law import needs_hold, net_push, torque_law
 from walkassist_ros.control.params import Config, Mode
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.control.slope import slope_from_specific_force
@@ -175,6 +175,11 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         return cmd.tau_r, cmd.tau_l
 
     def record(t: float, s: PlantState) -> None:
+        # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
+        if not s.locked:
+            push = net_push(opts.user(t), s.theta, plant.slope(s.y), robot, mode)
+            if needs_hold(s.v, push, params.standstill_speed, params.force_tol):
+                plant.lock()
         if t + 1e-12 >= next_log[0]:
             rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *last_cmd, opts.user(t)))
             next_log[0] += log_dt

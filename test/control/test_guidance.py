@@ -1,0 +1,142 @@
+"""Tests of the slope guidance with MPC (Section VI): actions, waypoints, degenerate input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from walkassist_ros.control.errors import PlanningError
+from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, Measurement, PlanPiece
+from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.control.path import Pose2D
+
+START = Pose2D(0.0, 0.0, math.pi / 2)
+GOAL = Pose2D(6.0, 6.0, math.pi / 2)
+
+
+def _guidance(mode: Mode = Mode.ACTIVE) -> Guidance:
+    g = Guidance(Config(mode=mode))
+    g.plan_route(START, GOAL)
+    return g
+
+
+def _m(**kw: float) -> Measurement:
+    base = dict(t=0.0, x=0.0, y=0.0, theta=math.pi / 2, v=0.25, omega=0.0, force=10.0, slope=0.0)
+    base.update(kw)
+    return Measurement(**base)  # type: ignore[arg-type]
+
+
+def _finite_schedule(s: GainSchedule, t0: float) -> bool:
+    return all(math.isfinite(k) and k >= 0 for t in np.linspace(t0, t0 + 0.3, 31) for k in s.gains(float(t)))
+
+
+def test_guide_gives_gains_for_the_period() -> None:
+    """A moving, pushed walker gets non-negative finite gains over the period."""
+    g = _guidance()
+    out = g.step(_m())
+    assert out.action is Action.GUIDE
+    assert out.schedule.pieces and out.schedule.end == pytest.approx(0.25)
+    assert _finite_schedule(out.schedule, 0.0)
+    assert 0 <= out.p and math.isfinite(out.t_f)
+    pred = out.predicted()
+    assert pred['x'][-1] == pytest.approx(g.route[0].x, abs=1e-9)
+
+
+def test_start_from_rest_is_k_zero() -> None:
+    """Below v_tol the paper's K = 0 lets the push speed the walker up."""
+    out = _guidance().step(_m(v=0.0))
+    assert out.action is Action.START
+    assert out.schedule.gains(0.1) == (0.0, 0.0) and not out.hold
+
+
+@pytest.mark.parametrize('force', [0.0, -5.0, 0.05])
+def test_released_handles_brake(force: float) -> None:
+    """A force below F_tol (zero or negative) brakes with the release gain."""
+    g = _guidance()
+    out = g.step(_m(force=force))
+    assert out.action is Action.RELEASED
+    assert out.schedule.gains(0.1) == (g.params.release_gain, g.params.release_gain)
+
+
+@pytest.mark.parametrize('field', ['x', 'v', 'force', 'slope', 't'])
+def test_nan_input_is_a_defined_safe_result(field: str) -> None:
+    """A NaN in any input gives the INVALID action with braking, never a NaN gain."""
+    out = _guidance().step(_m(**{field: math.nan}))
+    assert out.action is Action.INVALID
+    assert field in out.message
+    k = out.schedule.gains(0.0)
+    assert all(math.isfinite(v) and v > 0 for v in k)
+
+
+def test_passive_uphill_standstill_holds() -> None:
+    """Brakes only, standing on a slope the push cannot climb: the holding brake."""
+    out = _guidance(Mode.PASSIVE).step(_m(v=0.0, slope=0.14, force=10.0))
+    assert out.action is Action.HOLD and out.hold
+    assert 'cannot move' in out.message
+
+
+def test_active_uphill_standstill_starts() -> None:
+    """With gravity compensation the same push starts the walker."""
+    out = _guidance(Mode.ACTIVE).step(_m(v=0.0, slope=0.14, force=10.0))
+    assert out.action is Action.START and not out.hold
+
+
+def test_start_equal_to_goal_is_reached_at_once() -> None:
+    """No route when start equals goal: the goal is reached, the walker brakes."""
+    g = Guidance(Config())
+    g.plan_route(START, START)
+    assert g.goal_reached
+    out = g.step(_m())
+    assert out.action is Action.GOAL and out.goal_reached
+
+
+def test_no_route_is_idle() -> None:
+    """Without a route the guidance brakes (IDLE), it does not guide."""
+    g = Guidance(Config())
+    out = g.step(_m())
+    assert out.action is Action.IDLE and out.schedule.gains(0.0)[0] > 0
+
+
+def test_waypoint_behind_is_passed_and_goal_behind_is_defined() -> None:
+    """A waypoint already passed is skipped; a goal behind the walker still gives finite gains."""
+    g = Guidance(Config())
+    g.set_route([Pose2D(0.0, -1.0, math.pi / 2), Pose2D(0.0, -2.0, math.pi / 2)])
+    out = g.step(_m(v=0.2))
+    assert out.waypoint_index == 1
+    assert _finite_schedule(out.schedule, 0.0)
+
+
+def test_unreachable_heading_gives_finite_gains() -> None:
+    """A waypoint beside the walker with the opposite heading plans without NaN."""
+    g = Guidance(Config())
+    g.set_route([Pose2D(0.5, 0.3, -math.pi / 2)])
+    out = g.step(_m(v=0.2))
+    assert _finite_schedule(out.schedule, 0.0)
+
+
+def test_bad_route_is_refused() -> None:
+    """A non-finite waypoint is refused with a clear error."""
+    with pytest.raises(PlanningError, match='waypoint 0'):
+        Guidance(Config()).set_route([Pose2D(math.nan, 0.0, 0.0)])
+
+
+def test_goal_commit_and_arrival() -> None:
+    """Near the goal the plan commits; at the arrival time the goal is reached."""
+    g = Guidance(Config())
+    g.set_route([Pose2D(0.0, 0.06, math.pi / 2)])
+    out = g.step(_m(v=0.3))
+    assert out.arrival_time is not None and 0.0 < out.arrival_time <= 0.25 * 1.3
+    again = g.step(_m(t=0.1, y=0.03, v=0.3))
+    assert again.message == 'final approach' and again.schedule is out.schedule
+    done = g.step(_m(t=out.arrival_time, y=0.06, v=0.3))
+    assert done.action is Action.GOAL and done.goal_reached
+
+
+def test_schedule_interpolates_and_holds() -> None:
+    """GainSchedule interpolates within a piece and holds the last value after it."""
+    s = GainSchedule((PlanPiece(1.0, 2.0, (0.0, 1.0, 2.0), (2.0, 1.0, 0.0)),))
+    assert s.gains(1.25) == pytest.approx((0.5, 1.5))
+    assert s.gains(5.0) == (2.0, 0.0)
+    assert s.gains(0.0) == (0.0, 2.0)
