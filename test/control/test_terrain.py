@@ -517,3 +517,11 @@ def test_parameter_error_is_value_error() -> None:
     """ParameterError from this module can be caught as ValueError."""
     with pytest.raises(ValueError, match='steepness'):
         SigmoidSlope(steepness=-1.0)
+
+
+@pytest.mark.parametrize('terrain', [SigmoidSlope(), CubicSlope.fit(0.0, 0.0, 0.05, 4.0, 0.3, 0.1), FlatGround(),
+                                     TableSlope([(y, 0.3 / (1 + math.exp(-2 * (y - 3)))) for y in range(8)])])
+def test_grade_is_the_first_derivative(terrain: Terrain) -> None:
+    """grade(y) equals eval(y)[1]."""
+    y = np.linspace(-1.0, 8.0, 37).reshape(37)
+    np.testing.assert_allclose(terrain.grade(y), terrain.eval(y)[1], atol=1e-15)

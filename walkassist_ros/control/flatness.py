@@ -218,8 +218,9 @@ def brake_gains(
     w_l = (fs.v - bw) * (1.0 / r)
     ok_r = np.abs(w_r) >= SINGULAR_WHEEL_SPEED
     ok_l = np.abs(w_l) >= SINGULAR_WHEEL_SPEED
-    raw_r = np.divide(p_r, w_r, out=np.zeros_like(p_r), where=ok_r)
-    raw_l = np.divide(p_l, w_l, out=np.zeros_like(p_l), where=ok_l)
+    # dividing by inf gives the singular wheels K = 0 without a warning
+    raw_r = p_r / np.where(ok_r, w_r, np.inf)
+    raw_l = p_l / np.where(ok_l, w_l, np.inf)
     if clip:
         k_r, k_l = np.maximum(raw_r, 0.0), np.maximum(raw_l, 0.0)
     else:

@@ -71,6 +71,10 @@ class Terrain(Protocol):
         """Return the height z [m] at y [m], an array of y's shape."""
         ...
 
+    def grade(self, y: npt.ArrayLike) -> FloatArray:
+        """Return the grade dz/dy [1] at y [m], an array of y's shape."""
+        ...
+
 
 def _finite(name: str, value: object) -> float:
     """Return value [SI unit of the parameter] as a finite float, else raise ParameterError."""
@@ -173,6 +177,10 @@ class SigmoidSlope:
         s: FloatArray = expit((flat - self._c) * self._k)
         return (s * self._h).reshape(shape)
 
+    def grade(self, y: npt.ArrayLike) -> FloatArray:
+        """Return the grade dz/dy [1] at y [m], an array of y's shape."""
+        return self.eval(y)[1]
+
     def describe(self) -> str:
         """Return a one-line summary (m, 1/m, degrees) for logs and the CLI."""
         grade = math.degrees(math.atan(self.max_grade))
@@ -186,7 +194,6 @@ class SigmoidSlope:
         return f'SigmoidSlope(height={self._h!r}, steepness={self._k!r}, center={self._c!r})'
 
 
-_CUBIC_POWERS = np.arange(4.0)[:, None]
 
 
 class CubicSlope:
@@ -196,7 +203,7 @@ class CubicSlope:
     with :meth:`fit` (eq. (31)) between the walker's position and the target.
     """
 
-    __slots__ = ('_d0', '_d1', '_d2', '_d3', '_matrix', '_y_ref')
+    __slots__ = ('_d0', '_d1', '_d2', '_d3', '_y_ref')
 
     def __init__(self, d0: float, d1: float, d2: float, d3: float, y_ref: float) -> None:
         """Validate the eq. (30) coefficients d0 [m], d1 [1], d2 [1/m], d3 [1/m^2] and y_ref [m]."""
@@ -205,16 +212,6 @@ class CubicSlope:
         self._d2 = _finite('d2', d2)
         self._d3 = _finite('d3', d3)
         self._y_ref = _finite('y_ref', y_ref)
-        d0f, d1f, d2f, d3f = self._d0, self._d1, self._d2, self._d3
-        # Row nu: coefficients of t^0..t^3 in the nu-th derivative of eq. (30).
-        self._matrix = np.array(
-            [
-                [d0f, d1f, d2f, d3f],
-                [d1f, 2.0 * d2f, 3.0 * d3f, 0.0],
-                [2.0 * d2f, 6.0 * d3f, 0.0, 0.0],
-                [6.0 * d3f, 0.0, 0.0, 0.0],
-            ]
-        )
 
     @classmethod
     def fit(
@@ -306,9 +303,13 @@ class CubicSlope:
 
     def height(self, y: npt.ArrayLike) -> FloatArray:
         """Return the height z [m] at y [m], an array of y's shape."""
-        flat, shape = _flat(y)
-        z: FloatArray = self._matrix[0] @ ((flat - self._y_ref) ** _CUBIC_POWERS)
-        return z.reshape(shape)
+        t = np.asarray(y, dtype=np.float64) - self._y_ref
+        return np.asarray((((t * self._d3) + self._d2) * t + self._d1) * t + self._d0)
+
+    def grade(self, y: npt.ArrayLike) -> FloatArray:
+        """Return the grade dz/dy [1] at y [m] of eq. (30), an array of y's shape."""
+        t = np.asarray(y, dtype=np.float64) - self._y_ref
+        return np.asarray((t * (3.0 * self._d3) + 2.0 * self._d2) * t + self._d1)
 
     def describe(self) -> str:
         """Return a one-line summary (coefficients in m, 1, 1/m, 1/m^2) for logs and the CLI."""
@@ -341,6 +342,10 @@ class FlatGround:
 
     def height(self, y: npt.ArrayLike) -> FloatArray:
         """Return the height z = 0 m at y [m], an array of y's shape."""
+        return np.zeros(np.shape(y))
+
+    def grade(self, y: npt.ArrayLike) -> FloatArray:
+        """Return the grade dz/dy [1] = 0 at y [m], an array of y's shape."""
         return np.zeros(np.shape(y))
 
     def describe(self) -> str:
@@ -543,6 +548,10 @@ class TableSlope:
     def height(self, y: npt.ArrayLike) -> FloatArray:
         """Return the height z [m] at y [m], an array of y's shape."""
         return self.eval(y)[0]
+
+    def grade(self, y: npt.ArrayLike) -> FloatArray:
+        """Return the grade dz/dy [1] at y [m], an array of y's shape."""
+        return self.eval(y)[1]
 
     def describe(self) -> str:
         """Return a one-line summary (points, y and z ranges in m, source) for logs and the CLI."""

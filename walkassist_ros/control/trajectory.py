@@ -97,20 +97,31 @@ def _powers_of(t: NDArray) -> NDArray:
     return out
 
 
+def _derivative_map() -> NDArray:
+    """The (12, 48) linear map from [a1, a2] to the flattened derivative matrix."""
+    m = np.zeros((12, 6, 8))
+    d1 = np.arange(1.0, 6.0)
+    d2 = d1[:-1] * d1[1:]
+    d3 = d2[:-1] * np.arange(3.0, 6.0)
+    for axis, col in ((0, 0), (1, 4)):
+        for k in range(6):
+            row = 6 * axis + k
+            m[row, k, col] = 1.0
+            if k >= 1:
+                m[row, k - 1, col + 1] = d1[k - 1]
+            if k >= 2:
+                m[row, k - 2, col + 2] = d2[k - 2]
+            if k >= 3:
+                m[row, k - 3, col + 3] = d3[k - 3]
+    return m.reshape(12, 48)
+
+
+_DERIVATIVE_MAP = _derivative_map()
+
+
 def derivative_matrix(a1: NDArray, a2: NDArray) -> NDArray:
     """(6, 8) matrix D: [t^0..t^5] @ D gives x, dx/dt, d2x/dt2, d3x/dt3, then y likewise, for coefficients a1, a2."""
-    d = np.zeros((6, 8))
-    for col, a in ((0, a1), (4, a2)):
-        d[:, col] = a
-        d[:5, col + 1] = a[1:] * _D1
-        d[:4, col + 2] = a[2:] * _D2
-        d[:3, col + 3] = a[3:] * _D3
-    return d
-
-
-_D1 = np.arange(1.0, 6.0)
-_D2 = _D1[:-1] * _D1[1:]
-_D3 = _D2[:-1] * np.arange(3.0, 6.0)
+    return (np.concatenate((a1, a2)) @ _DERIVATIVE_MAP).reshape(6, 8)
 
 
 def _outputs(y: NDArray) -> FlatOutputs:
@@ -213,7 +224,7 @@ def _unit_grid(search: tuple[float, float], n: int) -> NDArray:
     return _UNIT_GRIDS[key]
 
 
-def _tf_polynomials(bc: NDArray) -> NDArray:
+def _tf_polynomials_reference(bc: NDArray) -> NDArray:
     """Normalised coefficients b_k = a_k t_f^k of eq. (21) as polynomials in t_f, shape (2 axes, 3 powers, 6).
 
     With x = t / t_f, the quintic is y = sum_k b_k x^k. From eq. (22), with
@@ -237,6 +248,25 @@ def _tf_polynomials(bc: NDArray) -> NDArray:
             o[j, 4] = e1[j] - 2.0 * e2[j]
             o[j, 5] = e2[j]
     return out
+
+
+def _linear_map() -> NDArray:
+    """The (6, 18) map from one axis's [y0, y0', y0'', yf, yf', yf''] to its (3, 6) t_f-polynomials."""
+    m = np.zeros((6, 18))
+    for i in range(6):
+        bc = np.zeros((4, 3))
+        bc[0 if i < 3 else 2, i % 3] = 1.0
+        m[i] = _tf_polynomials_reference(bc)[0].reshape(18)
+    return m
+
+
+_TF_MAP = _linear_map()
+
+
+def _tf_polynomials(bc: NDArray) -> NDArray:
+    """:func:`_tf_polynomials_reference` as one matrix product (it is linear in the boundary conditions)."""
+    rows = np.concatenate((bc[:2], bc[2:]), axis=1)  # (2 axes, 6)
+    return (rows @ _TF_MAP).reshape(2, 3, 6)
 
 
 #: (x^k, k x^(k-1)) at the Gauss-Legendre nodes on [0, 1], by node count: shape (6, S) each, and weights.
@@ -284,7 +314,7 @@ class SpeedCost:
         inv_t = (1.0 / tf)[:, None]
         y1d = (powers @ self._q1d) * inv_t
         y2d = (powers @ self._q2d) * inv_t
-        z1 = self._terrain.eval(powers @ self._q2)[1]
+        z1 = self._terrain.grade(powers @ self._q2)
         dv = np.sqrt(y1d * y1d + (1.0 + z1 * z1) * (y2d * y2d)) - self._v0
         return (dv * dv) @ self._w
 
