@@ -77,16 +77,8 @@ class Plant:
 
     def accelerations(self, t: float, s: PlantState, tau_r: float, tau_l: float) -> tuple[float, float]:
         """v_dot [m/s^2] and omega_dot [rad/s^2] of eq. (12) for given torques [N m]."""
-        _, z1, z2, _ = self.terrain.eval_scalar(s.y)
-        sec = math.sqrt(1.0 + z1 * z1)
-        cos_a, sin_a = 1.0 / sec, z1 / sec
-        st, ct = math.sin(s.theta), math.cos(s.theta)
-        alpha_d = z2 / (1.0 + z1 * z1) * s.v * st * cos_a
-        f = self.force(t)
-        g = self.robot.gravity
-        v_dot = (tau_r + tau_l) * self._k_v + f / self.robot.mass - g * st * sin_a
-        w_dot = (tau_r - tau_l) * self._k_w - alpha_d * alpha_d * ct * st * self._c_11 - alpha_d * st * s.omega * self._c_13
-        return v_dot, w_dot
+        d = self._deriv(t, s, lambda _t, _s: (tau_r, tau_l))
+        return d[4], d[5]
 
     def _deriv(self, t: float, s: PlantState, torques: TorqueFn) -> tuple[float, ...]:
         _, z1, z2, _ = self.terrain.eval_scalar(s.y)

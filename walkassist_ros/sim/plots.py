@@ -104,84 +104,39 @@ def write_figures(
         ValueError: ``waypoints`` or ``path_xy`` has the wrong shape.
     """
     with _LOCK:  # matplotlib's text and font caches are not thread-safe: one drawing at a time
-        return _write_figures(log, out_dir, waypoints=waypoints, height=height, path_xy=path_xy, title=title,
-                              compare=compare, compare_label=compare_label, label=label, prefix=prefix)
+        figure_cls, canvas_cls = _import_matplotlib()
+        wps = _as_points(waypoints, 'waypoints')
+        planned = None if path_xy is None else _as_points(path_xy, 'path_xy')[:, :2]
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
 
+        runs: list[tuple[Mapping[str, NDArray[Any]], str, dict[str, Any]]] = [
+            (log, label, _MAIN_STYLE)
+        ]
+        if compare is not None:
+            runs.append((compare, compare_label, _COMPARE_STYLE))
 
-def _write_figures(
-    log: Mapping[str, NDArray[Any]],
-    out_dir: Path,
-    *,
-    waypoints: Sequence[tuple[float, float, float]],
-    height: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
-    path_xy: NDArray[Any] | None = None,
-    title: str = '',
-    compare: Mapping[str, NDArray[Any]] | None = None,
-    compare_label: str = 'replayed',
-    label: str = 'simulated',
-    prefix: str = '',
-) -> list[Path]:
-    """Write ``path.png``, ``states.png`` and ``torques.png`` into ``out_dir``.
-
-    Args:
-        log: Equal-length 1-D arrays keyed ``t`` [s], ``x``, ``y``, ``z`` [m],
-            ``theta`` [rad], ``v`` [m/s], ``omega`` [rad/s], ``tau_r``,
-            ``tau_l`` [N m], ``K_r``, ``K_l`` [N m s/rad] and ``F`` [N]; any
-            may be missing, and what is missing is not drawn.  Without ``t``
-            the sample index is used as the time axis.
-        out_dir: Directory of the figures, created if missing.
-        waypoints: Waypoints (x [m], y [m], theta [rad]); the last is the goal.
-        height: Slope height z [m] as a function of an array of y [m]; when
-            given, it shades the background of the path figure.
-        path_xy: Planned static path, an (N, 2) or (N, 3) array whose first
-            two columns are x and y [m]; drawn dashed.
-        title: Title put on top of every figure.
-        compare: A second log of the same form, drawn over ``log`` in every
-            panel with a dashed style.
-        compare_label: Legend name of ``compare``.
-        label: Legend name of ``log``.
-        prefix: Prefix of the three file names.
-
-    Returns:
-        The paths of the written files, in the order path, states, torques.
-
-    Raises:
-        RuntimeError: matplotlib is not installed.
-        ValueError: ``waypoints`` or ``path_xy`` has the wrong shape.
-    """
-    figure_cls, canvas_cls = _import_matplotlib()
-    wps = _as_points(waypoints, 'waypoints')
-    planned = None if path_xy is None else _as_points(path_xy, 'path_xy')[:, :2]
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-
-    runs: list[tuple[Mapping[str, NDArray[Any]], str, dict[str, Any]]] = [
-        (log, label, _MAIN_STYLE)
-    ]
-    if compare is not None:
-        runs.append((compare, compare_label, _COMPARE_STYLE))
-
-    builders: tuple[tuple[str, Callable[[Figure], None]], ...] = (
-        ('path.png', lambda fig: _draw_path(fig, runs, wps, height, planned)),
-        ('states.png', lambda fig: _draw_states(fig, runs)),
-        ('torques.png', lambda fig: _draw_torques(fig, runs)),
-    )
-    sizes = {'path.png': (7.5, 6.5), 'states.png': (8.0, 11.0), 'torques.png': (8.0, 8.0)}
-    written: list[Path] = []
-    for name, build in builders:
-        fig = figure_cls(figsize=sizes[name], dpi=_DPI)
-        try:
-            canvas_cls(fig)
-            build(fig)
-            if title:
-                fig.suptitle(title)
-            fig.tight_layout()
-            target = out_dir / f'{prefix}{name}'
-            fig.savefig(target, dpi=_DPI, format='png')
-            written.append(target)
-        finally:
-            fig.clear()
-    return written
+        builders: tuple[tuple[str, Callable[[Figure], None]], ...] = (
+            ('path.png', lambda fig: _draw_path(fig, runs, wps, height, planned)),
+            ('states.png', lambda fig: _draw_states(fig, runs)),
+            ('torques.png', lambda fig: _draw_torques(fig, runs)),
+        )
+        sizes = {'path.png': (7.5, 6.5), 'states.png': (8.0, 11.0), 'torques.png': (8.0, 8.0)}
+        written: list[Path] = []
+        for name, build in builders:
+            fig = figure_cls(figsize=sizes[name], dpi=_DPI)
+            try:
+                canvas_cls(fig)
+                build(fig)
+                if title:
+                    fig.suptitle(title)
+                fig.tight_layout()
+                target = out_dir / f'{prefix}{name}'
+                fig.savefig(target, dpi=_DPI, format='png')
+                written.append(target)
+            finally:
+                fig.clear()
+        return written
 
 
 def _import_matplotlib() -> tuple[type[Figure], type[FigureCanvasAgg]]:
