@@ -116,3 +116,10 @@ def test_locked_plant_stays() -> None:
     plant.lock()
     plant.advance(1.0, lambda _t, _s: (0.0, 0.0))
     assert (plant.state.x, plant.state.y, plant.state.v) == (0.0, 3.0, 0.0)
+
+
+def test_realistic_sensors_still_reach_the_goal() -> None:
+    """With 4096-count encoders (speed from counts at 100 Hz) and a noisy accelerometer the goal is within 1 cm."""
+    r = run_walk('s_shape', options=SimOptions(encoder_counts=4096, accel_noise=0.05, seed=3))
+    assert r.goal_reached, r.message
+    assert math.hypot(r.final_error['x'], r.final_error['y']) < 0.01

@@ -161,6 +161,8 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     hold_since: float | None = None
     arrival: float | None = None
     next_log = [0.0]
+    next_encoder = [0.0]
+    wheel_meas = [0.0, 0.0]
     last_cmd = [0.0, 0.0, 0.0, 0.0]
     v_dot_est = 0.0
 
@@ -183,14 +185,19 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         if t + 1e-12 >= next_log[0]:
             rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *last_cmd, opts.user(t)))
             next_log[0] += log_dt
+        if opts.encoder_counts and t + 1e-12 >= next_encoder[0]:
+            # the drives estimate wheel speed from their counts at 100 Hz
+            phi_r, phi_l = plant.wheel_angles()
+            true_r, true_l = plant.wheel_speeds()
+            wheel_meas[:] = (enc_r.read(phi_r, true_r, t)[1], enc_l.read(phi_l, true_l, t)[1])
+            next_encoder[0] += 0.01
 
     t = 0.0
     message = ''
     while t < t_max:
         s = plant.state
         # sensors: ideal pose, encoder speeds, accelerometer slope, noisy force
-        _, w_r = enc_r.read(0.0, (s.v + b * s.omega) / r, t)
-        _, w_l = enc_l.read(0.0, (s.v - b * s.omega) / r, t)
+        w_r, w_l = wheel_meas if opts.encoder_counts else plant.wheel_speeds()
         v_meas, w_meas = r * (w_r + w_l) / 2.0, r * (w_r - w_l) / (2.0 * b)
         alpha_true = plant.slope(s.y)
         f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
