@@ -34,17 +34,24 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import can
 import cantools
 import cantools.database
 
 from walkassist_ros.can.errors import (
-    ChecksumError, CounterError, DatabaseError, EncodeError, FrameFormatError, FrameLengthError,
-    SignalRangeError, UnknownFrameError,
+    ChecksumError,
+    CounterError,
+    DatabaseError,
+    EncodeError,
+    FrameFormatError,
+    FrameLengthError,
+    SignalRangeError,
+    UnknownFrameError,
 )
 
 __all__ = [
@@ -154,7 +161,9 @@ class ForceLayout:
 
     frame: str = 'HandleForce'
     force: str = 'Force'
+    #: Fault bits the emulator sets: non-finite reading, reading beyond the DBC range.
     sensor_fault: str = 'FaultSensor'
+    overload: str = 'FaultOverload'
 
 
 @dataclass(frozen=True)
@@ -165,7 +174,9 @@ class SlopeLayout:
     ax: str = 'AccX'
     ay: str = 'AccY'
     az: str = 'AccZ'
+    #: Fault bits the emulator sets: non-finite reading, reading beyond the DBC range.
     sensor_fault: str = 'FaultSensor'
+    saturated: str = 'FaultSaturated'
 
 
 @dataclass(frozen=True)
@@ -357,6 +368,11 @@ class Protocol:
             layout = Layout.from_mapping(layout)
         try:
             db = cantools.database.load_file(str(p), database_format='dbc', strict=True)
+            if not isinstance(db, cantools.database.can.Database):
+                msg = f'{p} is not a CAN database'
+                raise DatabaseError(msg)
+        except DatabaseError:
+            raise
         except FileNotFoundError as exc:
             msg = f'CAN database not found: {p}'
             raise DatabaseError(msg) from exc
@@ -489,10 +505,11 @@ class Protocol:
         if isinstance(frame, FrameSpec):
             spec = frame
         else:
-            spec = self._by_name.get(frame)
-            if spec is None:
+            found = self._by_name.get(frame)
+            if found is None:
                 msg = f'cannot encode unknown frame {frame!r}'
                 raise EncodeError(msg)
+            spec = found
         data: dict[str, float] = dict.fromkeys(spec.signals, 0)
         for k, v in values.items():
             if k not in data:
