@@ -144,8 +144,73 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_walk(args: argparse.Namespace) -> int:
+    """Run the node graph (planner, mpc_controller, mock_hardware) in one process; print the table or JSON."""
+    from walkassist_ros.nodes.graph import result_table as graph_table
+    from walkassist_ros.nodes.graph import run_graph
+
+    config = _config(args)
+    result = run_graph(args.scenario, config, real_time=args.real_time, executor=args.executor,
+                       timeout=args.timeout)
+    sim = None if args.no_compare else run_walk(args.scenario, config)
+    if args.json:
+        out = result.summary()
+        if sim is not None:
+            out['walkassist_sim'] = sim.summary()
+        print(json.dumps(out, default=_json_default))
+    else:
+        print(graph_table(result, sim))
+    return 0 if result.goal_reached else 1
+
+
 def _step_times(result: SimResult) -> list[float]:
     return list(result.step_times_ms)
+
+
+def _bag_error(err: Exception) -> int:
+    print(f'walkassist: error: {err}', file=sys.stderr)
+    return 2
+
+
+def cmd_bag_info(args: argparse.Namespace) -> int:
+    """Print a bag's topics, types, counts, duration and rates."""
+    from walkassist_ros.bag import BagError, format_info, info
+
+    try:
+        print(format_info(info(args.bag)))
+    except BagError as err:
+        return _bag_error(err)
+    return 0
+
+
+def cmd_bag_recover(args: argparse.Namespace) -> int:
+    """Complete a bag left unfinished by a killed recorder."""
+    from walkassist_ros.bag import BagError, recover
+
+    def progress(done: int, total: int) -> None:
+        if total and sys.stderr.isatty():
+            print(f'\rrecovering: {done}/{total} messages', end='' if done < total else '\n', file=sys.stderr)
+
+    try:
+        result = recover(args.bag, progress=progress, keep_original=args.keep_original)
+    except BagError as err:
+        return _bag_error(err)
+    print(result.summary())
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record topics to a bag until Ctrl-C (or --duration)."""
+    from walkassist_ros.bag import BagError
+    from walkassist_ros.nodes.recorder import record
+
+    try:
+        result = record(args.output, args.topics, overwrite=args.overwrite, use_sim_time=args.use_sim_time,
+                        duration=args.duration, compression='' if args.compression == 'none' else args.compression)
+    except BagError as err:
+        return _bag_error(err)
+    print(f'recorded {result.messages} messages on {len(result.topics)} topics to {result.path}')
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -169,10 +234,42 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--log', type=Path, default=None, metavar='FILE', help='write the time series as CSV')
     sim.set_defaults(func=cmd_sim)
 
+    walk = sub.add_parser('walk', help='the ROS 2 node graph with the mock hardware on a scenario (one process)')
+    walk.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
+    walk.add_argument('--mode', choices=[m.value for m in Mode], default=None)
+    walk.add_argument('--params', type=Path, default=None, help='parameter YAML (default: config/walkassist.yaml)')
+    walk.add_argument('--real-time', action='store_true', help='run at wall-clock pace (default: simulated time)')
+    walk.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
+                      help='rclpy executor of the graph (default: %(default)s, the fastest here)')
+    walk.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit, s')
+    walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
+    walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
+    walk.set_defaults(func=cmd_walk)
+
     bench = sub.add_parser('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
     bench.add_argument('--params', type=Path, default=None)
     bench.add_argument('--repeat', type=int, default=3)
     bench.set_defaults(func=cmd_bench, mode=None)
+
+    bag = sub.add_parser('bag', help='inspect and repair rosbag2 (MCAP) bags')
+    bag_sub = bag.add_subparsers(dest='bag_command', required=True)
+    bag_info = bag_sub.add_parser('info', help='topics, types, counts, duration and rates of a bag')
+    bag_info.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    bag_info.set_defaults(func=cmd_bag_info)
+    bag_recover = bag_sub.add_parser('recover', help='complete a bag left by a killed recorder')
+    bag_recover.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    bag_recover.add_argument('--keep-original', action='store_true', help='keep the unfinished file as *.mcap.orig')
+    bag_recover.set_defaults(func=cmd_bag_recover)
+
+    rec = sub.add_parser('record', help='record topics to a rosbag2-compatible MCAP bag until Ctrl-C')
+    rec.add_argument('-o', '--output', type=Path, default=None,
+                     help='bag directory (default: walkassist_<date>-<time>)')
+    rec.add_argument('topics', nargs='*', help='topics (default: every walker topic, /diagnostics and /clock)')
+    rec.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    rec.add_argument('--use-sim-time', action='store_true', help='stamp messages with /clock time')
+    rec.add_argument('--duration', type=float, default=None, metavar='S', help='stop after S seconds')
+    rec.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunk compression')
+    rec.set_defaults(func=cmd_record)
     return parser
 
 

@@ -25,8 +25,6 @@ __all__ = [
 
 #: The metadata version Jazzy writes.
 VERSION = 9
-#: rosbag2's infinite duration (RMW_DURATION_INFINITE) as sec/nsec.
-_INFINITE_NS = 9223372036854775807
 
 QosDict = dict[str, Any]
 

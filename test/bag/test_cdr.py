@@ -1,0 +1,30 @@
+"""Tests of walkassist_ros.bag.cdr: exact CDR lengths agree with rosbags' serializer."""
+
+from __future__ import annotations
+
+import pytest
+from bag_samples import WALKER_TYPES, make_message
+
+from walkassist_ros.bag import BagError, cdr_length, trim
+
+
+@pytest.mark.parametrize('msgtype', sorted({t for _, t in WALKER_TYPES}))
+def test_length_matches_rosbags(msgtype: str) -> None:
+    """The computed length equals the length of rosbags' re-serialization, for full and empty messages."""
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for i in range(4):
+        data = bytes(serialize_message(make_message(msgtype, i)))
+        exact = trim(data, msgtype)
+        assert len(exact) == cdr_length(data, msgtype) <= len(data)
+        assert len(store.serialize_cdr(store.deserialize_cdr(exact, msgtype), msgtype)) == len(exact)
+
+
+def test_truncated_data_is_an_error() -> None:
+    """Data shorter than its fields is refused."""
+    with pytest.raises(BagError, match='truncated'):
+        cdr_length(b'\x00\x01\x00\x00\x05\x00', 'nav_msgs/msg/Odometry')
+    with pytest.raises(BagError, match='unsupported CDR encapsulation'):
+        cdr_length(b'\x07\x07\x00\x00', 'rosgraph_msgs/msg/Clock')

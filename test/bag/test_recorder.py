@@ -1,0 +1,112 @@
+"""Tests of walkassist_ros.nodes.recorder: raw subscriptions into a bag, node clock stamps, clean signals."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from bag_samples import make_message
+
+from walkassist_ros.bag import Reader, cdr_length, info
+
+
+def _spin_until(executor: object, predicate: object, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():  # type: ignore[operator]
+        executor.spin_once(timeout_sec=0.02)  # type: ignore[attr-defined]
+
+
+def test_records_every_message_unchanged_on_sim_time(tmp_path: Path) -> None:
+    """Every published message is in the bag, exact-length and equal, stamped with the node's (simulated) clock."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosbags.highlevel import AnyReader
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from walkassist_ros.nodes.recorder import Recorder
+    from walkassist_ros.nodes.topics import CONTROL_QOS
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    try:
+        recorder = Recorder(context=context, parameter_overrides=[
+            Parameter('output', value=str(tmp_path / 'rec')), Parameter('use_sim_time', value=True),
+            Parameter('topics', value=['wheel_states', '/clock'])])
+        source = rclpy.create_node('source', context=context)
+        clock_pub = source.create_publisher(Clock, '/clock', 10)
+        pub = source.create_publisher(JointState, 'wheel_states', CONTROL_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        executor.add_node(source)
+        _spin_until(executor, lambda: pub.get_subscription_count() > 0 and clock_pub.get_subscription_count() > 0)
+        clock_pub.publish(Clock(clock=make_message('rosgraph_msgs/msg/Clock', 100).clock))
+        _spin_until(executor, lambda: recorder.received.get('/clock', 0) == 1)
+        sent = []
+        for i in range(500):
+            msg = make_message('sensor_msgs/msg/JointState', i)
+            sent.append(msg)
+            pub.publish(msg)
+            if i % 50 == 0:
+                executor.spin_once(timeout_sec=0.0)
+        _spin_until(executor, lambda: recorder.received.get('/wheel_states', 0) >= 500)
+        assert recorder.received['/wheel_states'] == 500
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+        source.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    with Reader(tmp_path / 'rec') as reader:
+        stored = list(reader.messages(topics=['/wheel_states']))
+        assert [reader.deserialize(m) for m in stored] == sent
+    assert all(m.log_time_ns // 1_000_000_000 == 100 for m in stored)  # sim time of /clock
+    assert all(len(m.data) == cdr_length(m.data, 'sensor_msgs/msg/JointState') for m in stored)
+    with AnyReader([tmp_path / 'rec']) as reader:
+        assert sum(1 for _ in reader.messages()) == 501
+
+
+_RUN = '''
+import sys
+from walkassist_ros.nodes.recorder import main
+sys.exit(main(sys.argv[1:]))
+'''
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_closes_the_bag(tmp_path: Path, sig: signal.Signals) -> None:
+    """SIGINT and SIGTERM leave a complete bag (summary and metadata.yaml)."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    bag = tmp_path / 'sig'
+    proc = subprocess.Popen([sys.executable, '-c', _RUN, '--ros-args', '-p', f'output:={bag}',
+                             '-p', 'topics:=[/clock]'], env=dict(os.environ), stderr=subprocess.PIPE, text=True)
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('clock_source', context=context)
+        pub = node.create_publisher(Clock, '/clock', 10)
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # the recorder's side of discovery may lag the publisher's
+        for i in range(50):
+            pub.publish(make_message('rosgraph_msgs/msg/Clock', i))
+            time.sleep(0.01)
+        time.sleep(0.5)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=20)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert (bag / 'metadata.yaml').is_file()
+    assert info(bag).message_count == 50

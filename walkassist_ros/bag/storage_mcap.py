@@ -1,0 +1,425 @@
+"""A small MCAP writer for rosbag2 bags, and a tolerant scanner for recovering unfinished files.
+
+Writing: Header (profile ``ros2``), Schema and Channel records in the data section,
+messages in chunks (zstd, lz4 or uncompressed) followed by their MessageIndex
+records, Metadata records, DataEnd, then the summary (schemas, channels,
+statistics, chunk indexes, metadata indexes, summary offsets) and the Footer, with
+CRCs of every chunk and of the summary. A chunk is closed when it reaches
+``chunk_size`` bytes or has been open ``flush_interval`` seconds, and the file is
+flushed to the operating system then, so a killed process loses at most the open
+chunk.
+
+Scanning (:func:`scan`): reads records from the start of a file for as long as they
+are whole, including the records inside chunks, and stops at the first truncated
+or damaged one; what it found is what :mod:`recover` rewrites into a complete file.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+import zlib
+from collections import defaultdict
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import BinaryIO
+
+from .errors import ReaderError, WriterError
+
+__all__ = ['MAGIC', 'Channel', 'McapWriter', 'Scan', 'Schema', 'compressor', 'decompress', 'scan']
+
+MAGIC = b'\x89MCAP0\r\n'
+
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 0x07, 0x08, 0x0B, 0x0C
+OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
+
+_REC = struct.Struct('<BQ')
+_MSG = struct.Struct('<BQHIQQ')
+_MSG_BODY = struct.Struct('<HIQQ')
+_PAIR = struct.Struct('<QQ')
+_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+
+
+def _str(text: str) -> bytes:
+    raw = text.encode('utf-8')
+    return _U32.pack(len(raw)) + raw
+
+
+def _map(items: Mapping[str, str]) -> bytes:
+    body = b''.join(_str(k) + _str(v) for k, v in items.items())
+    return _U32.pack(len(body)) + body
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return _REC.pack(op, len(body)) + body
+
+
+def compressor(name: str) -> Callable[[bytes], bytes]:
+    """The chunk compressor for ``name`` ('zstd', 'lz4' or '' for none)."""
+    if name == 'zstd':
+        import zstandard
+
+        return zstandard.ZstdCompressor(level=1).compress
+    if name == 'lz4':
+        import lz4.frame
+
+        return lz4.frame.compress  # type: ignore[no-any-return]
+    if name == '':
+        return bytes
+    msg = f"unknown chunk compression {name!r} (use 'zstd', 'lz4' or '')"
+    raise WriterError(msg)
+
+
+def decompress(name: str, data: bytes, size: int) -> bytes:
+    """Decompress a chunk's records; raise ReaderError when the data is damaged."""
+    try:
+        if name == '':
+            return data
+        if name == 'zstd':
+            import zstandard
+
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        if name == 'lz4':
+            import lz4.frame
+
+            return lz4.frame.decompress(data)  # type: ignore[no-any-return]
+    except Exception as err:  # zstandard.ZstdError, RuntimeError of lz4
+        msg = f'damaged {name} chunk ({err})'
+        raise ReaderError(msg) from None
+    msg = f'unsupported chunk compression {name!r}'
+    raise ReaderError(msg)
+
+
+@dataclass
+class Schema:
+    """An MCAP schema: id, name (the ROS type), encoding (ros2msg) and the definition text."""
+
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass
+class Channel:
+    """An MCAP channel: id, topic, message encoding (cdr), schema id and metadata."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+class McapWriter:
+    """Writes one MCAP file (not thread-safe; the bag Writer serialises calls)."""
+
+    def __init__(self, fh: BinaryIO, *, library: str, profile: str = 'ros2', compression: str = 'zstd',
+                 chunk_size: int = 1 << 20, flush_interval: float = 1.0, fsync: bool = False) -> None:
+        """Start the file on ``fh`` (binary, positioned at 0) with the header."""
+        self._fh = fh
+        self._compress = compressor(compression)
+        self._compression = compression
+        self._chunk_size = int(chunk_size)
+        self._flush_interval = float(flush_interval)
+        self._fsync = fsync
+        self._pos = 0
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self.schema_count = 0
+        self.channel_count = 0
+        self.chunk_count = 0
+        self.metadata_count = 0
+        self.message_count = 0
+        self.channel_counts: dict[int, int] = defaultdict(int)
+        self.start_time = 0
+        self.end_time = 0
+        self._buf = bytearray()
+        self._index: dict[int, bytearray] = defaultdict(bytearray)
+        self._chunk_start = 0
+        self._chunk_end = 0
+        self._opened = 0.0
+        self._finished = False
+        self._write(MAGIC + _record(OP_HEADER, _str(profile) + _str(library)))
+        self._flush_os()
+
+    def _write(self, data: bytes | bytearray) -> None:
+        self._fh.write(data)
+        self._pos += len(data)
+
+    def _flush_os(self) -> None:
+        self._fh.flush()
+        if self._fsync:
+            os.fsync(self._fh.fileno())
+
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Write a schema record (closing the open chunk first); return its id (from 1)."""
+        self.flush()
+        self.schema_count += 1
+        rec = _record(OP_SCHEMA, _U16.pack(self.schema_count) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data)
+        self._schemas.append(rec)
+        self._write(rec)
+        self._flush_os()
+        return self.schema_count
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str]) -> int:
+        """Write a channel record (closing the open chunk first); return its id (from 1)."""
+        self.flush()
+        self.channel_count += 1
+        rec = _record(OP_CHANNEL, _U16.pack(self.channel_count) + _U16.pack(schema_id) + _str(topic)
+                      + _str(message_encoding) + _map(metadata))
+        self._channels.append(rec)
+        self._write(rec)
+        self._flush_os()
+        return self.channel_count
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        """Add a message to the open chunk; close the chunk when it is full or old enough."""
+        buf = self._buf
+        if not buf:
+            self._opened = time.monotonic()
+            self._chunk_start = self._chunk_end = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        self._index[channel_id] += _PAIR.pack(log_time, len(buf))
+        buf += _MSG.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        buf += data
+        self.channel_counts[channel_id] += 1
+        self.message_count += 1
+        if len(buf) >= self._chunk_size or time.monotonic() - self._opened >= self._flush_interval:
+            self.flush()
+
+    def time_range(self) -> tuple[int, int]:
+        """(first, last) log time written so far, the open chunk included; (0, 0) before any message."""
+        if not self.message_count:
+            return 0, 0
+        if not self._buf:
+            return self.start_time, self.end_time
+        if not self.chunk_count:
+            return self._chunk_start, self._chunk_end
+        return min(self.start_time, self._chunk_start), max(self.end_time, self._chunk_end)
+
+    def due(self) -> bool:
+        """True if the open chunk has been open for ``flush_interval`` or more."""
+        return bool(self._buf) and time.monotonic() - self._opened >= self._flush_interval
+
+    def flush(self) -> None:
+        """Close the open chunk (if any): write it and its message indexes, flush to the OS."""
+        if not self._buf:
+            return
+        raw = bytes(self._buf)
+        self._buf = bytearray()
+        data = self._compress(raw)
+        comp = _str(self._compression)
+        body = (_U64.pack(self._chunk_start) + _U64.pack(self._chunk_end) + _U64.pack(len(raw))
+                + _U32.pack(zlib.crc32(raw)) + comp + _U64.pack(len(data)))
+        chunk_offset = self._pos
+        head = _REC.pack(OP_CHUNK, len(body) + len(data))
+        self._write(head + body)
+        self._write(data)
+        chunk_length = self._pos - chunk_offset
+        offsets = bytearray()
+        index_start = self._pos
+        out = bytearray()
+        for channel_id in sorted(self._index):
+            pairs = self._index[channel_id]
+            offsets += _U16.pack(channel_id) + _U64.pack(index_start + len(out))
+            out += _record(OP_MESSAGE_INDEX, _U16.pack(channel_id) + _U32.pack(len(pairs)) + bytes(pairs))
+        self._write(out)
+        self._index = defaultdict(bytearray)
+        if self.chunk_count == 0:
+            self.start_time, self.end_time = self._chunk_start, self._chunk_end
+        else:
+            self.start_time = min(self.start_time, self._chunk_start)
+            self.end_time = max(self.end_time, self._chunk_end)
+        self.chunk_count += 1
+        self._chunk_indexes.append(_record(OP_CHUNK_INDEX, (
+            _U64.pack(self._chunk_start) + _U64.pack(self._chunk_end) + _U64.pack(chunk_offset)
+            + _U64.pack(chunk_length) + _U32.pack(len(offsets)) + bytes(offsets) + _U64.pack(len(out))
+            + comp + _U64.pack(len(data)) + _U64.pack(len(raw)))))
+        self._flush_os()
+
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write a metadata record (closing the open chunk first)."""
+        self.flush()
+        offset = self._pos
+        rec = _record(OP_METADATA, _str(name) + _map(values))
+        self._write(rec)
+        self.metadata_count += 1
+        self._metadata_indexes.append(_record(OP_METADATA_INDEX, _U64.pack(offset) + _U64.pack(len(rec)) + _str(name)))
+        self._flush_os()
+
+    def finish(self) -> None:
+        """Close the open chunk, write DataEnd, the summary and the footer; flush (the caller closes ``fh``)."""
+        if self._finished:
+            return
+        self.flush()
+        self._write(_record(OP_DATA_END, _U32.pack(0)))
+        summary_start = self._pos
+        summary = bytearray()
+        offsets = bytearray()
+
+        def group(op: int, records: list[bytes]) -> None:
+            if not records:
+                return
+            start = summary_start + len(summary)
+            for rec in records:
+                summary.extend(rec)
+            offsets.extend(_record(OP_SUMMARY_OFFSET, bytes([op]) + _U64.pack(start)
+                                   + _U64.pack(summary_start + len(summary) - start)))
+
+        counts = b''.join(_U16.pack(k) + _U64.pack(v) for k, v in sorted(self.channel_counts.items()))
+        stats = _record(OP_STATISTICS, (
+            _U64.pack(self.message_count) + _U16.pack(self.schema_count) + _U32.pack(self.channel_count)
+            + _U32.pack(0) + _U32.pack(self.metadata_count) + _U32.pack(self.chunk_count)
+            + _U64.pack(self.start_time if self.message_count else 0)
+            + _U64.pack(self.end_time if self.message_count else 0) + _U32.pack(len(counts)) + counts))
+        group(OP_SCHEMA, self._schemas)
+        group(OP_CHANNEL, self._channels)
+        group(OP_STATISTICS, [stats])
+        group(OP_CHUNK_INDEX, self._chunk_indexes)
+        group(OP_METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + len(summary)
+        summary += offsets
+        footer_head = _REC.pack(OP_FOOTER, 20) + _U64.pack(summary_start) + _U64.pack(summary_offset_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(summary))
+        self._write(bytes(summary) + footer_head + _U32.pack(crc) + MAGIC)
+        self._finished = True
+        self._flush_os()
+
+
+@dataclass
+class Scan:
+    """What :func:`scan` found in a (possibly unfinished) MCAP file."""
+
+    profile: str = ''
+    library: str = ''
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    #: (channel id, sequence, log time, publish time, data), in file order.
+    messages: list[tuple[int, int, int, int, bytes]] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: True if the data section ended properly (DataEnd or Footer found).
+    complete: bool = False
+    #: Offset where reading stopped, and why (empty if complete).
+    stopped_at: int = 0
+    problem: str = ''
+    size: int = 0
+
+
+class _Buf:
+    """A cursor over bytes that raises IndexError when a field runs past the end."""
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.data = memoryview(data)
+        self.pos = 0
+
+    def take(self, n: int) -> memoryview:
+        if self.pos + n > len(self.data):
+            raise IndexError(n)
+        out = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def u16(self) -> int:
+        return int(_U16.unpack(self.take(2))[0])
+
+    def u32(self) -> int:
+        return int(_U32.unpack(self.take(4))[0])
+
+    def u64(self) -> int:
+        return int(_U64.unpack(self.take(8))[0])
+
+    def string(self) -> str:
+        return bytes(self.take(self.u32())).decode('utf-8')
+
+    def mapping(self) -> dict[str, str]:
+        end = self.u32() + self.pos
+        out: dict[str, str] = {}
+        while self.pos < end:
+            key = self.string()
+            out[key] = self.string()
+        return out
+
+
+def _records(data: memoryview, base: int) -> Iterator[tuple[int, int, memoryview]]:
+    """(offset, opcode, body) of the whole records in ``data``; stops before a truncated one."""
+    pos = 0
+    n = len(data)
+    while pos + 9 <= n:
+        op, length = _REC.unpack_from(data, pos)
+        if pos + 9 + length > n:
+            return
+        yield base + pos, op, data[pos + 9:pos + 9 + length]
+        pos += 9 + length
+
+
+def _inner(scan_: Scan, op: int, body: memoryview) -> None:
+    buf = _Buf(body)
+    if op == OP_SCHEMA:
+        sid = buf.u16()
+        name, enc = buf.string(), buf.string()
+        scan_.schemas[sid] = Schema(sid, name, enc, bytes(buf.take(buf.u32())))
+    elif op == OP_CHANNEL:
+        cid, sid = buf.u16(), buf.u16()
+        topic, enc = buf.string(), buf.string()
+        scan_.channels[cid] = Channel(cid, topic, enc, sid, buf.mapping())
+    elif op == OP_MESSAGE:
+        cid, seq, log_time, pub_time = _MSG_BODY.unpack_from(body, 0)
+        scan_.messages.append((cid, seq, log_time, pub_time, bytes(body[22:])))
+
+
+def scan(fh: BinaryIO) -> Scan:
+    """Read every whole record of an MCAP file from its start; stop at the first damaged one."""
+    fh.seek(0)
+    data = fh.read()
+    out = Scan(size=len(data))
+    if len(data) == 0:
+        out.problem = 'the file is empty'
+        return out
+    if data[:8] != MAGIC:
+        out.problem = 'not an MCAP file (bad magic)'
+        return out
+    view = memoryview(data)
+    pos = 8
+    for offset, op, body in _records(view[8:], 8):
+        pos = offset + 9 + len(body)
+        try:
+            if op == OP_HEADER:
+                buf = _Buf(body)
+                out.profile, out.library = buf.string(), buf.string()
+            elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
+                _inner(out, op, body)
+            elif op == OP_CHUNK:
+                buf = _Buf(body)
+                buf.u64(), buf.u64()
+                size, crc = buf.u64(), buf.u32()
+                comp = buf.string()
+                raw = decompress(comp, bytes(buf.take(buf.u64())), size)
+                if len(raw) != size or (crc and zlib.crc32(raw) != crc):
+                    out.stopped_at, out.problem = offset, f'chunk at byte {offset} fails its CRC'
+                    return out
+                for _, iop, ibody in _records(memoryview(raw), 0):
+                    _inner(out, iop, ibody)
+            elif op == OP_METADATA:
+                buf = _Buf(body)
+                name = buf.string()
+                out.metadata[name] = buf.mapping()
+            elif op in (OP_DATA_END, OP_FOOTER):
+                out.complete = True
+                return out
+        except (IndexError, UnicodeDecodeError, struct.error, ReaderError) as err:
+            out.stopped_at, out.problem = offset, f'damaged record (opcode {op:#04x}) at byte {offset}: {err}'
+            return out
+    out.stopped_at = pos
+    if pos == len(data):
+        out.problem = 'the file ends without DataEnd and summary (the writer did not finish)'
+    else:
+        out.problem = f'the file ends inside a record at byte {pos} (unfinished or truncated)'
+    return out
