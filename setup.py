@@ -26,6 +26,15 @@ setup(
     entry_points={
         'console_scripts': [
             'walkassist = walkassist_ros.cli:main',
+            # ROS 2 node executables (installed under lib/walkassist_ros for `ros2 run`)
+            'can_driver = walkassist_ros.nodes.can_driver:main',
+            'force_sensor = walkassist_ros.nodes.force_sensor:main',
+            'slope_sensor = walkassist_ros.nodes.slope_sensor:main',
+            'planner = walkassist_ros.nodes.planner:main',
+            'mpc_controller = walkassist_ros.nodes.mpc_controller:main',
+            'mock_hardware = walkassist_ros.nodes.mock_hardware:main',
+            'bringup = walkassist_ros.nodes.bringup:main',
+            'recorder = walkassist_ros.nodes.recorder:main',
         ],
     },
 )

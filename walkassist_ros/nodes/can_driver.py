@@ -27,8 +27,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import ERROR, OK, WARN, Diagnostics, ParamSpec, check_fresh, \
-    declare_parameters, install_validator, now_sec, run_node, to_sec, to_time_msg
+from walkassist_ros.nodes.common import (
+    ERROR,
+    OK,
+    WARN,
+    Diagnostics,
+    ParamSpec,
+    check_fresh,
+    declare_parameters,
+    install_validator,
+    now_sec,
+    run_node,
+    to_sec,
+    to_time_msg,
+)
 from walkassist_ros.nodes.sources import WheelDrive, WheelSample
 
 __all__ = ['CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command', 'torque_command']
@@ -137,6 +149,7 @@ class CanDriver(Node):
         self._last_cmd: float | None = None
         self._last_feedback: float | None = None
         self._timed_out = True
+        self._ticks = 0
         #: Counters: commands applied / refused, feedback published / refused (for tests and diagnostics).
         self.counts = {'commands': 0, 'refused_commands': 0, 'published': 0, 'refused_feedback': 0}
         if drive is None:
@@ -165,6 +178,11 @@ class CanDriver(Node):
 
     def _on_timer(self) -> None:
         now = now_sec(self)
+        self._ticks += 1
+        if self._ticks % max(1, round(self._p['rate'])) == 0:
+            self._diag.publish()  # once a second
+        if self._start <= 0.0:
+            self._start = now  # simulated time had not started at construction
         self._watchdog(now)
         if self._drive is None:
             return

@@ -30,7 +30,8 @@ Diagnostics
     ``Diagnostics(node, hardware_id='')``  a DiagnosticArray publisher on /diagnostics.
         ``set(what, level, message, values=None) -> bool`` keeps the status
         ``'<node>: <what>'`` and publishes at once when its level or message changed
-        (returns True then); ``publish()`` publishes all statuses (call it periodically).
+        (returns True then; cheap otherwise); ``publish()`` publishes all statuses (call it
+        periodically); ``level(what)``, ``message(what)``, ``statuses()``.
         Levels: ``OK, WARN, ERROR, STALE`` (module constants, bytes as in DiagnosticStatus).
     ``make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus``.
 
@@ -42,7 +43,8 @@ Input checks (each returns ``None`` when fine, else the reason as a string)
 
 Time
     ``to_sec(t) -> float`` (builtin_interfaces/Time, rclpy Time or Duration),
-    ``to_time_msg(seconds) -> builtin_interfaces/Time``, ``now_sec(node) -> float``.
+    ``to_time_msg(seconds) -> builtin_interfaces/Time``, ``now_sec(node) -> float``;
+    ``yaw_quaternion(theta) -> (x, y, z, w)``, ``quaternion_yaw(x, y, z, w) -> theta`` [rad].
 
 Main
     ``run_node(node_cls, args=None, executor_cls=SingleThreadedExecutor) -> int``
@@ -81,7 +83,8 @@ __all__ = [
     'Diagnostics', 'ParamSpec', 'ParameterValidator',
     'check_finite', 'check_fresh', 'check_range', 'config_cross_check', 'config_from_values',
     'config_param_specs', 'declare_parameters', 'install_validator', 'make_status', 'now_sec',
-    'parameter_values', 'run_node', 'spin_nodes', 'stamp_age', 'to_sec', 'to_time_msg',
+    'parameter_values', 'quaternion_yaw', 'run_node', 'spin_nodes', 'stamp_age', 'to_sec', 'to_time_msg',
+    'yaw_quaternion',
 ]
 
 OK: bytes = DiagnosticStatus.OK
@@ -421,14 +424,18 @@ def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any]
 
 
 class Diagnostics:
-    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand."""
+    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand.
+
+    ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
+    may call it at its sample rate.
+    """
 
     def __init__(self, node: Node, hardware_id: str = '') -> None:
         """Create the /diagnostics publisher of ``node``."""
         self._node = node
         self._hardware_id = hardware_id
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self._status: dict[str, DiagnosticStatus] = {}
+        self._state: dict[str, tuple[bytes, str, Mapping[str, Any] | None]] = {}
 
     def name(self, what: str) -> str:
         """The status name for ``what``."""
@@ -436,34 +443,39 @@ class Diagnostics:
 
     def set(self, what: str, level: bytes, message: str, values: Mapping[str, Any] | None = None) -> bool:
         """Keep the status of ``what``; publish everything at once if its level or message changed."""
-        old = self._status.get(what)
-        status = make_status(self.name(what), level, message, values, self._hardware_id)
-        self._status[what] = status
-        changed = old is None or old.level != level or old.message != message
+        old = self._state.get(what)
+        self._state[what] = (level, message, dict(values) if values else None)
+        changed = old is None or old[0] != level or old[1] != message
         if changed:
             self.publish()
             if level in (WARN, ERROR):
                 self._node.get_logger().warning(f'{what}: {_LEVEL_NAMES[level]} {message}')
-            elif old is not None and old.level in (WARN, ERROR, STALE):
+            elif old is not None and old[0] in (WARN, ERROR, STALE):
                 self._node.get_logger().info(f'{what}: recovered ({message})')
         return changed
 
     def level(self, what: str) -> bytes | None:
         """Current level of ``what`` (None if never set)."""
-        status = self._status.get(what)
-        return None if status is None else status.level
+        state = self._state.get(what)
+        return None if state is None else state[0]
+
+    def message(self, what: str) -> str | None:
+        """Current message of ``what`` (None if never set)."""
+        state = self._state.get(what)
+        return None if state is None else state[1]
 
     def statuses(self) -> list[DiagnosticStatus]:
-        """All current statuses."""
-        return list(self._status.values())
+        """All current statuses as messages."""
+        return [make_status(self.name(what), level, message, values, self._hardware_id)
+                for what, (level, message, values) in self._state.items()]
 
     def publish(self) -> None:
         """Publish all statuses in one DiagnosticArray stamped with the node's clock."""
-        if not self._status:
+        if not self._state:
             return
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = list(self._status.values())
+        msg.status = self.statuses()
         self._pub.publish(msg)
 
 
@@ -487,6 +499,16 @@ def to_time_msg(seconds: float) -> TimeMsg:
         raise ValueError(msg)
     ns = int(round(seconds * 1e9))
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by theta [rad] about z."""
+    return 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] of a quaternion (ZYX convention)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def now_sec(node: Node) -> float:

@@ -12,6 +12,7 @@ default window never opens, so a default-built fault does nothing.
 - :class:`DelayLine`: items are held back by ``delay`` [s]; with
   ``reorder_probability`` an item is also swapped with its successor (it comes out
   right after the next item), seeded, so that the order of a run is reproducible.
+- :class:`StreamFaults`: dropout, NaN and delay of one stream, applied in that order.
 
 No rclpy here: the objects take and return plain values, so they are unit-tested
 without ROS (test/sim/test_faults.py).
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -29,9 +30,11 @@ import numpy as np
 
 from walkassist_ros.control.errors import ParameterError
 
-__all__ = ['DelayLine', 'Dropout', 'NaNValues', 'StuckEncoder', 'Window']
+__all__ = ['DelayLine', 'Dropout', 'NaNValues', 'StreamFaults', 'StuckEncoder', 'Window']
 
 T = TypeVar('T')
+#: Tolerance [s] of the window boundaries, so that sample times k / rate fall on the side they mean.
+_EPS = 1e-9
 
 
 def _check_time(name: str, value: float, *, allow_inf: bool) -> None:
@@ -64,8 +67,8 @@ class Window:
         return self.start + self.duration
 
     def active(self, t: float) -> bool:
-        """Whether the window is open at time t [s]."""
-        return self.start <= t < self.end
+        """Whether the window is open at time t [s] (a time within 1 ns of a boundary counts as on it)."""
+        return self.start - _EPS <= t < self.end - _EPS
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,3 +178,36 @@ class DelayLine(Generic[T]):
     def passthrough(self, t: float) -> bool:
         """Whether an item pushed at t [s] would come out at once and unchanged (nothing pending, window shut)."""
         return not self.window.active(t) and self.pending == 0
+
+
+class StreamFaults(Generic[T]):
+    """The faults of one sensor stream, applied in order: dropout, NaN values, delay and reordering.
+
+    ``emit(t, item, nanify)`` hands in the item produced at time t [s] and returns
+    what leaves the stream at t: nothing while it drops out, ``nanify(item)`` while
+    its values read NaN, and whatever the delay line delivers by t.
+    """
+
+    def __init__(self, dropout: Dropout | None = None, nan: NaNValues | None = None,
+                 delay: DelayLine[T] | None = None) -> None:
+        """Each fault defaults to one that never acts."""
+        self.dropout = dropout or Dropout()
+        self.nan = nan or NaNValues()
+        self.delay: DelayLine[T] = delay if delay is not None else DelayLine()
+
+    def active(self, t: float) -> list[str]:
+        """Names of the faults acting at time t [s] (dropout, nan, delay)."""
+        names = []
+        if self.dropout.drops(t):
+            names.append('dropout')
+        if self.nan.corrupts(t):
+            names.append('nan')
+        if self.delay.window.active(t):
+            names.append('delay')
+        return names
+
+    def emit(self, t: float, item: T, nanify: Callable[[T], T]) -> list[T]:
+        """What the stream delivers at time t [s] when ``item`` is produced then."""
+        if not self.dropout.drops(t):
+            self.delay.push(t, nanify(item) if self.nan.corrupts(t) else item)
+        return self.delay.pop(t)

@@ -1,0 +1,470 @@
+"""The whole node graph in one process: planner, mpc_controller and mock_hardware at topic level.
+
+:func:`run_graph` builds a private rclpy Context, the three nodes and a monitor on one
+executor, runs a scenario of ``walkassist_ros.sim.walk`` (the paper's S-shaped run by
+default) on simulated time (the mock publishes /clock and steps in lock-step with the
+torque commands) or at wall-clock pace, and returns the figures that ``walkassist sim``
+prints: goal reached, final error, mean speed, max turn rate, user energy, duration, plus
+the wall time and the real-time factor. ``walkassist walk`` prints them as a table.
+
+The figures come from the mock's true state (its per-tick ``history``: stamp, pose,
+speeds, user force), interpolated at the guidance's planned arrival time (from
+``guidance_status``), as ``run_walk`` measures at its arrival; the user's energy is the
+integral of F v dt over the ticks, the brakes-only energy adds m g (z_end - z_start).
+The controller's odometry error at the arrival is reported beside them.
+
+:func:`bench_latency` measures the latency from a wheel_states message to the
+wheel_torque_cmd it causes (one process, the controller on its executor), also for the
+samples that run a guidance step; :func:`bench_graph` the graph's real-time factor.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu, JointState
+
+from walkassist_ros.control.params import Config, Mode, load_config
+from walkassist_ros.control.path import StaticPath
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.common import config_param_specs, quaternion_yaw, to_sec
+from walkassist_ros.sim.walk import SCENARIOS, Scenario
+
+__all__ = ['GraphResult', 'bench_graph', 'bench_latency', 'make_executor', 'parameters_of', 'run_graph']
+
+EXECUTORS = ('single', 'multi', 'events')
+
+
+def make_executor(kind: str, context: rclpy.context.Context) -> Executor:
+    """An executor on ``context``: 'single' (SingleThreaded), 'multi' (MultiThreaded), 'events' (experimental)."""
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind == 'multi':
+        return MultiThreadedExecutor(context=context)
+    if kind == 'events':
+        from rclpy.experimental.events_executor import EventsExecutor
+        return EventsExecutor(context=context)
+    msg = f'executor must be one of {", ".join(EXECUTORS)}, got {kind!r}'
+    raise ValueError(msg)
+
+
+def parameters_of(config: Config, **extra: Any) -> list[Parameter]:
+    """Parameter overrides that give a node the library ``config`` (+ ``extra`` name=value, dots as '__')."""
+    params = [Parameter(s.name, value=s.default) for s in config_param_specs(config)]
+    params += [Parameter(k.replace('__', '.'), value=v) for k, v in extra.items()]
+    return params
+
+
+@dataclass
+class GraphResult:
+    """Figures of a graph run, SI units (m, rad, s, J); like ``SimResult.summary()`` plus timing."""
+
+    scenario: str
+    mode: str
+    path: StaticPath | None
+    goal_reached: bool
+    final_error: dict[str, float]
+    duration: float
+    path_length: float
+    mean_speed: float
+    max_turn_rate: float
+    user_energy: float
+    user_energy_brakes_only: float
+    gravity_energy: float
+    wall_time: float
+    real_time_factor: float
+    guidance_steps: int
+    message: str
+    real_time: bool = False
+    odom_error: dict[str, float] = field(default_factory=dict)
+    diagnostics: list[tuple[str, int, str]] = field(default_factory=list, repr=False)
+    #: The mock's history (columns HISTORY_COLUMNS) and the odometry (t, x, y, theta), for plots and tests.
+    history: np.ndarray | None = field(default=None, repr=False)
+    odometry: np.ndarray | None = field(default=None, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready figures."""
+        return {
+            'scenario': self.scenario, 'mode': self.mode,
+            'waypoints': [[w.x, w.y, w.theta] for w in self.path.waypoints] if self.path else [],
+            'goal_reached': self.goal_reached, 'final_error': self.final_error, 'duration': self.duration,
+            'path_length': self.path_length, 'mean_speed': self.mean_speed, 'max_turn_rate': self.max_turn_rate,
+            'user_energy': self.user_energy, 'user_energy_brakes_only': self.user_energy_brakes_only,
+            'm_g_dz': self.gravity_energy, 'wall_time': self.wall_time, 'real_time_factor': self.real_time_factor,
+            'guidance_steps': self.guidance_steps, 'odom_error': self.odom_error, 'real_time': self.real_time,
+            'message': self.message,
+        }
+
+
+class _Monitor(Node):
+    """Records the guidance status, the odometry and the diagnostics of the graph."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('graph_monitor', **kwargs)
+        self.odom: list[tuple[float, float, float, float]] = []
+        self.arrival: float | None = None
+        self.goal_reached = False
+        self.steps = 0
+        self.diag: dict[str, tuple[int, str]] = {}
+        self.create_subscription(DiagnosticStatus, topics.GUIDANCE_STATUS, self._on_status, topics.CONTROL_QOS)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.CONTROL_QOS)
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
+
+    def _on_status(self, msg: DiagnosticStatus) -> None:
+        kv = {k.key: k.value for k in msg.values}
+        self.steps += 1
+        arrival = float(kv.get('arrival_time', 'nan'))
+        if math.isfinite(arrival):
+            self.arrival = arrival
+        if kv.get('goal_reached') == 'True':
+            self.goal_reached = True
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        self.odom.append((to_sec(msg.header.stamp), p.x, p.y, quaternion_yaw(q.x, q.y, q.z, q.w)))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            self.diag[st.name] = (level, st.message)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _interp(rows: np.ndarray, t: float, col: int) -> float:
+    return float(np.interp(t, rows[:, 0], rows[:, col]))
+
+
+def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None, *, real_time: bool = False,
+              mode: Mode | str | None = None, executor: str = 'single', timeout: float = 300.0,
+              mock_overrides: Sequence[Parameter] = (), rate: float = 200.0,
+              until: float | None = None) -> GraphResult:
+    """Run ``scenario`` through planner, mpc_controller and mock_hardware in one process; return the figures.
+
+    ``config`` defaults to ``config/walkassist.yaml``; ``mode`` overrides its mode. On simulated
+    time unless ``real_time``. ``timeout`` [s] of wall time bounds the run. The run ends at the
+    planned arrival at the goal, or at walk time ``until`` [s] if given (fault scenarios);
+    ``mock_overrides`` are extra mock parameters (user force model, faults).
+    """
+    from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS, MockHardware
+    from walkassist_ros.nodes.mpc_controller import MpcController
+    from walkassist_ros.nodes.planner import Planner
+
+    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    config = config or load_config()
+    if mode is not None:
+        config = config.replace(mode=Mode(mode))
+    sim_time = Parameter('use_sim_time', value=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    nodes: list[Node] = []
+    ex: Executor | None = None
+    try:
+        mock = MockHardware(context=ctx, parameter_overrides=[
+            *parameters_of(config, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta,
+                           rate=float(rate), real_time=bool(real_time), history=True),
+            *mock_overrides])
+        controller = MpcController(context=ctx, parameter_overrides=parameters_of(
+            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
+            odom__decimation=5, async_step=False) + [sim_time])
+        planner = Planner(context=ctx, parameter_overrides=parameters_of(
+            config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
+            start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
+            + [sim_time])
+        monitor = _Monitor(context=ctx, parameter_overrides=[sim_time])
+        nodes = [mock, controller, planner, monitor]
+        ex = make_executor(executor, ctx)
+        for node in nodes:
+            ex.add_node(node)
+        wall0 = time.perf_counter()
+        # the route first (the planner plans from the fixed start pose), then the walk starts at t = 0
+        _wait_for_route(controller, ex)
+        message = 'timeout'
+        while time.perf_counter() - wall0 < timeout:
+            ex.spin_once(timeout_sec=0.1)
+            if until is not None:
+                if mock.walk_time >= until:
+                    message = f'stopped at walk time {until:.3f} s'
+                    break
+            elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
+                message = 'goal reached'
+                break
+        wall = time.perf_counter() - wall0
+        history = np.asarray(mock.history or [], dtype=float).reshape(-1, len(HISTORY_COLUMNS))
+        result = _figures(sc, config, monitor, planner, history, wall, message)
+        result.real_time = bool(real_time)
+        return result
+    finally:
+        if ex is not None:
+            ex.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def _wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None:
+    """Spin until the controller has the planner's route (before the mock starts at t = 0)."""
+    deadline = time.perf_counter() + timeout
+    while not controller.guidance.route and time.perf_counter() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    if not controller.guidance.route:
+        msg = f'the controller got no route within {timeout} s'
+        raise RuntimeError(msg)
+
+
+def _figures(sc: Scenario, config: Config, monitor: _Monitor, planner: Any, history: np.ndarray, wall: float,
+             message: str) -> GraphResult:
+    """The figures of ``run_walk`` from the mock's history (columns HISTORY_COLUMNS), cut at the arrival."""
+    from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS
+
+    robot = config.robot
+    goal = sc.goal
+    col = {name: k for k, name in enumerate(HISTORY_COLUMNS)}
+    t = history[:, col['t']]
+    if not len(t):
+        msg = 'the mock recorded no history (did the walk start?)'
+        raise RuntimeError(msg)
+    t0 = float(t[0])
+    t_end = monitor.arrival if monitor.arrival is not None else float(t[-1])
+    reached = monitor.arrival is not None and t[-1] >= t_end - 1e-9
+    keep = t <= t_end + 1e-12
+    h = history[keep]
+    tt = h[:, col['t']]
+
+    def at(name: str) -> float:
+        return float(np.interp(t_end, t, history[:, col[name]]))
+
+    x, y, th = at('x'), at('y'), at('theta')
+    err = {'x': x - goal.x, 'y': y - goal.y, 'theta': _wrap(th - goal.theta)}
+    speed = np.abs(h[:, col['v']])
+    power = h[:, col['F']] * h[:, col['v']]
+    path_length = _trapz(speed, tt) + (t_end - tt[-1]) * speed[-1]
+    user_work = _trapz(power, tt) + (t_end - tt[-1]) * power[-1]
+    terrain = planner.guidance.terrain
+    gravity_energy = robot.mass * robot.gravity * (terrain.eval_scalar(y)[0] - terrain.eval_scalar(sc.start.y)[0])
+    odom_err: dict[str, float] = {}
+    if monitor.odom:
+        # the last odometry sample up to the arrival against the true state at its stamp
+        o = np.asarray(monitor.odom, dtype=float)
+        o = o[o[:, 0] <= t_end + 1e-9] if np.any(o[:, 0] <= t_end + 1e-9) else o[:1]
+        t_o, x_o, y_o, th_o = o[-1]
+        odom_err = {'t': float(t_o), 'x': float(x_o - np.interp(t_o, t, history[:, col['x']])),
+                    'y': float(y_o - np.interp(t_o, t, history[:, col['y']])),
+                    'theta': _wrap(float(th_o - np.interp(t_o, t, history[:, col['theta']])))}
+    duration = t_end - t0
+    active = config.mode is Mode.ACTIVE
+    return GraphResult(
+        scenario=sc.name, mode=config.mode.value, path=planner.path, goal_reached=bool(reached),
+        final_error=err, duration=duration, path_length=path_length,
+        mean_speed=path_length / duration if duration > 0 else 0.0,
+        max_turn_rate=float(np.max(np.abs(h[:, col['omega']]))),
+        user_energy=user_work, user_energy_brakes_only=user_work + gravity_energy if active else user_work,
+        gravity_energy=gravity_energy, wall_time=wall,
+        real_time_factor=duration / wall if wall > 0 else math.inf,
+        guidance_steps=monitor.steps, message=message if reached else f'goal not reached ({message})',
+        odom_error=odom_err,
+        diagnostics=[(name, lvl, text) for name, (lvl, text) in sorted(monitor.diag.items())],
+        history=history, odometry=np.asarray(monitor.odom, dtype=float).reshape(-1, 4),
+    )
+
+
+def _trapz(y: np.ndarray, x: np.ndarray) -> float:
+    if len(x) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+
+# -------------------------------------------------------------------------------------------------
+# Benchmarks (called by `walkassist bench`; no timing assertions in tests)
+# -------------------------------------------------------------------------------------------------
+
+def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'single',
+                  config: Config | None = None) -> dict[str, Any]:
+    """Latency [ms] from a wheel_states message to the wheel_torque_cmd it causes, in one process.
+
+    A driver node publishes wheel_states (with force and imu) from its own thread at ``rate``
+    Hz of wall time on the system clock, a 0.3 m/s walk along the S-shaped route; the
+    controller, on ``executor`` in the main thread, answers each with a torque command.
+    Returns p50/p99/max over all samples and over the samples that ran a guidance step.
+    """
+    from walkassist_ros.nodes.mpc_controller import MpcController
+    from walkassist_ros.nodes.planner import route_message
+
+    from walkassist_ros.control.guidance import Guidance
+
+    config = config or load_config()
+    sc = SCENARIOS['s_shape']
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    ex: Executor | None = None
+    nodes: list[Node] = []
+    try:
+        controller = MpcController(context=ctx, parameter_overrides=parameters_of(
+            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta))
+        driver = Node('bench_driver', context=ctx)
+        nodes = [controller, driver]
+        sent: dict[int, float] = {}
+        lat: list[tuple[float, bool]] = []
+        steps_before = [0]
+        pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
+        pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
+        pub_i = driver.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
+
+        def on_cmd(msg: JointState) -> None:
+            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            t0 = sent.pop(key, None)
+            if t0 is not None:
+                stepped = controller._step_count != steps_before[0]  # noqa: SLF001
+                steps_before[0] = controller._step_count  # noqa: SLF001
+                lat.append(((time.perf_counter() - t0) * 1e3, stepped))
+
+        driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_cmd, topics.CONTROL_QOS)
+        g = Guidance(config)
+        path = g.plan_route(sc.start, sc.goal)
+        controller._on_waypoints(route_message(path, driver.get_clock().now().to_msg(),  # noqa: SLF001
+                                               lambda y: g.terrain.eval_scalar(y)[0]))
+        w = 0.3 / config.robot.wheel_radius
+        period = 1.0 / rate
+        ex = make_executor(executor, ctx)
+        for node in nodes:
+            ex.add_node(node)
+        done = threading.Event()
+
+        def drive() -> None:
+            """The driver's own thread publishes at ``rate`` Hz of wall time, like a drive would."""
+            t_next = time.perf_counter() + 0.2
+            for k in range(samples):
+                while (d := t_next - time.perf_counter()) > 0:
+                    time.sleep(min(d, 0.001))
+                t_next += period
+                stamp = driver.get_clock().now().to_msg()
+                f = WrenchStamped()
+                f.header.stamp = stamp
+                f.wrench.force.x = 10.0
+                pub_f.publish(f)
+                i = Imu()
+                i.header.stamp = stamp
+                i.linear_acceleration.z = config.robot.gravity
+                i.orientation_covariance[0] = -1.0
+                pub_i.publish(i)
+                m = JointState()
+                m.header.stamp = stamp
+                m.name = list(topics.WHEEL_NAMES)
+                m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
+                m.position = [0.0, 0.0]
+                sent[stamp.sec * 1_000_000_000 + stamp.nanosec] = time.perf_counter()
+                pub_w.publish(m)
+            time.sleep(0.3)
+            done.set()
+
+        thread = threading.Thread(target=drive, daemon=True)
+        thread.start()
+        while not done.is_set():
+            ex.spin_once(timeout_sec=0.05)
+        thread.join()
+        a = np.asarray([x for x, _ in lat])
+        s = np.asarray([x for x, st in lat if st])
+
+        def stats(v: np.ndarray) -> dict[str, float]:
+            if not len(v):
+                return {'count': 0}
+            return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
+                    'max': float(v.max())}
+        return {'executor': executor, 'rate_hz': rate, 'all_ms': stats(a), 'with_guidance_step_ms': stats(s),
+                'answered': int(len(a)), 'sent': samples}
+    finally:
+        if ex is not None:
+            ex.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def bench_graph(scenario: str = 's_shape', executor: str = 'single', config: Config | None = None) -> dict[str, Any]:
+    """Wall time and real-time factor of a whole graph run on simulated time."""
+    res = run_graph(scenario, config, executor=executor)
+    return {'scenario': scenario, 'executor': executor, 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
+            'real_time_factor': res.real_time_factor, 'goal_reached': res.goal_reached}
+
+
+def default_config_path() -> Path:
+    """The package's parameter file."""
+    from walkassist_ros.control.params import DEFAULT_CONFIG
+    return DEFAULT_CONFIG
+
+
+def result_table(result: GraphResult, sim: Any = None) -> str:
+    """The graph's figures beside ``walkassist sim``'s (a SimResult, optional) and the paper's, as text."""
+    from walkassist_ros.sim.walk import PAPER
+
+    paper = PAPER.get(result.scenario, {})
+    pe = paper.get('final_error') or (None, None, None)
+    se = sim.final_error if sim is not None else {'x': None, 'y': None, 'theta': None}
+    err = result.final_error
+
+    def s(name: str) -> Any:
+        return getattr(sim, name) if sim is not None else None
+
+    rows = [
+        ('waypoints before the goal', len(result.path.waypoints) - 1 if result.path else None,
+         len(sim.path.waypoints) - 1 if sim is not None else None, paper.get('waypoints'), ''),
+        ('goal reached', result.goal_reached, s('goal_reached'), True, ''),
+        ('final error x', abs(err['x']), _abs(se['x']), pe[0], ' m'),
+        ('final error y', abs(err['y']), _abs(se['y']), pe[1], ' m'),
+        ('final error theta', abs(err['theta']), _abs(se['theta']), pe[2], ' rad'),
+        ('duration', result.duration, s('duration'), None, ' s'),
+        ('mean speed', result.mean_speed, s('mean_speed'), paper.get('mean_speed'), ' m/s'),
+        ('max turn rate', result.max_turn_rate, s('max_turn_rate'), paper.get('max_turn_rate'), ' rad/s'),
+        ('user energy', result.user_energy, s('user_energy'),
+         paper.get('user_energy') if result.mode == 'active' else paper.get('user_energy_brakes_only'), ' J'),
+        ('user energy, brakes only', result.user_energy_brakes_only, s('user_energy_brakes_only'),
+         paper.get('user_energy_brakes_only'), ' J'),
+        ('odometry error (x, y)', math.hypot(result.odom_error.get('x', math.nan), result.odom_error.get('y', math.nan)),
+         None, None, ' m'),
+        ('guidance steps', result.guidance_steps, len(sim.outputs) if sim is not None else None, None, ''),
+        ('wall time', result.wall_time, None, None, ' s'),
+        ('real-time factor', result.real_time_factor, None, None, ''),
+    ]
+    width = max(len(r[0]) for r in rows)
+    lines = [f'walkassist walk: {result.scenario}, {result.mode} mode, node graph on '
+             f'{"wall-clock" if result.real_time else "simulated"} time: {result.message}',
+             f'{"":{width}}  {"graph":>14}  {"walkassist sim":>14}  {"paper":>14}']
+    for name, ours, sim_v, theirs, unit in rows:
+        lines.append(f'{name:{width}}  {_fmt(ours, unit):>14}  {_fmt(sim_v, unit):>14}  {_fmt(theirs, unit):>14}')
+    return '\n'.join(lines)
+
+
+def _abs(v: Any) -> Any:
+    return abs(v) if v is not None else None
+
+
+def _fmt(value: Any, unit: str = '') -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        if not math.isfinite(v):
+            return '-'
+        if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4):
+            return f'{v:.2e}{unit}'
+        return f'{v:.3f}{unit}'
+    return f'{value}{unit}'

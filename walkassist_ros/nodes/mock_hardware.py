@@ -1,0 +1,675 @@
+"""mock_hardware: the simulated walker of ``walkassist_ros.sim`` standing in for the drives and sensors.
+
+The walker is :class:`walkassist_ros.sim.plant.Plant` (eq. 12) with the user
+force :class:`~walkassist_ros.sim.user.UserForce`, read through the sensor
+models of :mod:`walkassist_ros.sim.sensors` (Encoder, ForceSensor,
+Accelerometer) and the fault models of :mod:`walkassist_ros.sim.faults`;
+:class:`SimulatedWalker` ties them together without rclpy, and the node is
+the shell that turns it into topics, parameters and timers.
+
+Each tick (``rate`` Hz, >= 200) the mock samples the walker at time t_k,
+emits the samples (through the faults), and integrates the plant to t_k +
+1/rate with the torques last commanded, held over the tick, as a real drive
+applies them. Its drive model:
+
+- ``wheel_torque_cmd`` (JointState, effort N m by wheel name) is checked like
+  can_driver checks it (:func:`~walkassist_ros.nodes.can_driver.parse_torque_command`,
+  stamped and at most ``command_timeout`` s old) and clipped to ``guidance.torque_limit``.
+- Holding brake: a command with a 2-entry ``position`` asks for it; the wheels lock
+  (``Plant.lock()``) once |v| < ``guidance.standstill_speed``, as ``sim/walk.py``
+  does, and unlock on the first valid command with an empty ``position``.
+- Watchdog (a drive's own): no valid command for ``command_timeout`` s of walk time
+  gives zero motor torque and the holding brake: a friction brake modelled as
+  tau = -``brake_gain`` w clipped to +-``guidance.torque_limit`` per wheel, evaluated at
+  every integrator stage, and the lock at standstill, so that the walker never rolls away.
+
+Interfaces (``interface``): ``topics`` publishes ``user_force``, ``imu`` and
+``wheel_states`` (in that order, all stamped t_k) and subscribes
+``wheel_torque_cmd``; ``devices`` publishes nothing but /clock and diagnostics
+and serves in-process sources (:meth:`MockHardware.force_source`,
+:meth:`MockHardware.imu_source`, :meth:`MockHardware.wheel_drive`) that the real
+force_sensor, slope_sensor and can_driver nodes read.
+
+Time: with ``use_sim_clock`` the mock owns time: it publishes /clock = t_k
+before the samples of tick k, and ticks as fast as it can (``real_time: false``)
+or at wall-clock pace; with ``lock_step`` it waits (at most
+``lock_step_timeout`` wall seconds) after publishing a wheel state for the
+command stamped like it, so that a run is deterministic. Sim time (the
+stamps, /clock and the plant's ``t``) is ``start_time`` + walk time; walk time
+is the time of the user force model and of the fault windows, as in
+``walkassist sim``. Without ``use_sim_clock`` the mock runs at wall-clock pace
+and its sim time is the node clock's at the start plus the walk time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu, JointState
+
+from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.control.params import Config
+from walkassist_ros.control.path import Pose2D
+from walkassist_ros.control.terrain import Terrain, terrain_from_config
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
+from walkassist_ros.nodes.common import (
+    ERROR,
+    OK,
+    WARN,
+    Diagnostics,
+    ParamSpec,
+    check_fresh,
+    config_from_values,
+    config_param_specs,
+    declare_parameters,
+    install_validator,
+    now_sec,
+    parameter_values,
+    run_node,
+    to_time_msg,
+)
+from walkassist_ros.nodes.force_sensor import wrench_message
+from walkassist_ros.nodes.slope_sensor import imu_message
+from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
+from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
+from walkassist_ros.sim.plant import Plant, PlantState
+from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
+from walkassist_ros.sim.user import UserForce
+
+__all__ = ['CLOCK_QOS', 'HISTORY_COLUMNS', 'STREAMS', 'MockHardware', 'SimulatedWalker', 'main',
+           'mock_param_specs']
+
+#: /clock: reliable, keep last 1, volatile; matches rclpy's best-effort clock subscription too.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: The sensor streams the faults act on, in the order they are emitted each tick.
+STREAMS = (topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES)
+#: Columns of :attr:`SimulatedWalker.history` (sim time s, pose m/rad, speeds, torques N m, force N).
+HISTORY_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'F')
+_WHEELS = ('wheel_right', 'wheel_left', 'both')
+#: Wall time [s] the lock-step peers must stay matched before the first sample.
+_SETTLE = 0.05
+#: Period [s, wall] of the lock-step timer: start and timeouts only (the answering command ticks
+#: the mock at once), so that it adds few executor wake-ups per tick.
+_LOCK_STEP_POLL = 0.01
+Sample = ForceSample | ImuSample | WheelSample
+
+
+def _nan_sample(sample: Sample) -> Sample:
+    """The sample with every value NaN (stamp kept)."""
+    nan = math.nan
+    if isinstance(sample, ForceSample):
+        return dataclasses.replace(sample, force=nan)
+    if isinstance(sample, ImuSample):
+        gyro = None if sample.gyro is None else (nan, nan, nan)
+        return dataclasses.replace(sample, accel=(nan, nan, nan), gyro=gyro)
+    return dataclasses.replace(sample, position=(nan, nan), velocity=(nan, nan), effort=(nan, nan))
+
+
+class SimulatedWalker:
+    """Plant, user, sensor models, drive model and faults of the mock; plain Python, one tick at a time.
+
+    ``samples()`` gives what the devices emit at the current time, ``command()``
+    sets the drives' torques, ``advance()`` integrates one tick. Times: walk time
+    ``t`` [s] from 0 (of the user force model and the fault windows); sim time
+    ``stamp`` = ``start_time + t`` [s] (the plant's ``plant.t`` and the stamps).
+    """
+
+    def __init__(self, config: Config, terrain: Terrain, start: Pose2D, user: UserForce, *,
+                 rate: float = 200.0, step: float = 1e-3, start_time: float = 1.0,
+                 encoder_counts: int = 0, force_noise: float = 0.0, accel_noise: float = 0.0, seed: int = 0,
+                 command_timeout: float = 0.1, brake_gain: float = 50.0,
+                 faults: Mapping[str, StreamFaults[Sample]] | None = None,
+                 stuck: tuple[StuckEncoder, StuckEncoder] | None = None, history: bool = False) -> None:
+        """Build the walker at rest at ``start`` (z from the terrain); see the module docstring for the rest."""
+        robot = config.robot
+        self.config = config
+        self.user = user
+        z0 = terrain.eval_scalar(start.y)[0]
+        self.plant = Plant(robot, terrain, self._force, PlantState(start.x, start.y, z0, start.theta), step=step)
+        self.dt = 1.0 / rate
+        self.start_time = start_time
+        self.plant.t = start_time  # the plant runs on sim time; the user's F(t) on walk time
+        self.ticks = 0
+        self.encoders = (Encoder(encoder_counts), Encoder(encoder_counts))
+        self.force_sensor = ForceSensor(force_noise, seed)
+        self.accelerometer = Accelerometer(accel_noise, robot.gravity, seed + 1)
+        self.command_timeout = command_timeout
+        self.brake_gain = brake_gain
+        self.torque_limit = config.guidance.torque_limit
+        self.standstill_speed = config.guidance.standstill_speed
+        self.faults: dict[str, StreamFaults[Sample]] = dict(faults or {})
+        for topic in STREAMS:
+            self.faults.setdefault(topic, StreamFaults())
+        self.stuck = stuck or (StuckEncoder(), StuckEncoder())
+        self._cmd = (0.0, 0.0)
+        self._cmd_hold = False
+        self._cmd_time: float | None = None
+        self._braking = True
+        self._v_ref = 0.0
+        self.history: list[tuple[float, ...]] | None = [] if history else None
+        self._record()
+
+    # -- time -----------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Walk time [s]: ticks / rate (exact multiples, no drift)."""
+        return self.ticks * self.dt
+
+    @property
+    def stamp(self) -> float:
+        """Stamp [s] of the current samples: start_time + walk time."""
+        return self.start_time + self.t
+
+    def _force(self, t: float) -> float:
+        """The user's force [N] at sim time t [s] (the model runs on walk time)."""
+        return self.user(t - self.start_time)
+
+    # -- drives ---------------------------------------------------------------------------------
+    def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
+        """Apply torques [N m] (clipped to the torque limit) from now on; ``hold`` asks for the holding brake."""
+        self._cmd = (clip(tau_r, self.torque_limit), clip(tau_l, self.torque_limit))
+        self._cmd_hold = bool(hold)
+        self._cmd_time = self.t
+
+    def watchdog_tripped(self) -> bool:
+        """No valid command for more than ``command_timeout`` s of walk time (or none yet)."""
+        return self._cmd_time is None or self.t - self._cmd_time > self.command_timeout + 1e-9
+
+    def _torques(self, t: float, s: PlantState) -> tuple[float, float]:
+        if not self._braking:
+            return self._cmd
+        w_r, w_l = self.plant.wheel_speeds(s)
+        g, lim = self.brake_gain, self.torque_limit
+        return clip(-g * w_r, lim), clip(-g * w_l, lim)
+
+    def applied_torques(self) -> tuple[float, float]:
+        """Torques [N m] the drives apply now."""
+        return self._torques(self.plant.t, self.plant.state)
+
+    def advance(self) -> None:
+        """Integrate one tick (1/rate s) with the drives' torques.
+
+        The holding brake (asked for, or the watchdog's) engages first if the walker
+        stands (|v| < standstill_speed), and during the tick at the integrator step
+        where v changes sign (a brake never drives the walker backwards); it is
+        released when no longer asked for.
+        """
+        self._braking = self.watchdog_tripped()
+        hold = self._braking or self._cmd_hold
+        plant = self.plant
+        s = plant.state
+        if hold and not s.locked and abs(s.v) < self.standstill_speed:
+            plant.lock()
+        elif s.locked and not hold:
+            plant.unlock()
+        self.ticks += 1
+        self._v_ref = plant.state.v
+        on_step = self._lock_on_reversal if hold and not plant.state.locked else None
+        plant.advance(self.stamp - plant.t, self._torques, on_step)
+        self._record()
+
+    def _lock_on_reversal(self, t: float, s: PlantState) -> None:
+        if not s.locked and s.v * self._v_ref <= 0.0:
+            self.plant.lock()
+
+    def _record(self) -> None:
+        if self.history is not None:
+            s = self.plant.state
+            tau = self.applied_torques()
+            self.history.append((self.plant.t, s.x, s.y, s.z, s.theta, s.v, s.omega, tau[0], tau[1],
+                                 self.user(self.t)))
+
+    # -- sensors --------------------------------------------------------------------------------
+    def samples(self) -> list[tuple[str, Sample]]:
+        """(topic, sample) emitted at the current time, through the faults, in the order of STREAMS."""
+        plant, s, t, stamp = self.plant, self.plant.state, self.t, self.stamp
+        tau = self.applied_torques()
+        force = ForceSample(stamp, self.force_sensor.read(self.user(t)))
+        alpha = plant.slope(s.y)
+        v_dot = 0.0 if s.locked else plant.accelerations(plant.t, s, *tau)[0]
+        accel = self.accelerometer.read(alpha, s.theta, v_dot, s.v, s.omega)
+        imu = ImuSample(stamp, accel, (0.0, 0.0, s.omega))
+        angles, speeds = plant.wheel_angles(), plant.wheel_speeds()
+        readings = [enc.read(a, w, t) for enc, a, w in zip(self.encoders, angles, speeds)]
+        readings = [stuck.apply(t, p, w) for stuck, (p, w) in zip(self.stuck, readings)]
+        wheel = WheelSample(stamp, (readings[0][0], readings[1][0]), (readings[0][1], readings[1][1]), tau)
+        out: list[tuple[str, Sample]] = []
+        produced: tuple[Sample, ...] = (force, imu, wheel)
+        for topic, item in zip(STREAMS, produced):
+            out += [(topic, x) for x in self.faults[topic].emit(t, item, _nan_sample)]
+        return out
+
+    def active_faults(self) -> list[str]:
+        """Faults acting now, as 'kind(topic)'."""
+        names = [f'{kind}({topic})' for topic in STREAMS for kind in self.faults[topic].active(self.t)]
+        names += [f'stuck_encoder({w})' for w, f in zip(topics.WHEEL_NAMES, self.stuck) if f.window.active(self.t)]
+        return names
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+
+def _topic_choice(name: str) -> ParamSpec:
+    return ParamSpec(f'faults.{name}.topic', '', f'stream of the {name} fault ("": off)', '',
+                     choices=('', *STREAMS))
+
+
+def _window_specs(name: str) -> list[ParamSpec]:
+    return [ParamSpec(f'faults.{name}.start', 0.0, f'walk time at which the {name} fault starts', 's', 0.0, 1e9),
+            ParamSpec(f'faults.{name}.duration', 0.0, f'how long the {name} fault lasts (0: never acts)', 's',
+                      0.0, 1e9)]
+
+
+def mock_param_specs() -> list[ParamSpec]:
+    """The mock's own parameters (the library Config's come from ``common.config_param_specs``)."""
+    return [
+        ParamSpec('rate', 200.0, 'tick rate: wheel_states, user_force and imu per second', 'Hz', 200.0, 10000.0,
+                  read_only=True),
+        ParamSpec('interface', 'topics', 'topics: publish the sensor topics, take wheel_torque_cmd; devices: '
+                  'serve in-process sources to the driver and sensor nodes', '', choices=('topics', 'devices'),
+                  read_only=True),
+        ParamSpec('use_sim_clock', True, 'own the time: publish /clock and tick as fast as possible (or at '
+                  'real-time pace); false: tick at wall-clock pace and stamp with the node clock',
+                  read_only=True),
+        ParamSpec('real_time', False, 'with use_sim_clock, tick at wall-clock pace', read_only=True),
+        ParamSpec('lock_step', True, 'with use_sim_clock and interface topics, wait after each wheel state '
+                  'for the torque command stamped like it', read_only=True),
+        ParamSpec('lock_step_timeout', 1.0, 'longest wall-clock wait for the answering command', 's', 1e-3, 600.0),
+        ParamSpec('start_time', 1.0, 'sim time of the walk start (not 0: a zero stamp reads as unset; a '
+                  'multiple of guidance.period keeps the guidance steps where walkassist sim has them)', 's',
+                  1e-3, 1e9, read_only=True),
+        ParamSpec('start.x', 0.0, 'start position x (default: the s_shape scenario)', 'm', read_only=True),
+        ParamSpec('start.y', 0.0, 'start position y', 'm', read_only=True),
+        ParamSpec('start.theta', math.pi / 2, 'start heading', 'rad', -2 * math.pi, 2 * math.pi, read_only=True),
+        ParamSpec('step', 1e-3, 'integrator step (RK4) of the plant', 's', 1e-5, 5e-3, read_only=True),
+        ParamSpec('command_timeout', 0.1, 'drive watchdog: no valid command for this long (walk time) gives '
+                  'zero torque and the holding brake', 's', 1e-3, 10.0),
+        ParamSpec('brake_gain', 50.0, 'holding brake as a friction brake while it stops the walker: '
+                  'tau = -brake_gain w, clipped to guidance.torque_limit', 'N m s/rad', 1e-3, 1000.0,
+                  read_only=True),
+        ParamSpec('autostart', True, 'start ticking at once; false: publish nothing until start() is called',
+                  read_only=True),
+        ParamSpec('history', False, 'keep the time series of the true state (SimulatedWalker.history)',
+                  read_only=True),
+        ParamSpec('user.mean', 10.0, 'mean handle force F0 of the user, F = F0 (1 + k sin(2 pi t / T))', 'N',
+                  -1000.0, 1000.0),
+        ParamSpec('user.ripple', 0.1, 'relative ripple k of the user force', '', -10.0, 10.0),
+        ParamSpec('user.period', 4.0, 'period T of the force ripple', 's', 1e-3, 1e6),
+        ParamSpec('user.release_after', -1.0, 'walk time at which the user lets go (negative: never)', 's',
+                  -1.0, 1e9),
+        ParamSpec('sensors.encoder_counts', 0, 'encoder counts per wheel revolution (0: ideal)', '', 0, 10**9,
+                  read_only=True),
+        ParamSpec('sensors.force_noise', 0.0, 'force sensor noise, a fraction of F drawn each reading', '',
+                  0.0, 0.99, read_only=True),
+        ParamSpec('sensors.accel_noise', 0.0, 'accelerometer white noise per axis', 'm/s^2', 0.0, 100.0,
+                  read_only=True),
+        ParamSpec('sensors.seed', 0, 'seed of the sensor noise and of the reordering', '', 0, 2**31 - 1,
+                  read_only=True),
+        _topic_choice('dropout'), *_window_specs('dropout'),
+        _topic_choice('nan'), *_window_specs('nan'),
+        ParamSpec('faults.stuck_encoder.wheel', '', 'wheel whose encoder sticks ("": off)', '',
+                  choices=('', *_WHEELS)),
+        *_window_specs('stuck_encoder'),
+        _topic_choice('delay'),
+        ParamSpec('faults.delay.delay', 0.0, 'delay of the stream\'s messages', 's', 0.0, 10.0),
+        ParamSpec('faults.delay.reorder_probability', 0.0, 'chance that a message swaps with the next one', '',
+                  0.0, 1.0),
+        *_window_specs('delay'),
+    ]
+
+
+def _window(values: Mapping[str, Any], name: str, on: bool) -> Window:
+    if not on or values[f'faults.{name}.duration'] <= 0.0:
+        return Window()
+    return Window(float(values[f'faults.{name}.start']), float(values[f'faults.{name}.duration']))
+
+
+def build_user(values: Mapping[str, Any]) -> UserForce:
+    """The user force model from parameter values (raises ParameterError)."""
+    release = values['user.release_after']
+    return UserForce(values['user.mean'], values['user.ripple'], values['user.period'],
+                     math.inf if release < 0 else float(release))
+
+
+def build_faults(values: Mapping[str, Any]) -> tuple[dict[str, StreamFaults[Sample]], tuple[StuckEncoder, ...]]:
+    """Per-stream faults and the two encoders' stuck faults from parameter values (raises ParameterError)."""
+    faults: dict[str, StreamFaults[Sample]] = {}
+    for topic in STREAMS:
+        delay_on = values['faults.delay.topic'] == topic
+        faults[topic] = StreamFaults(
+            Dropout(_window(values, 'dropout', values['faults.dropout.topic'] == topic)),
+            NaNValues(_window(values, 'nan', values['faults.nan.topic'] == topic)),
+            DelayLine(values['faults.delay.delay'] if delay_on else 0.0,
+                      values['faults.delay.reorder_probability'] if delay_on else 0.0,
+                      seed=int(values['sensors.seed']) + 2, window=_window(values, 'delay', delay_on)))
+    wheel = values['faults.stuck_encoder.wheel']
+    stuck = tuple(StuckEncoder(_window(values, 'stuck_encoder', wheel in (name, 'both')))
+                  for name in topics.WHEEL_NAMES)
+    return faults, stuck
+
+
+def build_walker(values: Mapping[str, Any], start_time: float | None = None) -> SimulatedWalker:
+    """The simulated walker from the mock's parameter values (raises ParameterError with the reason)."""
+    config = config_from_values(values)
+    terrain = terrain_from_config(config.terrain, config.base_dir)
+    robot = config.robot
+    # the friction brake must not make the RK4 step unstable: |lambda| h <= 2.5
+    stiff = 2.0 * values['brake_gain'] / (robot.mass * robot.wheel_radius ** 2) * values['step']
+    if stiff > 2.5:
+        msg = (f'brake_gain {values["brake_gain"]} N m s/rad is too stiff for step {values["step"]} s '
+               f'(2 K h / (m r^2) = {stiff:.3g} > 2.5)')
+        raise ParameterError(msg)
+    faults, stuck = build_faults(values)
+    return SimulatedWalker(
+        config, terrain, Pose2D(values['start.x'], values['start.y'], values['start.theta']), build_user(values),
+        rate=values['rate'], step=values['step'],
+        start_time=values['start_time'] if start_time is None else start_time,
+        encoder_counts=int(values['sensors.encoder_counts']), force_noise=values['sensors.force_noise'],
+        accel_noise=values['sensors.accel_noise'], seed=int(values['sensors.seed']),
+        command_timeout=values['command_timeout'], brake_gain=values['brake_gain'],
+        faults=faults, stuck=stuck, history=bool(values['history']))  # type: ignore[arg-type]
+
+
+def _cross_check(values: dict[str, Any]) -> str | None:
+    try:
+        build_user(values)
+        build_faults(values)
+    except ParameterError as err:
+        return str(err)
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# In-process devices
+# ---------------------------------------------------------------------------------------------
+
+class _Slot:
+    """The newest sample of a device, taken by its reader (thread-safe)."""
+
+    def __init__(self, lock: threading.Lock) -> None:
+        self._lock = lock
+        self._item: Any = None
+
+    def put(self, item: Any) -> None:
+        with self._lock:
+            self._item = item
+
+    def read(self) -> Any:
+        """The newest sample since the previous call, or None."""
+        with self._lock:
+            item, self._item = self._item, None
+        return item
+
+
+class _Drive:
+    """The mock's wheel drives as a :class:`~walkassist_ros.nodes.sources.WheelDrive`."""
+
+    def __init__(self, slot: _Slot, apply: Callable[[float, float, bool], None]) -> None:
+        self._slot = slot
+        self._apply = apply
+
+    def read(self) -> WheelSample | None:
+        """The newest feedback since the previous call, or None."""
+        return self._slot.read()
+
+    def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
+        """Torques [N m] and the holding-brake request, applied from the current tick on."""
+        self._apply(tau_r, tau_l, hold)
+
+
+# ---------------------------------------------------------------------------------------------
+# The node
+# ---------------------------------------------------------------------------------------------
+
+class MockHardware(Node):
+    """The simulated walker as a node; see the module docstring."""
+
+    def __init__(self, node_name: str = 'mock_hardware', **kwargs: Any) -> None:
+        """Declare and check the parameters, build the walker, create the interface; kwargs go to rclpy's Node.
+
+        Raises ParameterError (naming the parameter) for a bad parameter file.
+        """
+        super().__init__(node_name, **kwargs)
+        self._specs = mock_param_specs() + [dataclasses.replace(s, read_only=True) for s in config_param_specs()]
+        values = declare_parameters(self, self._specs)
+        self._p = values
+        self._sim_clock = bool(values['use_sim_clock'])
+        # sim time starts at start_time; without the sim clock at the node clock's now (if it has one)
+        start = values['start_time']
+        if not self._sim_clock and now_sec(self) > 0.0:
+            start = now_sec(self)
+        self.walker = build_walker(values, start)
+        #: The plant (true state, user's work integral), for the graph runner and tests.
+        self.plant = self.walker.plant
+        install_validator(self, self._specs, cross_check=_cross_check, on_change=self._on_params)
+        self._lock = threading.RLock()
+        self._devices = values['interface'] == 'devices'
+        self._lock_step = self._sim_clock and bool(values['lock_step']) and not self._devices
+        self._real_time = bool(values['real_time']) or not self._sim_clock
+        self._diag = Diagnostics(self, hardware_id='mock_hardware')
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, CLOCK_QOS) if self._sim_clock else None
+        self._pubs: dict[str, Any] = {}
+        self._slots: dict[str, _Slot] = {}
+        self._cmd_sub = None
+        if self._devices:
+            dev_lock = threading.Lock()
+            self._slots = {topic: _Slot(dev_lock) for topic in STREAMS}
+        else:
+            self._pubs = {
+                topics.USER_FORCE: self.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS),
+                topics.IMU: self.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS),
+                topics.WHEEL_STATES: self.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS),
+            }
+            self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
+                                                     topics.CONTROL_QOS)
+        self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
+        self._started = False
+        self._enabled = bool(values['autostart'])
+        self._awaiting: tuple[int, int] | None = None
+        self._await_since = 0.0
+        self._next_due = 0.0
+        self._last_clock_kick = 0.0
+        self._ready_since: float | None = None
+        #: Counters for tests and diagnostics.
+        self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0}
+        self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
+        self._diag.set('faults', OK, 'none active')
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        period = self.walker.dt if self._real_time else (_LOCK_STEP_POLL if self._lock_step else 0.0)
+        self._timer = self.create_timer(period, self._on_timer, clock=steady)
+
+    # -- public ---------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start ticking (with parameter ``autostart: false``; a no-op otherwise)."""
+        self._enabled = True
+
+    def true_state(self) -> PlantState:
+        """A copy of the plant's true state (pose, speeds, user_work and gravity_work integrals [J])."""
+        with self._lock:
+            return self.plant.state.copy()
+
+    @property
+    def walk_time(self) -> float:
+        """Walk time [s] of the current samples."""
+        return self.walker.t
+
+    @property
+    def sim_time(self) -> float:
+        """Stamp [s] of the current samples (sim time with use_sim_clock)."""
+        return self.walker.stamp
+
+    @property
+    def history(self) -> list[tuple[float, ...]] | None:
+        """Rows of HISTORY_COLUMNS per tick (parameter ``history``), else None."""
+        return self.walker.history
+
+    def force_source(self) -> _Slot:
+        """The handle force sensor as a ForceSource (interface ``devices``)."""
+        return self._device(topics.USER_FORCE)
+
+    def imu_source(self) -> _Slot:
+        """The slope sensor as an ImuSource (interface ``devices``)."""
+        return self._device(topics.IMU)
+
+    def wheel_drive(self) -> _Drive:
+        """The wheel drives as a WheelDrive (interface ``devices``)."""
+        return _Drive(self._device(topics.WHEEL_STATES), self._apply_command)
+
+    def _device(self, topic: str) -> _Slot:
+        if not self._devices:
+            msg = 'the mock serves devices only with parameter interface: devices'
+            raise RuntimeError(msg)
+        return self._slots[topic]
+
+    # -- parameters -----------------------------------------------------------------------------
+    def _on_params(self, changed: dict[str, Any]) -> None:
+        values = parameter_values(self, [s.name for s in self._specs])
+        self._p = values
+        with self._lock:
+            if any(name.startswith('user.') for name in changed):
+                self.walker.user = build_user(values)
+            if any(name.startswith('faults.') for name in changed):
+                self.walker.faults, stuck = build_faults(values)
+                self.walker.stuck = stuck  # type: ignore[assignment]
+            if 'command_timeout' in changed:
+                self.walker.command_timeout = float(values['command_timeout'])
+
+    # -- commands -------------------------------------------------------------------------------
+    def _apply_command(self, tau_r: float, tau_l: float, hold: bool) -> None:
+        with self._lock:
+            self.walker.command(tau_r, tau_l, hold)
+            self.counts['commands'] += 1
+
+    def _on_command(self, msg: JointState) -> None:
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        req = parse_torque_command(msg)
+        reason = req if isinstance(req, str) else check_fresh('torque command', msg.header.stamp,
+                                                              self.walker.stamp, self.walker.command_timeout)
+        if reason is None and not isinstance(req, str):
+            self._apply_command(req.tau_r, req.tau_l, req.hold)
+            self._diag.set('command', OK, 'commands arriving')
+        else:
+            self.counts['refused_commands'] += 1
+            self._diag.set('command', WARN, f'refused: {reason}', {'refused': self.counts['refused_commands']})
+        if self._awaiting is not None and stamp == self._awaiting:
+            self._awaiting = None
+            if self._diag.level('lock_step') == WARN:
+                self._diag.set('lock_step', OK, 'commands answer the wheel states again')
+            if not self._real_time:
+                self._tick()
+
+    # -- ticking --------------------------------------------------------------------------------
+    def _peers_ready(self) -> bool:
+        """Lock-step start: wheel_states and wheel_torque_cmd matched, every sensor and /clock reader matched."""
+        if self._pubs[topics.WHEEL_STATES].get_subscription_count() < 1:
+            return False
+        if self._cmd_sub is None or self._cmd_sub.get_publisher_count() < 1:
+            return False
+        readers = [(self._pubs[topics.USER_FORCE], topics.USER_FORCE), (self._pubs[topics.IMU], topics.IMU),
+                   (self._pubs[topics.WHEEL_STATES], topics.WHEEL_STATES)]
+        if self._clock_pub is not None:
+            readers.append((self._clock_pub, topics.CLOCK))
+        return all(pub.get_subscription_count() >= self.count_subscribers(name) for pub, name in readers)
+
+    def _on_timer(self) -> None:
+        wall = time.monotonic()
+        if not self._enabled:
+            return
+        if not self._started:
+            if self._lock_step:
+                # the peers matched, and for a settling time (discovery of further readers), before t_0
+                ready = self._peers_ready()
+                if not ready:
+                    self._ready_since = None
+                elif self._ready_since is None:
+                    self._ready_since = wall
+                if self._ready_since is None or wall - self._ready_since < _SETTLE:
+                    if self._clock_pub is not None and wall - self._last_clock_kick > 0.01:
+                        self._last_clock_kick = wall
+                        self._clock_pub.publish(ClockMsg(clock=to_time_msg(self.walker.stamp)))
+                    return
+            self._started = True
+            self._next_due = wall
+            self._emit()
+            return
+        if self._awaiting is not None:
+            if wall - self._await_since < self._p['lock_step_timeout']:
+                return
+            self.counts['lock_step_timeouts'] += 1
+            self._diag.set('lock_step', WARN, f'no command answered the wheel state within '
+                           f'{self._p["lock_step_timeout"]:.3g} s: went on with the last command',
+                           {'timeouts': self.counts['lock_step_timeouts']})
+            self._awaiting = None
+        if self._real_time:
+            if wall < self._next_due:
+                return
+            self._next_due = max(self._next_due + self.walker.dt, wall - 0.1)
+        self._tick()
+
+    def _tick(self) -> None:
+        """Advance one tick and emit the new samples."""
+        with self._lock:
+            self.walker.advance()
+        self._emit()
+
+    def _emit(self) -> None:
+        """Publish /clock and the samples of the current time; in lock-step, await the answering command."""
+        with self._lock:
+            samples = self.walker.samples()
+            walker = self.walker
+            self.counts['ticks'] = walker.ticks
+            tripped = walker.watchdog_tripped()
+            active = walker.active_faults()
+            state = walker.plant.state
+        stamp_msg = to_time_msg(walker.stamp)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp_msg))
+        awaited: tuple[int, int] | None = None
+        for topic, sample in samples:
+            if self._devices:
+                self._slots[topic].put(sample)
+                continue
+            stamp = to_time_msg(sample.stamp) if sample.stamp is not None else stamp_msg
+            if isinstance(sample, ForceSample):
+                self._pubs[topic].publish(wrench_message(sample.force, stamp))
+            elif isinstance(sample, ImuSample):
+                self._pubs[topic].publish(imu_message(sample.accel, sample.gyro, stamp,
+                                                      accel_variance=self._accel_variance))
+            else:
+                self._pubs[topic].publish(joint_state_message(sample, stamp))
+                awaited = (stamp.sec, stamp.nanosec)
+        if self._lock_step and awaited is not None:
+            self._awaiting = awaited
+            self._await_since = time.monotonic()
+        self._report(tripped, active, state)
+
+    def _report(self, tripped: bool, active: list[str], state: PlantState) -> None:
+        if tripped and self.walker.ticks > 0:
+            self._diag.set('command', ERROR, f'no valid command for {self.walker.command_timeout:.3g} s: '
+                           'zero torque, holding brake')
+        self._diag.set('faults', WARN if active else OK, ('active: ' + ', '.join(active)) if active else 'none active')
+        rate_ticks = max(1, round(1.0 / self.walker.dt))
+        if self.walker.ticks % rate_ticks == 0:
+            self._diag.set('simulation', OK, 'running', {
+                'walk_time': self.walker.t, 'x': state.x, 'y': state.y, 'theta': state.theta, 'v': state.v,
+                'omega': state.omega, 'locked': state.locked, 'user_work': state.user_work,
+                'gravity_work': state.gravity_work})
+            self._diag.publish()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console entry point: ``ros2 run walkassist_ros mock_hardware``."""
+    return run_node(MockHardware, args)

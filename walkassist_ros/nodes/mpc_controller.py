@@ -1,0 +1,625 @@
+"""mpc_controller: the slope guidance (Section VI) and the torque law (13) as a ROS 2 node.
+
+A thin shell over the library: :class:`~walkassist_ros.control.guidance.Guidance`
+plans the gains every period, :func:`~walkassist_ros.control.law.torque_law` turns the
+gains of the moment and the wheel speeds of each ``wheel_states`` message into a
+``wheel_torque_cmd``, :func:`~walkassist_ros.control.slope.slope_from_specific_force`
+gives the slope from the ``imu``.
+
+Timing. The guidance steps fall on the node clock's grid ``k * guidance.period``
+(simulated time works, the clock comes from /clock with use_sim_time). The step of a
+slot runs with the first wheel-state sample stamped at or after the slot (so it sees the
+state of the slot, as ``walkassist sim`` does, and a lock-step simulation stays
+deterministic), right after that sample's torque command is published
+(``step_after_command``), so that the step never delays a torque: the sample keeps the
+previous gains and the next one gets the new. A timer every period on the node clock
+publishes the diagnostics and runs the step itself when no wheel state came for more
+than a period. A new route is stepped on the next sample. The torque callback is cheap:
+odometry, one ``GainSchedule.gains(t)`` lookup and ``torque_law``.
+
+Safety (every input is checked: finite, in range, fresh by the age of its stamp on the
+node clock):
+
+- force invalid or stale: the handles count as released (force 0 for the guidance):
+  RELEASED braking with ``guidance.release_gain``, then the holding brake at standstill
+  (the library's ``Guidance.step``); the step is re-run at once when the force goes bad.
+- wheel states or imu stale/invalid: the active (gravity) torque ramps to zero over
+  ``fault.ramp_time`` and the fixed gain ``fault.brake_gain`` brakes; the holding brake is
+  requested at standstill (always while the wheel speeds are unknown, braking with the last
+  valid speeds until the drive's holding brake locks).
+- |v| above ``speed_limit``: the brake gain is raised to at least ``fault.brake_gain``.
+- torques are limited to ``guidance.torque_limit``; ``torque_law``'s hold never lets the
+  walker roll downhill at standstill.
+- every fault goes to /diagnostics (level and reason); all recover by themselves when the
+  inputs come back (the active torque ramps back in over ``fault.ramp_time``).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+import rclpy.clock
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+
+from walkassist_ros.control.errors import ParameterError, PlanningError
+from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
+from walkassist_ros.control.law import TorqueCommand, torque_law
+from walkassist_ros.control.params import Config, Mode, RobotParams
+from walkassist_ros.control.path import Pose2D
+from walkassist_ros.control.slope import slope_from_specific_force
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.common import ERROR, OK, STALE, WARN, Diagnostics, ParamSpec, check_finite, check_fresh, \
+    config_cross_check, config_from_values, config_param_specs, declare_parameters, install_validator, \
+    make_status, now_sec, parameter_values, quaternion_yaw, run_node, to_sec, to_time_msg, yaw_quaternion
+
+__all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
+
+#: Node-level parameters (beside the library Config's robot.*, guidance.*, mode, terrain.*).
+NODE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec('initial_pose.x', 0.0, 'odometry start x', 'm'),
+    ParamSpec('initial_pose.y', 0.0, 'odometry start y', 'm'),
+    ParamSpec('initial_pose.theta', math.pi / 2, 'odometry start heading', 'rad', -2 * math.pi, 2 * math.pi),
+    ParamSpec('max_age.wheel_states', 0.1, 'largest age of a wheel_states stamp still used', 's', 1e-3, 10.0),
+    ParamSpec('max_age.user_force', 0.1, 'largest age of a user_force stamp still used', 's', 1e-3, 10.0),
+    ParamSpec('max_age.imu', 0.1, 'largest age of an imu stamp still used', 's', 1e-3, 10.0),
+    ParamSpec('limits.max_wheel_speed', 50.0, 'wheel speeds beyond this are invalid input', 'rad/s', 1e-3, 1e4),
+    ParamSpec('limits.max_force', 300.0, 'handle forces beyond +-this are invalid input', 'N', 1.0, 1e5),
+    ParamSpec('limits.max_specific_force', 40.0, 'imu specific force magnitudes beyond this are invalid', 'm/s^2',
+              1.0, 1e3),
+    ParamSpec('speed_limit', 1.2, 'above this walking speed the brake gain is raised to fault.brake_gain', 'm/s',
+              0.01, 10.0),
+    ParamSpec('fault.ramp_time', 0.5, 'time over which the active torque ramps to zero on a sensor fault', 's',
+              0.0, 60.0),
+    ParamSpec('fault.brake_gain', 2.0, 'fixed brake gain while wheel states or imu are stale / invalid',
+              'N m s/rad', 0.0, 1e3),
+    ParamSpec('accel_filter', 0.05, 'time constant of the v_dot estimate used to compensate the imu', 's',
+              0.0, 10.0),
+    ParamSpec('odom.decimation', 1, 'publish odom on every n-th wheel-state sample', '', 1, 1000),
+    ParamSpec('odom.position_noise', 0.01, 'position drift: standard deviation per sqrt(distance travelled)',
+              'm/sqrt(m)', 0.0, 10.0),
+    ParamSpec('odom.heading_noise', 0.01, 'heading drift: standard deviation per sqrt(distance travelled)',
+              'rad/sqrt(m)', 0.0, 10.0),
+    ParamSpec('odom.speed_stddev', 0.005, 'standard deviation of the speed v', 'm/s', 0.0, 10.0),
+    ParamSpec('odom.turn_rate_stddev', 0.01, 'standard deviation of the turn rate omega', 'rad/s', 0.0, 10.0),
+    ParamSpec('async_step', True, 'run the guidance step in its own callback after the torque of the slot '
+              'sample is out (that sample keeps the previous gains); false: inline before it, as walkassist sim'),
+    ParamSpec('plan.samples', 20, 'poses of the predicted plan (nav_msgs/Path)', '', 2, 1000),
+)
+
+_UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
+
+
+def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, float]:
+    """Speed v [m/s] and turn rate omega [rad/s] from wheel speeds [rad/s]: eq. (14) inverted.
+
+    v = r (w_r + w_l) / 2, omega = r (w_r - w_l) / (2 b).
+    """
+    r, b = robot.wheel_radius, robot.half_track
+    return 0.5 * r * (w_r + w_l), 0.5 * r * (w_r - w_l) / b
+
+
+@dataclass(slots=True)
+class _Odometry:
+    """Dead-reckoned pose on the slope: x, y, z [m], theta [rad], v [m/s], omega [rad/s], distance [m]."""
+
+    x: float
+    y: float
+    theta: float
+    z: float = 0.0
+    v: float = 0.0
+    omega: float = 0.0
+    v_dot: float = 0.0
+    distance: float = 0.0
+    stamp: float = -math.inf
+    positions: tuple[float, float] = (0.0, 0.0)
+    wheel_speeds: tuple[float, float] = (0.0, 0.0)
+
+
+class MpcController(Node):
+    """The guidance and torque-law node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare parameters (library Config + node-level), create topics, timers and the guidance."""
+        super().__init__('mpc_controller', **kwargs)
+        self._config_specs = config_param_specs()
+        self._specs = [*self._config_specs, *NODE_SPECS]
+        values = declare_parameters(self, self._specs)
+        self._values = values
+        self._config = config_from_values(values)
+        self._lock = threading.Lock()
+        self._apply_node_values(values)
+        self._guidance = Guidance(self._config)
+        self._terrain = self._guidance.terrain
+        self._route: tuple[Pose2D, ...] = ()
+        self._odom = self._initial_odometry()
+        self._output: GuidanceOutput | None = None
+        self._schedule = GainSchedule(brake=self._config.guidance.release_gain)
+        self._next_step = -math.inf
+        self._last_step_t = -math.inf
+        self._unpublished: GuidanceOutput | None = None
+        self._due: Measurement | None = None
+        self.last_command: TorqueCommand | None = None
+        self._force = 0.0
+        self._force_stamp: float | None = None
+        self._force_ok = False
+        self._force_reason = 'no user_force yet'
+        self._alpha = self._map_slope(self._odom.y)
+        self._imu_stamp: float | None = None
+        self._imu_ok = False
+        self._imu_reason = 'no imu yet'
+        self._wheel_ok = False
+        self._wheel_reason = 'no wheel_states yet'
+        self._ramp = 1.0  # active-torque factor in [0, 1]
+        self._ramp_time = -math.inf
+        self._last_wheel_rx = -math.inf
+        self._samples = 0
+        self._fault_flag = False
+        self._order_warned = False
+        self._step_count = 0
+
+        self.diagnostics = Diagnostics(self)
+        self._validator = install_validator(self, self._specs, cross_check=config_cross_check(),
+                                            on_change=self._on_parameters)
+        sensors = MutuallyExclusiveCallbackGroup()
+        guidance = MutuallyExclusiveCallbackGroup()
+        self._torque_pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
+        self._odom_pub = self.create_publisher(Odometry, topics.ODOM, topics.CONTROL_QOS)
+        self._plan_pub = self.create_publisher(Path, topics.PLAN, topics.CONTROL_QOS)
+        self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
+        # force and imu first: an executor that finds all three ready takes them in this order, so a
+        # sample's torque uses the force and slope of the same instant
+        self.create_subscription(WrenchStamped, topics.USER_FORCE, self._on_force, topics.CONTROL_QOS,
+                                 callback_group=sensors)
+        self.create_subscription(Imu, topics.IMU, self._on_imu, topics.CONTROL_QOS, callback_group=sensors)
+        self.create_subscription(JointState, topics.WHEEL_STATES, self._on_wheel_states, topics.CONTROL_QOS,
+                                 callback_group=sensors)
+        self.create_subscription(Path, topics.WAYPOINTS, self._on_waypoints, topics.LATCHED_QOS,
+                                 callback_group=guidance)
+        self._timer = self.create_timer(self._config.guidance.period, self._on_period, callback_group=guidance)
+        # the asynchronous step: a steady-clock timer of period 0, armed (reset) when a slot is due;
+        # a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
+        self._step_timer = self.create_timer(0.0, self._on_step_due, callback_group=guidance,
+                                             clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self._step_timer.cancel()
+        self._watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog, callback_group=sensors)
+        for what in ('wheel_states', 'user_force', 'imu'):
+            self.diagnostics.set(what, STALE, f'no {what} yet')
+        self.diagnostics.set('route', WARN, 'no route yet (waypoints)')
+        self.get_logger().info(f'mpc_controller up: {self._config.mode.value} mode, period '
+                               f'{self._config.guidance.period} s')
+
+    # -- parameters --------------------------------------------------------------------------
+
+    def _apply_node_values(self, v: dict[str, Any]) -> None:
+        self._max_age_wheel = float(v['max_age.wheel_states'])
+        self._max_age_force = float(v['max_age.user_force'])
+        self._max_age_imu = float(v['max_age.imu'])
+        self._max_wheel_speed = float(v['limits.max_wheel_speed'])
+        self._max_force = float(v['limits.max_force'])
+        self._max_specific_force = float(v['limits.max_specific_force'])
+        self._speed_limit = float(v['speed_limit'])
+        self._ramp_duration = float(v['fault.ramp_time'])
+        self._fault_gain = float(v['fault.brake_gain'])
+        self._accel_tau = float(v['accel_filter'])
+        self._odom_every = int(v['odom.decimation'])
+        self._pos_noise = float(v['odom.position_noise'])
+        self._head_noise = float(v['odom.heading_noise'])
+        self._v_std = float(v['odom.speed_stddev'])
+        self._w_std = float(v['odom.turn_rate_stddev'])
+        self._plan_samples = int(v['plan.samples'])
+        self._async_step = bool(v['async_step'])
+
+    def _initial_odometry(self) -> _Odometry:
+        v = self._values
+        x, y, th = float(v['initial_pose.x']), float(v['initial_pose.y']), float(v['initial_pose.theta'])
+        return _Odometry(x, y, th, z=self._terrain.eval_scalar(y)[0])
+
+    def _watchdog_period(self) -> float:
+        return max(1e-3, min(self._max_age_wheel, self._max_age_imu, self._max_age_force) / 2.0)
+
+    def _on_parameters(self, changed: dict[str, Any]) -> None:
+        with self._lock:
+            self._values = parameter_values(self, [s.name for s in self._specs])
+            self._apply_node_values(self._values)
+            config_names = {s.name for s in self._config_specs}
+            if config_names & set(changed):
+                old_period = self._config.guidance.period
+                self._config = config_from_values(self._values)
+                self._guidance = Guidance(self._config)
+                self._terrain = self._guidance.terrain
+                if self._route:
+                    self._guidance.set_route(self._route)
+                self._next_step = -math.inf
+                if self._config.guidance.period != old_period:
+                    self._timer.timer_period_ns = int(self._config.guidance.period * 1e9)
+                    self._timer.reset()
+            self._watchdog.timer_period_ns = int(self._watchdog_period() * 1e9)
+        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+
+    @property
+    def config(self) -> Config:
+        """The library Config the node runs with."""
+        return self._config
+
+    @property
+    def guidance(self) -> Guidance:
+        """The library guidance object (read-only use: tests, the graph runner)."""
+        return self._guidance
+
+    @property
+    def last_output(self) -> GuidanceOutput | None:
+        """The latest guidance step's output."""
+        return self._output
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """Odometry x, y [m], theta [rad]."""
+        o = self._odom
+        return o.x, o.y, o.theta
+
+    # -- inputs -----------------------------------------------------------------------------------
+
+    def _map_slope(self, y: float) -> float:
+        return math.atan(self._terrain.eval_scalar(y)[1])
+
+    def _on_force(self, msg: WrenchStamped) -> None:
+        f = msg.wrench.force.x
+        now = now_sec(self)
+        reason = check_finite('user_force', (f, msg.wrench.force.y, msg.wrench.force.z))
+        if reason is None and abs(f) > self._max_force:
+            reason = f'user_force: {f:.6g} N beyond +-{self._max_force:.6g} N'
+        if reason is None:
+            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force)
+        with self._lock:
+            if reason is None:
+                self._force = f
+                self._force_stamp = to_sec(msg.header.stamp)
+            self._set_force_state(reason is None, reason or 'ok')
+
+    def _set_force_state(self, ok: bool, reason: str) -> None:
+        """Track the force validity; on a change to bad, re-step at once so braking starts now."""
+        was = self._force_ok
+        self._force_ok, self._force_reason = ok, reason
+        if was != ok:
+            self._next_step = -math.inf  # the next sample re-runs the step: released now / pushing again
+        if ok:
+            self.diagnostics.set('user_force', OK, 'fresh')
+        else:
+            self.diagnostics.set('user_force', ERROR, f'{reason}: handles treated as released')
+
+    def _on_imu(self, msg: Imu) -> None:
+        a = msg.linear_acceleration
+        now = now_sec(self)
+        reason = check_finite('imu', (a.x, a.y, a.z))
+        if reason is None:
+            mag = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
+            if mag > self._max_specific_force or a.z <= 0.0:
+                reason = f'imu: specific force ({a.x:.3g}, {a.y:.3g}, {a.z:.3g}) m/s^2 out of range'
+        if reason is None:
+            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu)
+        with self._lock:
+            if reason is None:
+                o = self._odom
+                self._alpha = slope_from_specific_force(a.x, a.y, a.z, o.theta, o.v_dot, o.v, o.omega)
+                self._imu_stamp = to_sec(msg.header.stamp)
+                if not self._imu_ok:
+                    self.diagnostics.set('imu', OK, 'fresh')
+                self._imu_ok, self._imu_reason = True, 'ok'
+            else:
+                self._set_imu_bad(reason)
+
+    def _set_imu_bad(self, reason: str) -> None:
+        self._imu_ok, self._imu_reason = False, reason
+        self.diagnostics.set('imu', ERROR, f'{reason}: active torque ramps out, fixed brake gain')
+
+    def _on_waypoints(self, msg: Path) -> None:
+        route = []
+        for pose in msg.poses:
+            p, q = pose.pose.position, pose.pose.orientation
+            route.append(Pose2D(p.x, p.y, quaternion_yaw(q.x, q.y, q.z, q.w)))
+        with self._lock:
+            try:
+                self._guidance.set_route(route)
+            except PlanningError as err:
+                self.diagnostics.set('route', ERROR, f'route refused: {err}')
+                return
+            self._route = tuple(route)
+            self._next_step = -math.inf
+        if route:
+            self.diagnostics.set('route', OK, f'{len(route)} waypoints, goal ({route[-1].x:.3f}, {route[-1].y:.3f}, '
+                                              f'{route[-1].theta:.3f})')
+        else:
+            self.diagnostics.set('route', WARN, 'empty route: idle')
+
+    # -- the fast path: wheel states -> torque ----------------------------------------------------
+
+    def _on_wheel_states(self, msg: JointState) -> None:
+        now = now_sec(self)
+        stamp = to_sec(msg.header.stamp)
+        reason = self._check_wheels(msg, now)
+        with self._lock:
+            self._last_wheel_rx = now
+            if reason is None and stamp <= self._odom.stamp:
+                # delayed / reordered sample: no odometry update, answer with the current state
+                self.diagnostics.set('wheel_order', WARN, f'sample stamped {stamp:.3f} s is not newer than '
+                                                          f'{self._odom.stamp:.3f} s: dropped')
+                self._order_warned = True
+                self._command(self._odom.stamp, msg.header.stamp, self._odom.wheel_speeds,
+                              fault=not self._imu_ok)
+                return
+            if reason is not None:
+                self._wheel_fault(reason, now)
+                self._command(now, msg.header.stamp, self._odom.wheel_speeds, fault=True)
+                return
+            w_r, w_l = msg.velocity[0], msg.velocity[1]
+            self._integrate(stamp, w_r, w_l, (msg.position[0], msg.position[1]) if len(msg.position) >= 2
+                            else self._odom.positions)
+            if not self._wheel_ok:
+                self._wheel_ok, self._wheel_reason = True, 'ok'
+                self.diagnostics.set('wheel_states', OK, 'fresh')
+            if self._order_warned:
+                self._order_warned = False
+                self.diagnostics.set('wheel_order', OK, 'in order again')
+            self._check_force_age(now)
+            self._check_imu_age(now)
+            due = stamp >= self._next_step - 1e-9
+            if due and not self._async_step:
+                self._step(stamp)
+            self._command(stamp, msg.header.stamp, (w_r, w_l), fault=not self._imu_ok)
+            if due and self._async_step:
+                # off the latency path: snapshot the slot's measurement, step in the guidance callback
+                self._due = self._measurement(stamp)
+                self._next_step = self._slot_after(stamp)
+                self._step_timer.reset()
+            self._samples += 1
+            if self._samples % self._odom_every == 0:
+                self._publish_odom(msg.header.stamp)
+            self._flush_step()
+
+    def _check_wheels(self, msg: JointState, now: float) -> str | None:
+        if len(msg.velocity) < 2:
+            return f'wheel_states: {len(msg.velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
+        if msg.name and list(msg.name[:2]) != list(topics.WHEEL_NAMES):
+            return f'wheel_states: names {list(msg.name)}, expected {list(topics.WHEEL_NAMES)}'
+        reason = check_finite('wheel_states velocity', msg.velocity[:2])
+        if reason is None and len(msg.position) >= 2:
+            reason = check_finite('wheel_states position', msg.position[:2])
+        if reason is None:
+            fastest = max(abs(msg.velocity[0]), abs(msg.velocity[1]))
+            if fastest > self._max_wheel_speed:
+                reason = f'wheel_states: wheel speed {fastest:.6g} rad/s beyond {self._max_wheel_speed:.6g} rad/s'
+        if reason is None:
+            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel)
+        return reason
+
+    def _wheel_fault(self, reason: str, now: float) -> None:
+        if self._wheel_ok or self._wheel_reason != reason:
+            self.diagnostics.set('wheel_states', ERROR, f'{reason}: active torque ramps out, fixed brake gain, hold')
+        self._wheel_ok, self._wheel_reason = False, reason
+
+    def _check_force_age(self, now: float) -> None:
+        if self._force_ok and self._force_stamp is not None and now - self._force_stamp > self._max_age_force:
+            self._set_force_state(False, f'user_force: stale, {now - self._force_stamp:.3f} s old '
+                                         f'(max {self._max_age_force:.3f} s)')
+
+    def _check_imu_age(self, now: float) -> None:
+        if self._imu_ok and self._imu_stamp is not None and now - self._imu_stamp > self._max_age_imu:
+            self._set_imu_bad(f'imu: stale, {now - self._imu_stamp:.3f} s old (max {self._max_age_imu:.3f} s)')
+
+    def _integrate(self, stamp: float, w_r: float, w_l: float, positions: tuple[float, float]) -> None:
+        """Odometry on the slope (midpoint rule): dx = v cos(theta) dt, dy = v sin(theta) cos(alpha) dt."""
+        o = self._odom
+        v, omega = wheel_to_body(w_r, w_l, self._config.robot)
+        dt = stamp - o.stamp
+        if math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel:
+            v_mid = 0.5 * (v + o.v)
+            th_mid = o.theta + 0.25 * (omega + o.omega) * dt
+            s_th = math.sin(th_mid)
+            z1 = self._terrain.eval_scalar(o.y)[1]
+            y_mid = o.y + 0.5 * v_mid * s_th * dt / math.sqrt(1.0 + z1 * z1)  # alpha at the midpoint
+            z1 = self._terrain.eval_scalar(y_mid)[1]
+            cos_a = 1.0 / math.sqrt(1.0 + z1 * z1)
+            o.x += v_mid * math.cos(th_mid) * dt
+            o.y += v_mid * s_th * cos_a * dt
+            o.theta = math.remainder(o.theta + 0.5 * (omega + o.omega) * dt, 2.0 * math.pi)
+            o.distance += abs(v_mid) * dt
+            acc = (v - o.v) / dt
+            k = dt / (self._accel_tau + dt) if self._accel_tau > 0 else 1.0
+            o.v_dot += k * (acc - o.v_dot)
+        o.z = self._terrain.eval_scalar(o.y)[0]
+        o.v, o.omega, o.stamp = v, omega, stamp
+        o.positions, o.wheel_speeds = positions, (w_r, w_l)
+
+    def _measurement(self, t: float) -> Measurement:
+        o = self._odom
+        force = self._force if self._force_ok else 0.0
+        alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z)
+
+    def _slot_after(self, t: float) -> float:
+        period = self._config.guidance.period
+        return (math.floor(t / period + 1e-9) + 1) * period
+
+    def _step(self, t: float) -> None:
+        """One guidance step for the slot at ``t`` [s] (node clock), inline; schedules the next slot."""
+        self._apply_step(self._guidance.step(self._measurement(t)))
+        self._next_step = self._slot_after(t)
+
+    def _apply_step(self, out: GuidanceOutput) -> None:
+        self._output = out
+        self._schedule = out.schedule
+        self._last_step_t = out.t if math.isfinite(out.t) else self._last_step_t
+        self._step_count += 1
+        self._unpublished = out  # status and plan go out after the torque command
+
+    def _on_step_due(self) -> None:
+        """Guidance callback (one-shot timer): the step of the snapshot taken at the slot sample."""
+        self._step_timer.cancel()
+        with self._lock:
+            m, self._due = self._due, None
+            guidance = self._guidance
+        if m is None:
+            return
+        out = guidance.step(m)  # outside the lock: the sensor callbacks go on meanwhile
+        with self._lock:
+            if guidance is self._guidance:
+                self._apply_step(out)
+            self._flush_step()
+
+    def _flush_step(self) -> None:
+        out, self._unpublished = self._unpublished, None
+        if out is not None:
+            self._publish_step(out)
+
+    def _update_ramp(self, now: float, fault: bool) -> float:
+        """Active-torque factor: ramps to 0 on a fault and back to 1, each over fault.ramp_time [s]."""
+        dt = now - self._ramp_time if math.isfinite(self._ramp_time) else 0.0
+        self._ramp_time = now
+        rate = math.inf if self._ramp_duration <= 0 else max(dt, 0.0) / self._ramp_duration
+        if fault:
+            self._ramp = max(0.0, self._ramp - rate)
+        else:
+            self._ramp = min(1.0, self._ramp + rate)
+        return self._ramp
+
+    def _command(self, t: float, stamp_msg: Any, speeds: Sequence[float], *, fault: bool) -> TorqueCommand:
+        """torque_law with the gains at ``t`` and publish wheel_torque_cmd (stamped like the sample)."""
+        g = self._config.guidance
+        o = self._odom
+        ramp = self._update_ramp(t, fault or not self._wheel_ok)
+        if fault or not self._wheel_ok:
+            k_r = k_l = self._fault_gain
+            hold = (not self._wheel_ok) or abs(o.v) < g.standstill_speed
+        else:
+            k_r, k_l = self._schedule.gains(t)
+            hold = self._schedule.hold
+        if abs(o.v) > self._speed_limit:
+            k_r, k_l = max(k_r, self._fault_gain), max(k_l, self._fault_gain)
+            if not self._fault_flag:
+                self.diagnostics.set('speed', WARN, f'speed {o.v:.3f} m/s above the limit {self._speed_limit:.3f} '
+                                                    'm/s: braking')
+                self._fault_flag = True
+        elif self._fault_flag:
+            self.diagnostics.set('speed', OK, 'within the limit')
+            self._fault_flag = False
+        alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
+        # the ramp scales the active torque (1/2) m g r sin(theta) sin(alpha) through sin(alpha)
+        alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
+        cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._config.robot,
+                         self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
+        msg = JointState()
+        msg.header.stamp = stamp_msg
+        msg.header.frame_id = topics.FRAME_BASE
+        msg.name = list(topics.WHEEL_NAMES)
+        msg.effort = [cmd.tau_r, cmd.tau_l]
+        if cmd.hold:
+            msg.position = [float(o.positions[0]), float(o.positions[1])]
+        self._torque_pub.publish(msg)
+        self.last_command = cmd
+        return cmd
+
+    # -- timers -----------------------------------------------------------------------------------
+
+    def _on_watchdog(self) -> None:
+        """Sensor silence: no wheel_states / imu / force within their max age -> safe command."""
+        now = now_sec(self)
+        with self._lock:
+            self._check_force_age(now)
+            self._check_imu_age(now)
+            silent = now - self._last_wheel_rx
+            age = now - self._odom.stamp
+            if self._samples and age > self._max_age_wheel and silent > self._max_age_wheel:
+                self._wheel_fault(f'wheel_states: stale, {age:.3f} s old (max {self._max_age_wheel:.3f} s)', now)
+                self._command(now, to_time_msg(max(now, 0.0)), self._odom.wheel_speeds, fault=True)
+
+    def _on_period(self) -> None:
+        """Every period: run the step if no sample did; publish status and diagnostics."""
+        now = now_sec(self)
+        with self._lock:
+            if now - self._last_step_t > 1.5 * self._config.guidance.period:
+                self._step(now)
+            self._flush_step()
+        self.diagnostics.publish()
+
+    # -- outputs ---------------------------------------------------------------------------------
+
+    def _publish_step(self, out: GuidanceOutput) -> None:
+        k_r, k_l = out.schedule.gains(out.t) if math.isfinite(out.t) else (math.nan, math.nan)
+        level = OK
+        if out.action in (Action.RELEASED, Action.INVALID):
+            level = WARN
+        values = {
+            'action': out.action.value, 'K_r': k_r, 'K_l': k_l, 'p': out.p, 'a': out.a, 'n': out.n,
+            'planner': out.planner, 'waypoint': out.waypoint_index, 'goal_reached': out.goal_reached,
+            'mode': self._config.mode.value, 't_f': out.t_f, 't': out.t,
+            'arrival_time': out.arrival_time if out.arrival_time is not None else math.nan,
+            'hold': out.hold, 'saturated': out.saturated,
+        }
+        status = make_status(f'{self.get_name()}: guidance', level, out.message or out.action.value, values)
+        self._status_pub.publish(status)
+        self.diagnostics.set('guidance', level, out.message or out.action.value,
+                             {'action': out.action.value, 'waypoint': out.waypoint_index})
+        if out.schedule.pieces:
+            self._publish_plan(out)
+
+    def _publish_plan(self, out: GuidanceOutput) -> None:
+        pred = out.predicted(self._plan_samples)
+        path = Path()
+        path.header.stamp = to_time_msg(max(out.t, 0.0))
+        path.header.frame_id = topics.FRAME_ODOM
+        for t, x, y, th in zip(pred['t'], pred['x'], pred['y'], pred['theta']):
+            ps = PoseStamped()
+            ps.header.frame_id = topics.FRAME_ODOM
+            ps.header.stamp = to_time_msg(max(float(t), 0.0))
+            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+            ps.pose.position.z = float(self._terrain.eval_scalar(float(y))[0])
+            q = yaw_quaternion(float(th))
+            ps.pose.orientation.x, ps.pose.orientation.y, ps.pose.orientation.z, ps.pose.orientation.w = q
+            path.poses.append(ps)
+        self._plan_pub.publish(path)
+
+    def _publish_odom(self, stamp_msg: Any) -> None:
+        o = self._odom
+        msg = Odometry()
+        msg.header.stamp = stamp_msg
+        msg.header.frame_id = topics.FRAME_ODOM
+        msg.child_frame_id = topics.FRAME_BASE
+        p = msg.pose.pose
+        p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
+        var_xy = 1e-6 + self._pos_noise ** 2 * o.distance
+        var_th = 1e-6 + self._head_noise ** 2 * o.distance
+        z1 = self._terrain.eval_scalar(o.y)[1]
+        cov = [0.0] * 36
+        cov[0], cov[7], cov[14] = var_xy, var_xy, var_xy * z1 * z1 + 1e-6
+        cov[21] = cov[28] = _UNKNOWN_VARIANCE
+        cov[35] = var_th
+        msg.pose.covariance = cov
+        msg.twist.twist.linear.x = o.v
+        msg.twist.twist.angular.z = o.omega
+        tcov = [0.0] * 36
+        tcov[0] = self._v_std ** 2
+        tcov[7] = tcov[14] = 1e-6  # no side slip, no vertical speed (nonholonomic)
+        tcov[21] = tcov[28] = _UNKNOWN_VARIANCE
+        tcov[35] = self._w_std ** 2
+        msg.twist.covariance = tcov
+        self._odom_pub.publish(msg)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ros2 run walkassist_ros mpc_controller --ros-args --params-file config/walkassist.yaml``."""
+    return run_node(MpcController, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
