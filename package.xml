@@ -21,6 +21,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- cantools, mcap and python-can-remote have no rosdep keys: pip install cantools mcap python-can-remote -->
 
   <test_depend>python3-pytest</test_depend>
 

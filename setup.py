@@ -15,7 +15,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML', 'python-can>=4.4', 'cantools>=39', 'mcap>=1.1'],
     python_requires='>=3.11',
     zip_safe=True,
     maintainer='walkassist_ros developers',

@@ -117,31 +117,18 @@ def _json_default(o: object) -> Any:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """Time the guidance step and whole closed-loop runs; print JSON."""
-    config = _config(args)
-    steps: list[float] = []
-    runs: dict[str, Any] = {}
-    for name in SCENARIOS:
-        walls = []
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            result = run_walk(name, config)
-            walls.append(time.perf_counter() - t0)
-            steps.extend(_step_times(result))
-        wall = float(np.median(walls))
-        runs[name] = {'sim_duration_s': result.duration, 'wall_s_median': wall,
-                      'real_time_factor': result.duration / wall, 'goal_reached': bool(result.goal_reached)}
-    a = np.asarray(steps)
-    out = {
-        'guidance_step_ms': {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)),
-                             'p99': float(np.percentile(a, 99)), 'count': len(a)},
-        'closed_loop': runs,
-        'repeat': args.repeat,
-        'python': sys.version.split()[0],
-        'numpy': np.__version__,
-    }
-    print(json.dumps(out, indent=2))
-    return 0
+    """Run the benchmarks (walkassist_ros/bench.py) and print JSON."""
+    from walkassist_ros.bench import SECTIONS, run_bench
+
+    sections = args.only.split(',') if args.only else list(SECTIONS)
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown:
+        print(f'walkassist: error: unknown bench section(s) {", ".join(unknown)}; choose from {", ".join(SECTIONS)}',
+              file=sys.stderr)
+        return 2
+    out = run_bench(_config(args), sections, args.repeat)
+    print(json.dumps(out, indent=2, default=_json_default))
+    return 1 if any(isinstance(v, dict) and 'error' in v for v in out.values()) else 0
 
 
 def cmd_walk(args: argparse.Namespace) -> int:
@@ -161,10 +148,6 @@ def cmd_walk(args: argparse.Namespace) -> int:
     else:
         print(graph_table(result, sim))
     return 0 if result.goal_reached else 1
-
-
-def _step_times(result: SimResult) -> list[float]:
-    return list(result.step_times_ms)
 
 
 def _bag_error(err: Exception) -> int:
@@ -248,7 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
     bench.add_argument('--params', type=Path, default=None)
-    bench.add_argument('--repeat', type=int, default=3)
+    bench.add_argument('--repeat', type=int, default=3, help='closed-loop runs per scenario')
+    bench.add_argument('--only', default='', metavar='SECTIONS',
+                       help='comma-separated: guidance, latency, graph, can, bag (default: all)')
     bench.set_defaults(func=cmd_bench, mode=None)
 
     bag = sub.add_parser('bag', help='inspect and repair rosbag2 (MCAP) bags')

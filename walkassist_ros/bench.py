@@ -1,0 +1,106 @@
+"""`walkassist bench`: every speed goal of the project measured in one run, as JSON.
+
+Sections (``--only`` picks some): ``guidance`` (the MPC step per call over
+both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
+to torque command through the controller node, in one process), ``graph``
+(the node graph's S-shaped run on simulated time), ``can`` (bus load, frame
+costs, feedback-to-torque latency on a virtual bus), ``bag`` (the recorder's
+writer). Medians and percentiles come from this one run; the machine's load
+is what it is, so compare ratios measured together.
+"""
+
+from __future__ import annotations
+
+import logging
+import platform
+import sys
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from walkassist_ros.control.params import Config
+from walkassist_ros.sim.walk import SCENARIOS, run_walk
+
+__all__ = ['SECTIONS', 'run_bench']
+
+log = logging.getLogger(__name__)
+
+
+def _stats(values_ms: list[float]) -> dict[str, float]:
+    a = np.asarray(values_ms, dtype=float)
+    return {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+            'count': int(a.size)}
+
+
+def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The guidance step's time per call [ms] over both scenarios, and the closed loop's real-time factor."""
+    steps: list[float] = []
+    runs: dict[str, Any] = {}
+    for name in SCENARIOS:
+        walls = []
+        result = None
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            result = run_walk(name, config)
+            walls.append(time.perf_counter() - t0)
+            steps.extend(result.step_times_ms)
+        assert result is not None
+        wall = float(np.median(walls))
+        runs[name] = {'sim_duration_s': result.duration, 'wall_s_median': wall,
+                      'real_time_factor': result.duration / wall, 'goal_reached': bool(result.goal_reached)}
+    return {'guidance_step_ms': _stats(steps), 'closed_loop': runs, 'repeat': repeat}
+
+
+def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Wheel state to torque command through the mpc_controller node [ms], also while guidance steps run."""
+    from walkassist_ros.nodes.graph import bench_latency as run
+
+    return run(config=config)
+
+
+def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The S-shaped run of the node graph on simulated time: wall time and real-time factor."""
+    from walkassist_ros.nodes.graph import bench_graph as run
+
+    return run('s_shape', config=config)
+
+
+def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """CAN bus load at the DBC rates, encode/decode cost per frame and feedback-to-torque latency."""
+    from walkassist_ros.can.load import bench_can as run
+
+    return run()
+
+
+def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Messages per second the bag writer takes, for the walker's message types."""
+    from walkassist_ros.bag.bench import bench_writer
+
+    return bench_writer()
+
+
+SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
+    'guidance': bench_guidance,
+    'latency': bench_latency,
+    'graph': bench_graph,
+    'can': bench_can,
+    'bag': bench_bag,
+}
+
+
+def run_bench(config: Config, sections: list[str], repeat: int = 3) -> dict[str, Any]:
+    """Run the named sections; a section that fails reports its error instead of figures."""
+    out: dict[str, Any] = {
+        'machine': {'python': sys.version.split()[0], 'numpy': np.__version__, 'cpu': platform.processor() or
+                    platform.machine(), 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
+    }
+    for name in sections:
+        t0 = time.perf_counter()
+        try:
+            out[name] = SECTIONS[name](config, repeat)
+        except Exception as err:  # a benchmark must report, not crash the others
+            log.exception('bench section %s failed', name)
+            out[name] = {'error': f'{type(err).__name__}: {err}'}
+        print(f'walkassist bench: {name} took {time.perf_counter() - t0:.1f} s', file=sys.stderr)
+    return out
