@@ -140,3 +140,14 @@ def test_schedule_interpolates_and_holds() -> None:
     assert s.gains(1.25) == pytest.approx((0.5, 1.5))
     assert s.gains(5.0) == (2.0, 0.0)
     assert s.gains(0.0) == (0.0, 2.0)
+
+
+def test_release_during_the_final_approach_brakes() -> None:
+    """Letting go of the handles while committed to the goal brakes at once, and re-plans after."""
+    g = Guidance(Config())
+    g.set_route([Pose2D(0.0, 0.06, math.pi / 2)])
+    assert g.step(_m(v=0.3)).arrival_time is not None
+    out = g.step(_m(t=0.05, y=0.015, v=0.3, force=0.0))
+    assert out.action is Action.RELEASED and not out.goal_reached
+    again = g.step(_m(t=0.1, y=0.03, v=0.25))
+    assert again.action is Action.GUIDE and again.message != 'final approach'

@@ -315,8 +315,7 @@ def test_wheel_state_dropout_brakes_and_holds_then_recovers(harness: Harness) ->
     watchdog = harness.cmds[n_before:]
     assert watchdog, 'the watchdog sent no safe command'
     assert all(len(c.position) == 2 for c in watchdog[-3:])  # holding brake requested
-    gain = harness.ctl.get_parameter('fault.brake_gain').value
-    assert watchdog[-1].effort[0] <= -gain * harness.v / R * 0.99 + 1e-9 or watchdog[-1].effort[0] < 0
+    assert all(c.effort[0] < 0 and c.effort[1] < 0 for c in watchdog[-3:])  # braking the last known motion
     for _ in range(5):
         cmd = harness.tick()
     assert harness.diag('wheel_states')[0] == _level(OK)

@@ -280,6 +280,10 @@ class Guidance:
             if self.goal_reached:
                 return self._brake(m, Action.GOAL, 'goal reached (start equals goal)')
             return self._brake(m, Action.IDLE, 'no route')
+        p = self.params
+        if m.force < p.force_tol and not self.goal_reached:
+            self._committed = None  # a release ends the final approach too; re-plan when the user pushes again
+            return self._brake(m, Action.RELEASED, f'user force {m.force:.3g} N below F_tol: braking')
         if self._committed is not None:
             arrival = self._committed.arrival_time
             assert arrival is not None
@@ -293,9 +297,6 @@ class Guidance:
         if self.goal_reached:
             return self._brake(m, Action.GOAL, 'goal reached')
         self._advance(m)
-        p = self.params
-        if m.force < p.force_tol:
-            return self._brake(m, Action.RELEASED, f'user force {m.force:.3g} N below F_tol: braking')
         push = net_push(m.force, m.theta, m.slope, self.robot, self.mode)
         if m.v < p.v_tol:
             if needs_hold(m.v, push, p.standstill_speed, p.force_tol):

@@ -24,7 +24,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -295,7 +295,7 @@ def _trapz(y: np.ndarray, x: np.ndarray) -> float:
 # Benchmarks (called by `walkassist bench`; no timing assertions in tests)
 # -------------------------------------------------------------------------------------------------
 
-def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'single',
+def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',
                   config: Config | None = None) -> dict[str, Any]:
     """Latency [ms] from a wheel_states message to the wheel_torque_cmd it causes, in one process.
 
@@ -397,7 +397,7 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'sin
         rclpy.try_shutdown(context=ctx)
 
 
-def bench_graph(scenario: str = 's_shape', executor: str = 'single', config: Config | None = None) -> dict[str, Any]:
+def bench_graph(scenario: str = 's_shape', executor: str = 'events', config: Config | None = None) -> dict[str, Any]:
     """Wall time and real-time factor of a whole graph run on simulated time."""
     res = run_graph(scenario, config, executor=executor)
     return {'scenario': scenario, 'executor': executor, 'sim_duration_s': res.duration, 'wall_s': res.wall_time,

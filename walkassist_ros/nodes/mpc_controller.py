@@ -51,10 +51,10 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.control.errors import ParameterError, PlanningError
+from walkassist_ros.control.errors import PlanningError
 from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import TorqueCommand, torque_law
-from walkassist_ros.control.params import Config, Mode, RobotParams
+from walkassist_ros.control.params import Config, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.nodes import topics
