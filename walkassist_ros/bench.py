@@ -56,14 +56,14 @@ def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Wheel state to torque command through the mpc_controller node [ms], also while guidance steps run."""
     from walkassist_ros.nodes.graph import bench_latency as run
 
-    return run(config=config)
+    return run(executor='events', config=config)
 
 
 def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run of the node graph on simulated time: wall time and real-time factor."""
     from walkassist_ros.nodes.graph import bench_graph as run
 
-    return run('s_shape', config=config)
+    return run('s_shape', executor='events', config=config)
 
 
 def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
