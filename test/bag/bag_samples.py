@@ -24,7 +24,8 @@ def make_message(msgtype: str, i: int) -> Any:
     from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, WrenchStamped
-    from nav_msgs.msg import Odometry, Path as PathMsg
+    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Path as PathMsg
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Imu, JointState
 

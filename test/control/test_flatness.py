@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from walkassist_ros.control.flatness import (
-    SINGULAR_WHEEL_SPEED, boundary_conditions, brake_gains, flat_state, passive_index, wheel_speeds,
+    SINGULAR_WHEEL_SPEED,
+    boundary_conditions,
+    brake_gains,
+    flat_state,
+    passive_index,
+    wheel_speeds,
 )
 from walkassist_ros.control.law import torque_law
 from walkassist_ros.control.params import Mode, RobotParams

@@ -9,7 +9,14 @@ import pytest
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import (
-    DEFAULT_CONFIG, Config, GuidanceParams, IndexEvaluation, Mode, RobotParams, config_from_mapping, load_config,
+    DEFAULT_CONFIG,
+    Config,
+    GuidanceParams,
+    IndexEvaluation,
+    Mode,
+    RobotParams,
+    config_from_mapping,
+    load_config,
 )
 
 

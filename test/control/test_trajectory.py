@@ -12,7 +12,12 @@ from walkassist_ros.control.flatness import boundary_conditions, flat_state
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.terrain import CubicSlope, SigmoidSlope
 from walkassist_ros.control.trajectory import (
-    QuinticTrajectory, ScaledTrajectory, TimeTransform, plan_constant_speed, quintic_coefficients, speed_cost,
+    QuinticTrajectory,
+    ScaledTrajectory,
+    TimeTransform,
+    plan_constant_speed,
+    quintic_coefficients,
+    speed_cost,
 )
 
 SLOPE = SigmoidSlope()

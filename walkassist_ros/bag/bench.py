@@ -16,7 +16,8 @@ def walker_samples() -> list[tuple[str, str, bytes]]:
     """(topic, type, serialized CDR) of one typical message of each type the walker records."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, WrenchStamped
-    from nav_msgs.msg import Odometry, Path as PathMsg
+    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Path as PathMsg
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Imu, JointState

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 from .errors import BagError
@@ -132,7 +132,7 @@ class _Gen:
         return 1, 0
 
 
-@lru_cache(maxsize=None)
+@cache
 def length_function(typename: str) -> LengthFunction:
     """A function ``f(data) -> int``: the exact length of CDR ``data`` of ``typename`` (header included)."""
     full = normalize_type(typename)

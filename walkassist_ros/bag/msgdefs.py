@@ -15,7 +15,7 @@ import json
 import os
 import re
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +71,7 @@ def _interface_file(typename: str, ext: str) -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def _msg_text(typename: str) -> str:
     return _interface_file(typename, '.msg').read_text(encoding='utf-8')
 
@@ -86,7 +86,7 @@ def _dependencies(text: str, package: str) -> list[str]:
     return sorted(deps)
 
 
-@lru_cache(maxsize=None)
+@cache
 def message_definition(typename: str) -> str:
     """The full ``ros2msg`` text of ``typename`` with its dependencies, as rosbag2 writes it."""
     seen: set[str] = set()
@@ -106,7 +106,7 @@ def message_definition(typename: str) -> str:
     return append(typename, 50)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _json(typename: str) -> dict[str, Any]:
     path = _interface_file(typename, '.json')
     try:
@@ -117,7 +117,7 @@ def _json(typename: str) -> dict[str, Any]:
     return data
 
 
-@lru_cache(maxsize=None)
+@cache
 def type_hash(typename: str) -> str:
     """The RIHS01 type hash of ``typename`` (from rosidl's ``.json``), or '' if there is none."""
     full = normalize_type(typename)
@@ -131,7 +131,7 @@ def type_hash(typename: str) -> str:
     return ''
 
 
-@lru_cache(maxsize=None)
+@cache
 def type_description(typename: str) -> dict[str, list[dict[str, Any]]]:
     """Fields of ``typename`` and of every type it references, by full type name (from the ``.json``)."""
     full = normalize_type(typename)

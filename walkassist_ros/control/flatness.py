@@ -233,4 +233,5 @@ def passive_index(gains: Gains, force: float, robot: RobotParams) -> NDArray:
 
     ``force`` F [N] must be positive (the paper computes p only then).
     """
-    return np.minimum(gains.K_r * np.abs(gains.w_r), gains.K_l * np.abs(gains.w_l)) * (1.0 / (force * robot.wheel_radius))
+    brake_r = gains.K_r * np.abs(gains.w_r)
+    return np.minimum(brake_r, gains.K_l * np.abs(gains.w_l)) * (1.0 / (force * robot.wheel_radius))

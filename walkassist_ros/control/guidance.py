@@ -34,9 +34,10 @@ from __future__ import annotations
 import bisect
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -197,7 +198,7 @@ class GuidanceOutput:
         return self.schedule.hold
 
     def predicted(self, samples_per_piece: int = 20) -> dict[str, NDArray]:
-        """Predicted t [s], x, y [m], theta [rad], v [m/s] along the planned pieces (the whole plan to each waypoint)."""
+        """Predicted t [s], x, y [m], theta [rad], v [m/s] along the first planned piece, to its waypoint."""
         keys = ('t', 'x', 'y', 'theta', 'v')
         cols: dict[str, list[NDArray]] = {k: [] for k in keys}
         for piece in self.schedule.pieces:
@@ -380,7 +381,8 @@ class Guidance:
             # the plan reaches this waypoint inside the period: continue from the predicted state there
             out = sel.trajectory.eval(np.array([tf]))
             v_arr = float(np.hypot(out.y1d[0], out.y2d[0] * math.sqrt(1.0 + terrain.eval_scalar(w.y)[1] ** 2)))
-            state = (w.x, w.y, w.theta, max(v_arr, self.params.v_tol), max(v_arr, self.params.v_tol) * self._curvature(index))
+            v_next = max(v_arr, self.params.v_tol)
+            state = (w.x, w.y, w.theta, v_next, v_next * self._curvature(index))
             z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
             slope_alpha, z_now = math.atan(z1_w), z_w
             t_rel += tf

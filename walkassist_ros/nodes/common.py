@@ -65,8 +65,7 @@ from typing import Any
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
-    SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -74,8 +73,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.time import Time
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.control.params import Config, GuidanceParams, IndexEvaluation, Mode, RobotParams, \
-    config_from_mapping
+from walkassist_ros.control.params import (
+    Config,
+    GuidanceParams,
+    IndexEvaluation,
+    Mode,
+    RobotParams,
+    config_from_mapping,
+)
 from walkassist_ros.nodes import topics
 
 __all__ = [
@@ -582,7 +587,7 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
     A ParameterError raised by the node's constructor (bad parameter file) is
     logged and gives exit code 2.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=None if args is None else list(args))
     try:
         node = node_cls()
     except ParameterError as err:

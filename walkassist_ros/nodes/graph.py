@@ -304,10 +304,9 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
     controller, on ``executor`` in the main thread, answers each with a torque command.
     Returns p50/p99/max over all samples and over the samples that ran a guidance step.
     """
+    from walkassist_ros.control.guidance import Guidance
     from walkassist_ros.nodes.mpc_controller import MpcController
     from walkassist_ros.nodes.planner import route_message
-
-    from walkassist_ros.control.guidance import Guidance
 
     config = config or load_config()
     sc = SCENARIOS['s_shape']

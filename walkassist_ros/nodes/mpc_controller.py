@@ -58,9 +58,29 @@ from walkassist_ros.control.params import Config, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import ERROR, OK, STALE, WARN, Diagnostics, ParamSpec, check_finite, check_fresh, \
-    config_cross_check, config_from_values, config_param_specs, declare_parameters, install_validator, \
-    make_status, now_sec, parameter_values, quaternion_yaw, run_node, to_sec, to_time_msg, yaw_quaternion
+from walkassist_ros.nodes.common import (
+    ERROR,
+    OK,
+    STALE,
+    WARN,
+    Diagnostics,
+    ParamSpec,
+    check_finite,
+    check_fresh,
+    config_cross_check,
+    config_from_values,
+    config_param_specs,
+    declare_parameters,
+    install_validator,
+    make_status,
+    now_sec,
+    parameter_values,
+    quaternion_yaw,
+    run_node,
+    to_sec,
+    to_time_msg,
+    yaw_quaternion,
+)
 
 __all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
 

@@ -30,9 +30,26 @@ from walkassist_ros.control.errors import ControlError
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import ERROR, OK, STALE, WARN, Diagnostics, ParamSpec, check_finite, \
-    check_fresh, config_cross_check, config_from_values, config_param_specs, declare_parameters, \
-    install_validator, now_sec, parameter_values, quaternion_yaw, run_node, yaw_quaternion
+from walkassist_ros.nodes.common import (
+    ERROR,
+    OK,
+    STALE,
+    WARN,
+    Diagnostics,
+    ParamSpec,
+    check_finite,
+    check_fresh,
+    config_cross_check,
+    config_from_values,
+    config_param_specs,
+    declare_parameters,
+    install_validator,
+    now_sec,
+    parameter_values,
+    quaternion_yaw,
+    run_node,
+    yaw_quaternion,
+)
 
 __all__ = ['NODE_SPECS', 'Planner', 'main', 'route_message']
 

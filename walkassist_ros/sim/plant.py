@@ -16,8 +16,9 @@ the wheel angles for encoders (:meth:`Plant.wheel_angles`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 from walkassist_ros.control.params import RobotParams
 
