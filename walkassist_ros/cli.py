@@ -196,6 +196,82 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(what: str) -> Any:
+    """A progress reporter for long work: a line updated in place on a TTY, else every 10 % on stderr."""
+    state = {'last': -1}
+    tty = sys.stderr.isatty()
+
+    def report(done: int, total: int) -> None:
+        pct = 100 * done // total if total else 100
+        if tty:
+            if pct != state['last']:
+                end = '\n' if done >= total else ''
+                print(f'\r{what}: {pct:3d} % ({done}/{total} messages)', end=end, file=sys.stderr, flush=True)
+        elif pct // 10 != state['last'] // 10 or (done >= total and state['last'] != 100):
+            print(f'{what}: {pct} % ({done}/{total} messages)', file=sys.stderr, flush=True)
+        state['last'] = pct
+    return report
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Replay a recorded session through the mpc_controller node; write a bag; compare the commands."""
+    from walkassist_ros.bag import BagError
+    from walkassist_ros.bag.replay import replay
+
+    try:
+        result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
+                        tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
+                        quiet=not args.verbose)
+    except (BagError, ControlError) as err:
+        return _bag_error(err)
+    if args.json:
+        out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport,
+               'inputs': result.inputs, 'outputs': result.outputs, 'session_s': result.sim_duration,
+               'wall_s': result.wall_time, 'real_time_factor': result.real_time_factor,
+               'identical': result.identical, 'parameters': result.parameter_sources,
+               'comparison': [vars(c) for c in result.comparisons]}
+        print(json.dumps(out, default=_json_default))
+    else:
+        print(result.format())
+    return 0
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """Publish a bag's topics at their recorded pace (x --rate), optionally with /clock."""
+    from walkassist_ros.bag import BagError
+    from walkassist_ros.bag.play import play
+
+    if not args.rate > 0:
+        print(f'walkassist: error: --rate must be > 0, got {args.rate}', file=sys.stderr)
+        return 2
+    try:
+        result = play(args.bag, rate=args.rate, topics=args.topics or None, clock=args.clock,
+                      clock_rate=args.clock_rate, progress=None if args.quiet else _progress('play'))
+    except BagError as err:
+        return _bag_error(err)
+    print(result.format())
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Draw the figures of walkassist sim --plot from a recorded session (and a second one over it)."""
+    from walkassist_ros.bag import BagError
+    from walkassist_ros.bag.plot import plot_bag
+
+    try:
+        config = load_config(args.params)
+        files, main, other = plot_bag(args.bag, args.out, compare=args.compare, config=config,
+                                      progress=None if args.quiet else _progress('plot'))
+    except (BagError, ControlError) as err:
+        return _bag_error(err)
+    except RuntimeError as err:  # matplotlib missing
+        return _bag_error(err)
+    print(f'figures ({main.duration:.2f} s, pose from {main.pose_source}'
+          + (f'; compared with {args.compare}' if other is not None else '') + '): '
+          + ', '.join(str(f) for f in files))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``walkassist``."""
     parser = argparse.ArgumentParser(prog='walkassist', description=__doc__)
@@ -255,6 +331,38 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('--duration', type=float, default=None, metavar='S', help='stop after S seconds')
     rec.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunk compression')
     rec.set_defaults(func=cmd_record)
+
+    rep = sub.add_parser('replay', help='replay a recorded session through the mpc_controller node; compare')
+    rep.add_argument('bag', type=Path, help='bag directory or .mcap file (recorded inputs: wheel_states, '
+                     'user_force, imu, waypoints)')
+    rep.add_argument('--params', type=Path, default=None, metavar='YAML',
+                     help='controller parameters (ROS 2 parameter file; overrides what the bag recorded)')
+    rep.add_argument('--out', type=Path, default=None, metavar='BAG', help='output bag (default: BAG_replay)')
+    rep.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
+    rep.add_argument('--transport', choices=('direct', 'topics'), default='direct',
+                     help='hand the inputs to the subscriptions directly (fastest) or over DDS (lock-step)')
+    rep.add_argument('--tolerance', type=float, default=1e-6, help='difference still counted as equal')
+    rep.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    rep.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
+    rep.set_defaults(func=cmd_replay)
+
+    ply = sub.add_parser('play', help="publish a bag's topics at their recorded pace (live replay)")
+    ply.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    ply.add_argument('--rate', type=float, default=1.0, metavar='FACTOR', help='pace factor (2: twice as fast)')
+    ply.add_argument('--topics', nargs='+', default=None, metavar='TOPIC', help='only these topics (bag names)')
+    ply.add_argument('--clock', action='store_true', help='publish /clock with the bag time (for use_sim_time)')
+    ply.add_argument('--clock-rate', type=float, default=100.0, metavar='HZ', help='/clock rate in bag time')
+    ply.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    ply.set_defaults(func=cmd_play)
+
+    plt = sub.add_parser('plot', help='the figures of walkassist sim --plot from a recorded session')
+    plt.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    plt.add_argument('--out', type=Path, required=True, metavar='DIR', help='directory of the PNG files')
+    plt.add_argument('--compare', type=Path, default=None, metavar='BAG2',
+                     help='a second session drawn over the first (e.g. the replayed bag)')
+    plt.add_argument('--params', type=Path, default=None, help='parameter YAML (terrain, wheel geometry)')
+    plt.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    plt.set_defaults(func=cmd_plot)
     return parser
 
 

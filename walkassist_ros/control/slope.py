@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ['slope_from_specific_force', 'specific_force']
+__all__ = ['SlopeEstimator', 'slope_from_specific_force', 'specific_force']
 
 
 def specific_force(alpha: float, theta: float, v_dot: float, v: float, omega: float,
@@ -33,3 +33,46 @@ def slope_from_specific_force(fx: float, fy: float, fz: float, theta: float, v_d
     """
     gx, gy = fx - v_dot, fy - v * omega
     return math.atan2(gx * math.sin(theta) + gy * math.cos(theta), fz)
+
+
+class SlopeEstimator:
+    """The slope angle from the accelerometer, low-pass filtered with ``time_constant`` [s].
+
+    The accelerometer also reads the walker's own acceleration, and gravity
+    compensation (13) turns the slope estimate into torque, which accelerates
+    the walker: a loop with a gain of one through the v_dot estimate. Unfiltered,
+    the torque rings (about 5 Hz, up to 1.5 N m in the first seconds from rest).
+    The slope under a walking user changes over metres, i.e. seconds, so a
+    first-order filter of a few hundredths of a second takes the loop gain at
+    the ringing frequency well below one at the cost of a small lag (measured
+    in the node graph: 0.05 s takes the torque's deviation from `walkassist
+    sim` after the first second from 1.1 N m to 0.07 N m).
+    """
+
+    def __init__(self, time_constant: float = 0.05) -> None:
+        """A filter of ``time_constant`` [s] (0: no filtering)."""
+        if not (math.isfinite(time_constant) and time_constant >= 0.0):
+            msg = f'slope filter time constant must be >= 0 s, got {time_constant!r}'
+            raise ValueError(msg)
+        self.time_constant = time_constant
+        self.alpha: float | None = None
+        self._t: float | None = None
+
+    def reset(self, alpha: float | None = None) -> None:
+        """Forget the history (start again from ``alpha`` [rad] if given)."""
+        self.alpha = alpha
+        self._t = None
+
+    def update(self, t: float, fx: float, fy: float, fz: float, theta: float, v_dot: float = 0.0,
+               v: float = 0.0, omega: float = 0.0) -> float:
+        """Add a reading at time t [s] (see :func:`slope_from_specific_force`); the filtered alpha [rad]."""
+        raw = slope_from_specific_force(fx, fy, fz, theta, v_dot, v, omega)
+        if self.alpha is None or self._t is None or self.time_constant == 0.0:
+            self.alpha = raw
+        else:
+            dt = t - self._t
+            if dt > 0.0:
+                k = dt / (self.time_constant + dt)
+                self.alpha += k * (raw - self.alpha)
+        self._t = t
+        return self.alpha

@@ -56,7 +56,7 @@ from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, Guid
 from walkassist_ros.control.law import TorqueCommand, torque_law
 from walkassist_ros.control.params import Config, RobotParams
 from walkassist_ros.control.path import Pose2D
-from walkassist_ros.control.slope import slope_from_specific_force
+from walkassist_ros.control.slope import SlopeEstimator
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.common import (
     ERROR,
@@ -104,6 +104,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               'N m s/rad', 0.0, 1e3),
     ParamSpec('accel_filter', 0.05, 'time constant of the v_dot estimate used to compensate the imu', 's',
               0.0, 10.0),
+    ParamSpec('slope_filter', 0.05, 'time constant of the low-pass filter on the imu slope estimate (breaks the '
+              'loop through gravity compensation and the walker\'s own acceleration)', 's', 0.0, 10.0),
     ParamSpec('odom.decimation', 1, 'publish odom on every n-th wheel-state sample', '', 1, 1000),
     ParamSpec('odom.position_noise', 0.01, 'position drift: standard deviation per sqrt(distance travelled)',
               'm/sqrt(m)', 0.0, 10.0),
@@ -231,6 +233,7 @@ class MpcController(Node):
         self._ramp_duration = float(v['fault.ramp_time'])
         self._fault_gain = float(v['fault.brake_gain'])
         self._accel_tau = float(v['accel_filter'])
+        self._slope = SlopeEstimator(float(v['slope_filter']))
         self._odom_every = int(v['odom.decimation'])
         self._pos_noise = float(v['odom.position_noise'])
         self._head_noise = float(v['odom.heading_noise'])
@@ -330,7 +333,10 @@ class MpcController(Node):
         with self._lock:
             if reason is None:
                 o = self._odom
-                self._alpha = slope_from_specific_force(a.x, a.y, a.z, o.theta, o.v_dot, o.v, o.omega)
+                if not self._imu_ok:
+                    self._slope.reset()
+                self._alpha = self._slope.update(to_sec(msg.header.stamp), a.x, a.y, a.z, o.theta, o.v_dot, o.v,
+                                                 o.omega)
                 self._imu_stamp = to_sec(msg.header.stamp)
                 if not self._imu_ok:
                     self.diagnostics.set('imu', OK, 'fresh')

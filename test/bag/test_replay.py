@@ -1,0 +1,204 @@
+"""walkassist replay: the real mpc_controller on a recorded session, deterministic, compared with the recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from replay_session import copy_bag, messages, record
+
+
+@pytest.fixture(scope='module')
+def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A recorded graph session (S-shaped scenario, 1.5 s of walk time)."""
+    return record(tmp_path_factory.mktemp('session') / 'session')
+
+
+@pytest.fixture(scope='module')
+def replayed(session: Path, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """The session replayed once with unchanged parameters."""
+    from walkassist_ros.bag.replay import replay
+
+    return replay(session, out=tmp_path_factory.mktemp('first') / 'out')
+
+
+def test_two_replays_are_byte_identical(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
+    """Two replays of the same bag with the same parameters write the same raw CDR bytes and the same files."""
+    from walkassist_ros.bag.replay import replay
+
+    again = replay(session, out=tmp_path / 'out')
+    assert messages(again.out) == messages(replayed.out)
+    assert (again.out / 'out_0.mcap').read_bytes() == (replayed.out / 'out_0.mcap').read_bytes()
+    assert (again.out / 'metadata.yaml').read_bytes() == (replayed.out / 'metadata.yaml').read_bytes()
+
+
+def test_topics_transport_gives_the_same_bytes(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
+    """Feeding the controller over DDS in lock-step gives the bag the direct transport gives."""
+    from walkassist_ros.bag.replay import replay
+
+    over_dds = replay(session, out=tmp_path / 'out', transport='topics')
+    assert (over_dds.out / 'out_0.mcap').read_bytes() == (replayed.out / 'out_0.mcap').read_bytes()
+
+
+def test_replay_reproduces_the_recorded_commands(replayed) -> None:  # noqa: ANN001
+    """With the recorded parameters the replayed torque commands match the recorded ones."""
+    cmd = replayed.comparison('wheel_torque_cmd')
+    assert cmd is not None and cmd.recorded > 250
+    assert cmd.matched == cmd.recorded
+    assert cmd.max_diff <= 1e-9 and cmd.diverged == 0 and cmd.first_divergence is None
+    assert replayed.identical
+    assert any('recorded' in s for s in replayed.parameter_sources)
+
+
+def test_replay_bag_holds_inputs_and_new_outputs(session: Path, replayed) -> None:  # noqa: ANN001
+    """The replay bag has the recorded inputs byte for byte and the controller's outputs."""
+    from walkassist_ros.bag import Reader
+
+    with Reader(replayed.out) as r:
+        topics = set(r.topics)
+    assert {'/wheel_states', '/user_force', '/imu', '/waypoints', '/wheel_torque_cmd', '/odom',
+            '/guidance_status', '/diagnostics'} <= topics
+    inputs = {'/wheel_states', '/user_force', '/imu', '/waypoints'}
+    recorded = [m for m in messages(session) if m[0] in inputs]
+    assert sorted(m for m in messages(replayed.out) if m[0] in inputs) == sorted(recorded)
+
+
+def test_changed_parameter_changes_the_commands(session: Path, tmp_path: Path) -> None:
+    """A lower guidance.v_bar changes the commands, and the comparison names the first divergence."""
+    from walkassist_ros.bag.replay import replay
+
+    params = tmp_path / 'slow.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    guidance:\n      v_bar: 0.1\n', encoding='utf-8')
+    result = replay(session, params, tmp_path / 'out')
+    cmd = result.comparison('wheel_torque_cmd')
+    assert cmd is not None and cmd.diverged > 0 and cmd.max_diff > 1e-3
+    assert cmd.first_divergence is not None and 0.0 <= cmd.first_divergence <= 1.6
+    assert result.parameters['guidance.v_bar'] == 0.1
+    assert 'first diverg' in result.format() and not result.identical
+
+
+def test_missing_topic_is_named(session: Path, tmp_path: Path) -> None:
+    """A bag without imu is refused with an error naming the topic and its type."""
+    from walkassist_ros.bag.replay import ReplayError, replay
+
+    bag = copy_bag(session, tmp_path / 'no_imu', drop=['/imu'])
+    with pytest.raises(ReplayError, match=r'no topic imu \(sensor_msgs/msg/Imu\)'):
+        replay(bag, out=tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()
+
+
+def test_wrong_type_is_named(session: Path, tmp_path: Path) -> None:
+    """A topic of another type is refused with its name and both types."""
+    from walkassist_ros.bag.replay import ReplayError, replay
+
+    bag = copy_bag(session, tmp_path / 'bad_type', retype={'/user_force': 'geometry_msgs/msg/PoseStamped'})
+    with pytest.raises(ReplayError, match='/user_force has type geometry_msgs/msg/PoseStamped.*WrenchStamped'):
+        replay(bag, out=tmp_path / 'out')
+
+
+def test_namespaced_bag_from_another_tool_is_accepted(session: Path, tmp_path: Path) -> None:
+    """Topics under a namespace (/walker1/...) are found; the outputs go into the same namespace."""
+    from walkassist_ros.bag import Reader, Writer
+    from walkassist_ros.bag.replay import replay
+
+    bag = tmp_path / 'ns'
+    with Reader(session) as r, Writer(bag) as w:
+        rename = {t: (t if t in ('/clock', '/diagnostics', '/parameter_events') else f'/walker1{t}') for t in r.topics}
+        for name, info in r.topics.items():
+            w.add_topic(rename[name], info.type, info.offered_qos_profiles)
+        for m in r.messages():
+            w.write(rename[m.topic], m.log_time_ns, m.data)
+    result = replay(bag, out=tmp_path / 'out')
+    with Reader(result.out) as r:
+        assert '/walker1/wheel_torque_cmd' in r.topics
+    assert result.comparison('wheel_torque_cmd').matched > 250
+
+
+def test_existing_output_needs_overwrite(session: Path, replayed) -> None:  # noqa: ANN001
+    """An existing output bag is not replaced without overwrite."""
+    from walkassist_ros.bag import WriterError
+    from walkassist_ros.bag.replay import replay
+
+    with pytest.raises(WriterError, match='exists'):
+        replay(session, out=replayed.out)
+
+
+def test_cli_replay_prints_the_comparison(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """walkassist replay prints the comparison per topic and shows progress on stderr."""
+    from walkassist_ros.cli import main
+
+    assert main(['replay', str(session), '--out', str(tmp_path / 'out')]) == 0
+    out, err = capsys.readouterr()
+    assert 'wheel_torque_cmd' in out and 'effort [N m]' in out and 'x real time' in out
+    assert 'replay: 100 %' in err
+
+
+@pytest.mark.parametrize('damage', ['truncate', 'garbage', 'empty', 'missing'])
+def test_cli_bad_bag_one_line(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str) -> None:
+    """A truncated, corrupt, empty or missing bag gives one line on stderr and exit code 2."""
+    from walkassist_ros.cli import main
+
+    bag = tmp_path / 'bad'
+    if damage != 'missing':
+        copy_bag(session, bag)
+        mcap = bag / 'bad_0.mcap'
+        data = mcap.read_bytes()
+        if damage == 'truncate':
+            mcap.write_bytes(data[:len(data) // 2])
+        elif damage == 'garbage':
+            mcap.write_bytes(data[:100] + bytes(len(data) - 200) + data[-100:])
+        else:
+            mcap.write_bytes(b'')
+    assert main(['replay', str(bag), '--quiet', '--out', str(tmp_path / 'out')]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and err.count('\n') == 1 and err.startswith('walkassist: error: ')
+
+
+def test_canonical_cdr_zeroes_padding() -> None:
+    """The canonical form of a message does not depend on rclpy's uninitialised padding and round-trips."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from walkassist_ros.bag.canonical import canonical
+
+    msg = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name='a', message='bc',
+                                                   values=[KeyValue(key='k', value='v')])])
+    forms = {canonical(serialize_message(msg), 'diagnostic_msgs/msg/DiagnosticArray') for _ in range(20)}
+    assert len(forms) == 1
+    (data,) = forms
+    assert deserialize_message(data, DiagnosticArray) == msg
+
+
+def test_chunk_reader_gives_the_readers_stream(session: Path, replayed) -> None:  # noqa: ANN001
+    """Replay's chunk parser yields exactly Reader.messages(): topics, types, times, bytes, order."""
+    from walkassist_ros.bag import Reader
+    from walkassist_ros.bag.replay import _chunk_messages
+
+    for bag in (session, replayed.out):
+        with Reader(bag) as r:
+            for topics in (list(r.topics), ['/imu', '/clock']):
+                assert list(_chunk_messages(r, topics)) == list(r.messages(topics))
+
+
+def test_row_extractors_match_rclpy(session: Path) -> None:
+    """The recorded commands and odometry read straight from CDR equal their rclpy deserialization."""
+    from walkassist_ros.bag import Reader
+    from walkassist_ros.bag.replay import _effort_key, _odom_key, _odom_row, _torque_row
+
+    with Reader(session) as r:
+        for m in r.messages(['/wheel_torque_cmd', '/odom']):
+            row, key = (_torque_row, _effort_key) if m.topic == '/wheel_torque_cmd' else (_odom_row, _odom_key)
+            assert row(m.data) == key(r.deserialize(m))
+
+
+def test_refused_parameter_is_one_line_and_leaves_no_bag(session: Path, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """A parameter the controller refuses gives one line naming it, exit code 2, and no output bag."""
+    from walkassist_ros.cli import main
+
+    params = tmp_path / 'bad.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    guidance:\n      v_bar: -3.0\n', encoding='utf-8')
+    assert main(['replay', str(session), '--params', str(params), '--out', str(tmp_path / 'out'), '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'guidance.v_bar' in err
+    assert not (tmp_path / 'out').exists()
