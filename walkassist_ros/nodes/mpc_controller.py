@@ -106,7 +106,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               0.0, 10.0),
     ParamSpec('slope_filter', 0.05, 'time constant of the low-pass filter on the imu slope estimate (breaks the '
               'loop through gravity compensation and the walker\'s own acceleration)', 's', 0.0, 10.0),
-    ParamSpec('odom.decimation', 1, 'publish odom on every n-th wheel-state sample', '', 1, 1000),
+    ParamSpec('odom.decimation', 5, 'publish odom on every n-th wheel-state sample (5: 40 Hz at 200 Hz samples)', '',
+              1, 1000),
     ParamSpec('odom.position_noise', 0.01, 'position drift: standard deviation per sqrt(distance travelled)',
               'm/sqrt(m)', 0.0, 10.0),
     ParamSpec('odom.heading_noise', 0.01, 'heading drift: standard deviation per sqrt(distance travelled)',
