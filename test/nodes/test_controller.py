@@ -212,7 +212,13 @@ def test_torques_follow_the_wheel_states(harness: Harness) -> None:
     assert last.effort[1] == pytest.approx(-k_l * w, abs=1e-9)
     assert len(last.position) == 0  # no holding brake while guiding
     # odometry moved along the heading (pi/2: +y)
-    assert harness.odom and harness.odom[-1].pose.pose.position.y == pytest.approx(0.3 * 60 * DT, rel=0.05)
+    # (published every odom.decimation-th sample: the last one is that many samples old at most)
+    last = harness.odom[-1]
+    t_last = last.header.stamp.sec + last.header.stamp.nanosec * 1e-9
+    travelled = 0.3 * (t_last - (harness.odom[0].header.stamp.sec + harness.odom[0].header.stamp.nanosec * 1e-9))
+    assert harness.odom and last.pose.pose.position.y - harness.odom[0].pose.pose.position.y == pytest.approx(
+        travelled, rel=0.05)
+    assert last.pose.pose.position.y == pytest.approx(0.3 * 60 * DT, rel=0.15)
     assert harness.odom[-1].pose.covariance[0] > harness.odom[0].pose.covariance[0]
     assert harness.odom[-1].header.frame_id == 'odom' and harness.odom[-1].child_frame_id == 'base_link'
 
