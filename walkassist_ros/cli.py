@@ -137,8 +137,11 @@ def cmd_walk(args: argparse.Namespace) -> int:
     from walkassist_ros.nodes.graph import run_graph
 
     config = _config(args)
+    if args.record and Path(args.record).exists() and not args.overwrite:
+        print(f'walkassist: error: {args.record} exists; pass --overwrite to replace it', file=sys.stderr)
+        return 2
     result = run_graph(args.scenario, config, real_time=args.real_time, executor=args.executor,
-                       timeout=args.timeout)
+                       timeout=args.timeout, record=args.record, record_overwrite=args.overwrite)
     sim = None if args.no_compare else run_walk(args.scenario, config)
     if args.json:
         out = result.summary()
@@ -303,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit, s')
     walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
     walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
+    walk.add_argument('--record', default=None, metavar='BAG', help='record the session to this bag directory')
+    walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)
 
     bench = sub.add_parser('bench', help='benchmark the guidance step and closed-loop runs (JSON)')

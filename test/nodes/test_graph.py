@@ -32,8 +32,21 @@ from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 
 @pytest.fixture(scope='module')
-def s_shape() -> GraphResult:
-    return run_graph('s_shape', executor='events', timeout=120.0)
+def s_shape(tmp_path_factory: pytest.TempPathFactory) -> GraphResult:
+    return run_graph('s_shape', executor='events', timeout=120.0,
+                     record=tmp_path_factory.mktemp('bags') / 'walk')
+
+
+def test_the_run_is_recorded_to_a_bag(s_shape: GraphResult) -> None:
+    """With record= the session lands in a complete bag with every walker topic."""
+    from walkassist_ros.bag import info
+
+    assert s_shape.bag is not None
+    topics = {t.name: t.count for t in info(s_shape.bag).topics}
+    for name in ('/wheel_states', '/wheel_torque_cmd', '/user_force', '/imu', '/odom', '/waypoints',
+                 '/guidance_status', '/parameter_events'):
+        assert topics.get(name, 0) > 0, name
+    assert topics['/wheel_torque_cmd'] >= s_shape.duration * 190
 
 
 def test_s_shape_reaches_the_goal_on_sim_time(s_shape: GraphResult) -> None:

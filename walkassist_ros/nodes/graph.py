@@ -96,6 +96,8 @@ class GraphResult:
     #: The mock's history (columns HISTORY_COLUMNS) and the odometry (t, x, y, theta), for plots and tests.
     history: np.ndarray | None = field(default=None, repr=False)
     odometry: np.ndarray | None = field(default=None, repr=False)
+    #: The bag directory the session was recorded to (None: not recorded).
+    bag: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready figures."""
@@ -107,7 +109,7 @@ class GraphResult:
             'user_energy': self.user_energy, 'user_energy_brakes_only': self.user_energy_brakes_only,
             'm_g_dz': self.gravity_energy, 'wall_time': self.wall_time, 'real_time_factor': self.real_time_factor,
             'guidance_steps': self.guidance_steps, 'odom_error': self.odom_error, 'real_time': self.real_time,
-            'message': self.message,
+            'message': self.message, 'bag': self.bag,
         }
 
 
@@ -155,13 +157,18 @@ def _interp(rows: np.ndarray, t: float, col: int) -> float:
 def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None, *, real_time: bool = False,
               mode: Mode | str | None = None, executor: str = 'single', timeout: float = 300.0,
               mock_overrides: Sequence[Parameter] = (), rate: float = 200.0,
-              until: float | None = None) -> GraphResult:
+              until: float | None = None, record: str | os.PathLike[str] | None = None,
+              record_overwrite: bool = False, controller_overrides: Sequence[Parameter] = ()) -> GraphResult:
     """Run ``scenario`` through planner, mpc_controller and mock_hardware in one process; return the figures.
 
     ``config`` defaults to ``config/walkassist.yaml``; ``mode`` overrides its mode. On simulated
     time unless ``real_time``. ``timeout`` [s] of wall time bounds the run. The run ends at the
     planned arrival at the goal, or at walk time ``until`` [s] if given (fault scenarios);
-    ``mock_overrides`` are extra mock parameters (user force model, faults).
+    ``mock_overrides`` are extra mock parameters (user force model, faults),
+    ``controller_overrides`` extra mpc_controller parameters. With ``record`` a recorder node,
+    started first, writes the session (every walker topic, /diagnostics and /parameter_events,
+    so that a replay finds the controller's parameters) to that bag directory; its path is the
+    result's ``bag``.
     """
     from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS, MockHardware
     from walkassist_ros.nodes.mpc_controller import MpcController
@@ -176,22 +183,34 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
     nodes: list[Node] = []
     ex: Executor | None = None
+    recorder = None
     try:
+        ex = make_executor(executor, ctx)
+        if record is not None:
+            from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
+
+            recorder = Recorder(context=ctx, parameter_overrides=[
+                Parameter('output', value=str(record)), Parameter('overwrite', value=bool(record_overwrite)),
+                Parameter('topics', value=[*DEFAULT_TOPICS, '/parameter_events']), sim_time])
+            nodes.append(recorder)
+            ex.add_node(recorder)
+            deadline = time.perf_counter() + 10.0
+            while '/parameter_events' not in recorder.received and time.perf_counter() < deadline:
+                ex.spin_once(timeout_sec=0.05)
         mock = MockHardware(context=ctx, parameter_overrides=[
             *parameters_of(config, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta,
                            rate=float(rate), real_time=bool(real_time), history=True),
             *mock_overrides])
         controller = MpcController(context=ctx, parameter_overrides=parameters_of(
             config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
-            odom__decimation=5, async_step=False) + [sim_time])
+            odom__decimation=5, async_step=False) + [sim_time, *controller_overrides])
         planner = Planner(context=ctx, parameter_overrides=parameters_of(
             config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
             start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
             + [sim_time])
         monitor = _Monitor(context=ctx, parameter_overrides=[sim_time])
-        nodes = [mock, controller, planner, monitor]
-        ex = make_executor(executor, ctx)
-        for node in nodes:
+        for node in (mock, controller, planner, monitor):
+            nodes.append(node)
             ex.add_node(node)
         wall0 = time.perf_counter()
         # the route first (the planner plans from the fixed start pose), then the walk starts at t = 0
@@ -210,11 +229,14 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         history = np.asarray(mock.history or [], dtype=float).reshape(-1, len(HISTORY_COLUMNS))
         result = _figures(sc, config, monitor, planner, history, wall, message)
         result.real_time = bool(real_time)
+        if recorder is not None:
+            recorder.close()
+            result.bag = str(recorder.path)
         return result
     finally:
         if ex is not None:
             ex.shutdown()
-        for node in nodes:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
@@ -447,6 +469,8 @@ def result_table(result: GraphResult, sim: Any = None) -> str:
              f'{"":{width}}  {"graph":>14}  {"walkassist sim":>14}  {"paper":>14}']
     for name, ours, sim_v, theirs, unit in rows:
         lines.append(f'{name:{width}}  {_fmt(ours, unit):>14}  {_fmt(sim_v, unit):>14}  {_fmt(theirs, unit):>14}')
+    if result.bag:
+        lines.append(f'session recorded to {result.bag} (walkassist bag info / plot / replay)')
     return '\n'.join(lines)
 
 
