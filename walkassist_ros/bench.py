@@ -3,9 +3,11 @@
 Sections (``--only`` picks some): ``guidance`` (the MPC step per call over
 both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
 to torque command through the controller node, in one process), ``graph``
-(the node graph's S-shaped run on simulated time), ``can`` (bus load, frame
-costs, feedback-to-torque latency on a virtual bus), ``bag`` (the recorder's
-writer). Medians and percentiles come from this one run; the machine's load
+(the node graph's S-shaped run on simulated time, topic-level mock),
+``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
+a virtual bus), ``can_latency`` (feedback frame to torque frame through the CAN
+and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
+(the recorder's writer), ``replay`` (a recorded session through the controller). Medians and percentiles come from this one run; the machine's load
 is what it is, so compare ratios measured together.
 """
 
@@ -67,6 +69,22 @@ def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
     return run('s_shape', executor='events', config=config)
 
 
+def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The S-shaped run through the CAN nodes and the mock on a virtual bus: wall time and real-time factor."""
+    from walkassist_ros.nodes.graph import run_graph
+
+    res = run_graph('s_shape', config, executor='events', hardware='can')
+    return {'scenario': 's_shape', 'hardware': 'can', 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
+            'real_time_factor': res.real_time_factor, 'goal_reached': res.goal_reached}
+
+
+def bench_can_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Feedback frame to the torque frame it causes, through the CAN and ROS nodes in one process [ms]."""
+    from walkassist_ros.nodes.can_graph import bench_can_latency as run
+
+    return run(2000, executor='events', config=config)
+
+
 def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """CAN bus load at the DBC rates, encode/decode cost per frame and feedback-to-torque latency."""
     from walkassist_ros.can.load import bench_can as run
@@ -81,12 +99,22 @@ def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     return bench_writer()
 
 
+def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Replay of a freshly recorded S-shaped session through the real controller: real-time factor."""
+    from walkassist_ros.bag.replay import bench_replay as run
+
+    return run(repeat=repeat)
+
+
 SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'guidance': bench_guidance,
     'latency': bench_latency,
     'graph': bench_graph,
     'can': bench_can,
+    'can_latency': bench_can_latency,
+    'graph_can': bench_graph_can,
     'bag': bench_bag,
+    'replay': bench_replay,
 }
 
 

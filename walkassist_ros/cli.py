@@ -141,7 +141,8 @@ def cmd_walk(args: argparse.Namespace) -> int:
         print(f'walkassist: error: {args.record} exists; pass --overwrite to replace it', file=sys.stderr)
         return 2
     result = run_graph(args.scenario, config, real_time=args.real_time, executor=args.executor,
-                       timeout=args.timeout, record=args.record, record_overwrite=args.overwrite)
+                       timeout=args.timeout, record=args.record, record_overwrite=args.overwrite,
+                       hardware=args.hardware)
     sim = None if args.no_compare else run_walk(args.scenario, config)
     if args.json:
         out = result.summary()
@@ -306,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit, s')
     walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
     walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
+    walk.add_argument('--hardware', choices=('can', 'topics'), default='can',
+                      help='can: the real CAN driver and sensor nodes against the mock on a virtual CAN bus '
+                           '(default); topics: the mock stands in for the drivers at topic level (faster)')
     walk.add_argument('--record', default=None, metavar='BAG', help='record the session to this bag directory')
     walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)
@@ -314,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument('--params', type=Path, default=None)
     bench.add_argument('--repeat', type=int, default=3, help='closed-loop runs per scenario')
     bench.add_argument('--only', default='', metavar='SECTIONS',
-                       help='comma-separated: guidance, latency, graph, can, bag (default: all)')
+                       help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, replay (default: all)')
     bench.set_defaults(func=cmd_bench, mode=None)
 
     bag = sub.add_parser('bag', help='inspect and repair rosbag2 (MCAP) bags')

@@ -562,11 +562,23 @@ def check_range(what: str, value: float, low: float, high: float) -> str | None:
 
 def spin_nodes(nodes: Sequence[Node], executor: rclpy.executors.Executor,
                context: rclpy.context.Context | None = None) -> int:
-    """Spin ``nodes`` on ``executor`` until Ctrl-C or external shutdown; clean up; return 0."""
+    """Spin ``nodes`` on ``executor`` until Ctrl-C or external shutdown; clean up; return 0.
+
+    A loop of ``spin_once`` with a timeout rather than ``spin()``: rclpy's EventsExecutor holds
+    the interpreter lock in ``spin()`` while idle (the CAN nodes' receive threads would never
+    run) and does not return on Ctrl-C; the loop works on every executor.
+    """
+    ctx = context if context is not None else nodes[0].context if nodes else None
     try:
         for node in nodes:
             executor.add_node(node)
-        executor.spin()
+        while ctx is None or ctx.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except Exception:
+                if ctx is not None and not ctx.ok():
+                    break  # shut down (Ctrl-C) while taking a message: that is the way out
+                raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -98,6 +98,8 @@ class GraphResult:
     odometry: np.ndarray | None = field(default=None, repr=False)
     #: The bag directory the session was recorded to (None: not recorded).
     bag: str | None = None
+    #: 'topics' or 'can' (see run_graph).
+    hardware: str = 'topics'
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready figures."""
@@ -109,7 +111,7 @@ class GraphResult:
             'user_energy': self.user_energy, 'user_energy_brakes_only': self.user_energy_brakes_only,
             'm_g_dz': self.gravity_energy, 'wall_time': self.wall_time, 'real_time_factor': self.real_time_factor,
             'guidance_steps': self.guidance_steps, 'odom_error': self.odom_error, 'real_time': self.real_time,
-            'message': self.message, 'bag': self.bag,
+            'message': self.message, 'bag': self.bag, 'hardware': self.hardware,
         }
 
 
@@ -158,7 +160,8 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
               mode: Mode | str | None = None, executor: str = 'single', timeout: float = 300.0,
               mock_overrides: Sequence[Parameter] = (), rate: float = 200.0,
               until: float | None = None, record: str | os.PathLike[str] | None = None,
-              record_overwrite: bool = False, controller_overrides: Sequence[Parameter] = ()) -> GraphResult:
+              record_overwrite: bool = False, controller_overrides: Sequence[Parameter] = (),
+              hardware: str = 'topics', channel: str | None = None) -> GraphResult:
     """Run ``scenario`` through planner, mpc_controller and mock_hardware in one process; return the figures.
 
     ``config`` defaults to ``config/walkassist.yaml``; ``mode`` overrides its mode. On simulated
@@ -168,8 +171,13 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     ``controller_overrides`` extra mpc_controller parameters. With ``record`` a recorder node,
     started first, writes the session (every walker topic, /diagnostics and /parameter_events,
     so that a replay finds the controller's parameters) to that bag directory; its path is the
-    result's ``bag``.
+    result's ``bag``. ``hardware``: 'topics' (the mock stands in for the drivers at topic level)
+    or 'can' (the real can_driver, force_sensor and slope_sensor nodes against the mock on a
+    python-can virtual bus, ``channel`` or a fresh one; lock-step over the bus, slower).
     """
+    if hardware not in ('topics', 'can'):
+        msg = f"hardware must be 'topics' or 'can', got {hardware!r}"
+        raise ValueError(msg)
     from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS, MockHardware
     from walkassist_ros.nodes.mpc_controller import MpcController
     from walkassist_ros.nodes.planner import Planner
@@ -197,10 +205,23 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             deadline = time.perf_counter() + 10.0
             while '/parameter_events' not in recorder.received and time.perf_counter() < deadline:
                 ex.spin_once(timeout_sec=0.05)
-        mock = MockHardware(context=ctx, parameter_overrides=[
-            *parameters_of(config, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta,
-                           rate=float(rate), real_time=bool(real_time), history=True),
-            *mock_overrides])
+        hw = None
+        if hardware == 'can':
+            from walkassist_ros.nodes.can_graph import build_can_hardware
+
+            hw = build_can_hardware(ctx, config, sc.start, channel=channel, rate=rate, real_time=real_time,
+                                    mock_overrides=mock_overrides)
+            mock = hw.mock
+            for node in hw.nodes:
+                nodes.append(node)
+                ex.add_node(node)
+        else:
+            mock = MockHardware(context=ctx, parameter_overrides=[
+                *parameters_of(config, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta,
+                               rate=float(rate), real_time=bool(real_time), history=True),
+                *mock_overrides])
+            nodes.append(mock)
+            ex.add_node(mock)
         controller = MpcController(context=ctx, parameter_overrides=parameters_of(
             config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
             odom__decimation=5, async_step=False) + [sim_time, *controller_overrides])
@@ -209,12 +230,17 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
             + [sim_time])
         monitor = _Monitor(context=ctx, parameter_overrides=[sim_time])
-        for node in (mock, controller, planner, monitor):
+        for node in (controller, planner, monitor):
             nodes.append(node)
             ex.add_node(node)
         wall0 = time.perf_counter()
         # the route first (the planner plans from the fixed start pose), then the walk starts at t = 0
         _wait_for_route(controller, ex)
+        if hw is not None:
+            settle = time.perf_counter() + 0.05  # /clock = start_time reaches every node before t_0
+            while time.perf_counter() < settle:
+                ex.spin_once(timeout_sec=0.01)
+            hw.start()
         message = 'timeout'
         while time.perf_counter() - wall0 < timeout:
             ex.spin_once(timeout_sec=0.1)
@@ -229,6 +255,7 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         history = np.asarray(mock.history or [], dtype=float).reshape(-1, len(HISTORY_COLUMNS))
         result = _figures(sc, config, monitor, planner, history, wall, message)
         result.real_time = bool(real_time)
+        result.hardware = hardware
         if recorder is not None:
             recorder.close()
             result.bag = str(recorder.path)
@@ -464,7 +491,8 @@ def result_table(result: GraphResult, sim: Any = None) -> str:
         ('real-time factor', result.real_time_factor, None, None, ''),
     ]
     width = max(len(r[0]) for r in rows)
-    lines = [f'walkassist walk: {result.scenario}, {result.mode} mode, node graph on '
+    via = 'the CAN driver and sensor nodes on a virtual bus' if result.hardware == 'can' else 'topic-level mock'
+    lines = [f'walkassist walk: {result.scenario}, {result.mode} mode, node graph ({via}) on '
              f'{"wall-clock" if result.real_time else "simulated"} time: {result.message}',
              f'{"":{width}}  {"graph":>14}  {"walkassist sim":>14}  {"paper":>14}']
     for name, ours, sim_v, theirs, unit in rows:

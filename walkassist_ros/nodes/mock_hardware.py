@@ -50,6 +50,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import can
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -57,12 +58,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
+from walkassist_ros.can.driver import error_frame
+from walkassist_ros.can.emulator import Command, EmulatorFaults, WalkerEmulator
+from walkassist_ros.can.errors import CanLayerError
+from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
+from walkassist_ros.nodes.can_sources import ExecutorWaker, bus_param_specs, can_settings
 from walkassist_ros.nodes.common import (
     ERROR,
     OK,
@@ -87,7 +93,7 @@ from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['CLOCK_QOS', 'HISTORY_COLUMNS', 'STREAMS', 'MockHardware', 'SimulatedWalker', 'main',
+__all__ = ['CAN_FAULTS', 'CLOCK_QOS', 'HISTORY_COLUMNS', 'INTERFACES', 'STREAMS', 'MockHardware', 'SimulatedWalker', 'main',
            'mock_param_specs']
 
 #: /clock: reliable, keep last 1, volatile; matches rclpy's best-effort clock subscription too.
@@ -98,6 +104,12 @@ STREAMS = (topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES)
 #: Columns of :attr:`SimulatedWalker.history` (sim time s, pose m/rad, speeds, torques N m, force N).
 HISTORY_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'F')
 _WHEELS = ('wheel_right', 'wheel_left', 'both')
+#: The mock's interfaces.
+INTERFACES = ('topics', 'devices', 'bus')
+#: Bus-level faults of the bus interface (parameter faults.can.kind).
+CAN_FAULTS = ('silent', 'bad_checksum', 'counter_jump', 'wrong_dlc', 'fault_bits', 'bus_off')
+#: Device of each sample stream on the bus.
+_STREAM_DEVICES = {topics.USER_FORCE: (FORCE,), topics.IMU: (SLOPE,), topics.WHEEL_STATES: DRIVES}
 #: Wall time [s] the lock-step peers must stay matched before the first sample.
 _SETTLE = 0.05
 #: Period [s, wall] of the lock-step timer: start and timeouts only (the answering command ticks
@@ -157,6 +169,9 @@ class SimulatedWalker:
         self._cmd_hold = False
         self._cmd_time: float | None = None
         self._braking = True
+        self._brakes = (True, True)
+        #: Per-wheel brakes set by set_drive() (bus mode), None: the walker's own watchdog decides.
+        self._external: tuple[bool, bool] | None = None
         self._v_ref = 0.0
         self.history: list[tuple[float, ...]] | None = [] if history else None
         self._record()
@@ -187,12 +202,24 @@ class SimulatedWalker:
         """No valid command for more than ``command_timeout`` s of walk time (or none yet)."""
         return self._cmd_time is None or self.t - self._cmd_time > self.command_timeout + 1e-9
 
+    def set_drive(self, tau_r: float, tau_l: float, brake_r: bool, brake_l: bool) -> None:
+        """Drive model from outside (the bus emulator's drives), for the ticks from now on.
+
+        Torques [N m] (clipped to the torque limit); a wheel whose ``brake`` is set gets the
+        holding brake (the friction brake while it moves, the lock at standstill) instead of
+        its torque. The walker's own command watchdog is then not used: the emulator's
+        drives have their own.
+        """
+        self._cmd = (clip(tau_r, self.torque_limit), clip(tau_l, self.torque_limit))
+        self._external = (bool(brake_r), bool(brake_l))
+
     def _torques(self, t: float, s: PlantState) -> tuple[float, float]:
-        if not self._braking:
+        b_r, b_l = self._brakes
+        if not (b_r or b_l):
             return self._cmd
         w_r, w_l = self.plant.wheel_speeds(s)
         g, lim = self.brake_gain, self.torque_limit
-        return clip(-g * w_r, lim), clip(-g * w_l, lim)
+        return (clip(-g * w_r, lim) if b_r else self._cmd[0]), (clip(-g * w_l, lim) if b_l else self._cmd[1])
 
     def applied_torques(self) -> tuple[float, float]:
         """Torques [N m] the drives apply now."""
@@ -206,8 +233,14 @@ class SimulatedWalker:
         where v changes sign (a brake never drives the walker backwards); it is
         released when no longer asked for.
         """
-        self._braking = self.watchdog_tripped()
-        hold = self._braking or self._cmd_hold
+        if self._external is None:
+            self._braking = self.watchdog_tripped()
+            self._brakes = (self._braking, self._braking)
+            hold = self._braking or self._cmd_hold
+        else:
+            self._brakes = self._external
+            self._braking = all(self._external)
+            hold = any(self._external)
         plant = self.plant
         s = plant.state
         if hold and not s.locked and abs(s.v) < self.standstill_speed:
@@ -279,8 +312,9 @@ def mock_param_specs() -> list[ParamSpec]:
         ParamSpec('rate', 200.0, 'tick rate: wheel_states, user_force and imu per second', 'Hz', 200.0, 10000.0,
                   read_only=True),
         ParamSpec('interface', 'topics', 'topics: publish the sensor topics, take wheel_torque_cmd; devices: '
-                  'serve in-process sources to the driver and sensor nodes', '', choices=('topics', 'devices'),
-                  read_only=True),
+                  'serve in-process sources to the driver and sensor nodes; bus: answer on the CAN bus (bus.*) '
+                  'as the drives and sensors do', '', choices=INTERFACES, read_only=True),
+        *bus_param_specs('virtual', 'walker'),
         ParamSpec('use_sim_clock', True, 'own the time: publish /clock and tick as fast as possible (or at '
                   'real-time pace); false: tick at wall-clock pace and stamp with the node clock',
                   read_only=True),
@@ -328,6 +362,11 @@ def mock_param_specs() -> list[ParamSpec]:
         ParamSpec('faults.delay.reorder_probability', 0.0, 'chance that a message swaps with the next one', '',
                   0.0, 1.0),
         *_window_specs('delay'),
+        ParamSpec('faults.can.kind', '', 'bus-level fault of the bus interface ("": off): silent, bad_checksum, '
+                  'counter_jump, wrong_dlc (the device\'s frames), fault_bits (its Fault* bits set), bus_off '
+                  '(error frames, no frames get through)', '', choices=('', *CAN_FAULTS)),
+        ParamSpec('faults.can.device', 'drives', 'device of the bus fault', '', choices=(*DEVICES, 'drives', 'all')),
+        *_window_specs('can'),
     ]
 
 
@@ -396,6 +435,22 @@ def _cross_check(values: dict[str, Any]) -> str | None:
 # In-process devices
 # ---------------------------------------------------------------------------------------------
 
+class _SendTap:
+    """The emulator's bus for sending: notes the id of every frame sent, then sends it on the real bus."""
+
+    def __init__(self, bus: can.BusABC, sent: set[int]) -> None:
+        self._bus = bus
+        self._sent = sent
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send ``msg`` on the real bus and note its id."""
+        self._bus.send(msg, timeout)
+        self._sent.add(msg.arbitration_id)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
 class _Slot:
     """The newest sample of a device, taken by its reader (thread-safe)."""
 
@@ -437,10 +492,12 @@ class _Drive:
 class MockHardware(Node):
     """The simulated walker as a node; see the module docstring."""
 
-    def __init__(self, node_name: str = 'mock_hardware', **kwargs: Any) -> None:
+    def __init__(self, node_name: str = 'mock_hardware', *, bus: can.BusABC | None = None, **kwargs: Any) -> None:
         """Declare and check the parameters, build the walker, create the interface; kwargs go to rclpy's Node.
 
-        Raises ParameterError (naming the parameter) for a bad parameter file.
+        ``bus``: with ``interface: bus``, a python-can bus to answer on instead of opening one
+        from ``bus.*`` (it stays the caller's). Raises ParameterError (naming the parameter)
+        for a bad parameter file, or when the bus cannot be opened.
         """
         super().__init__(node_name, **kwargs)
         self._specs = mock_param_specs() + [dataclasses.replace(s, read_only=True) for s in config_param_specs()]
@@ -457,6 +514,7 @@ class MockHardware(Node):
         install_validator(self, self._specs, cross_check=_cross_check, on_change=self._on_params)
         self._lock = threading.RLock()
         self._devices = values['interface'] == 'devices'
+        self._bus_mode = values['interface'] == 'bus'
         self._lock_step = self._sim_clock and bool(values['lock_step']) and not self._devices
         self._real_time = bool(values['real_time']) or not self._sim_clock
         self._diag = Diagnostics(self, hardware_id='mock_hardware')
@@ -464,9 +522,25 @@ class MockHardware(Node):
         self._pubs: dict[str, Any] = {}
         self._slots: dict[str, _Slot] = {}
         self._cmd_sub = None
+        #: The bus side (interface ``bus``): the emulated drives and sensors, and the bus faults to inject
+        #: (merged each tick with the ``faults.can.*`` parameters and the stream faults).
+        self.emulator: WalkerEmulator | None = None
+        self.bus_faults = EmulatorFaults()
+        self._bus: can.BusABC | None = None
+        self._own_bus = False
+        self._bus_waiting = False
+        self._bus_answered = False
+        self._answer_lock = threading.Lock()
+        self._tick_lock = threading.RLock()
+        self._answered: set[str] = set()
+        self._bus_latest: dict[str, Sample] = {}
+        self._bus_off = False
+        self._bus_commands = 0
         if self._devices:
             dev_lock = threading.Lock()
             self._slots = {topic: _Slot(dev_lock) for topic in STREAMS}
+        elif self._bus_mode:
+            self._setup_bus(values, bus)
         else:
             self._pubs = {
                 topics.USER_FORCE: self.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS),
@@ -489,7 +563,174 @@ class MockHardware(Node):
         self._diag.set('faults', OK, 'none active')
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         period = self.walker.dt if self._real_time else (_LOCK_STEP_POLL if self._lock_step else 0.0)
+        if self._bus_mode and self._lock_step:
+            period = self.walker.dt  # paces the ticks at wall-clock speed while no answer is awaited
         self._timer = self.create_timer(period, self._on_timer, clock=steady)
+
+    # -- bus interface --------------------------------------------------------------------------
+    def _setup_bus(self, values: Mapping[str, Any], bus: can.BusABC | None) -> None:
+        """Open the bus (or take ``bus``) and put the emulated drives and sensors on it."""
+        settings = can_settings(values, DEVICES)
+        try:
+            link_protocol = Protocol.load(settings.dbc)
+        except CanLayerError as err:
+            msg = f'parameter bus.dbc: {err}'
+            raise ParameterError(msg) from err
+        try:
+            self._bus = bus if bus is not None else settings.bus.open()
+        except CanLayerError as err:
+            msg = f'mock_hardware cannot open its bus: {err}'
+            raise ParameterError(msg) from err
+        self._own_bus = bus is None
+        self._protocol = link_protocol
+        self.emulator = WalkerEmulator(
+            self._bus, link_protocol, wheels=self._emu_wheels, force=self._emu_force,
+            specific_force=self._emu_accel, on_command=self._on_bus_command, clock=lambda: self.walker.stamp,
+            watchdog=float(values['command_timeout']), counts_per_rev=int(values['bus.counts_per_rev']))
+        # the emulator's Notifier reads the bus itself; its sends go through a tap that notes the ids
+        self._sent_ids: set[int] = set()
+        self.emulator.bus = _SendTap(self._bus, self._sent_ids)
+        lay = link_protocol.layout
+        self._feedback_ids = {link_protocol.frame(lay.drive(d).feedback).frame_id for d in DRIVES}
+        self._wake = ExecutorWaker(self, self._on_bus_answer)
+
+    def _emu_wheels(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        s = self._bus_latest.get(topics.WHEEL_STATES)
+        if not isinstance(s, WheelSample):
+            return (math.nan, math.nan), (math.nan, math.nan)
+        return (s.position[0], s.velocity[0]), (s.position[1], s.velocity[1])
+
+    def _emu_force(self) -> float:
+        s = self._bus_latest.get(topics.USER_FORCE)
+        return s.force if isinstance(s, ForceSample) else math.nan
+
+    def _emu_accel(self) -> tuple[float, float, float]:
+        s = self._bus_latest.get(topics.IMU)
+        return s.accel if isinstance(s, ImuSample) else (math.nan, math.nan, math.nan)
+
+    def _on_bus_command(self, cmd: Command) -> None:
+        """A drive got a valid command (emulator's Notifier thread): the lock-step answer once both did."""
+        with self._answer_lock:
+            self._bus_commands += 1
+            self._answered.add(cmd.device)
+            done = self._bus_waiting and not self._bus_answered and all(d in self._answered for d in DRIVES)
+            if done:
+                self._bus_answered = True
+        if done:
+            self._wake()
+
+    def _on_bus_answer(self) -> None:
+        """Both drives answered the feedback (executor thread): integrate on at once, until the next exchange."""
+        with self._tick_lock:
+            self._answer_in()
+
+    def _answer_in(self) -> None:
+        with self._answer_lock:
+            if not self._bus_answered:
+                return
+            self._bus_answered = False
+            self._bus_waiting = False
+        if self._diag.level('lock_step') == WARN:
+            self._diag.set('lock_step', OK, 'commands answer the feedback again')
+        self._run_to_exchange()
+
+    def _run_to_exchange(self) -> None:
+        """Tick until a tick puts frames on the bus (the next feedback exchange; at most a DBC cycle)."""
+        for _ in range(1000):
+            sent = self._tick()
+            if self._bus_waiting or sent > 0:
+                break
+        self._next_due = time.monotonic() + self.walker.dt
+
+    def _can_fault_now(self) -> tuple[str, tuple[str, ...]] | None:
+        """The ``faults.can.*`` fault acting at the current walk time: (kind, devices), or None."""
+        p = self._p
+        kind = p['faults.can.kind']
+        if not kind or not _window(p, 'can', True).active(self.walker.t):
+            return None
+        dev = p['faults.can.device']
+        devices = DRIVES if dev == 'drives' else DEVICES if dev == 'all' else (dev,)
+        return kind, devices
+
+    def _compose_faults(self, emitted: set[str], fault: tuple[str, tuple[str, ...]] | None) -> EmulatorFaults:
+        inj = self.bus_faults
+        out = EmulatorFaults(silent=set(inj.silent), bad_checksum=set(inj.bad_checksum),
+                             counter_jump=set(inj.counter_jump), wrong_dlc=set(inj.wrong_dlc),
+                             fault_bits={k: set(v) for k, v in inj.fault_bits.items()})
+        for topic in STREAMS:
+            if topic not in emitted:  # dropped or held back by a stream fault: the device says nothing
+                out.silent |= set(_STREAM_DEVICES[topic])
+        if fault is not None:
+            kind, devices = fault
+            if kind in ('silent', 'bus_off'):
+                out.silent |= set(DEVICES if kind == 'bus_off' else devices)
+            elif kind == 'fault_bits':
+                for dev in devices:
+                    spec = next(iter(self._protocol.frames_of(dev).values()))
+                    primary = [f for r, f in self._protocol.frames_of(dev).items() if r in ('feedback', 'data')]
+                    bits = (primary[0] if primary else spec).fault_signals
+                    if bits:
+                        out.fault_bits.setdefault(dev, set()).add(bits[0])
+            else:
+                getattr(out, kind).update(devices)
+        return out
+
+    def _feedback_intact(self, faults: EmulatorFaults) -> bool:
+        """Both drives' feedback frames go out unharmed (so the driver will publish and be answered)."""
+        lay = self._protocol.layout
+        for dev in DRIVES:
+            spec = self._protocol.frame(lay.drive(dev).feedback)
+            for which in (faults.silent, faults.bad_checksum, faults.counter_jump, faults.wrong_dlc):
+                if faults.hits(which, spec, dev):
+                    return False
+            if faults.fault_bits.get(dev):
+                return False
+        return True
+
+    def _emit_bus(self, samples: list[tuple[str, Sample]], stamp: float) -> int:
+        """Hand the samples to the emulator and send what is due at ``stamp``; the number of frames sent."""
+        assert self.emulator is not None and self._bus is not None
+        emitted = set()
+        for topic, sample in samples:
+            self._bus_latest[topic] = sample
+            emitted.add(topic)
+        fault = self._can_fault_now()
+        faults = self._compose_faults(emitted, fault)
+        self.emulator.faults = faults
+        bus_off = fault is not None and fault[0] == 'bus_off'
+        try:
+            if bus_off:
+                self._bus.send(error_frame(bus_off=True))
+            elif self._bus_off:
+                self._bus.send(error_frame(restarted=True, active=True))
+        except Exception as exc:  # noqa: BLE001 - the mock keeps going
+            self.get_logger().debug(f'error frame not sent: {exc}')
+        self._bus_off = bus_off
+        wait = self._lock_step and not self._real_time and self._feedback_intact(faults)
+        with self._answer_lock:
+            self._answered = set()
+            self._bus_answered = False
+            self._bus_waiting = False
+        self._sent_ids.clear()
+        # a quarter tick late: the DBC cycles fall on the tick grid despite rounding
+        sent = self.emulator.tick(stamp + 0.25 * self.walker.dt)
+        if wait and self._feedback_ids <= self._sent_ids:
+            self._await_since = time.monotonic()
+            with self._answer_lock:
+                self._bus_waiting = True
+        return sent
+
+    def destroy_node(self) -> None:
+        """Stop the emulator (and shut the bus down if the mock opened it), then destroy the node."""
+        if self.emulator is not None:
+            self._wake.closed = True
+            self.emulator.stop()
+        if self._bus is not None and self._own_bus:
+            try:
+                self._bus.shutdown()
+            except Exception:  # noqa: BLE001, S110 - best effort at shutdown
+                pass
+        super().destroy_node()
 
     # -- public ---------------------------------------------------------------------------------
     def start(self) -> None:
@@ -546,6 +787,8 @@ class MockHardware(Node):
                 self.walker.stuck = stuck  # type: ignore[assignment]
             if 'command_timeout' in changed:
                 self.walker.command_timeout = float(values['command_timeout'])
+                if self.emulator is not None:
+                    self.emulator.watchdog = float(values['command_timeout'])
 
     # -- commands -------------------------------------------------------------------------------
     def _apply_command(self, tau_r: float, tau_l: float, hold: bool) -> None:
@@ -589,7 +832,7 @@ class MockHardware(Node):
         if not self._enabled:
             return
         if not self._started:
-            if self._lock_step:
+            if self._lock_step and not self._bus_mode:
                 # the peers matched, and for a settling time (discovery of further readers), before t_0
                 ready = self._peers_ready()
                 if not ready:
@@ -605,6 +848,10 @@ class MockHardware(Node):
             self._next_due = wall
             self._emit()
             return
+        if self._bus_mode and self._lock_step and not self._real_time:
+            with self._tick_lock:
+                self._on_timer_bus(wall)
+            return
         if self._awaiting is not None:
             if wall - self._await_since < self._p['lock_step_timeout']:
                 return
@@ -619,13 +866,35 @@ class MockHardware(Node):
             self._next_due = max(self._next_due + self.walker.dt, wall - 0.1)
         self._tick()
 
-    def _tick(self) -> None:
-        """Advance one tick and emit the new samples."""
-        with self._lock:
-            self.walker.advance()
-        self._emit()
+    def _on_timer_bus(self, wall: float) -> None:
+        """Bus lock-step: time out a missing answer; without an awaited answer, tick at wall-clock pace."""
+        with self._answer_lock:
+            waiting, answered = self._bus_waiting, self._bus_answered
+        if waiting:
+            if answered or wall - self._await_since < self._p['lock_step_timeout']:
+                return
+            self.counts['lock_step_timeouts'] += 1
+            self._diag.set('lock_step', WARN, f'no command answered the feedback within '
+                           f'{self._p["lock_step_timeout"]:.3g} s: went on with the last command',
+                           {'timeouts': self.counts['lock_step_timeouts']})
+            with self._answer_lock:
+                self._bus_waiting = False
+            self._next_due = wall
+        if wall < self._next_due:
+            return
+        self._next_due = max(self._next_due + self.walker.dt, wall - 0.1)
+        self._tick()
 
-    def _emit(self) -> None:
+    def _tick(self) -> int:
+        """Advance one tick and emit the new samples; the number of frames sent (bus interface)."""
+        with self._lock:
+            if self.emulator is not None:
+                a = self.emulator.applied(self.walker.stamp)
+                self.walker.set_drive(a.tau_r, a.tau_l, a.hold_r, a.hold_l)
+            self.walker.advance()
+        return self._emit()
+
+    def _emit(self) -> int:
         """Publish /clock and the samples of the current time; in lock-step, await the answering command."""
         with self._lock:
             samples = self.walker.samples()
@@ -637,6 +906,19 @@ class MockHardware(Node):
         stamp_msg = to_time_msg(walker.stamp)
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp_msg))
+        if self.emulator is not None:
+            sent = self._emit_bus(samples, walker.stamp)
+            a = self.emulator.applied(walker.stamp)
+            fault = self._can_fault_now()
+            if fault is not None:
+                active = [*active, f'can_{fault[0]}({",".join(fault[1])})']
+            with self._answer_lock:
+                n = self._bus_commands
+            if n != self.counts['commands']:
+                self.counts['commands'] = n
+                self._diag.set('command', OK, 'commands arriving')
+            self._report(a.watchdog_r or a.watchdog_l, active, state)
+            return sent
         awaited: tuple[int, int] | None = None
         for topic, sample in samples:
             if self._devices:
@@ -655,6 +937,7 @@ class MockHardware(Node):
             self._awaiting = awaited
             self._await_since = time.monotonic()
         self._report(tripped, active, state)
+        return 0
 
     def _report(self, tripped: bool, active: list[str], state: PlantState) -> None:
         if tripped and self.walker.ticks > 0:

@@ -10,21 +10,34 @@ in body axes, angular_velocity, orientation unknown: orientation_covariance[0]
 sample is not published; /diagnostics reports the device silent (no valid
 sample for ``timeout`` s) or out of range, and OK again on recovery.
 
-Device side: an :class:`~walkassist_ros.nodes.sources.ImuSource` handed to the
-constructor (today the mock hardware's simulated accelerometer; the CAN issue adds the bus).
+Device side (parameter ``source``): ``can`` (the default when no source object
+is handed to the constructor) reads the SlopeSensor frames of the walker's bus
+(:class:`~walkassist_ros.nodes.can_sources.CanImuSource`: specific force only, so
+angular_velocity_covariance[0] = -1; bus from the ``bus.*`` parameters or the
+``bus`` constructor argument) and publishes each valid frame as it arrives (the
+timer then only watches for silence and services the bus faults, which go to
+/diagnostics as ``slope_sensor: can/<source>``); ``external`` (the default when an
+:class:`~walkassist_ros.nodes.sources.ImuSource` is handed to the constructor, e.g.
+the mock hardware's in-process accelerometer) reads that source at ``rate``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from typing import Any
+
+import can
 
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
+from walkassist_ros.can.protocol import SLOPE
+from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.can_sources import CanAttachment, CanImuSource, bus_param_specs, can_settings
 from walkassist_ros.nodes.common import (
     ERROR,
     OK,
@@ -65,7 +78,8 @@ def imu_message(accel: Sequence[float], gyro: Sequence[float] | None, stamp: Tim
     return msg
 
 
-def _specs() -> list[ParamSpec]:
+def _specs(external: bool = False) -> list[ParamSpec]:
+    """The node's parameters; ``source`` defaults to external when a source object is handed in, else can."""
     return [
         ParamSpec('rate', 200.0, 'rate at which the sensor is read and imu published', 'Hz', 1.0, 5000.0,
                   read_only=True),
@@ -78,9 +92,10 @@ def _specs() -> list[ParamSpec]:
         ParamSpec('gyro_variance', 1e-6, 'variance of each angular-rate axis (covariance diagonal)',
                   '(rad/s)^2', 1e-12, 1e3),
         ParamSpec('frame_id', topics.FRAME_BASE, 'frame of the published Imu'),
-        ParamSpec('source', 'external', 'where the readings come from: external = an ImuSource handed to '
-                  'the node in process (the mock hardware); the CAN issue adds the bus', '',
-                  choices=('external',), read_only=True),
+        ParamSpec('source', 'external' if external else 'can', 'where the readings come from: can = the '
+                  'SlopeSensor frames on the bus (bus.*); external = an ImuSource handed to the node in process '
+                  '(the mock hardware)', '', choices=('can', 'external'), read_only=True),
+        *bus_param_specs(),
     ]
 
 
@@ -88,14 +103,32 @@ class SlopeSensor(Node):
     """The slope sensor's topic side; see the module docstring."""
 
     def __init__(self, source: ImuSource | None = None, *, node_name: str = 'slope_sensor',
+                 bus: can.BusABC | None = None, clock: Callable[[], float] | None = None,
                  **kwargs: Any) -> None:
-        """Declare the parameters, start the timer; ``kwargs`` go to rclpy's Node (context=, ...)."""
+        """Declare the parameters, open the device side, start the timer.
+
+        ``source``: an external ImuSource; ``bus``: a python-can bus to use with
+        ``source: can`` instead of opening one from ``bus.*`` (it stays the caller's);
+        ``clock`` [s]: time base of the CAN receive stamps, timeouts and back-offs
+        (default: the node's clock). ``kwargs`` go to rclpy's Node (context=, ...).
+        Raises ParameterError for bad parameters.
+        """
         super().__init__(node_name, **kwargs)
-        self._specs = _specs()
+        #: Serialises the timer, the command callback and the CAN wake-ups (MultiThreadedExecutor).
+        self._cb_lock = threading.RLock()
+        self._specs = _specs(external=source is not None)
         self._p = declare_parameters(self, self._specs)
         install_validator(self, self._specs, on_change=self._p.update)
-        self._source = source
         self._diag = Diagnostics(self, hardware_id='slope_sensor')
+        self._can_source: CanImuSource | None = None
+        self._can: CanAttachment | None = None
+        if self._p['source'] == 'can':
+            if source is not None:
+                msg = 'parameter source is can but an ImuSource object was handed to the node (use external)'
+                raise ParameterError(msg)
+            source = self._can_source = CanImuSource(can_settings(self._p, (SLOPE,)), bus=bus,
+                                                     clock=clock or (lambda: now_sec(self)))
+        self._source = source
         self._pub = self.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
         self._start = now_sec(self)
         self._last_valid: float | None = None
@@ -105,6 +138,15 @@ class SlopeSensor(Node):
         if source is None:
             self._diag.set('device', ERROR, 'no data source configured')
         self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
+        if self._can_source is not None:
+            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data,
+                                      self._cb_lock)
+
+    def destroy_node(self) -> None:
+        """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
+        if self._can_source is not None:
+            self._can_source.close()
+        super().destroy_node()
 
     def check(self, sample: ImuSample) -> str | None:
         """Why ``sample`` is refused, or None."""
@@ -122,16 +164,33 @@ class SlopeSensor(Node):
         return None
 
     def _on_timer(self) -> None:
+        with self._cb_lock:
+            self._timer_tick()
+
+    def _timer_tick(self) -> None:
         now = now_sec(self)
         self._ticks += 1
         if self._ticks % max(1, round(self._p['rate'])) == 0:
             self._diag.publish()  # once a second
+        if self._can is not None:
+            self._can.service()
         if self._source is None:
             return
         if self._start <= 0.0:
             self._start = now  # simulated time had not started at construction
+        self._read(now, from_timer=True)
+
+    def _on_data(self) -> None:
+        """A new CAN reading arrived: publish it now (frame rate, low latency)."""
+        if self._source is not None:
+            self._read(now_sec(self), from_timer=False)
+
+    def _read(self, now: float, from_timer: bool) -> None:
+        assert self._source is not None
         sample = self._source.read()
         if sample is None:
+            if not from_timer:
+                return
             since = self._last_valid if self._last_valid is not None else self._start
             if now - since > self._p['timeout']:
                 self._diag.set('device', ERROR, f'sensor silent for more than {self._p["timeout"]:.3f} s')

@@ -1,0 +1,53 @@
+"""The whole graph through the CAN layer in one process: the S-shaped run reaches the goal.
+
+mock_hardware answers on a python-can virtual bus (a channel of this test alone) as the drives
+and sensors would (WalkerEmulator at the DBC rates, the drives' watchdog); the real can_driver,
+force_sensor and slope_sensor (``source: can``) decode the frames; planner and mpc_controller
+guide, on simulated time in lock-step over the bus (docs/nodes.md, "CAN").
+
+Tolerances, and why they are looser than the topic-level graph's in test_graph.py:
+
+- final error: |x|, |y| <= 1e-3 m, |theta| <= 1e-3 rad (the same bar as the library and the
+  topic-level graph: quantisation on the bus is far below it);
+- duration within 2 guidance periods (0.5 s) of ``walkassist sim``;
+- mean speed and user energy within 3 %, max turn rate within 5 %: the frames run at their
+  DBC rate of 100 Hz (the topic mock at 200 Hz), so each torque is held for 10 ms, and the
+  values are quantised as the DBC scales them (4096 counts/rev, 1e-3 rad/s, 1e-3 N m);
+- the odometry within 5 mm of the true pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from walkassist_ros.control.params import load_config  # noqa: E402
+from walkassist_ros.nodes.can_graph import run_can_graph, unique_channel  # noqa: E402
+from walkassist_ros.sim.walk import run_walk  # noqa: E402
+
+
+def test_s_shape_through_the_can_nodes_reaches_the_goal() -> None:
+    r = run_can_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'))
+    assert r.goal_reached, r.message
+    assert abs(r.final_error['x']) <= 1e-3
+    assert abs(r.final_error['y']) <= 1e-3
+    assert abs(r.final_error['theta']) <= 1e-3
+    assert r.path is not None and len(r.path.waypoints) == 3
+    assert math.hypot(r.odom_error['x'], r.odom_error['y']) <= 5e-3
+    config = load_config()
+    sim = run_walk('s_shape', config)
+    assert r.duration == pytest.approx(sim.duration, abs=2 * config.guidance.period)
+    assert r.mean_speed == pytest.approx(sim.mean_speed, rel=0.03)
+    assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
+    assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
+    levels = dict((name, (lvl, msg)) for name, lvl, msg in r.diagnostics)
+    # every CAN node ended healthy: the drivers got frames, the drives commands, nothing timed out
+    for name in ('can_driver: drive', 'can_driver: command', 'force_sensor: device', 'slope_sensor: device'):
+        assert levels[name][0] == 0, (name, levels[name])
+    assert levels['can_driver: safe_state'][0] == 0
+    assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
+    bad = [d for d in r.diagnostics if d[1] >= 2]
+    assert not bad, bad
