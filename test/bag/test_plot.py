@@ -28,7 +28,8 @@ def test_session_log_has_the_sim_columns(session: Path) -> None:
     assert set(LOG_COLUMNS) <= set(s.log)
     n = len(s.log['t'])
     assert n >= 35 * SESSION_S and all(len(s.log[c]) == n for c in LOG_COLUMNS)  # odom at 40 Hz
-    assert s.log['t'][0] == pytest.approx(0.0, abs=0.03) and s.duration == pytest.approx(SESSION_S, abs=0.03)
+    # the log is on the odom grid (40 Hz): its ends lie within two odom intervals of the session's
+    assert s.log['t'][0] == pytest.approx(0.0, abs=0.06) and s.duration == pytest.approx(SESSION_S, abs=0.06)
     assert np.all(np.abs(s.log['F'] - 10.0) <= 1.01)  # the mock's 10 N +- 10 % push
     assert len(s.waypoints) == 3 and s.waypoints[-1][:2] == pytest.approx((6.0, 6.0))
     assert s.pose_source == 'odom'
