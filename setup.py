@@ -22,7 +22,6 @@ setup(
     maintainer_email='walkassist@example.org',
     description='Active and passive guidance of a walk-assist robot on a slope, with ROS 2 nodes.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'walkassist = walkassist_ros.cli:main',

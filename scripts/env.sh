@@ -28,8 +28,8 @@ bootstrap() {
   fi
   echo "walkassist: creating the virtual environment $VENV with $("$py" --version) (first run only)" >&2
   "$py" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
-  "$VENV/bin/python" -m pip install --quiet -r "$ROOT/requirements.txt" >&2
-  "$VENV/bin/python" -m pip install --quiet --no-deps -e "$ROOT" >&2
+  "$VENV/bin/python" -m pip install -qq --upgrade pip >&2
+  "$VENV/bin/python" -m pip install -qq -r "$ROOT/requirements.txt" >&2
+  "$VENV/bin/python" -m pip install -qq --no-deps -e "$ROOT" >&2
   echo "$want" > "$stamp"
 }
