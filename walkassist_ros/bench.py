@@ -37,8 +37,16 @@ def _stats(values_ms: list[float]) -> dict[str, float]:
 
 
 def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
-    """The guidance step's time per call [ms] over both scenarios, and the closed loop's real-time factor."""
+    """The guidance step's time per call [ms] over both scenarios, and the closed loop's real-time factor.
+
+    ``guidance_step_ms`` is timed inside the closed loop (between plant integrations);
+    ``guidance_step_back_to_back_ms`` steps a fresh Guidance over the same measurements one
+    after the other (warm caches), the figure comparable with the paper's planning time.
+    """
+    from walkassist_ros.control.guidance import Guidance
+
     steps: list[float] = []
+    back_to_back: list[float] = []
     runs: dict[str, Any] = {}
     for name in SCENARIOS:
         walls = []
@@ -49,10 +57,19 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
             walls.append(time.perf_counter() - t0)
             steps.extend(result.step_times_ms)
         assert result is not None
+        sc = SCENARIOS[name]
+        for _ in range(repeat):
+            guidance = Guidance(config)
+            guidance.plan_route(sc.start, sc.goal)
+            for m in result.measurements:
+                t0 = time.perf_counter_ns()
+                guidance.step(m)
+                back_to_back.append((time.perf_counter_ns() - t0) / 1e6)
         wall = float(np.median(walls))
         runs[name] = {'sim_duration_s': result.duration, 'wall_s_median': wall,
                       'real_time_factor': result.duration / wall, 'goal_reached': bool(result.goal_reached)}
-    return {'guidance_step_ms': _stats(steps), 'closed_loop': runs, 'repeat': repeat}
+    return {'guidance_step_ms': _stats(steps), 'guidance_step_back_to_back_ms': _stats(back_to_back),
+            'closed_loop': runs, 'repeat': repeat}
 
 
 def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:

@@ -102,6 +102,8 @@ class SimResult:
     log: dict[str, np.ndarray]
     outputs: list[GuidanceOutput] = field(repr=False, default_factory=list)
     step_times_ms: list[float] = field(repr=False, default_factory=list)
+    #: What the guidance was given at each step (for benchmarks and tests).
+    measurements: list[Measurement] = field(repr=False, default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready figures of the run (no time series)."""
@@ -157,6 +159,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     rows: list[tuple[float, ...]] = []
     step_ns: list[int] = []
     outputs: list[GuidanceOutput] = []
+    measurements: list[Measurement] = []
     schedule_out: list[GuidanceOutput] = []
     hold_since: float | None = None
     arrival: float | None = None
@@ -203,6 +206,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
         alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
         m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas, s.z)
+        measurements.append(m)
         t0 = time.perf_counter_ns()
         out = guidance.step(m)
         step_ns.append(time.perf_counter_ns() - t0)
@@ -261,7 +265,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         gravity_energy=gravity_energy, min_gain=float(ks.min()),
         torque_sign_ok=_torque_signs_ok(series, robot, mode),
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
-        step_times_ms=[n / 1e6 for n in step_ns],
+        step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
     )
 
 
