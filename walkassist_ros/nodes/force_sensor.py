@@ -22,31 +22,18 @@ constructor, e.g. the mock hardware's in-process sensor) reads that source at ``
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Callable
 from typing import Any
 
 import can
-
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 
 from walkassist_ros.can.protocol import FORCE
-from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanAttachment, CanForceSource, bus_param_specs, can_settings
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    Diagnostics,
-    ParamSpec,
-    declare_parameters,
-    install_validator,
-    now_sec,
-    run_node,
-    to_time_msg,
-)
+from walkassist_ros.nodes.can_sources import CanForceSource, bus_param_specs
+from walkassist_ros.nodes.common import ParamSpec, run_node, to_time_msg
+from walkassist_ros.nodes.sensor_node import SensorNode
 from walkassist_ros.nodes.sources import ForceSample, ForceSource
 
 __all__ = ['ForceSensor', 'main', 'wrench_message']
@@ -77,54 +64,22 @@ def _specs(external: bool = False) -> list[ParamSpec]:
     ]
 
 
-class ForceSensor(Node):
-    """The handle force sensor's topic side; see the module docstring."""
+class ForceSensor(SensorNode):
+    """The handle force sensor's topic side; see the module docstring and :class:`SensorNode`."""
+
+    HARDWARE_ID = 'handle_force_sensor'
+    FRAME = FORCE
+    MSG_TYPE = WrenchStamped
+    TOPIC = topics.USER_FORCE
+    CAN_SOURCE = CanForceSource
+    SOURCE_NAME = 'ForceSource'
 
     def __init__(self, source: ForceSource | None = None, *, node_name: str = 'force_sensor',
                  bus: can.BusABC | None = None, clock: Callable[[], float] | None = None,
                  **kwargs: Any) -> None:
-        """Declare the parameters, open the device side, start the timer.
-
-        ``source``: an external ForceSource; ``bus``: a python-can bus to use with
-        ``source: can`` instead of opening one from ``bus.*`` (it stays the caller's);
-        ``clock`` [s]: time base of the CAN receive stamps, timeouts and back-offs
-        (default: the node's clock). ``kwargs`` go to rclpy's Node (context=, ...).
-        Raises ParameterError for bad parameters.
-        """
-        super().__init__(node_name, **kwargs)
-        #: Serialises the timer, the command callback and the CAN wake-ups (MultiThreadedExecutor).
-        self._cb_lock = threading.RLock()
-        self._specs = _specs(external=source is not None)
-        self._p = declare_parameters(self, self._specs)
-        install_validator(self, self._specs, on_change=self._p.update)
-        self._diag = Diagnostics(self, hardware_id='handle_force_sensor')
-        self._can_source: CanForceSource | None = None
-        self._can: CanAttachment | None = None
-        if self._p['source'] == 'can':
-            if source is not None:
-                msg = 'parameter source is can but a ForceSource object was handed to the node (use external)'
-                raise ParameterError(msg)
-            source = self._can_source = CanForceSource(can_settings(self._p, (FORCE,)), bus=bus,
-                                                       clock=clock or (lambda: now_sec(self)))
-        self._source = source
-        self._pub = self.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
-        self._start = now_sec(self)
-        self._last_valid: float | None = None
-        self._ticks = 0
-        #: Counters: samples published / refused (for tests and diagnostics).
-        self.counts = {'published': 0, 'refused': 0}
-        if source is None:
-            self._diag.set('device', ERROR, 'no data source configured')
-        self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
-        if self._can_source is not None:
-            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data,
-                                      self._cb_lock)
-
-    def destroy_node(self) -> None:
-        """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
-        if self._can_source is not None:
-            self._can_source.close()
-        super().destroy_node()
+        """Declare the parameters, open the device side, start the timer (see :class:`SensorNode`)."""
+        super().__init__(source, _specs(external=source is not None), node_name=node_name, bus=bus, clock=clock,
+                         **kwargs)
 
     def check(self, sample: ForceSample) -> str | None:
         """Why ``sample`` is refused, or None."""
@@ -134,50 +89,9 @@ class ForceSensor(Node):
             return f'force {sample.force:.4g} N out of range (|F| <= {self._p["max_force"]:.4g} N)'
         return None
 
-    def _on_timer(self) -> None:
-        with self._cb_lock:
-            self._timer_tick()
-
-    def _timer_tick(self) -> None:
-        now = now_sec(self)
-        self._ticks += 1
-        if self._ticks % max(1, round(self._p['rate'])) == 0:
-            self._diag.publish()  # once a second
-        if self._can is not None:
-            self._can.service()
-        if self._source is None:
-            return
-        if self._start <= 0.0:
-            self._start = now  # simulated time had not started at construction
-        self._read(now, from_timer=True)
-
-    def _on_data(self) -> None:
-        """A new CAN reading arrived: publish it now (frame rate, low latency)."""
-        if self._source is not None:
-            self._read(now_sec(self), from_timer=False)
-
-    def _read(self, now: float, from_timer: bool) -> None:
-        assert self._source is not None
-        sample = self._source.read()
-        if sample is None:
-            if not from_timer:
-                return
-            since = self._last_valid if self._last_valid is not None else self._start
-            if now - since > self._p['timeout']:
-                self._diag.set('device', ERROR, f'sensor silent for more than {self._p["timeout"]:.3f} s')
-            return
-        reason = self.check(sample)
-        if reason is not None:
-            self.counts['refused'] += 1
-            self._diag.set('device', ERROR, f'reading refused: {reason}', {'refused': self.counts['refused']})
-            return
-        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
-        if stamp <= 0.0:
-            return  # no clock yet (simulated time not started)
-        self._pub.publish(wrench_message(sample.force, to_time_msg(stamp), self._p['frame_id']))
-        self._last_valid = now
-        self.counts['published'] += 1
-        self._diag.set('device', OK, 'readings arriving')
+    def message(self, sample: ForceSample, stamp: float) -> WrenchStamped:
+        """The ``user_force`` message of a valid sample stamped ``stamp`` [s]."""
+        return wrench_message(sample.force, to_time_msg(stamp), self._p['frame_id'])
 
 
 def main(args: list[str] | None = None) -> int:

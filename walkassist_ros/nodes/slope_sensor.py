@@ -24,31 +24,18 @@ the mock hardware's in-process accelerometer) reads that source at ``rate``.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
-
 from builtin_interfaces.msg import Time as TimeMsg
-from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
 from walkassist_ros.can.protocol import SLOPE
-from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanAttachment, CanImuSource, bus_param_specs, can_settings
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    Diagnostics,
-    ParamSpec,
-    declare_parameters,
-    install_validator,
-    now_sec,
-    run_node,
-    to_time_msg,
-)
+from walkassist_ros.nodes.can_sources import CanImuSource, bus_param_specs
+from walkassist_ros.nodes.common import ParamSpec, run_node, to_time_msg
+from walkassist_ros.nodes.sensor_node import SensorNode
 from walkassist_ros.nodes.sources import ImuSample, ImuSource
 
 __all__ = ['SlopeSensor', 'imu_message', 'main']
@@ -99,54 +86,22 @@ def _specs(external: bool = False) -> list[ParamSpec]:
     ]
 
 
-class SlopeSensor(Node):
-    """The slope sensor's topic side; see the module docstring."""
+class SlopeSensor(SensorNode):
+    """The slope sensor's topic side; see the module docstring and :class:`SensorNode`."""
+
+    HARDWARE_ID = 'slope_sensor'
+    FRAME = SLOPE
+    MSG_TYPE = Imu
+    TOPIC = topics.IMU
+    CAN_SOURCE = CanImuSource
+    SOURCE_NAME = 'ImuSource'
 
     def __init__(self, source: ImuSource | None = None, *, node_name: str = 'slope_sensor',
                  bus: can.BusABC | None = None, clock: Callable[[], float] | None = None,
                  **kwargs: Any) -> None:
-        """Declare the parameters, open the device side, start the timer.
-
-        ``source``: an external ImuSource; ``bus``: a python-can bus to use with
-        ``source: can`` instead of opening one from ``bus.*`` (it stays the caller's);
-        ``clock`` [s]: time base of the CAN receive stamps, timeouts and back-offs
-        (default: the node's clock). ``kwargs`` go to rclpy's Node (context=, ...).
-        Raises ParameterError for bad parameters.
-        """
-        super().__init__(node_name, **kwargs)
-        #: Serialises the timer, the command callback and the CAN wake-ups (MultiThreadedExecutor).
-        self._cb_lock = threading.RLock()
-        self._specs = _specs(external=source is not None)
-        self._p = declare_parameters(self, self._specs)
-        install_validator(self, self._specs, on_change=self._p.update)
-        self._diag = Diagnostics(self, hardware_id='slope_sensor')
-        self._can_source: CanImuSource | None = None
-        self._can: CanAttachment | None = None
-        if self._p['source'] == 'can':
-            if source is not None:
-                msg = 'parameter source is can but an ImuSource object was handed to the node (use external)'
-                raise ParameterError(msg)
-            source = self._can_source = CanImuSource(can_settings(self._p, (SLOPE,)), bus=bus,
-                                                     clock=clock or (lambda: now_sec(self)))
-        self._source = source
-        self._pub = self.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
-        self._start = now_sec(self)
-        self._last_valid: float | None = None
-        self._ticks = 0
-        #: Counters: samples published / refused (for tests and diagnostics).
-        self.counts = {'published': 0, 'refused': 0}
-        if source is None:
-            self._diag.set('device', ERROR, 'no data source configured')
-        self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
-        if self._can_source is not None:
-            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data,
-                                      self._cb_lock)
-
-    def destroy_node(self) -> None:
-        """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
-        if self._can_source is not None:
-            self._can_source.close()
-        super().destroy_node()
+        """Declare the parameters, open the device side, start the timer (see :class:`SensorNode`)."""
+        super().__init__(source, _specs(external=source is not None), node_name=node_name, bus=bus, clock=clock,
+                         **kwargs)
 
     def check(self, sample: ImuSample) -> str | None:
         """Why ``sample`` is refused, or None."""
@@ -163,52 +118,11 @@ class SlopeSensor(Node):
                 return f'angular rate {axis} {w:.4g} rad/s out of range (<= {self._p["max_gyro"]:.4g})'
         return None
 
-    def _on_timer(self) -> None:
-        with self._cb_lock:
-            self._timer_tick()
-
-    def _timer_tick(self) -> None:
-        now = now_sec(self)
-        self._ticks += 1
-        if self._ticks % max(1, round(self._p['rate'])) == 0:
-            self._diag.publish()  # once a second
-        if self._can is not None:
-            self._can.service()
-        if self._source is None:
-            return
-        if self._start <= 0.0:
-            self._start = now  # simulated time had not started at construction
-        self._read(now, from_timer=True)
-
-    def _on_data(self) -> None:
-        """A new CAN reading arrived: publish it now (frame rate, low latency)."""
-        if self._source is not None:
-            self._read(now_sec(self), from_timer=False)
-
-    def _read(self, now: float, from_timer: bool) -> None:
-        assert self._source is not None
-        sample = self._source.read()
-        if sample is None:
-            if not from_timer:
-                return
-            since = self._last_valid if self._last_valid is not None else self._start
-            if now - since > self._p['timeout']:
-                self._diag.set('device', ERROR, f'sensor silent for more than {self._p["timeout"]:.3f} s')
-            return
-        reason = self.check(sample)
-        if reason is not None:
-            self.counts['refused'] += 1
-            self._diag.set('device', ERROR, f'reading refused: {reason}', {'refused': self.counts['refused']})
-            return
-        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
-        if stamp <= 0.0:
-            return  # no clock yet (simulated time not started)
+    def message(self, sample: ImuSample, stamp: float) -> Imu:
+        """The ``imu`` message of a valid sample stamped ``stamp`` [s]."""
         p = self._p
-        self._pub.publish(imu_message(sample.accel, sample.gyro, to_time_msg(stamp), p['frame_id'],
-                                      p['accel_variance'], p['gyro_variance']))
-        self._last_valid = now
-        self.counts['published'] += 1
-        self._diag.set('device', OK, 'readings arriving')
+        return imu_message(sample.accel, sample.gyro, to_time_msg(stamp), p['frame_id'], p['accel_variance'],
+                           p['gyro_variance'])
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,146 @@
+"""The shared body of the force_sensor and slope_sensor nodes (their topic and device sides).
+
+Every 1/``rate`` s on the node's clock a sensor node reads the newest sample of its
+source, checks it (:meth:`SensorNode.check`), stamps it (the sample's own stamp,
+else the node's clock) and publishes it (:meth:`SensorNode.message`). A refused
+sample is not published (the controller then sees the input go stale and makes the
+walker safe). /diagnostics reports the device silent (no valid sample for
+``timeout`` s) or out of range, and OK again once valid samples come back. With
+``source: can`` the node reads its frames from the walker's bus and publishes each
+valid frame as it arrives (the timer then only watches for silence and services the
+bus faults); with ``source: external`` it reads the source object handed to it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import can
+from rclpy.node import Node
+
+from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.can_sources import CanAttachment, can_settings
+from walkassist_ros.nodes.common import (
+    ERROR,
+    OK,
+    Diagnostics,
+    ParamSpec,
+    declare_parameters,
+    install_validator,
+    now_sec,
+)
+
+__all__ = ['SensorNode']
+
+
+class SensorNode(Node):
+    """A sensor's topic side over a source; subclasses give the message, the checks and the CAN source."""
+
+    #: hardware_id of the diagnostics, the CAN frame of the device, the published type and topic.
+    HARDWARE_ID: ClassVar[str]
+    FRAME: ClassVar[str]
+    MSG_TYPE: ClassVar[type]
+    TOPIC: ClassVar[str]
+    #: The source class used with ``source: can`` and the name of the external source type (for errors).
+    CAN_SOURCE: ClassVar[Callable[..., Any]]
+    SOURCE_NAME: ClassVar[str]
+
+    def __init__(self, source: Any | None, specs: list[ParamSpec], *, node_name: str,
+                 bus: can.BusABC | None = None, clock: Callable[[], float] | None = None, **kwargs: Any) -> None:
+        """Declare ``specs``, open the device side, start the timer.
+
+        ``source``: an external source; ``bus``: a python-can bus to use with ``source: can``
+        instead of opening one from ``bus.*`` (it stays the caller's); ``clock`` [s]: time base
+        of the CAN receive stamps, timeouts and back-offs (default: the node's clock).
+        ``kwargs`` go to rclpy's Node (context=, ...). Raises ParameterError for bad parameters.
+        """
+        super().__init__(node_name, **kwargs)
+        #: Serialises the timer, the command callback and the CAN wake-ups (MultiThreadedExecutor).
+        self._cb_lock = threading.RLock()
+        self._specs = specs
+        self._p = declare_parameters(self, self._specs)
+        install_validator(self, self._specs, on_change=self._p.update)
+        self._diag = Diagnostics(self, hardware_id=self.HARDWARE_ID)
+        self._can_source: Any | None = None
+        self._can: CanAttachment | None = None
+        if self._p['source'] == 'can':
+            if source is not None:
+                msg = (f'parameter source is can but a {self.SOURCE_NAME} object was handed to the node '
+                       '(use external)')
+                raise ParameterError(msg)
+            source = self._can_source = self.CAN_SOURCE(can_settings(self._p, (self.FRAME,)), bus=bus,
+                                                        clock=clock or (lambda: now_sec(self)))
+        self._source = source
+        self._pub = self.create_publisher(self.MSG_TYPE, self.TOPIC, topics.CONTROL_QOS)
+        self._start = now_sec(self)
+        self._last_valid: float | None = None
+        self._ticks = 0
+        #: Counters: samples published / refused (for tests and diagnostics).
+        self.counts = {'published': 0, 'refused': 0}
+        if source is None:
+            self._diag.set('device', ERROR, 'no data source configured')
+        self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
+        if self._can_source is not None:
+            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data, self._cb_lock)
+
+    def destroy_node(self) -> None:
+        """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
+        if self._can_source is not None:
+            self._can_source.close()
+        super().destroy_node()
+
+    def check(self, sample: Any) -> str | None:
+        """Why ``sample`` is refused, or None."""
+        raise NotImplementedError
+
+    def message(self, sample: Any, stamp: float) -> Any:
+        """The message to publish for a valid ``sample`` stamped ``stamp`` [s]."""
+        raise NotImplementedError
+
+    def _on_timer(self) -> None:
+        with self._cb_lock:
+            self._timer_tick()
+
+    def _timer_tick(self) -> None:
+        now = now_sec(self)
+        self._ticks += 1
+        if self._ticks % max(1, round(self._p['rate'])) == 0:
+            self._diag.publish()  # once a second
+        if self._can is not None:
+            self._can.service()
+        if self._source is None:
+            return
+        if self._start <= 0.0:
+            self._start = now  # simulated time had not started at construction
+        self._read(now, from_timer=True)
+
+    def _on_data(self) -> None:
+        """A new CAN reading arrived: publish it now (frame rate, low latency)."""
+        if self._source is not None:
+            self._read(now_sec(self), from_timer=False)
+
+    def _read(self, now: float, from_timer: bool) -> None:
+        assert self._source is not None
+        sample = self._source.read()
+        if sample is None:
+            if not from_timer:
+                return
+            since = self._last_valid if self._last_valid is not None else self._start
+            if now - since > self._p['timeout']:
+                self._diag.set('device', ERROR, f'sensor silent for more than {self._p["timeout"]:.3f} s')
+            return
+        reason = self.check(sample)
+        if reason is not None:
+            self.counts['refused'] += 1
+            self._diag.set('device', ERROR, f'reading refused: {reason}', {'refused': self.counts['refused']})
+            return
+        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
+        if stamp <= 0.0:
+            return  # no clock yet (simulated time not started)
+        self._pub.publish(self.message(sample, stamp))
+        self._last_valid = now
+        self.counts['published'] += 1
+        self._diag.set('device', OK, 'readings arriving')
