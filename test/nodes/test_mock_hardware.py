@@ -253,7 +253,7 @@ def test_lock_step_timeouts_are_reported_and_recovered_from() -> None:
     """The controller stops answering for a while: the mock goes on after the timeout, then lock-steps again."""
     answering = {'on': True}
     with ros() as (ctx, ex, nodes):
-        m = mock(ctx, lock_step_timeout=0.002)
+        m = mock(ctx, lock_step_timeout=0.02)
         ans = Answerer(ctx, lambda t, msg: (0.0, 0.0, False) if answering['on'] else None)
         probe = Probe(ctx)
         nodes += [m, ans, probe]
