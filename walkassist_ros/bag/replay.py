@@ -966,81 +966,26 @@ def record_session(path: str | os.PathLike[str], scenario: str = 's_shape', *, u
                    timeout: float = 300.0) -> Path:
     """Record a run of the node graph (mock_hardware, mpc_controller, planner) with the recorder; return the bag.
 
-    One process, one executor, simulated time in lock-step (the mock's /clock). The recorder
-    starts first and also records /parameter_events, so the bag carries the controller's
-    parameters. The run ends at the planned arrival at the goal or at walk time ``until`` [s].
-    ``controller``: extra mpc_controller parameters (name -> value).
+    :func:`walkassist_ros.nodes.graph.run_graph` with ``record``: one process, one executor,
+    simulated time in lock-step (the mock's /clock), the recorder started first and recording
+    /parameter_events too, so the bag carries the controller's parameters. The run ends at the
+    planned arrival at the goal or at walk time ``until`` [s]. ``controller``: extra
+    mpc_controller parameters (name -> value).
     """
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from walkassist_ros.control.params import load_config
-    from walkassist_ros.nodes.common import config_param_specs
-    from walkassist_ros.nodes.mock_hardware import MockHardware
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import Planner
-    from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
-    from walkassist_ros.sim.walk import SCENARIOS
+    from walkassist_ros.nodes.graph import run_graph
 
-    sc = SCENARIOS[scenario]
-    config = config or load_config()
-
-    def with_config(**extra: Any) -> list[Parameter]:
-        params = [Parameter(s.name, value=s.default) for s in config_param_specs(config)]
-        return params + [Parameter(k, value=v) for k, v in extra.items()]
-
-    sim_time = Parameter('use_sim_time', value=True)
-    ctx = rclpy.Context()
-    rclpy.init(args=[], context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
-    ex = SingleThreadedExecutor(context=ctx)
-    nodes: list[Any] = []
-    try:
-        rec = Recorder(context=ctx, parameter_overrides=[
-            Parameter('output', value=str(path)), Parameter('overwrite', value=overwrite),
-            Parameter('topics', value=[*DEFAULT_TOPICS, '/parameter_events']), sim_time])
-        nodes.append(rec)
-        ex.add_node(rec)
-        deadline = time.monotonic() + 10.0
-        while '/parameter_events' not in rec.received and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        pose = {'x': sc.start.x, 'y': sc.start.y, 'theta': sc.start.theta}
-        ctl = MpcController(context=ctx, parameter_overrides=with_config(
-            **{f'initial_pose.{k}': v for k, v in pose.items()}, **dict(controller or {})) + [sim_time])
-        mock = MockHardware(context=ctx, parameter_overrides=with_config(
-            **{f'start.{k}': v for k, v in pose.items()}, autostart=False))
-        planner = Planner(context=ctx, parameter_overrides=with_config(
-            **{'goal.enabled': True, 'goal.x': sc.goal.x, 'goal.y': sc.goal.y, 'goal.theta': sc.goal.theta,
-               'start.from_odom': False}, **{f'start.{k}': v for k, v in pose.items()}) + [sim_time])
-        for node in (ctl, mock, planner):
-            nodes.append(node)
-            ex.add_node(node)
-        deadline = time.monotonic() + 10.0
-        while (not ctl.guidance.route or rec.received.get('/waypoints', 0) < 1) and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        if not ctl.guidance.route:
-            msg = 'record_session: the controller got no route'
-            raise ReplayError(msg)
-        mock.start()
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.1)
-            if until is not None:
-                if mock.walk_time >= until - 1e-9:
-                    break
-            else:
-                out = ctl.last_output
-                if out is not None and out.arrival_time is not None and mock.sim_time >= out.arrival_time - 1e-9:
-                    break
-        else:
-            msg = f'record_session: the run did not end within {timeout:g} s'
-            raise ReplayError(msg)
-        return rec.path
-    finally:
-        ex.shutdown()
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    extra = [Parameter(k, value=v) for k, v in (controller or {}).items()]
+    result = run_graph(scenario, config, timeout=timeout, until=until, record=path, record_overwrite=overwrite,
+                       controller_overrides=extra, hardware='topics')
+    if result.bag is None:
+        msg = 'record_session: the run recorded no bag'
+        raise ReplayError(msg)
+    if until is None and not result.goal_reached:
+        msg = f'record_session: {result.message}'
+        raise ReplayError(msg)
+    return Path(result.bag)
 
 
 def bench_replay(bag: str | os.PathLike[str] | None = None, repeat: int = 3, transport: str = 'direct'
