@@ -589,6 +589,7 @@ class MpcController(Node):
             'action': out.action.value, 'K_r': k_r, 'K_l': k_l, 'p': out.p, 'a': out.a, 'n': out.n,
             'planner': out.planner, 'waypoint': out.waypoint_index, 'goal_reached': out.goal_reached,
             'mode': self._config.mode.value, 't_f': out.t_f, 't': out.t,
+            't_ns': round(out.t * 1e9) if math.isfinite(out.t) else -1,  # full precision (integer ns)
             'arrival_time': out.arrival_time if out.arrival_time is not None else math.nan,
             'hold': out.hold, 'saturated': out.saturated,
         }

@@ -12,7 +12,7 @@ Parameters
 
 | name | default | meaning |
 |---|---|---|
-| topics | every walker topic of topics.py and /diagnostics, /clock | topics to record (relative names resolve in the node's namespace) |
+| topics | every walker topic of topics.py, /diagnostics, /clock and /parameter_events | topics to record (relative names resolve in the node's namespace) |
 | output | '' | bag directory; '' gives ``walkassist_YYYY_MM_DD-HH_MM_SS`` in the working directory |
 | overwrite | false | replace an existing bag at ``output`` |
 | compression | zstd | chunk compression: zstd, lz4 or none |
@@ -58,7 +58,8 @@ WALKER_TYPES: dict[str, str] = {
     topics.CLOCK: 'rosgraph_msgs/msg/Clock',
 }
 #: Recorded by default: every walker topic, /diagnostics and /clock.
-DEFAULT_TOPICS: tuple[str, ...] = tuple(WALKER_TYPES)
+#: Every walker topic, and /parameter_events so that a replay finds the nodes' parameters.
+DEFAULT_TOPICS: tuple[str, ...] = (*WALKER_TYPES, '/parameter_events')
 _LATCHED = frozenset({topics.WAYPOINTS})
 _COMPRESSIONS = ('zstd', 'lz4', 'none')
 #: At most this many waiting messages are taken in one callback (then the executor serves the others).
