@@ -168,7 +168,13 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
         sys.setswitchinterval(switch_interval)
     from walkassist_ros.nodes.can_driver import CanDriver
     from walkassist_ros.nodes.force_sensor import ForceSensor
-    from walkassist_ros.nodes.graph import _wait_for_route, make_executor, parameters_of
+    from walkassist_ros.nodes.graph import (
+        _wait_for_route,
+        latency_stats,
+        make_executor,
+        parameters_of,
+        split_latencies,
+    )
     from walkassist_ros.nodes.mpc_controller import MpcController
     from walkassist_ros.nodes.planner import Planner
     from walkassist_ros.nodes.slope_sensor import SlopeSensor
@@ -244,16 +250,9 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
         while not done.is_set():
             ex.spin_once(timeout_sec=0.05)
         thread.join()
-        a = np.asarray([x for x, _ in lat])
-        s = np.asarray([x for x, st in lat if st])
-
-        def stats(v: np.ndarray) -> dict[str, float]:
-            if not len(v):
-                return {'count': 0}
-            return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
-                    'max': float(v.max())}
+        a, s = split_latencies(lat)
         return {'executor': executor, 'period_s': period, 'switch_interval_s': sys.getswitchinterval(),
-                'all_ms': stats(a), 'with_guidance_step_ms': stats(s),
+                'all_ms': latency_stats(a), 'with_guidance_step_ms': latency_stats(s),
                 'answered': int(len(a)), 'sent': samples, 'budget_p99_ms': 5.0,
                 'within_budget': bool(len(a) and np.percentile(a, 99) <= 5.0)}
     finally:

@@ -344,6 +344,19 @@ def _trapz(y: np.ndarray, x: np.ndarray) -> float:
 # Benchmarks (called by `walkassist bench`; no timing assertions in tests)
 # -------------------------------------------------------------------------------------------------
 
+def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
+    """All latencies [ms], and those of the samples that started a guidance step."""
+    return np.asarray([x for x, _ in lat]), np.asarray([x for x, step in lat if step])
+
+
+def latency_stats(v: np.ndarray) -> dict[str, float]:
+    """count, p50, p99, max of latencies [ms]."""
+    if not len(v):
+        return {'count': 0}
+    return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
+            'max': float(v.max())}
+
+
 def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',
                   config: Config | None = None) -> dict[str, Any]:
     """Latency [ms] from a wheel_states message to the wheel_torque_cmd it causes, in one process.
@@ -427,16 +440,9 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
         while not done.is_set():
             ex.spin_once(timeout_sec=0.05)
         thread.join()
-        a = np.asarray([x for x, _ in lat])
-        s = np.asarray([x for x, st in lat if st])
-
-        def stats(v: np.ndarray) -> dict[str, float]:
-            if not len(v):
-                return {'count': 0}
-            return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
-                    'max': float(v.max())}
-        return {'executor': executor, 'rate_hz': rate, 'all_ms': stats(a), 'with_guidance_step_ms': stats(s),
-                'answered': int(len(a)), 'sent': samples}
+        a, s = split_latencies(lat)
+        return {'executor': executor, 'rate_hz': rate, 'all_ms': latency_stats(a),
+                'with_guidance_step_ms': latency_stats(s), 'answered': int(len(a)), 'sent': samples}
     finally:
         if ex is not None:
             ex.shutdown()
