@@ -7,9 +7,9 @@ import csv
 import json
 import logging
 import sys
-import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -24,15 +24,18 @@ Lock-step (what makes it deterministic):
 3. Each input is handed to the node's subscription and the node is spun until it is idle
    (its timers, including the asynchronous guidance step armed by a slot sample) before the
    next instant. ``transport='direct'`` (default, fastest) calls the subscription's callback
-   with the message deserialized by rclpy, which is what the executor does with a message it
-   takes; ``transport='topics'`` publishes the recorded bytes on DDS and spins the node's
-   executor until that subscription has taken it (bounded by ``timeout``). Both give the same
-   bytes (a test holds them to it).
+   with the message decoded as rclpy would (:mod:`walkassist_ros.bag.decode`, equal to
+   ``deserialize_message``), which is what the executor does with a message it takes, and
+   runs the node's due timers as the executor would, without its wait set;
+   ``transport='topics'`` publishes /clock and the recorded bytes on DDS, one message at a
+   time, takes each from the node's subscription as the executor does (rclpy's
+   deserialization; bounded by ``timeout``) and runs its callback, and spins the node's
+   executor for its timers. Both give the same bytes (a test holds them to it).
 4. The outputs are taken at the node's publishers as it publishes them (stamped with the
-   node clock), serialized, made canonical (:mod:`walkassist_ros.bag.canonical`: rclpy leaves
-   the CDR padding uninitialised) and written in that order; the output bag is chunked by
-   size only (no wall-clock flushes), so the same inputs and parameters give a
-   byte-identical bag.
+   node clock), serialized to canonical CDR (:mod:`walkassist_ros.bag.encode`, the bytes of
+   :mod:`walkassist_ros.bag.canonical`: rclpy leaves the CDR padding uninitialised) and
+   written in that order; the output bag is chunked by size only (no wall-clock flushes),
+   so the same inputs and parameters give a byte-identical bag.
 
 The bag is read by a chunk parser of its own (:func:`_chunk_messages`, the same stream as
 ``Reader.messages()``, about 4 x faster); the recorded commands are compared by reading
@@ -50,6 +53,7 @@ names the YAML sets.
 from __future__ import annotations
 
 import heapq
+import inspect
 import itertools
 import math
 import os
@@ -64,7 +68,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .canonical import canonical_function
+from .decode import message_decoder
+from .encode import canonical_encoder
 from .errors import BagError, ReaderError
 from .reader import BagMessage, Reader
 from .series import find_topics, stamp_ns
@@ -461,13 +466,11 @@ class _Session:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.logging import LoggingSeverity
         from rclpy.parameter import Parameter
-        from rclpy.serialization import deserialize_message, serialize_message
         from rclpy.time import Time
 
         from walkassist_ros.nodes.mpc_controller import MpcController
 
         self.ns = f'/walkassist_replay_{os.getpid()}_{next(_COUNTER)}'
-        self._deserialize = deserialize_message
         self._time = Time
         self.transport = transport
         self.timeout = timeout
@@ -480,6 +483,7 @@ class _Session:
                 rclpy.logging.set_logger_level(f'{self.ns[1:]}.mpc_controller', LoggingSeverity.ERROR)
             overrides = [Parameter(k, value=v) for k, v in values.items()]
             overrides.append(Parameter('use_sim_time', value=True))
+            overrides.append(Parameter('start_type_description_service', value=False))
             self.node = MpcController(context=self.context, namespace=self.ns, enable_rosout=False,
                                       start_parameter_services=False, use_global_arguments=False,
                                       cli_args=['--ros-args', '-r', f'/clock:={self.ns}/clock'],
@@ -503,7 +507,7 @@ class _Session:
                 self.counts[rel] = 0
                 key = _COMPARED.get(rel, (None,))[0]
                 pub.publish = self._tap(  # type: ignore[method-assign,assignment]
-                    rel, name, key, writer.write, serialize_message, canonical_function(msgtype))
+                    rel, name, key, writer.write, canonical_encoder(pub.msg_type))
             missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
             if missing:
                 msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
@@ -517,7 +521,17 @@ class _Session:
             if missing:
                 msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
                 raise ReplayError(msg)
+            self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
             self.timers = [t for t in self.node.timers if t.clock.clock_type == self._ros_time]
+            # direct transport: the node's timers run without the executor's wait set (same order)
+            # (QoS event handlers of its publishers and subscriptions never fire without DDS peers)
+            from rclpy.event_handler import EventHandler
+
+            node = self.node
+            others = [*node.guards, *node.services, *node.clients,
+                      *(w for w in node.waitables if not isinstance(w, EventHandler))]
+            self.direct_timers = (transport == 'direct' and not others
+                                  and not any(inspect.iscoroutinefunction(t.callback) for t in node.timers))
             if transport == 'topics':
                 self._setup_topics()
         except BaseException:
@@ -528,17 +542,13 @@ class _Session:
         return name[len(self.ns) + 1:] if name.startswith(self.ns + '/') else name
 
     def _tap(self, rel: str, name: str, key: Callable[[Any], Any] | None, write: Callable[..., None],
-             serialize: Callable[[Any], bytes], canon: Callable[[bytes], bytes]) -> Callable[[Any], None]:
+             encode: Callable[[Any], bytes]) -> Callable[[Any], None]:
         counts = self.counts
         rows = self.taken.get(rel)
         session = self
-        clock = self.clock
-        direct = self.transport == 'direct'
 
         def publish(msg: Any) -> None:
-            # direct: the node clock is the value set last (now_ns); over topics it is read
-            t = session.now_ns if direct else clock.now().nanoseconds
-            write(name, t, canon(serialize(msg)))
+            write(name, session.now_ns, encode(msg))  # the node clock: the value set last
             counts[rel] += 1
             if key is not None and rows is not None:
                 rows.append(key(msg))
@@ -563,10 +573,11 @@ class _Session:
         self.clock_pub = feeder.create_publisher(ClockMsg, 'clock', 10)
         self._clock_msg = ClockMsg
         self._time_msg = TimeMsg
-        self.calls = {rel: 0 for rel in self.subs}
-        self.order: list[str] = []
-        for rel, sub in self.subs.items():
-            sub.callback = self._counting(rel, sub.callback)
+        clock_subs = [sub for sub in self.node.subscriptions if sub.topic_name == f'{self.ns}/clock']
+        if not clock_subs:
+            msg = 'replay over topics: the controller does not subscribe /clock (use_sim_time?)'
+            raise ReplayError(msg)
+        self.clock_sub = clock_subs[0]
         deadline = time.monotonic() + max(self.timeout, 5.0)
         pubs = [*self.pubs.values(), self.clock_pub]
         while any(p.get_subscription_count() < 1 for p in pubs):
@@ -575,22 +586,24 @@ class _Session:
                 raise ReplayError(msg)
             self.executor.spin_once(timeout_sec=0.01)
 
-    def _counting(self, rel: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
-        calls, order = self.calls, self.order
+    def _deliver(self, sub: Any, pub: Any, data: Any, what: str) -> None:
+        """Publish ``data`` on DDS, take it from ``sub`` as the executor does, run its callback.
 
-        def counted(msg: Any) -> None:
-            calls[rel] += 1
-            order.append(rel)
-            callback(msg)
-        return counted
-
-    def _spin_until(self, done: Callable[[], bool], what: str) -> None:
+        One message at a time and taken from the one subscription it is for: DDS keeps no
+        order across topics, and an executor would run a timer that fell due in between.
+        """
+        pub.publish(data)
         deadline = time.monotonic() + self.timeout
-        while not done():
+        while True:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is not None:
+                sub.callback(taken[0])
+                return
             if time.monotonic() > deadline:
-                msg = f'the controller did not take {what} within {self.timeout:g} s'
+                msg = f'the controller did not receive {what} within {self.timeout:g} s'
                 raise ReplayError(msg)
-            self.executor.spin_once(timeout_sec=0.01)
+            time.sleep(0.0001)
 
     # -- lock-step --------------------------------------------------------------------------------
 
@@ -598,6 +611,9 @@ class _Session:
         """Run every callback that is ready now (timers, the asynchronous step) until none is."""
         from rclpy.executors import TimeoutException
 
+        if self.direct_timers:
+            self._run_timers()
+            return
         wait = self.executor.wait_for_ready_callbacks
         while True:
             try:
@@ -607,6 +623,27 @@ class _Session:
             handler()
             if handler.exception() is not None:
                 raise handler.exception()
+
+    def _run_timers(self) -> None:
+        """What the executor does with ready timers, without building a wait set for each round.
+
+        As ``Executor._wait_for_ready_callbacks``: take the timers ready now (one "wait"),
+        run them in the node's order, skipping one that an earlier callback cancelled
+        (``is_timer_ready`` checked again), ``call_timer`` before its callback; then look
+        again, until none is ready. Only for a node whose entities are subscriptions (fed
+        directly) and timers with plain callbacks (``direct_timers``).
+        """
+        timers = self.node.timers
+        for _ in range(100_000):
+            ready = [tm for tm in timers if tm.handle.is_timer_ready()]
+            if not ready:
+                return
+            for tm in ready:
+                if tm.handle.is_timer_ready():
+                    tm.handle.call_timer()
+                    tm.callback()
+        msg = 'the controller\'s timers stay ready: a timer of period 0 that is never cancelled?'
+        raise ReplayError(msg)
 
     def _next_due(self) -> int | None:
         """Node-clock time [ns] at which the next ROS-clock timer falls due (None: none armed)."""
@@ -634,32 +671,25 @@ class _Session:
     def instant(self, t_ns: int, messages: Sequence[tuple[str, BagMessage]]) -> None:
         """Set the node clock to ``t_ns`` (never back), hand over ``messages`` in order, run what fell due."""
         if self.transport == 'topics':
-            self.order.clear()
-            target = dict(self.calls)
             if t_ns > self.now_ns:
                 sec, nanosec = divmod(t_ns, 1_000_000_000)
-                self.clock_pub.publish(self._clock_msg(clock=self._time_msg(sec=sec, nanosec=nanosec)))
+                stamp = self._clock_msg(clock=self._time_msg(sec=sec, nanosec=nanosec))
+                self._deliver(self.clock_sub, self.clock_pub, stamp, f'/clock at {t_ns * 1e-9:.9f} s')
+                self.now_ns = t_ns
             for rel, m in messages:
-                self.pubs[rel].publish(m.data)
-                target[rel] += 1
-            clock, t_min = self.clock, max(t_ns, self.now_ns)
-            self._spin_until(lambda: clock.now().nanoseconds >= t_min and all(
-                self.calls[r] >= n for r, n in target.items()), f'the messages at {t_ns * 1e-9:.9f} s')
-            expected = [rel for rel, _ in messages]
-            if self.order[:len(expected)] != expected:
-                msg = (f'replay over topics: DDS handed the messages at {t_ns * 1e-9:.9f} s over in the order '
-                       f'{self.order}, not {expected}; use the direct transport')
-                raise ReplayError(msg)
-            self.now_ns = max(self.now_ns, t_ns)
+                self._deliver(self.subs[rel], self.pubs[rel], m.data, f'{rel} at {t_ns * 1e-9:.9f} s')
         else:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
                 self.clock.set_ros_time_override(self._time(nanoseconds=t_ns, clock_type=self._ros_time))
-            subs = self.subs
-            deserialize = self._deserialize
+            subs, decoders = self.subs, self.decoders
             for rel, m in messages:
-                sub = subs[rel]
-                sub.callback(deserialize(m.data, sub.msg_type))
+                try:
+                    msg = decoders[rel](m.data)
+                except ReaderError as err:
+                    text = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
+                    raise ReaderError(text) from None
+                subs[rel].callback(msg)
         for tm in self.node.timers:
             left = tm.time_until_next_call()
             if left is not None and left <= 0:

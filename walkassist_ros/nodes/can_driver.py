@@ -44,7 +44,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
-
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.node import Node
 from sensor_msgs.msg import JointState

@@ -44,8 +44,16 @@ import can
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from walkassist_ros.can.bus import BusParams
-from walkassist_ros.can.driver import BUS, DriverConfig, Fault, ForceReading, Level, SlopeReading, WalkerBus, \
-    WheelReading
+from walkassist_ros.can.driver import (
+    BUS,
+    DriverConfig,
+    Fault,
+    ForceReading,
+    Level,
+    SlopeReading,
+    WalkerBus,
+    WheelReading,
+)
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES, FORCE, SLOPE, Protocol, default_dbc
 from walkassist_ros.control.errors import ParameterError
