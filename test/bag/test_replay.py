@@ -180,6 +180,26 @@ def test_chunk_reader_gives_the_readers_stream(session: Path, replayed) -> None:
                 assert list(_chunk_messages(r, topics)) == list(r.messages(topics))
 
 
+def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
+    """Chunks whose times overlap and messages out of order in a chunk come out as Reader.messages() gives them."""
+    import random
+
+    from walkassist_ros.bag import Reader, Writer
+    from walkassist_ros.bag.replay import _chunk_messages
+
+    rng = random.Random(3)
+    with Writer(tmp_path / 'bag', chunk_size=700) as writer:
+        writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        writer.add_topic('/imu', 'sensor_msgs/msg/Imu')
+        for k in range(400):
+            t = 1_000_000 * (k + rng.randint(-30, 30)) + 5_000_000_000
+            writer.write('/clock' if k % 3 else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
+    with Reader(tmp_path / 'bag') as r:
+        got = list(_chunk_messages(r, ['/clock', '/imu']))
+        assert got == list(r.messages(['/clock', '/imu']))
+    assert len(got) == 400 and [m.log_time_ns for m in got] == sorted(m.log_time_ns for m in got)
+
+
 def test_row_extractors_match_rclpy(session: Path) -> None:
     """The recorded commands and odometry read straight from CDR equal their rclpy deserialization."""
     from walkassist_ros.bag import Reader

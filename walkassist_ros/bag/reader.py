@@ -19,7 +19,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, NamedTuple
 
 from .errors import BagError, ReaderError
 from .metadata import BagMetadata, TopicInfo, parse_metadata, qos_from_string
@@ -33,9 +33,8 @@ _TAIL = _FOOTER.size + len(MAGIC)
 _RECOVER_HINT = 'walkassist bag recover'
 
 
-@dataclass(frozen=True)
-class BagMessage:
-    """One recorded message: topic, type (pkg/msg/Type), log time (ns), serialized CDR data."""
+class BagMessage(NamedTuple):
+    """One recorded message: topic, type (pkg/msg/Type), log time (ns), serialized CDR data (a named tuple)."""
 
     topic: str
     type: str

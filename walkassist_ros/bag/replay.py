@@ -52,10 +52,12 @@ names the YAML sets.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import inspect
 import itertools
 import math
+import operator
 import os
 import shutil
 import statistics
@@ -806,6 +808,8 @@ def _status_time(t0_ns: int) -> Callable[[Any], float | None]:
 _CHUNK_HEAD = struct.Struct('<QQQII')  # message start, end, uncompressed size, crc, compression name length
 _MSG_HEAD = struct.Struct('<BQHIQQ')  # op, record length, channel, sequence, log time, publish time
 _OP_MESSAGE = 0x05
+_OP_LEN = struct.Struct('<BQ')  # op, record length
+_ORDER = operator.itemgetter(0, 1)  # log time, then file order
 
 
 def _chunk_messages(reader: Reader, topics: Iterable[str]) -> Iterator[BagMessage]:
@@ -843,16 +847,20 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
                     for cid, ch in summary.channels.items() if ch.topic in wanted}
         expected = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in channels) \
             if summary.statistics is not None else None
-        pending: list[tuple[int, int, int, bytes, int]] = []
+        # messages read but not yet given, sorted by (log time, file order); chunks are taken in
+        # order of their first log time, so what is older than the next chunk's first message is final
+        pending: list[tuple[int, int, BagMessage]] = []
         counter = 0
-        seen = 0
         head = _MSG_HEAD.unpack_from
+        oplen = _OP_LEN.unpack_from
         for ci in sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
             if not any(cid in ci.message_index_offsets for cid in channels):
                 continue
-            while pending and pending[0][0] < ci.message_start_time:
-                t, _, cid, data, pub = heapq.heappop(pending)
-                yield BagMessage(channels[cid][0], channels[cid][1], t, data, pub)
+            if pending and pending[0][0] < ci.message_start_time:
+                k = bisect.bisect_left(pending, (ci.message_start_time,))
+                for item in pending[:k]:
+                    yield item[2]
+                del pending[:k]
             fh.seek(ci.chunk_start_offset + 9)
             raw = fh.read(ci.chunk_length - 9)
             try:
@@ -867,19 +875,30 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
             if crc and zlib.crc32(data) != crc:
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (CRC mismatch)'
                 raise ReaderError(msg)
+            new: list[tuple[int, int, BagMessage]] = []
             p, end = 0, len(data)
-            while p < end:
-                op, length = data[p], int.from_bytes(data[p + 1:p + 9], 'little')
-                if op == _OP_MESSAGE:
-                    _, _, cid, _, log_time, pub = head(data, p)
-                    if cid in channels:
-                        counter += 1
-                        seen += 1
-                        heapq.heappush(pending, (log_time, counter, cid, data[p + 31:p + 9 + length], pub))
-                p += 9 + length
-        while pending:
-            t, _, cid, data, pub = heapq.heappop(pending)
-            yield BagMessage(channels[cid][0], channels[cid][1], t, data, pub)
+            try:
+                while p < end:
+                    op, length = oplen(data, p)
+                    if op == _OP_MESSAGE:
+                        _, _, cid, _, log_time, pub = head(data, p)
+                        topic = channels.get(cid)
+                        if topic is not None:
+                            counter += 1
+                            new.append((log_time, counter,
+                                        BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub)))
+                    p += 9 + length
+            except struct.error:
+                msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (a record runs past its end)'
+                raise ReaderError(msg) from None
+            if pending or any(new[i][0] > new[i + 1][0] for i in range(len(new) - 1)):
+                pending += new
+                pending.sort(key=_ORDER)
+            else:
+                pending = new
+        seen = counter
+        for item in pending:
+            yield item[2]
         if expected is not None and seen != expected:
             msg = f'{path}: {expected - seen} messages outside chunks or unindexed (not supported by replay)'
             raise ReaderError(msg)

@@ -490,6 +490,8 @@ class Diagnostics:
 
 def to_sec(t: TimeMsg | Time | Duration) -> float:
     """Seconds of a builtin_interfaces/Time, an rclpy Time or an rclpy Duration."""
+    if type(t) is TimeMsg:
+        return float(t.sec) + float(t.nanosec) * 1e-9
     if isinstance(t, Time):
         return t.nanoseconds * 1e-9
     if isinstance(t, Duration):
@@ -517,8 +519,12 @@ def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
 
 
 def now_sec(node: Node) -> float:
-    """The node's clock (sim time if use_sim_time), s."""
-    return node.get_clock().now().nanoseconds * 1e-9
+    """The node's clock (sim time if use_sim_time), s.
+
+    Read from the clock's handle (what ``Clock.now()`` reads) without building an rclpy
+    Time: this is called several times per 5 ms sample.
+    """
+    return node.get_clock().handle.get_now().nanoseconds * 1e-9
 
 
 def stamp_age(stamp: TimeMsg, now: float | Time) -> float:

@@ -197,6 +197,14 @@ class MpcController(Node):
         guidance = MutuallyExclusiveCallbackGroup()
         self._torque_pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, topics.CONTROL_QOS)
+        # the 200 Hz outputs are filled in place and published (publish serializes at once): building
+        # a JointState or Odometry with its nested defaults costs more than the torque law
+        self._cmd_msg = JointState()
+        self._cmd_msg.header.frame_id = topics.FRAME_BASE
+        self._cmd_msg.name = list(topics.WHEEL_NAMES)
+        self._odom_msg = Odometry()
+        self._odom_msg.header.frame_id = topics.FRAME_ODOM
+        self._odom_msg.child_frame_id = topics.FRAME_BASE
         self._plan_pub = self.create_publisher(Path, topics.PLAN, topics.CONTROL_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
         # force and imu first: an executor that finds all three ready takes them in this order, so a
@@ -544,13 +552,10 @@ class MpcController(Node):
         alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
         cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._config.robot,
                          self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
-        msg = JointState()
+        msg = self._cmd_msg
         msg.header.stamp = stamp_msg
-        msg.header.frame_id = topics.FRAME_BASE
-        msg.name = list(topics.WHEEL_NAMES)
         msg.effort = [cmd.tau_r, cmd.tau_l]
-        if cmd.hold:
-            msg.position = [float(o.positions[0]), float(o.positions[1])]
+        msg.position = [float(o.positions[0]), float(o.positions[1])] if cmd.hold else []
         self._torque_pub.publish(msg)
         self.last_command = cmd
         return cmd
@@ -618,10 +623,8 @@ class MpcController(Node):
 
     def _publish_odom(self, stamp_msg: Any) -> None:
         o = self._odom
-        msg = Odometry()
+        msg = self._odom_msg
         msg.header.stamp = stamp_msg
-        msg.header.frame_id = topics.FRAME_ODOM
-        msg.child_frame_id = topics.FRAME_BASE
         p = msg.pose.pose
         p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
