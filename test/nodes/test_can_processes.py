@@ -70,7 +70,7 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 def test_split_processes_exchange_frames_end_to_end(server: RemoteServerProcess) -> None:
     assert server.url is not None and server.url.startswith('ws://127.0.0.1:')
-    bus = [f'bus.interface:=remote', f'bus.channel:={server.url}']
+    bus = ['bus.interface:=remote', f'bus.channel:={server.url}']
     sc = SCENARIOS['s_shape']
     procs = [
         _bringup('mock_hardware', 'interface:=bus', 'use_sim_clock:=false', 'history:=false', *bus),

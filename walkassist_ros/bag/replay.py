@@ -532,6 +532,7 @@ class _Session:
             node = self.node
             others = [*node.guards, *node.services, *node.clients,
                       *(w for w in node.waitables if not isinstance(w, EventHandler))]
+            self._timer_list = list(node.timers)  # node.timers is a generator over the node's list
             self.direct_timers = (transport == 'direct' and not others
                                   and not any(inspect.iscoroutinefunction(t.callback) for t in node.timers))
             if transport == 'topics':
@@ -635,7 +636,7 @@ class _Session:
         again, until none is ready. Only for a node whose entities are subscriptions (fed
         directly) and timers with plain callbacks (``direct_timers``).
         """
-        timers = self.node.timers
+        timers = self._timer_list
         for _ in range(100_000):
             ready = [tm for tm in timers if tm.handle.is_timer_ready()]
             if not ready:
@@ -692,6 +693,9 @@ class _Session:
                     text = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
                     raise ReaderError(text) from None
                 subs[rel].callback(msg)
+        if self.direct_timers:
+            self._run_timers()
+            return
         for tm in self.node.timers:
             left = tm.time_until_next_call()
             if left is not None and left <= 0:
@@ -703,6 +707,7 @@ class _Session:
         from rclpy.parameter import Parameter
 
         result = self.node.set_parameters([Parameter(name, value=value)])
+        self._timer_list = list(self.node.timers)  # a parameter callback may have made a timer
         if result and not result[0].successful:
             msg = f'recorded parameter change {name} = {value!r} refused by the controller: {result[0].reason}'
             raise ReplayError(msg)

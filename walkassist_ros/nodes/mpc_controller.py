@@ -202,6 +202,9 @@ class MpcController(Node):
         self._cmd_msg = JointState()
         self._cmd_msg.header.frame_id = topics.FRAME_BASE
         self._cmd_msg.name = list(topics.WHEEL_NAMES)
+        self._plan_msg = Path()
+        self._plan_msg.header.frame_id = topics.FRAME_ODOM
+        self._plan_poses: list[PoseStamped] = []
         self._odom_msg = Odometry()
         self._odom_msg.header.frame_id = topics.FRAME_ODOM
         self._odom_msg.child_frame_id = topics.FRAME_BASE
@@ -607,18 +610,22 @@ class MpcController(Node):
 
     def _publish_plan(self, out: GuidanceOutput) -> None:
         pred = out.predicted(self._plan_samples)
-        path = Path()
+        path = self._plan_msg  # filled in place, as the 200 Hz outputs (publish serializes at once)
         path.header.stamp = to_time_msg(max(out.t, 0.0))
-        path.header.frame_id = topics.FRAME_ODOM
-        for t, x, y, th in zip(pred['t'], pred['x'], pred['y'], pred['theta']):
+        poses = self._plan_poses
+        n = len(pred['t'])
+        while len(poses) < n:
             ps = PoseStamped()
             ps.header.frame_id = topics.FRAME_ODOM
-            ps.header.stamp = to_time_msg(max(float(t), 0.0))
-            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
-            ps.pose.position.z = float(self._terrain.eval_scalar(float(y))[0])
-            q = yaw_quaternion(float(th))
-            ps.pose.orientation.x, ps.pose.orientation.y, ps.pose.orientation.z, ps.pose.orientation.w = q
-            path.poses.append(ps)
+            poses.append(ps)
+        for ps, t, x, y, th in zip(poses, pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
+                                   pred['theta'].tolist()):
+            ns = round(max(t, 0.0) * 1e9)
+            ps.header.stamp.sec, ps.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+            pos, q = ps.pose.position, ps.pose.orientation
+            pos.x, pos.y, pos.z = x, y, float(self._terrain.eval_scalar(y)[0])
+            q.x, q.y, q.z, q.w = yaw_quaternion(th)
+        path.poses = poses[:n]
         self._plan_pub.publish(path)
 
     def _publish_odom(self, stamp_msg: Any) -> None:
