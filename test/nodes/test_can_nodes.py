@@ -158,13 +158,15 @@ def test_an_external_source_keeps_source_external_and_bad_bus_parameters_are_ref
 
 # ------------------------------------------------------------------------------------------- sensors
 
-def test_sensor_nodes_publish_the_frames_and_survive_silence_and_bad_checksums(channel: str,
-                                                                                devices: Devices) -> None:
+@pytest.mark.parametrize('publish_from', ['receive', 'executor'])
+def test_sensor_nodes_publish_the_frames_and_survive_silence_and_bad_checksums(channel: str, devices: Devices,
+                                                                                publish_from: str) -> None:
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         # a back-off of 0.5 s: long enough to see that a recovering device publishes nothing during it
-        force = ForceSensor(context=ctx, parameter_overrides=bus_params(channel, bus__backoff_initial=0.5))
-        slope = SlopeSensor(context=ctx, parameter_overrides=bus_params(channel))
+        force = ForceSensor(context=ctx, parameter_overrides=bus_params(
+            channel, bus__backoff_initial=0.5, bus__publish_from=publish_from))
+        slope = SlopeSensor(context=ctx, parameter_overrides=bus_params(channel, bus__publish_from=publish_from))
         nodes += [probe, force, slope]
         for n in nodes:
             ex.add_node(n)
@@ -224,12 +226,14 @@ class DriverRig:
         return spin_until(self.ex, ok)
 
 
-@pytest.fixture
-def driver_rig(channel: str, devices: Devices) -> Iterator[DriverRig]:
+@pytest.fixture(params=['receive', 'executor'])
+def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -> Iterator[DriverRig]:
+    """The driver publishing from the CAN receive thread (default) or from its executor (bus.publish_from)."""
     bus = FailingBus(channel=channel)
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
-        driver = CanDriver(context=ctx, bus=bus, parameter_overrides=bus_params(channel))
+        driver = CanDriver(context=ctx, bus=bus,
+                           parameter_overrides=bus_params(channel, bus__publish_from=request.param))
         answerer = Answerer(ctx, lambda t, msg: (1.5, -1.5, False))
         nodes += [probe, driver, answerer]
         for n in nodes:

@@ -56,12 +56,14 @@ WheelsFn = Callable[[], tuple[tuple[float, float], tuple[float, float]]]
 
 @dataclass(frozen=True, slots=True)
 class Command:
-    """A valid torque command a drive received: torque [N m], holding brake, receive time [s]."""
+    """A valid torque command a drive received: torque [N m], holding brake, receive time [s] (emulator clock)."""
 
     device: str
     torque: float
     hold: bool
     time: float
+    #: The frame's bus timestamp [s, the bus's clock: time.time() on a virtual bus, the kernel's on socketcan].
+    frame_time: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +174,8 @@ class WalkerEmulator:
         lay = self.protocol.layout
         self._cmd_ids: dict[tuple[int, bool], str] = {}
         self._tx: list[_Tx] = []
+        #: (device, role) -> wall time [s, time.time()] just before the last send of that frame.
+        self.sent_at: dict[tuple[str, str], float] = {}
         for dev in devices:
             for role, spec in self.protocol.frames_of(dev).items():
                 if role == 'command':
@@ -207,7 +211,7 @@ class WalkerEmulator:
                 log.debug('emulator %s rejected a command: %s', dev, err)
                 return
             d = self.protocol.layout.drive(dev)
-            cmd = Command(dev, float(dec.values[d.torque]), bool(dec.values[d.hold]), now)
+            cmd = Command(dev, float(dec.values[d.torque]), bool(dec.values[d.hold]), now, float(msg.timestamp))
             with self._lock:
                 drv = self._drives[dev]
                 drv.torque, drv.hold, drv.last = cmd.torque, cmd.hold, now
@@ -342,7 +346,9 @@ class WalkerEmulator:
                     log.exception('emulator cannot encode %s', tx.spec.name)
                     continue
             try:
+                stamp = time.time()  # what a virtual bus stamps the frame with (wall clock, s)
                 self.bus.send(msg)
+                self.sent_at[(tx.device, tx.role)] = stamp
                 self.stats['tx'] += 1
                 sent += 1
             except Exception as exc:  # noqa: BLE001 - the mock keeps going

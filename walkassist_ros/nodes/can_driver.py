@@ -205,7 +205,7 @@ class CanDriver(Node):
         self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
         if self._can_drive is not None:
             self._can = CanAttachment(self, self._diag, self._can_drive.link, self._on_data,
-                                      self._cb_lock)
+                                      self._cb_lock, publish_from=self._p['bus.publish_from'])
             self._hold(now_sec(self), 'no command yet')
         elif drive is not None:
             drive.command(0.0, 0.0, True)

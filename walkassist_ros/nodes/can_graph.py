@@ -153,9 +153,16 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     force 10 N, slope sensor level) every ``period`` s; can_driver (source can) publishes
     wheel_states from the feedback pair, mpc_controller (with the planner's S-shaped route,
     force_sensor and slope_sensor on the same bus) answers with wheel_torque_cmd, can_driver
-    sends the two torque frames, the emulator's Notifier receives them. Latency = receipt of
-    the second torque frame - the tick that sent the feedback. Returns p50/p99/max over all
-    answered samples and over those whose wheel state ran a guidance step.
+    sends the two torque frames, the emulator's Notifier receives them.
+
+    ``bus_ms`` (the budget's measure): bus timestamp of the second torque frame - bus
+    timestamp of the second feedback frame, as a CAN analyser on the bus would see them
+    (the virtual bus stamps a frame with time.time() as it is sent). ``all_ms``: end to end
+    in this process, from the start of the tick that sent the feedback to the emulator's
+    receive thread holding both torque frames: it adds the stand-in devices' own Python
+    work (encoding every frame of the tick, their receive thread's wake-up), which on the
+    walker runs in the drives, not on the robot PC. p50/p99/max over all answered samples
+    and over those whose wheel state ran a guidance step.
 
     ``switch_interval`` [s]: the interpreter's thread switch interval during the run (restored
     after; None: Python's 5 ms). The frames cross two Notifier threads; measured, 0.5 ms changed
@@ -211,19 +218,25 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
         answered: set[str] = set()
         got = threading.Event()
         t_cmd = [0.0]
+        t_bus = [0.0]
         lock = threading.Lock()
+
+        frame_times: dict[str, float] = {}
 
         def on_command(cmd: Command) -> None:
             with lock:
                 answered.add(cmd.device)
+                frame_times[cmd.device] = cmd.frame_time
                 if all(d in answered for d in DRIVES) and not got.is_set():
                     t_cmd[0] = time.perf_counter()
+                    t_bus[0] = max(frame_times[d] for d in DRIVES)
                     got.set()
 
         emu = WalkerEmulator(dev_bus, Protocol.load(), wheels=lambda: ((angle[0], w), (angle[0], w)),
                              force=lambda: 10.0, specific_force=lambda: (0.0, 0.0, config.robot.gravity),
                              on_command=on_command)
         lat: list[tuple[float, bool]] = []
+        bus_lat: list[tuple[float, bool]] = []
         done = threading.Event()
         steps = [0]
 
@@ -242,7 +255,10 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
                 emu.tick(time.monotonic())
                 if got.wait(period * 0.9) and k >= 20:  # the first 20: warm-up (the drivers' startup back-off)
                     before, steps[0] = steps[0], controller._step_count  # noqa: SLF001
-                    lat.append(((t_cmd[0] - t0) * 1e3, before != steps[0]))
+                    stepped = before != steps[0]
+                    lat.append(((t_cmd[0] - t0) * 1e3, stepped))
+                    fed = max(emu.sent_at[(d, 'feedback')] for d in DRIVES)
+                    bus_lat.append(((t_bus[0] - fed) * 1e3, stepped))
             done.set()
 
         thread = threading.Thread(target=play, name='bench devices', daemon=True)
@@ -251,10 +267,12 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
             ex.spin_once(timeout_sec=0.05)
         thread.join()
         a, s = split_latencies(lat)
+        ba, bs = split_latencies(bus_lat)
         return {'executor': executor, 'period_s': period, 'switch_interval_s': sys.getswitchinterval(),
+                'bus_ms': latency_stats(ba), 'bus_with_guidance_step_ms': latency_stats(bs),
                 'all_ms': latency_stats(a), 'with_guidance_step_ms': latency_stats(s),
                 'answered': int(len(a)), 'sent': samples, 'budget_p99_ms': 5.0,
-                'within_budget': bool(len(a) and np.percentile(a, 99) <= 5.0)}
+                'within_budget': bool(len(ba) and np.percentile(ba, 99) <= 5.0)}
     finally:
         sys.setswitchinterval(old_switch)
         if emu is not None:

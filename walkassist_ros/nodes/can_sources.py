@@ -32,6 +32,7 @@ parameter specs and :class:`CanAttachment` (the node side).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -71,6 +72,12 @@ BUS_INTERFACES = ('socketcan', 'virtual', 'remote')
 _LEVELS = {Level.OK: OK, Level.WARN: WARN, Level.ERROR: ERROR, Level.STALE: bytes([3])}
 
 
+log = logging.getLogger(__name__)
+
+#: Values of ``bus.publish_from``.
+PUBLISH_FROM = ('receive', 'executor')
+
+
 def bus_param_specs(interface: str = 'socketcan', channel: str = 'can0') -> list[ParamSpec]:
     """The ``bus.*`` parameters of a node on the walker's CAN bus (defaults: the robot's can0)."""
     return [
@@ -93,6 +100,10 @@ def bus_param_specs(interface: str = 'socketcan', channel: str = 'can0') -> list
         ParamSpec('bus.backoff_max', 5.0, 'longest back-off', 's', 1e-3, 600.0, read_only=True),
         ParamSpec('bus.reopen_period', 1.0, 'while the bus cannot be opened, retry this often (wall time)', 's',
                   0.01, 600.0, read_only=True),
+        ParamSpec('bus.publish_from', 'receive', 'where a new reading is checked and published: receive = in '
+                  "the CAN receive thread as its frame arrives (under the node's lock; the least latency), "
+                  "executor = in the node's executor after a wake-up (one more hand-over)", '',
+                  choices=PUBLISH_FROM, read_only=True),
     ]
 
 
@@ -437,31 +448,54 @@ class ExecutorWaker:
 class CanAttachment:
     """The node side of a CAN source: woken by new readings, faults to /diagnostics.
 
-    ``on_data()`` runs in the executor after a wake-up (:class:`ExecutorWaker`), and
-    :meth:`service` (drain fault reports, retry opening the bus) from the node's timer;
-    both under :attr:`lock`, which the node also takes in its other callbacks.
+    On a new reading or fault report, :meth:`service` (drain fault reports, retry opening
+    the bus) and ``on_data()`` run under :attr:`lock`, which the node also takes in its
+    other callbacks: with ``publish_from='receive'`` at once, in the thread that received
+    the frame (the WalkerBus Notifier: rclpy publishers may be used from any thread);
+    with ``'executor'`` in the node's executor after a wake-up (:class:`ExecutorWaker`).
+    The node's timer calls :meth:`service` too.
     """
 
     def __init__(self, node: Any, diag: Diagnostics, link: CanLink, on_data: Callable[[], None],
-                 lock: threading.RLock | None = None) -> None:
-        """Hook a waker on ``node``'s executor to the link; ``lock``: the node's callback lock."""
+                 lock: threading.RLock | None = None, publish_from: str = 'receive') -> None:
+        """Hook the link's wake-ups to the node; ``lock``: the node's callback lock."""
+        if publish_from not in PUBLISH_FROM:
+            msg = f'publish_from must be one of {", ".join(PUBLISH_FROM)}, got {publish_from!r}'
+            raise ParameterError(msg)
         self.link = link
         self.board = FaultBoard(diag)
         #: Serialises the node's callbacks that touch the device side (MultiThreadedExecutor).
         self.lock = lock if lock is not None else threading.RLock()
         self._on_data = on_data
-        self._waker = ExecutorWaker(node, self._woken)
-        link.wake = self._waker
+        self._closed = False
+        self._waker: ExecutorWaker | None = None
+        if publish_from == 'executor':
+            self._waker = ExecutorWaker(node, self._woken)
+            link.wake = self._waker
+        else:
+            link.wake = self._woken_here
         self.service()
 
     def _woken(self) -> None:
         with self.lock:
+            if self._closed:
+                return
             self.service()
             self._on_data()
 
+    def _woken_here(self) -> None:
+        """A wake-up in the receiving thread: never raises into the CAN layer."""
+        try:
+            self._woken()
+        except Exception:  # noqa: BLE001 - e.g. the context shut down under a late frame
+            log.exception('CAN reading could not be handled in the receive thread')
+
     def close(self) -> None:
         """No more wake-ups; stop the link."""
-        self._waker.closed = True
+        with self.lock:
+            self._closed = True
+        if self._waker is not None:
+            self._waker.closed = True
         self.link.close()
 
     def service(self) -> None:

@@ -169,6 +169,8 @@ class MpcController(Node):
         self._schedule = GainSchedule(brake=self._config.guidance.release_gain)
         self._next_step = -math.inf
         self._last_step_t = -math.inf
+        #: Node-clock time [s] of the period timer's first tick since the node started or the route changed.
+        self._timer_since: float | None = None
         self._unpublished: GuidanceOutput | None = None
         self._due: Measurement | None = None
         self.last_command: TorqueCommand | None = None
@@ -373,6 +375,7 @@ class MpcController(Node):
                 return
             self._route = tuple(route)
             self._next_step = -math.inf
+            self._timer_since = None  # the period timer counts its 1.5 periods from its next tick
         if route:
             self.diagnostics.set('route', OK, f'{len(route)} waypoints, goal ({route[-1].x:.3f}, {route[-1].y:.3f}, '
                                               f'{route[-1].theta:.3f})')
@@ -581,7 +584,12 @@ class MpcController(Node):
         """Every period: run the step if no sample did; publish status and diagnostics."""
         now = now_sec(self)
         with self._lock:
-            if now - self._last_step_t > 1.5 * self._config.guidance.period:
+            # no sample stepped for 1.5 periods: step here. Counted from the timer's own first tick on
+            # this route, never at once: at a slot instant the timer and that instant's first sample
+            # race (on simulated time they share the instant), and the outcome must not depend on it
+            if self._timer_since is None:
+                self._timer_since = now
+            if now - max(self._last_step_t, self._timer_since) > 1.5 * self._config.guidance.period:
                 self._step(now)
             self._flush_step()
         self.diagnostics.publish()

@@ -84,7 +84,8 @@ class SensorNode(Node):
             self._diag.set('device', ERROR, 'no data source configured')
         self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
         if self._can_source is not None:
-            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data, self._cb_lock)
+            self._can = CanAttachment(self, self._diag, self._can_source.link, self._on_data, self._cb_lock,
+                                      publish_from=self._p['bus.publish_from'])
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
