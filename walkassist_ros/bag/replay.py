@@ -87,8 +87,8 @@ _PRIORITY = {'/clock': 0, 'waypoints': 1, 'user_force': 2, 'imu': 3, 'wheel_stat
 _TRANSPORTS = ('direct', 'topics')
 #: Without /clock in the bag, timers due inside a gap of at most this much are fired at their times (ns).
 _MAX_GAP_NS = 10_000_000_000
-#: Output chunks are closed by size only: a flush interval no replay reaches (s).
-_NO_TIME_FLUSH = 1e9
+#: Output chunks are closed by size only (no wall-clock flush interval).
+_NO_TIME_FLUSH = math.inf
 _COUNTER = itertools.count()
 ProgressFn = Callable[[int, int], None]
 
@@ -814,7 +814,7 @@ _CHUNK_HEAD = struct.Struct('<QQQII')  # message start, end, uncompressed size, 
 _MSG_HEAD = struct.Struct('<BQHIQQ')  # op, record length, channel, sequence, log time, publish time
 _OP_MESSAGE = 0x05
 _OP_LEN = struct.Struct('<BQ')  # op, record length
-_ORDER = operator.itemgetter(0, 1)  # log time, then file order
+_LOG_TIME = operator.attrgetter('log_time_ns')
 
 
 def _chunk_messages(reader: Reader, topics: Iterable[str]) -> Iterator[BagMessage]:
@@ -852,19 +852,19 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
                     for cid, ch in summary.channels.items() if ch.topic in wanted}
         expected = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in channels) \
             if summary.statistics is not None else None
-        # messages read but not yet given, sorted by (log time, file order); chunks are taken in
-        # order of their first log time, so what is older than the next chunk's first message is final
-        pending: list[tuple[int, int, BagMessage]] = []
+        # messages read but not yet given, in (log time, file order): a stable sort on the log time;
+        # chunks are taken in order of their first log time, so what is older than the next chunk's
+        # first message is final
+        pending: list[BagMessage] = []
         counter = 0
         head = _MSG_HEAD.unpack_from
         oplen = _OP_LEN.unpack_from
         for ci in sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
             if not any(cid in ci.message_index_offsets for cid in channels):
                 continue
-            if pending and pending[0][0] < ci.message_start_time:
-                k = bisect.bisect_left(pending, (ci.message_start_time,))
-                for item in pending[:k]:
-                    yield item[2]
+            if pending and pending[0].log_time_ns < ci.message_start_time:
+                k = bisect.bisect_left(pending, ci.message_start_time, key=_LOG_TIME)
+                yield from pending[:k]
                 del pending[:k]
             fh.seek(ci.chunk_start_offset + 9)
             raw = fh.read(ci.chunk_length - 9)
@@ -880,7 +880,9 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
             if crc and zlib.crc32(data) != crc:
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (CRC mismatch)'
                 raise ReaderError(msg)
-            new: list[tuple[int, int, BagMessage]] = []
+            ordered = not pending or pending[-1].log_time_ns <= ci.message_start_time
+            last = -1
+            append = pending.append
             p, end = 0, len(data)
             try:
                 while p < end:
@@ -889,21 +891,19 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
                         _, _, cid, _, log_time, pub = head(data, p)
                         topic = channels.get(cid)
                         if topic is not None:
+                            if log_time < last:
+                                ordered = False
+                            last = log_time
                             counter += 1
-                            new.append((log_time, counter,
-                                        BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub)))
+                            append(BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub))
                     p += 9 + length
             except struct.error:
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (a record runs past its end)'
                 raise ReaderError(msg) from None
-            if pending or any(new[i][0] > new[i + 1][0] for i in range(len(new) - 1)):
-                pending += new
-                pending.sort(key=_ORDER)
-            else:
-                pending = new
+            if not ordered:
+                pending.sort(key=_LOG_TIME)
         seen = counter
-        for item in pending:
-            yield item[2]
+        yield from pending
         if expected is not None and seen != expected:
             msg = f'{path}: {expected - seen} messages outside chunks or unindexed (not supported by replay)'
             raise ReaderError(msg)
@@ -933,13 +933,18 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
     recorded_raw: dict[str, list[bytes]] = {rel: [] for rel in recorded_out.values()}
     changes = sorted(p.changes, key=lambda c: c[0])
     has_clock = '/clock' in feed.values()
-    write = writer.write
-    prio = _PRIORITY
-    group: list[tuple[int, BagMessage, str]] = []
-    state: dict[str, Any] = {'change': 0, 'inputs': 0, 't0': None, 'started': False}
+    # topic -> (relative name, priority within an instant, writer append)
+    route = {topic: (rel, _PRIORITY[rel], writer.appender(topic)) for topic, rel in feed.items()}
+    recorded = {topic: recorded_raw[rel].append for topic, rel in recorded_out.items()}
+    by_priority = operator.itemgetter(0)
+    group: list[tuple[int, BagMessage, str, Callable[[int, bytes], None]]] = []
+    change = inputs = 0
+    t0: int | None = None
+    started = False
     first_ns: int | None = None
     last_ns = 0
     done = 0
+    instant = session.instant
     wall0 = time.perf_counter()
 
     def flush() -> None:
@@ -955,41 +960,44 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
         handle(group)
         group.clear()
 
-    def handle(items: list[tuple[int, BagMessage, str]]) -> None:
-        items.sort(key=lambda g: g[0])
+    def handle(items: list[tuple[int, BagMessage, str, Callable[[int, bytes], None]]]) -> None:
+        nonlocal change, inputs, t0, started
+        items.sort(key=by_priority)
         t = items[0][1].log_time_ns
-        for _, m, rel in items:
-            if rel == '/clock':
-                t = max(t, _clock_ns(m.data))
-        while state['change'] < len(changes) and changes[state['change']][0] <= t:
-            _, name, value = changes[state['change']]
+        if has_clock:
+            for _, m, rel, _ in items:
+                if rel == '/clock':
+                    t = max(t, _clock_ns(m.data))
+        while change < len(changes) and changes[change][0] <= t:
+            _, name, value = changes[change]
             session.set_parameter(name, value)
-            state['change'] += 1
-        if not has_clock and state['started'] and t - session.now_ns <= _MAX_GAP_NS:
+            change += 1
+        if not has_clock and started and t - session.now_ns <= _MAX_GAP_NS:
             session.fire_timers_before(t)
         messages = []
-        for _, m, rel in items:
-            write(m.topic, m.log_time_ns, m.data)
+        for _, m, rel, append in items:
+            append(m.log_time_ns, m.data)
             if rel != '/clock':
                 messages.append((rel, m))
-                if rel == 'wheel_states' and state['t0'] is None:
-                    state['t0'] = stamp_ns(deserialize_message(m.data, JointState).header.stamp)
-        session.instant(t, messages)
-        state['inputs'] += len(messages)
-        state['started'] = True
+                if t0 is None and rel == 'wheel_states':
+                    t0 = stamp_ns(deserialize_message(m.data, JointState).header.stamp)
+        instant(t, messages)
+        inputs += len(messages)
+        started = True
 
     for m in _chunk_messages(reader, [*feed, *recorded_out]):
-        rel = feed.get(m.topic)
         done += 1
-        if rel is None:
-            recorded_raw[recorded_out[m.topic]].append(m.data)
+        r = route.get(m.topic)
+        if r is None:
+            recorded[m.topic](m.data)
             continue
-        if group and m.log_time_ns != group[0][1].log_time_ns:
+        t = m.log_time_ns
+        if group and t != group[0][1].log_time_ns:
             flush()
-        group.append((prio[rel], m, rel))
+        group.append((r[1], m, r[0], r[2]))
         if first_ns is None:
-            first_ns = m.log_time_ns
-        last_ns = m.log_time_ns
+            first_ns = t
+        last_ns = t
         if progress is not None and done % step == 0:
             progress(done, total)
     if group:
@@ -1008,7 +1016,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
         else:
             rows[rel] = [_status_key(deserialize_message(data, DiagnosticStatus)) for data in raw]
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
-    return rows, state['t0'] or 0, state['inputs'], span, wall
+    return rows, t0 or 0, inputs, span, wall
 
 
 # -------------------------------------------------------------------------------------------------

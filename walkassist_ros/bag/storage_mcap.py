@@ -16,6 +16,7 @@ or damaged one; what it found is what :mod:`recover` rewrites into a complete fi
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import time
@@ -124,6 +125,7 @@ class McapWriter:
         self._compression = compression
         self._chunk_size = int(chunk_size)
         self._flush_interval = float(flush_interval)
+        self._timed = math.isfinite(self._flush_interval)  # inf: chunks closed by size only
         self._fsync = fsync
         self._pos = 0
         self._schemas: list[bytes] = []
@@ -192,7 +194,7 @@ class McapWriter:
         buf += data
         self.channel_counts[channel_id] += 1
         self.message_count += 1
-        if len(buf) >= self._chunk_size or time.monotonic() - self._opened >= self._flush_interval:
+        if len(buf) >= self._chunk_size or (self._timed and time.monotonic() - self._opened >= self._flush_interval):
             self.flush()
 
     def time_range(self) -> tuple[int, int]:

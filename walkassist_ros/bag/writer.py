@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -164,7 +164,7 @@ class Writer:
         self.close()
 
     def _flusher(self) -> None:
-        period = max(self.flush_interval / 10.0, 0.01)
+        period = min(max(self.flush_interval / 10.0, 0.01), 1.0)
         while not self._stop.wait(period):
             with self._lock:
                 if self._mcap is not None and self._mcap.due():
@@ -236,6 +236,35 @@ class Writer:
             entry.message_count += 1
             mcap.add_message(entry.channel_id, log_time_ns, data,
                              log_time_ns if publish_time_ns is None else publish_time_ns)
+
+    def appender(self, topic: str) -> Callable[[int, bytes], None]:
+        """``append(log_time_ns, data)``: :meth:`write` for one topic, its lookups done once (data stored as given).
+
+        For a hot loop (replay writes every input it hands over). A topic whose data
+        :meth:`write` would trim gets :meth:`write` itself.
+        """
+        with self._lock:
+            mcap = self._writer()
+            try:
+                entry = self.topics[topic]
+            except KeyError:
+                msg = f'topic {topic} was not added to bag {self.path} (add_topic first)'
+                raise WriterError(msg) from None
+        if self._lengths.get(topic) is not None:
+            return lambda log_time_ns, data: self.write(topic, log_time_ns, data)
+        lock, add, channel_id = self._lock, mcap.add_message, entry.channel_id
+
+        def append(log_time_ns: int, data: bytes) -> None:
+            if log_time_ns < 0:
+                msg = f'{topic}: negative log time {log_time_ns} ns'
+                raise WriterError(msg)
+            with lock:
+                if self._mcap is not mcap:
+                    msg = f'bag {self.path} is closed'
+                    raise WriterError(msg)
+                entry.message_count += 1
+                add(channel_id, log_time_ns, data, log_time_ns)
+        return append
 
     def write_message(self, topic: str, message: Any, log_time_ns: int) -> None:
         """Serialize an rclpy message and append it."""

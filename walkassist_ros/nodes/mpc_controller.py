@@ -330,7 +330,8 @@ class MpcController(Node):
         if was != ok:
             self._next_step = -math.inf  # the next sample re-runs the step: released now / pushing again
         if ok:
-            self.diagnostics.set('user_force', OK, 'fresh')
+            if not was:
+                self.diagnostics.set('user_force', OK, 'fresh')
         else:
             self.diagnostics.set('user_force', ERROR, f'{reason}: handles treated as released')
 
