@@ -18,6 +18,15 @@ import yaml
 
 from .errors import ReaderError
 
+#: libyaml's safe loader where PyYAML was built with it (the pure-Python one is ~10x slower).
+_SAFE_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def safe_load(text: str) -> Any:
+    """``yaml.safe_load`` through libyaml when available."""
+    return yaml.load(text, Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
+
+
 __all__ = [
     'VERSION', 'BagMetadata', 'TopicInfo', 'dump_metadata', 'dump_yaml', 'parse_metadata', 'qos_dicts',
     'qos_from_string', 'qos_string',
@@ -200,7 +209,7 @@ def _ns(node: Any, key: str) -> int:
 def parse_metadata(text: str, source: str = 'metadata.yaml') -> BagMetadata:
     """Parse metadata.yaml text (wrapped or not); raise ReaderError naming ``source`` when it is not one."""
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)
     except yaml.YAMLError as err:
         msg = f'{source}: not valid YAML ({str(err).splitlines()[0]})'
         raise ReaderError(msg) from None
@@ -215,7 +224,7 @@ def parse_metadata(text: str, source: str = 'metadata.yaml') -> BagMetadata:
             tm = entry['topic_metadata']
             qos = tm.get('offered_qos_profiles') or []
             if isinstance(qos, str):
-                qos = yaml.safe_load(qos) or []
+                qos = safe_load(qos) or []
             topics.append(TopicInfo(name=str(tm['name']), type=str(tm['type']),
                                     serialization_format=str(tm.get('serialization_format', 'cdr')),
                                     offered_qos_profiles=list(qos),
@@ -246,7 +255,7 @@ def parse_metadata(text: str, source: str = 'metadata.yaml') -> BagMetadata:
 def qos_from_string(text: str) -> list[QosDict]:
     """The profiles of a channel's ``offered_qos_profiles`` string (empty list when unreadable)."""
     try:
-        data = yaml.safe_load(text) if text else []
+        data = safe_load(text) if text else []
     except yaml.YAMLError:
         return []
     return list(data) if isinstance(data, Sequence) and not isinstance(data, str) else []

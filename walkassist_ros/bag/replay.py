@@ -53,6 +53,8 @@ names the YAML sets.
 from __future__ import annotations
 
 import bisect
+import contextlib
+import gc
 import heapq
 import inspect
 import itertools
@@ -771,7 +773,8 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
                 writer.add_topic(topic, info.type, info.offered_qos_profiles,
                                  type_description_hash=info.type_description_hash or None)
             session = _Session(p.values, out_names, writer, transport, timeout, quiet)
-            result = _run(reader, session, writer, feed, recorded_out, p, progress)
+            with _gc_frozen():
+                result = _run(reader, session, writer, feed, recorded_out, p, progress)
         except BaseException:
             # an incomplete replay bag would mislead: remove what this call wrote
             if session is not None:
@@ -793,6 +796,25 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
                         outputs=dict(session.counts), sim_duration=span, wall_time=wall,
                         comparisons=comparisons, parameters=p.values, parameter_sources=p.sources, t0_ns=t0_ns,
                         tolerance=tolerance)
+
+
+@contextlib.contextmanager
+def _gc_frozen() -> Iterator[None]:
+    """The objects alive now left out of the cyclic collector's passes while the loop runs.
+
+    The loop allocates a few hundred thousand short-lived objects (freed by reference
+    counting); each collection they trigger would also walk everything the process
+    already holds (in a process that recorded a session first, about 10^5 objects). Only
+    when nothing else has frozen objects (``gc.unfreeze`` would thaw those too).
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()  # garbage among them is collected after unfreeze, as it would have been
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def _walk_time(t0_ns: int) -> Callable[[Any], float | None]:

@@ -307,7 +307,7 @@ def load_config(path: Path | str | None = None) -> Config:
         msg = f'cannot read parameter file {path}: {err.strerror or err}'
         raise ParameterError(msg) from err
     try:
-        data = yaml.safe_load(text) or {}
+        data = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader)) or {}  # noqa: S506 - safe
     except yaml.YAMLError as err:
         msg = f'parameter file {path} is not valid YAML: {err}'
         raise ParameterError(msg) from err
