@@ -468,6 +468,8 @@ class CanAttachment:
         self.lock = lock if lock is not None else threading.RLock()
         self._on_data = on_data
         self._closed = False
+        #: Wake-ups in the receive thread that raised (e.g. publishing after the context shut down).
+        self.receive_failures = 0
         self._waker: ExecutorWaker | None = None
         if publish_from == 'executor':
             self._waker = ExecutorWaker(node, self._woken)
@@ -484,11 +486,14 @@ class CanAttachment:
             self._on_data()
 
     def _woken_here(self) -> None:
-        """A wake-up in the receiving thread: never raises into the CAN layer."""
+        """A wake-up in the receiving thread: never raises into the CAN layer (the first failure is logged)."""
         try:
             self._woken()
-        except Exception:  # noqa: BLE001 - e.g. the context shut down under a late frame
-            log.exception('CAN reading could not be handled in the receive thread')
+        except Exception as err:  # noqa: BLE001 - e.g. the context shut down under a late frame
+            self.receive_failures += 1
+            if self.receive_failures == 1:
+                log.warning('CAN reading not handled in the receive thread (%s: %s); later failures are '
+                            'only counted (receive_failures)', type(err).__name__, err)
 
     def close(self) -> None:
         """No more wake-ups; stop the link."""
