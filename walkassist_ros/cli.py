@@ -225,11 +225,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
                         tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
-                        quiet=not args.verbose)
+                        quiet=not args.verbose, order=args.order)
     except (BagError, ControlError) as err:
         return _bag_error(err)
     if args.json:
-        out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport,
+        out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport, 'order': result.order,
                'inputs': result.inputs, 'outputs': result.outputs, 'session_s': result.sim_duration,
                'wall_s': result.wall_time, 'real_time_factor': result.real_time_factor,
                'identical': result.identical, 'parameters': result.parameter_sources,
@@ -350,6 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
     rep.add_argument('--transport', choices=('direct', 'topics'), default='direct',
                      help='hand the inputs to the subscriptions directly (fastest) or over DDS (lock-step)')
+    rep.add_argument('--order', choices=('auto', 'contract', 'recorded'), default='auto',
+                     help="inputs of one instant (equal log times) in the contract's order (as the topic-level "
+                     'mock publishes them) or as recorded (independent publishers: the CAN nodes, the robot); '
+                     'auto: contract for a session of the topic-level mock, else recorded')
     rep.add_argument('--tolerance', type=float, default=1e-6, help='difference still counted as equal')
     rep.add_argument('--quiet', action='store_true', help='no progress on stderr')
     rep.add_argument('--json', action='store_true', help='print one JSON object instead of the table')

@@ -50,6 +50,19 @@ def test_replay_reproduces_the_recorded_commands(replayed) -> None:  # noqa: ANN
     assert any('recorded' in s for s in replayed.parameter_sources)
 
 
+def test_input_order_within_an_instant(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
+    """A session of the topic-level mock is replayed in the contract's order; the recorded order differs there."""
+    from walkassist_ros.bag.replay import ReplayError, replay
+
+    assert replayed.order == 'contract'
+    as_recorded = replay(session, out=tmp_path / 'rec', order='recorded')
+    assert as_recorded.order == 'recorded'
+    cmd = as_recorded.comparison('wheel_torque_cmd')
+    assert cmd is not None and cmd.diverged > 0  # the recorder stores wheel_states before force and imu
+    with pytest.raises(ReplayError, match='order must be one of'):
+        replay(session, out=tmp_path / 'bad', order='sorted')
+
+
 def test_replay_bag_holds_inputs_and_new_outputs(session: Path, replayed) -> None:  # noqa: ANN001
     """The replay bag has the recorded inputs byte for byte and the controller's outputs."""
     from walkassist_ros.bag import Reader

@@ -20,18 +20,22 @@ Tolerances, and why they are looser than the topic-level graph's in test_graph.p
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
 from walkassist_ros.control.params import load_config  # noqa: E402
-from walkassist_ros.nodes.can_graph import run_can_graph, unique_channel  # noqa: E402
+from walkassist_ros.nodes.can_graph import unique_channel  # noqa: E402
 from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 
-def test_s_shape_through_the_can_nodes_reaches_the_goal() -> None:
-    r = run_can_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'))
+def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
+    from walkassist_ros.nodes.graph import run_graph
+
+    r = run_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'),
+                  hardware='can', record=tmp_path / 'session')
     assert r.goal_reached, r.message
     assert abs(r.final_error['x']) <= 1e-3
     assert abs(r.final_error['y']) <= 1e-3
@@ -52,3 +56,14 @@ def test_s_shape_through_the_can_nodes_reaches_the_goal() -> None:
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 2]
     assert not bad, bad
+    # the recorded session replays through the controller: in the recorded order (the three receive
+    # threads race, the recorder saw nearly the controller's order) the commands agree closely
+    from walkassist_ros.bag.replay import replay
+
+    rep = replay(r.bag, out=tmp_path / 'replay')
+    assert rep.order == 'recorded'
+    cmd = rep.comparison('wheel_torque_cmd')
+    assert cmd is not None and cmd.matched == cmd.recorded > 3000
+    assert cmd.max_diff <= 1e-3 and cmd.diverged <= 0.02 * cmd.recorded
+    odom = rep.comparison('odom')
+    assert odom is not None and odom.max_diff == 0.0

@@ -13,10 +13,17 @@ recorded ones (:class:`Comparison`: max and mean difference, first divergence).
 Lock-step (what makes it deterministic):
 
 1. The bag is read in log-time order and cut into *instants* (messages of equal log
-   time). Within an instant the messages go in the contract's order: /clock, waypoints,
-   user_force, imu, wheel_states last (as the mock hardware publishes them, so that a
-   sample's torque uses the force and slope of the same instant, whatever order the
-   recorder happened to store them in).
+   time: on simulated time, one sample's inputs). Within an instant (``order``) the
+   messages go either in the contract's order: /clock, waypoints, user_force, imu,
+   wheel_states last, as the topic-level mock publishes them from one thread, so that a
+   sample's torque uses the force and slope of the same instant whatever order the
+   recorder stored them in; or in the recorded order, which is the best evidence when
+   the inputs came from independent publishers (the CAN nodes' receive threads race: the
+   controller may answer a wheel state before that instant's imu arrives, and the
+   recorder, a subscriber beside it, sees nearly the same order). ``auto`` takes the
+   contract's order when the bag's /parameter_events show a mock_hardware with
+   ``interface: topics``, else the recorded one. On wall-clock time every message is an
+   instant of its own and the two agree.
 2. Time: the instant's time is its log time, or a recorded /clock value if later; the
    node clock never goes back. Before it is set, every ROS-clock timer of the node that
    falls due earlier fires at its own time (so the watchdog sees a gap in the inputs as it
@@ -87,6 +94,8 @@ INPUTS: tuple[str, ...] = ('waypoints', 'user_force', 'imu', 'wheel_states')
 OUTPUTS: tuple[str, ...] = ('wheel_torque_cmd', 'odom', 'plan', 'guidance_status', '/diagnostics')
 _PRIORITY = {'/clock': 0, 'waypoints': 1, 'user_force': 2, 'imu': 3, 'wheel_states': 4}
 _TRANSPORTS = ('direct', 'topics')
+#: Order of the inputs within one instant (see the module doc, 1.).
+ORDERS = ('auto', 'contract', 'recorded')
 #: Without /clock in the bag, timers due inside a gap of at most this much are fired at their times (ns).
 _MAX_GAP_NS = 10_000_000_000
 #: Output chunks are closed by size only (no wall-clock flush interval).
@@ -140,6 +149,8 @@ class ReplayResult:
     bag: Path
     out: Path
     transport: str
+    #: Order of the inputs within an instant: 'contract' or 'recorded'.
+    order: str
     inputs: int
     outputs: dict[str, int]
     #: Span of the replayed session's log times, s.
@@ -171,7 +182,7 @@ class ReplayResult:
     def format(self) -> str:
         """The text ``walkassist replay`` prints."""
         lines = [
-            f'replayed {self.bag} -> {self.out} ({self.transport}): {self.inputs} input messages, '
+            f'replayed {self.bag} -> {self.out} ({self.transport}, {self.order} order): {self.inputs} input messages, '
             f'{self.sim_duration:.2f} s of session in {self.wall_time:.2f} s '
             f'({self.real_time_factor:.1f} x real time)',
             f'parameters: {"; ".join(self.parameter_sources)}',
@@ -269,6 +280,8 @@ class _Params:
     sources: list[str]
     #: (log time ns, name, value) of parameter changes recorded during the session.
     changes: list[tuple[int, str, Any]]
+    #: The recorded mock_hardware's ``interface`` parameter (None: no mock in /parameter_events).
+    mock_interface: str | None = None
 
 
 def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str | os.PathLike[str] | None
@@ -283,11 +296,16 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
     sources = ['config/walkassist.yaml and node defaults']
     changes: list[tuple[int, str, Any]] = []
     recorded = 0
+    mock_interface: str | None = None
     topic = found.get('/parameter_events')
     node_name = f'{ns}/mpc_controller'
     if topic is not None:
         for m in _chunk_messages(reader, [topic]):
             ev = reader.deserialize(m)
+            if ev.node == f'{ns}/mock_hardware':
+                for p in ev.new_parameters:
+                    if p.name == 'interface':
+                        mock_interface = str(_python_value(p.value))
             if ev.node != node_name:
                 continue
             for p in ev.new_parameters:
@@ -317,7 +335,7 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
             values[name] = _coerce(specs[name], value)
         changes = [c for c in changes if c[1] not in known]
         sources.append(f'{len(known)} from {params}')
-    return _Params(values, sources, changes)
+    return _Params(values, sources, changes, mock_interface)
 
 
 # -------------------------------------------------------------------------------------------------
@@ -728,12 +746,16 @@ class _Session:
 def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = None,
            out: str | os.PathLike[str] | None = None, *, overwrite: bool = False, transport: str = 'direct',
            tolerance: float = 1e-6, timeout: float = 5.0, progress: ProgressFn | None = None,
-           quiet: bool = True, compression: str = 'zstd') -> ReplayResult:
+           quiet: bool = True, compression: str = 'zstd', order: str = 'auto') -> ReplayResult:
     """Replay the session in ``bag`` through the mpc_controller node; write ``out``; compare (see the module doc).
 
     ``params``: a ROS 2 parameter YAML for the controller (overrides what the bag recorded).
     ``out`` defaults to ``<bag>_replay``; an existing one is replaced only with ``overwrite``.
     ``transport``: 'direct' (the subscription callbacks, fastest) or 'topics' (DDS, in lock-step).
+    ``order`` of the inputs within one instant (equal log times): 'contract' (/clock, waypoints,
+    user_force, imu, wheel_states, as the topic-level mock publishes them), 'recorded' (as the
+    recorder received them), 'auto' (contract if the bag's /parameter_events show a
+    mock_hardware with ``interface: topics``, else recorded).
     ``tolerance`` [the compared unit: N m, m, N m s/rad] separates equal from diverging samples.
     ``timeout`` [s, wall]: how long the 'topics' transport waits for the controller to take a message.
     ``progress(done, total)`` is called with the messages handled so far.
@@ -744,6 +766,9 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
 
     if transport not in _TRANSPORTS:
         msg = f'transport must be one of {", ".join(_TRANSPORTS)}, got {transport!r}'
+        raise ReplayError(msg)
+    if order not in ORDERS:
+        msg = f'order must be one of {", ".join(ORDERS)}, got {order!r}'
         raise ReplayError(msg)
     bag = Path(bag)
     out_path = Path(out) if out is not None else default_output(bag)
@@ -758,6 +783,8 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
             msg = f'{out_path}: the output bag cannot be the input bag'
             raise ReplayError(msg)
         p = _parameters(reader, found, ns, params)
+        if order == 'auto':
+            order = 'contract' if p.mock_interface == 'topics' else 'recorded'
         out_names = {rel: rel if rel.startswith('/') else f'{ns}/{rel}' for rel in OUTPUTS}
         feed = {found[r]: r for r in (*INPUTS, '/clock') if r in found}
         recorded_out = {found[r]: r for r in _COMPARED if r in found}
@@ -774,7 +801,7 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
                                  type_description_hash=info.type_description_hash or None)
             session = _Session(p.values, out_names, writer, transport, timeout, quiet)
             with _gc_frozen():
-                result = _run(reader, session, writer, feed, recorded_out, p, progress)
+                result = _run(reader, session, writer, feed, recorded_out, p, progress, order == 'contract')
         except BaseException:
             # an incomplete replay bag would mislead: remove what this call wrote
             if session is not None:
@@ -792,7 +819,7 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
     comparisons = [_compare(rel, recorded_rows[rel], session.taken[rel], tolerance,
                             when if rel != 'guidance_status' else _status_time(t0_ns))
                    for rel in _COMPARED if rel in recorded_rows]
-    return ReplayResult(bag=reader.path, out=out_path, transport=transport, inputs=inputs,
+    return ReplayResult(bag=reader.path, out=out_path, transport=transport, order=order, inputs=inputs,
                         outputs=dict(session.counts), sim_duration=span, wall_time=wall,
                         comparisons=comparisons, parameters=p.values, parameter_sources=p.sources, t0_ns=t0_ns,
                         tolerance=tolerance)
@@ -945,7 +972,7 @@ def _clock_ns(data: bytes) -> int:
 
 
 def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str], recorded_out: Mapping[str, str],
-         p: _Params, progress: ProgressFn | None) -> tuple[dict[str, list[Any]], int, int, float, float]:
+         p: _Params, progress: ProgressFn | None, contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
     """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
@@ -984,7 +1011,8 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
 
     def handle(items: list[tuple[int, BagMessage, str, Callable[[int, bytes], None]]]) -> None:
         nonlocal change, inputs, t0, started
-        items.sort(key=by_priority)
+        if contract:
+            items.sort(key=by_priority)
         t = items[0][1].log_time_ns
         if has_clock:
             for _, m, rel, _ in items:
