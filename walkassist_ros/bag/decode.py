@@ -69,14 +69,47 @@ def message_class(t: Any) -> type:
     return getattr(importlib.import_module('.'.join(t.namespaces)), t.name)
 
 
-class _Gen:
-    """Generates the decoding functions of one message class and the classes it nests."""
+class CodeGen:
+    """What the generated decoder and encoder share: the namespace, the sources, one function per class.
 
-    def __init__(self) -> None:
-        self.ns: dict[str, Any] = {'NEW': object.__new__, 'ARR': array.array, 'U': struct.Struct('<I').unpack_from}
+    A subclass implements :meth:`func` (the name of the function for a class, its source
+    appended to :attr:`sources`); :meth:`compile` runs the sources and returns the
+    top-level function, or None if a field type is not supported.
+    """
+
+    def __init__(self, ns: dict[str, Any]) -> None:
+        self.ns = ns
         self.sources: list[str] = []
         self.funcs: dict[type, str] = {}
         self.ids = itertools.count()
+
+    def struct_fn(self, prefix: str, code: str, attr: str) -> str:
+        """The namespace name of ``struct.Struct('<' + code).<attr>`` (pack, unpack_from)."""
+        name = f'{prefix}_{code}'
+        if name not in self.ns:
+            self.ns[name] = getattr(struct.Struct('<' + code), attr)
+        return name
+
+    def func(self, cls: type) -> str:
+        raise NotImplementedError
+
+    def compile(self, cls: type) -> Callable[..., Any] | None:
+        """The generated function of ``cls`` (little-endian hosts only), or None."""
+        if sys.byteorder != 'little':
+            return None
+        try:
+            top = self.func(cls)
+        except _Unsupported:
+            return None
+        exec('\n'.join(self.sources), self.ns)  # noqa: S102 - code generated from the message classes
+        return self.ns[top]  # type: ignore[no-any-return]
+
+
+class _Gen(CodeGen):
+    """Generates the decoding functions of one message class and the classes it nests."""
+
+    def __init__(self) -> None:
+        super().__init__({'NEW': object.__new__, 'ARR': array.array, 'U': struct.Struct('<I').unpack_from})
 
     def const(self, prefix: str, value: Any) -> str:
         for name, v in self.ns.items():
@@ -87,10 +120,7 @@ class _Gen:
         return name
 
     def unpack(self, code: str) -> str:
-        name = f'S_{code}'
-        if name not in self.ns:
-            self.ns[name] = struct.Struct('<' + code).unpack_from
-        return name
+        return self.struct_fn('S', code, 'unpack_from')
 
     @staticmethod
     def align(n: int, lines: list[str], ind: str) -> None:
@@ -217,15 +247,9 @@ class _Gen:
 @cache
 def fast_decoder(cls: type) -> MessageDecoder | None:
     """The generated decoder of message class ``cls`` (little-endian CDR only), or None if it has none."""
-    if sys.byteorder != 'little':
+    body = _Gen().compile(cls)
+    if body is None:
         return None
-    gen = _Gen()
-    try:
-        top = gen.func(cls)
-    except _Unsupported:
-        return None
-    exec('\n'.join(gen.sources), gen.ns)  # noqa: S102 - code generated from the message classes
-    body = gen.ns[top]
     name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
     def decode(data: bytes) -> Any:

@@ -12,14 +12,12 @@ through rclpy and the zeroing walk.
 
 from __future__ import annotations
 
-import itertools
 import struct
-import sys
 from collections.abc import Callable
 from functools import cache
 from typing import Any
 
-from .decode import _NUMERIC, _Unsupported, message_class, numeric_run
+from .decode import _NUMERIC, CodeGen, _Unsupported, message_class, numeric_run
 from .errors import WriterError
 
 __all__ = ['MessageEncoder', 'canonical_encoder', 'fast_encoder']
@@ -29,20 +27,14 @@ MessageEncoder = Callable[[Any], bytes]
 _ZEROS = bytes(8)
 
 
-class _Gen:
+class _Gen(CodeGen):
     """Generates ``f(m, o, p) -> p``: append the CDR of ``m`` to list ``o`` from offset ``p`` (the payload starts at 4)."""
 
     def __init__(self) -> None:
-        self.ns: dict[str, Any] = {'Z': _ZEROS, 'PU': struct.Struct('<I').pack}
-        self.sources: list[str] = []
-        self.funcs: dict[type, str] = {}
-        self.ids = itertools.count()
+        super().__init__({'Z': _ZEROS, 'PU': struct.Struct('<I').pack})
 
     def pack(self, code: str) -> str:
-        name = f'P_{code}'
-        if name not in self.ns:
-            self.ns[name] = struct.Struct('<' + code).pack
-        return name
+        return self.struct_fn('P', code, 'pack')
 
     def dtype(self, name: str) -> str:
         import numpy
@@ -172,15 +164,9 @@ class _Gen:
 @cache
 def fast_encoder(cls: type) -> MessageEncoder | None:
     """The generated canonical-CDR encoder of message class ``cls``, or None if it has none."""
-    if sys.byteorder != 'little':
+    body = _Gen().compile(cls)
+    if body is None:
         return None
-    gen = _Gen()
-    try:
-        top = gen.func(cls)
-    except _Unsupported:
-        return None
-    exec('\n'.join(gen.sources), gen.ns)  # noqa: S102 - code generated from the message classes
-    body = gen.ns[top]
     header = b'\x00\x01\x00\x00'
     join = b''.join
 

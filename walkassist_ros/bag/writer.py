@@ -212,6 +212,18 @@ class Writer:
                     self._lengths[name] = None  # no type description: stored unchanged
             return topic
 
+    def _topic(self, topic: str) -> Topic:
+        try:
+            return self.topics[topic]
+        except KeyError:
+            msg = f'topic {topic} was not added to bag {self.path} (add_topic first)'
+            raise WriterError(msg) from None
+
+    @staticmethod
+    def _negative(topic: str, log_time_ns: int) -> WriterError:
+        msg = f'{topic}: negative log time {log_time_ns} ns'
+        return WriterError(msg)
+
     def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None) -> None:
         """Append one serialized message (cut to its exact CDR length if it has trailing padding)."""
         length = self._lengths.get(topic)
@@ -225,14 +237,9 @@ class Writer:
                 self.trimmed += 1
         with self._lock:
             mcap = self._writer()
-            try:
-                entry = self.topics[topic]
-            except KeyError:
-                msg = f'topic {topic} was not added to bag {self.path} (add_topic first)'
-                raise WriterError(msg) from None
+            entry = self._topic(topic)
             if log_time_ns < 0:
-                msg = f'{topic}: negative log time {log_time_ns} ns'
-                raise WriterError(msg)
+                raise self._negative(topic, log_time_ns)
             entry.message_count += 1
             mcap.add_message(entry.channel_id, log_time_ns, data,
                              log_time_ns if publish_time_ns is None else publish_time_ns)
@@ -245,19 +252,14 @@ class Writer:
         """
         with self._lock:
             mcap = self._writer()
-            try:
-                entry = self.topics[topic]
-            except KeyError:
-                msg = f'topic {topic} was not added to bag {self.path} (add_topic first)'
-                raise WriterError(msg) from None
+            entry = self._topic(topic)
         if self._lengths.get(topic) is not None:
             return lambda log_time_ns, data: self.write(topic, log_time_ns, data)
         lock, add, channel_id = self._lock, mcap.add_message, entry.channel_id
 
         def append(log_time_ns: int, data: bytes) -> None:
             if log_time_ns < 0:
-                msg = f'{topic}: negative log time {log_time_ns} ns'
-                raise WriterError(msg)
+                raise self._negative(topic, log_time_ns)
             with lock:
                 if self._mcap is not mcap:
                     msg = f'bag {self.path} is closed'
