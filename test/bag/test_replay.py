@@ -127,6 +127,38 @@ def test_namespaced_bag_from_another_tool_is_accepted(session: Path, tmp_path: P
     assert result.comparison('wheel_torque_cmd').matched > 250
 
 
+def test_corrupt_message_is_named_and_leaves_no_bag(session: Path, tmp_path: Path) -> None:
+    """A wheel_states message cut short in an intact bag: ReaderError naming the topic and time, no output."""
+    from walkassist_ros.bag import ReaderError
+    from walkassist_ros.bag.replay import replay
+
+    cut = []
+
+    def damage(k: int, topic: str, data: bytes) -> bytes:
+        if topic == '/wheel_states' and not cut and k > 100:
+            cut.append(k)
+            return data[:30]
+        return data
+
+    bad = copy_bag(session, tmp_path / 'bad', damage=damage)
+    with pytest.raises(ReaderError, match=r'/wheel_states at log time \d+ ns: sensor_msgs/msg/JointState: (corrupt )?CDR'):
+        replay(bad, out=tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()
+    # a recorded command cut short: named, as there is nothing to compare it with
+    cut.clear()
+
+    def damage_cmd(k: int, topic: str, data: bytes) -> bytes:
+        if topic == '/wheel_torque_cmd' and not cut and k > 300:
+            cut.append(k)
+            return data[:20]
+        return data
+
+    bad = copy_bag(session, tmp_path / 'bad_cmd', damage=damage_cmd)
+    with pytest.raises(ReaderError, match='/wheel_torque_cmd: a recorded message is not valid CDR'):
+        replay(bad, out=tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()
+
+
 def test_existing_output_needs_overwrite(session: Path, replayed) -> None:  # noqa: ANN001
     """An existing output bag is not replaced without overwrite."""
     from walkassist_ros.bag import WriterError

@@ -710,8 +710,7 @@ class _Session:
                 try:
                     msg = decoders[rel](m.data)
                 except ReaderError as err:
-                    text = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
-                    raise ReaderError(text) from None
+                    raise self._named(m, err) from None
                 subs[rel].callback(msg)
         if self.direct_timers:
             self._run_timers()
@@ -721,6 +720,17 @@ class _Session:
             if left is not None and left <= 0:
                 self.spin_idle()
                 break
+
+    @staticmethod
+    def _named(m: BagMessage, err: ReaderError) -> ReaderError:
+        return ReaderError(f'{m.topic} at log time {m.log_time_ns} ns: {err}')
+
+    def decode(self, rel: str, m: BagMessage) -> Any:
+        """The input message ``m`` of ``rel`` decoded (ReaderError naming its topic and log time)."""
+        try:
+            return self.decoders[rel](m.data)
+        except ReaderError as err:
+            raise self._named(m, err) from None
 
     def set_parameter(self, name: str, value: Any) -> None:
         """A recorded run-time parameter change."""
@@ -974,9 +984,6 @@ def _clock_ns(data: bytes) -> int:
 def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str], recorded_out: Mapping[str, str],
          p: _Params, progress: ProgressFn | None, contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
     """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
     total = sum(reader.topics[t].message_count for t in (*feed, *recorded_out))
     step = max(1, total // 200)
     recorded_raw: dict[str, list[bytes]] = {rel: [] for rel in recorded_out.values()}
@@ -1030,7 +1037,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
             if rel != '/clock':
                 messages.append((rel, m))
                 if t0 is None and rel == 'wheel_states':
-                    t0 = stamp_ns(deserialize_message(m.data, JointState).header.stamp)
+                    t0 = stamp_ns(session.decode(rel, m).header.stamp)
         instant(t, messages)
         inputs += len(messages)
         started = True
@@ -1057,14 +1064,18 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
         progress(total, total)
     from diagnostic_msgs.msg import DiagnosticStatus
 
+    status = message_decoder(DiagnosticStatus)
+    extract: dict[str, Callable[[bytes], Any]] = {
+        'wheel_torque_cmd': _torque_row, 'odom': _odom_row, 'guidance_status': lambda d: _status_key(status(d))}
     rows: dict[str, list[Any]] = {}
+    names = {rel: topic for topic, rel in recorded_out.items()}
     for rel, raw in recorded_raw.items():
-        if rel == 'wheel_torque_cmd':
-            rows[rel] = [_torque_row(data) for data in raw]
-        elif rel == 'odom':
-            rows[rel] = [_odom_row(data) for data in raw]
-        else:
-            rows[rel] = [_status_key(deserialize_message(data, DiagnosticStatus)) for data in raw]
+        row = extract[rel]
+        try:
+            rows[rel] = [row(data) for data in raw]
+        except (ReaderError, struct.error, ValueError) as err:
+            msg = f'{names[rel]}: a recorded message is not valid CDR ({err}); nothing to compare with'
+            raise ReaderError(msg) from None
     span = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
     return rows, t0 or 0, inputs, span, wall
 
