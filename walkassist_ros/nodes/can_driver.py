@@ -66,6 +66,7 @@ from walkassist_ros.nodes.common import (
     to_sec,
     to_time_msg,
 )
+from walkassist_ros.nodes.sensor_node import SampleGate
 from walkassist_ros.nodes.sources import WheelDrive, WheelSample
 
 __all__ = ['CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command', 'torque_command']
@@ -189,7 +190,6 @@ class CanDriver(Node):
                                              topics.CONTROL_QOS)
         self._start = now_sec(self)
         self._last_cmd: float | None = None
-        self._last_feedback: float | None = None
         self._timed_out = True
         self._ticks = 0
         self._last_hold = -math.inf
@@ -199,6 +199,8 @@ class CanDriver(Node):
         #: Counters: commands applied / refused, feedback published / refused, safe-state hold commands sent.
         self.counts = {'commands': 0, 'refused_commands': 0, 'published': 0, 'refused_feedback': 0, 'holds': 0,
                        'deferred': 0}
+        self._gate = SampleGate(self._diag, self.counts, key='drive', silent='drives silent',
+                                refused='feedback refused', counter='refused_feedback', ok='feedback arriving')
         if drive is None:
             self._diag.set('drive', ERROR, 'no drive: no data source configured')
         self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
@@ -304,9 +306,9 @@ class CanDriver(Node):
     def _publish_deferred(self, sample: WheelSample, now: float) -> None:
         self._last_stamp = now
         self._pub.publish(joint_state_message(sample, to_time_msg(now)))
-        self._last_feedback = now
         self.counts['published'] += 1
         self.counts['deferred'] += 1
+        self._gate.passed(now, report=False)
 
     def _on_data(self) -> None:
         """A feedback pair arrived on the bus: publish it now (frame rate, low latency)."""
@@ -315,23 +317,11 @@ class CanDriver(Node):
 
     def _read(self, now: float, from_timer: bool) -> None:
         assert self._drive is not None
-        sample = self._drive.read()
-        if sample is None:
-            if not from_timer:
-                return
-            since = self._last_feedback if self._last_feedback is not None else self._start
-            if now - since > self._p['feedback_timeout']:
-                self._diag.set('drive', ERROR, f'drives silent for more than {self._p["feedback_timeout"]:.3f} s')
+        got = self._gate.take(self._drive.read, self._check, now, from_timer=from_timer, start=self._start,
+                              timeout=self._p['feedback_timeout'])
+        if got is None:
             return
-        reason = self._check(sample)
-        if reason is not None:
-            self.counts['refused_feedback'] += 1
-            self._diag.set('drive', ERROR, f'feedback refused: {reason}',
-                           {'refused': self.counts['refused_feedback']})
-            return
-        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
-        if stamp <= 0.0:
-            return  # no clock yet (simulated time not started): nothing can be stamped
+        sample, stamp = got
         if self._can_drive is not None and stamp <= self._last_stamp:
             # on sim time the node clock follows /clock a message late: a new feedback pair can carry
             # the previous pair's receive time; hold it until the clock has moved on, then stamp it now
@@ -340,9 +330,8 @@ class CanDriver(Node):
         self._deferred = None
         self._last_stamp = stamp
         self._pub.publish(joint_state_message(sample, to_time_msg(stamp)))
-        self._last_feedback = now
         self.counts['published'] += 1
-        self._diag.set('drive', OK, 'feedback arriving')
+        self._gate.passed(now)
 
     def _watchdog(self, now: float) -> None:
         since = self._last_cmd if self._last_cmd is not None else self._start

@@ -33,7 +33,52 @@ from walkassist_ros.nodes.common import (
     now_sec,
 )
 
-__all__ = ['SensorNode']
+__all__ = ['SampleGate', 'SensorNode']
+
+
+class SampleGate:
+    """Read, silence, refusal and stamping of one source's samples: what the driver and the sensor nodes share.
+
+    :meth:`take` reads the source's newest sample and returns it with its stamp [s] (its
+    own, else ``now``), or None: nothing new (from the timer: the status ``key`` ERROR once
+    no valid sample came for ``timeout`` s), refused by ``check`` (ERROR with the reason,
+    counted in ``counts[counter]``) or no clock yet (simulated time not started).
+    :meth:`passed` records a published sample (the status OK).
+    """
+
+    def __init__(self, diag: Diagnostics, counts: dict[str, int], *, key: str, silent: str, refused: str,
+                 counter: str, ok: str) -> None:
+        """Statuses go to ``diag`` as ``key``; ``silent``/``refused``/``ok`` word them."""
+        self._diag, self._counts = diag, counts
+        self._key, self._silent, self._refused, self._counter, self._ok = key, silent, refused, counter, ok
+        #: Node-clock time [s] of the last sample passed on (None: none yet).
+        self.last_valid: float | None = None
+
+    def take(self, read: Callable[[], Any], check: Callable[[Any], str | None], now: float, *,
+             from_timer: bool, start: float, timeout: float) -> tuple[Any, float] | None:
+        """(sample, stamp [s]) of a new valid sample, else None (see the class doc)."""
+        sample = read()
+        if sample is None:
+            if from_timer:
+                since = self.last_valid if self.last_valid is not None else start
+                if now - since > timeout:
+                    self._diag.set(self._key, ERROR, f'{self._silent} for more than {timeout:.3f} s')
+            return None
+        reason = check(sample)
+        if reason is not None:
+            self._counts[self._counter] += 1
+            self._diag.set(self._key, ERROR, f'{self._refused}: {reason}', {'refused': self._counts[self._counter]})
+            return None
+        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
+        if stamp <= 0.0:
+            return None  # no clock yet (simulated time not started): nothing can be stamped
+        return sample, stamp
+
+    def passed(self, now: float, *, report: bool = True) -> None:
+        """A sample was published at ``now`` [s]; ``report``: set the status OK."""
+        self.last_valid = now
+        if report:
+            self._diag.set(self._key, OK, self._ok)
 
 
 class SensorNode(Node):
@@ -76,10 +121,11 @@ class SensorNode(Node):
         self._source = source
         self._pub = self.create_publisher(self.MSG_TYPE, self.TOPIC, topics.CONTROL_QOS)
         self._start = now_sec(self)
-        self._last_valid: float | None = None
         self._ticks = 0
         #: Counters: samples published / refused (for tests and diagnostics).
         self.counts = {'published': 0, 'refused': 0}
+        self._gate = SampleGate(self._diag, self.counts, key='device', silent='sensor silent',
+                                refused='reading refused', counter='refused', ok='readings arriving')
         if source is None:
             self._diag.set('device', ERROR, 'no data source configured')
         self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
@@ -125,23 +171,11 @@ class SensorNode(Node):
 
     def _read(self, now: float, from_timer: bool) -> None:
         assert self._source is not None
-        sample = self._source.read()
-        if sample is None:
-            if not from_timer:
-                return
-            since = self._last_valid if self._last_valid is not None else self._start
-            if now - since > self._p['timeout']:
-                self._diag.set('device', ERROR, f'sensor silent for more than {self._p["timeout"]:.3f} s')
+        got = self._gate.take(self._source.read, self.check, now, from_timer=from_timer, start=self._start,
+                              timeout=self._p['timeout'])
+        if got is None:
             return
-        reason = self.check(sample)
-        if reason is not None:
-            self.counts['refused'] += 1
-            self._diag.set('device', ERROR, f'reading refused: {reason}', {'refused': self.counts['refused']})
-            return
-        stamp = sample.stamp if sample.stamp is not None and sample.stamp > 0.0 else now
-        if stamp <= 0.0:
-            return  # no clock yet (simulated time not started)
+        sample, stamp = got
         self._pub.publish(self.message(sample, stamp))
-        self._last_valid = now
         self.counts['published'] += 1
-        self._diag.set('device', OK, 'readings arriving')
+        self._gate.passed(now)
