@@ -7,7 +7,8 @@ to torque command through the controller node, in one process), ``graph``
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
 a virtual bus), ``can_latency`` (feedback frame to torque frame through the CAN
 and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
-(the recorder's writer), ``replay`` (a recorded session through the controller). Medians and percentiles come from this one run; the machine's load
+(the recorder's writer), ``recorder`` (the recorder node against a publisher
+process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and percentiles come from this one run; the machine's load
 is what it is, so compare ratios measured together.
 """
 
@@ -116,6 +117,13 @@ def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     return bench_writer()
 
 
+def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The recorder node against a publisher process sending the walker's types at 20,000 msg/s for 3 s."""
+    from walkassist_ros.bag.bench import bench_recorder as run
+
+    return run(20_000.0, 3.0)
+
+
 def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Replay of a freshly recorded S-shaped session through the real controller: real-time factor."""
     from walkassist_ros.bag.replay import bench_replay as run
@@ -131,6 +139,7 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'can_latency': bench_can_latency,
     'graph_can': bench_graph_can,
     'bag': bench_bag,
+    'recorder': bench_recorder,
     'replay': bench_replay,
 }
 
