@@ -705,13 +705,9 @@ class _Session:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
                 self.clock.set_ros_time_override(self._time(nanoseconds=t_ns, clock_type=self._ros_time))
-            subs, decoders = self.subs, self.decoders
+            subs, decode = self.subs, self.decode
             for rel, m in messages:
-                try:
-                    msg = decoders[rel](m.data)
-                except ReaderError as err:
-                    raise self._named(m, err) from None
-                subs[rel].callback(msg)
+                subs[rel].callback(decode(rel, m))
         if self.direct_timers:
             self._run_timers()
             return
@@ -721,16 +717,13 @@ class _Session:
                 self.spin_idle()
                 break
 
-    @staticmethod
-    def _named(m: BagMessage, err: ReaderError) -> ReaderError:
-        return ReaderError(f'{m.topic} at log time {m.log_time_ns} ns: {err}')
-
     def decode(self, rel: str, m: BagMessage) -> Any:
         """The input message ``m`` of ``rel`` decoded (ReaderError naming its topic and log time)."""
         try:
             return self.decoders[rel](m.data)
         except ReaderError as err:
-            raise self._named(m, err) from None
+            msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
+            raise ReaderError(msg) from None
 
     def set_parameter(self, name: str, value: Any) -> None:
         """A recorded run-time parameter change."""
