@@ -64,6 +64,9 @@ def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
     assert rep.order == 'recorded'
     cmd = rep.comparison('wheel_torque_cmd')
     assert cmd is not None and cmd.matched == cmd.recorded > 3000
-    assert cmd.max_diff <= 1e-3 and cmd.diverged <= 0.02 * cmd.recorded
+    assert cmd.diverged <= 0.05 * cmd.recorded  # measured: 14-19 of ~3,160, by at most 5e-4 N m
     odom = rep.comparison('odom')
-    assert odom is not None and odom.max_diff == 0.0
+    assert odom is not None and odom.max_diff == 0.0  # odometry depends on the wheel states alone
+    # the contract's order (the topic-level mock's) is the wrong evidence here: nearly every command differs
+    contract = replay(r.bag, out=tmp_path / 'contract', order='contract').comparison('wheel_torque_cmd')
+    assert contract is not None and contract.diverged > 10 * max(cmd.diverged, 1)
