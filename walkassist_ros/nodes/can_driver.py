@@ -214,7 +214,9 @@ class CanDriver(Node):
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
-        if self._can_drive is not None:
+        if self._can is not None:
+            self._can.close()  # no more wake-ups (a late frame's does nothing), then the link stops
+        elif self._can_drive is not None:
             self._can_drive.close()
         super().destroy_node()
 
