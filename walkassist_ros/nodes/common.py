@@ -37,9 +37,10 @@ Diagnostics
 
 Input checks (each returns ``None`` when fine, else the reason as a string)
     ``check_finite(what, values)``, ``check_range(what, value, low, high)``,
-    ``check_fresh(what, stamp, now, max_age)`` (age of a header stamp by the node's
-    clock: a zero stamp, an age above ``max_age`` s or a stamp more than ``max_age``
-    in the future are refused), ``stamp_age(stamp, now) -> float`` s.
+    ``check_fresh(what, stamp, now, max_age, max_future=FUTURE_TOLERANCE)`` (age of a header
+    stamp by the node's clock: a zero stamp, an age above ``max_age`` s or a stamp more than
+    ``max_future`` s in the future are refused; the reason names the bound, not the age),
+    ``stamp_age(stamp, now) -> float`` s.
 
 Time
     ``to_sec(t) -> float`` (builtin_interfaces/Time, rclpy Time or Duration),
@@ -57,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,6 +99,7 @@ WARN: bytes = DiagnosticStatus.WARN
 ERROR: bytes = DiagnosticStatus.ERROR
 STALE: bytes = DiagnosticStatus.STALE
 _LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+_SEVERITY = {OK: 0, WARN: 1, STALE: 2, ERROR: 3}
 
 #: /diagnostics: reliable, keep the last 10, volatile (as diagnostic_updater does).
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -432,32 +435,62 @@ class Diagnostics:
     """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand.
 
     ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
-    may call it at its sample rate.
+    may call it at its sample rate. Messages are meant to be stable (a reason, not a
+    measurement: ages and counts go in ``values``), and faults stay readable even when they
+    are not: a change publishes at once only if it raises the level or the last publication
+    is ``min_interval`` [s, wall] old, else it goes out with the next ``set`` or ``publish``
+    after that; a change of message at the same level is logged at most once per
+    ``log_interval`` [s, wall] per status (level changes are always logged).
     """
 
-    def __init__(self, node: Node, hardware_id: str = '') -> None:
+    def __init__(self, node: Node, hardware_id: str = '', *, min_interval: float = 0.1,
+                 log_interval: float = 5.0) -> None:
         """Create the /diagnostics publisher of ``node``."""
         self._node = node
         self._hardware_id = hardware_id
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._state: dict[str, tuple[bytes, str, Mapping[str, Any] | None]] = {}
+        self._min_interval = min_interval
+        self._log_interval = log_interval
+        self._last_publish = -math.inf
+        self._pending = False
+        self._logged: dict[str, float] = {}
+        #: Publications made and changes that waited for the rate limit.
+        self.published = 0
+        self.deferred = 0
 
     def name(self, what: str) -> str:
         """The status name for ``what``."""
         return f'{self._node.get_name()}: {what}'
 
     def set(self, what: str, level: bytes, message: str, values: Mapping[str, Any] | None = None) -> bool:
-        """Keep the status of ``what``; publish everything at once if its level or message changed."""
+        """Keep the status of ``what``; publish if its level or message changed (rate-limited, see the class)."""
         old = self._state.get(what)
         self._state[what] = (level, message, dict(values) if values else None)
         changed = old is None or old[0] != level or old[1] != message
+        now = time.monotonic()
         if changed:
+            raised = old is None or _SEVERITY[level] > _SEVERITY[old[0]]
+            if raised or now - self._last_publish >= self._min_interval:
+                self.publish()
+            else:
+                self._pending = True
+                self.deferred += 1
+            self._log(what, old, level, message, now)
+        elif self._pending and now - self._last_publish >= self._min_interval:
             self.publish()
-            if level in (WARN, ERROR):
-                self._node.get_logger().warning(f'{what}: {_LEVEL_NAMES[level]} {message}')
-            elif old is not None and old[0] in (WARN, ERROR, STALE):
-                self._node.get_logger().info(f'{what}: recovered ({message})')
         return changed
+
+    def _log(self, what: str, old: tuple[bytes, str, Any] | None, level: bytes, message: str, now: float) -> None:
+        same_level = old is not None and old[0] == level
+        if same_level and now - self._logged.get(what, -math.inf) < self._log_interval:
+            return
+        if level in (WARN, ERROR):
+            self._logged[what] = now
+            self._node.get_logger().warning(f'{what}: {_LEVEL_NAMES[level]} {message}')
+        elif old is not None and old[0] in (WARN, ERROR, STALE):
+            self._logged[what] = now
+            self._node.get_logger().info(f'{what}: recovered ({message})')
 
     def level(self, what: str) -> bytes | None:
         """Current level of ``what`` (None if never set)."""
@@ -482,6 +515,9 @@ class Diagnostics:
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = self.statuses()
         self._pub.publish(msg)
+        self._last_publish = time.monotonic()
+        self._pending = False
+        self.published += 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -533,15 +569,25 @@ def stamp_age(stamp: TimeMsg, now: float | Time) -> float:
     return now_s - to_sec(stamp)
 
 
-def check_fresh(what: str, stamp: TimeMsg, now: float | Time, max_age: float) -> str | None:
-    """None if the stamp is set and at most ``max_age`` s old (and not further in the future), else why."""
+#: How far [s] a stamp may lie ahead of the receiving node's clock (clock skew, a /clock message
+#: a tick late on simulated time) before the message is refused as stamped in the future.
+FUTURE_TOLERANCE = 0.02
+
+
+def check_fresh(what: str, stamp: TimeMsg, now: float | Time, max_age: float,
+                max_future: float = FUTURE_TOLERANCE) -> str | None:
+    """None if the stamp is set, at most ``max_age`` s old and at most ``max_future`` s ahead, else why.
+
+    The reason is stable (it names the bound, not the age: ``stamp_age`` gives that), so that a
+    diagnostic built from it does not change with every message.
+    """
     if stamp.sec == 0 and stamp.nanosec == 0:
         return f'{what}: message has no stamp'
     age = stamp_age(stamp, now)
     if age > max_age:
-        return f'{what}: stale, {age:.3f} s old (max {max_age:.3f} s)'
-    if age < -max_age:
-        return f'{what}: stamp {-age:.3f} s in the future (max {max_age:.3f} s)'
+        return f'{what}: stale (older than {max_age:.3f} s)'
+    if age < -max_future:
+        return f'{what}: stamped in the future (more than {max_future:.3f} s ahead)'
     return None
 
 
