@@ -53,13 +53,23 @@ class Sim:
 
 
 class Rig:
-    """WalkerBus on bus a, WalkerEmulator on bus b, one FakeClock; :meth:`run` steps both."""
+    """WalkerBus on bus a, WalkerEmulator on bus b, one FakeClock; :meth:`run` steps both.
+
+    With ``keepalive`` the rig commands the drives as can_driver does: the latest command
+    (initially zero torque with the holding brake) again once per DBC command cycle, so that
+    the drives' watchdog stays clear unless a test stops the commands.
+    """
 
     def __init__(self, a: can.BusABC, b: can.BusABC, protocol: Protocol, clock: FakeClock,
-                 config: DriverConfig | None = None) -> None:
+                 config: DriverConfig | None = None, *, keepalive: bool = True) -> None:
         """Build both sides; the driver's monitor thread is off (the rig calls check())."""
         self.sim = Sim()
         self.clock = clock
+        self.keepalive = keepalive
+        #: The command the keepalive repeats: (tau_r, tau_l, hold).
+        self.held: tuple[float, float, bool] = (0.0, 0.0, True)
+        self._last_tx = -math.inf
+        self._cycle = protocol.frame(protocol.layout.drive('drive_right').command).cycle_time or 0.01
         self.reports: list[Fault] = []
         cfg = config or DriverConfig(monitor_period=None)
         self.driver = WalkerBus(a, protocol, cfg, clock=clock, on_fault=self.reports.append)
@@ -70,6 +80,8 @@ class Rig:
     def step(self, dt: float = 0.001) -> None:
         """Advance the clock, let the emulator send what is due, wait until the driver has it, check."""
         self.clock.advance(dt)
+        if self.keepalive and self.clock.t - self._last_tx >= self._cycle - 1e-9:
+            self._send(*self.held)
         before = self.driver.stats['rx']
         n = self.emu.tick(self.clock.t)
         assert wait_for(lambda: self.driver.stats['rx'] >= before + n), 'driver did not receive the frames'
@@ -81,9 +93,14 @@ class Rig:
             self.step(dt)
 
     def command(self, tau_r: float, tau_l: float, hold: bool = False) -> bool:
-        """send_torque and wait until the emulator has both frames if they went out."""
+        """send_torque (the keepalive repeats it) and wait until the emulator has both frames if they went out."""
+        self.held = (tau_r, tau_l, hold)
+        return self._send(tau_r, tau_l, hold)
+
+    def _send(self, tau_r: float, tau_l: float, hold: bool) -> bool:
         before = self.emu.stats['rx_commands']
         ok = self.driver.send_torque(tau_r, tau_l, hold)
+        self._last_tx = self.clock.t
         if ok:
             assert wait_for(lambda: self.emu.stats['rx_commands'] >= before + 2), 'emulator missed the command'
         return ok

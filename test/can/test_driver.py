@@ -41,13 +41,14 @@ def rig(bus_pair: tuple[can.BusABC, can.BusABC], protocol: Protocol, clock: Fake
 
 
 def test_readings_with_stamps_and_validity(rig: Rig) -> None:
-    """Wheel feedback, force and slope arrive decoded, valid, stamped with the driver's clock."""
+    """Wheel feedback, force and slope arrive decoded, valid, stamped with the driver's clock; drives Operational."""
     w = rig.driver.wheels()
     assert w.valid and w.right.valid and w.left.valid
     assert w.right.velocity == pytest.approx(2.0, abs=1e-3) and w.left.velocity == pytest.approx(-1.5, abs=1e-3)
     assert w.right.position == pytest.approx(1.0, abs=TWO_PI / 4096)
     assert w.left.position == pytest.approx(-0.5, abs=TWO_PI / 4096)
-    assert w.right.state == 'SafeStop' and w.right.status['WatchdogTripped'] == 1
+    assert w.right.state == 'Operational' and w.right.status['WatchdogTripped'] == 0
+    assert w.right.status['BrakeEngaged'] == 1  # the rig's keepalive asks for the holding brake
     assert rig.clock.t - 0.011 < w.right.stamp <= rig.clock.t
     f, s = rig.driver.force(), rig.driver.slope()
     assert f.valid and f.force == pytest.approx(42.0, abs=0.005)
@@ -131,7 +132,11 @@ def test_error_frames_fault_and_recovery(rig: Rig, kind: str, flags: dict, level
     rig.run(0.05)
     assert not rig.driver.force().valid
     rig.run(0.06)
-    assert rig.driver.force().valid and rig.driver.wheels().valid and rig.driver.healthy()
+    assert rig.driver.force().valid and rig.driver.wheels().valid
+    if kind == 'bus_off':  # 100 ms without a command: the drives' watchdog tripped meanwhile, and is reported
+        assert ('drive_right', 'watchdog_tripped') in rig.kinds() and not rig.driver.healthy()
+        rig.run(0.25)  # the next Operational heartbeat (100 ms cycle), then the back-off
+    assert rig.driver.healthy()
     assert ('bus', kind) in rig.kinds(active=False)
     assert rig.command(1.0, 1.0)
     # again soon: the back-off doubles to 0.2 s
@@ -197,10 +202,13 @@ def test_send_failure_backoff_and_recovery(channel: str, protocol: Protocol, clo
         assert rig.driver.send_torque(0.5, 0.5) is False and a.attempts == n + 1, 'back-off did not double'
         a.fail = False
         rig.run(0.06)
-        assert rig.command(0.5, 0.5) and rig.driver.healthy()
+        assert rig.command(0.5, 0.5)
         assert ('bus', 'send_failed') in rig.kinds(active=False)
-        # the drive saw a gap in commands longer than its watchdog, and then torque again
+        # the drive saw a gap in commands longer than its watchdog (reported), and then torque again
+        assert ('drive_right', 'watchdog_tripped') in rig.kinds()
         assert rig.emu.applied().tau_r == pytest.approx(0.5)
+        rig.run(0.15)
+        assert rig.driver.healthy()
     finally:
         rig.close()
         a.shutdown()
@@ -283,7 +291,8 @@ def test_position_unwraps_across_the_24_bit_counter(rig: Rig) -> None:
     """Encoder counts wrapping at 2^23 are unwrapped into a continuous position."""
     top = (1 << 23) - 5
     rig.sim.right = (top * TWO_PI / 4096 + 1e-9, 0.0)
-    rig.run(0.02)
+    rig.run(0.3)  # the jump to the top (at zero speed) is refused as implausible, then re-based
+    assert ('drive_right', 'implausible') in rig.kinds() and rig.driver.wheel('drive_right').valid
     start = rig.driver.wheel('drive_right').counts
     rig.sim.right = ((top + 20) * TWO_PI / 4096 + 1e-9, 0.0)
     rig.run(0.02)

@@ -21,8 +21,8 @@ from walkassist_ros.sim.plant import Plant, PlantState
 
 @pytest.fixture
 def rig(bus_pair: tuple[can.BusABC, can.BusABC], protocol: Protocol, clock: FakeClock) -> Iterator[Rig]:
-    """Driver and emulator on the test's channel."""
-    r = Rig(*bus_pair, protocol, clock)
+    """Driver and emulator on the test's channel; the rig commands the drives only when a test does."""
+    r = Rig(*bus_pair, protocol, clock, keepalive=False)
     yield r
     r.close()
 
@@ -42,7 +42,7 @@ def test_frames_at_their_dbc_cycle_times(bus_pair: tuple[can.BusABC, can.BusABC]
         assert msg is not None
         counts[msg.arbitration_id] += 1
     assert a.recv(0.0) is None
-    assert counts == {0x120: 100, 0x130: 100, 0x180: 100, 0x181: 100, 0x701: 10, 0x702: 10}
+    assert counts == {0x120: 100, 0x130: 100, 0x140: 100, 0x141: 100, 0x160: 10, 0x161: 10}
 
 
 def test_watchdog_zero_torque_and_holding_brake(rig: Rig) -> None:

@@ -31,8 +31,8 @@ from walkassist_ros.can.protocol import (
 FRAMES = {
     'DriveR_Cmd': (0x110, 4, 0.01), 'DriveL_Cmd': (0x111, 4, 0.01),
     'HandleForce': (0x120, 4, 0.01), 'SlopeSensor': (0x130, 8, 0.01),
-    'DriveR_Feedback': (0x180, 8, 0.01), 'DriveL_Feedback': (0x181, 8, 0.01),
-    'DriveR_Heartbeat': (0x701, 3, 0.1), 'DriveL_Heartbeat': (0x702, 3, 0.1),
+    'DriveR_Feedback': (0x140, 8, 0.01), 'DriveL_Feedback': (0x141, 8, 0.01),
+    'DriveR_Heartbeat': (0x160, 3, 0.1), 'DriveL_Heartbeat': (0x161, 3, 0.1),
 }
 
 
@@ -166,10 +166,10 @@ def test_out_of_range_value(protocol: Protocol) -> None:
 def test_non_finite_value(tmp_path: Path) -> None:
     """A NaN in an IEEE float signal (a user's DBC may have them) is a SignalRangeError."""
     text = DEFAULT_DBC.read_text()
-    text = text.replace('BO_ 1794 DriveL_Heartbeat: 3 DriveL', 'BO_ 1795 Extra: 5 DriveL\n'
+    text = text.replace('BO_ 353 DriveL_Heartbeat: 3 DriveL', 'BO_ 1795 Extra: 5 DriveL\n'
                         ' SG_ Value : 0|32@1- (1,0) [-100|100] "" Controller\n'
                         ' SG_ Checksum : 32|8@1+ (1,0) [0|255] "" Controller\n\n'
-                        'BO_ 1794 DriveL_Heartbeat: 3 DriveL')
+                        'BO_ 353 DriveL_Heartbeat: 3 DriveL')
     text += 'SIG_VALTYPE_ 1795 Value : 1;\n'
     path = tmp_path / 'float.dbc'
     path.write_text(text)
@@ -220,8 +220,8 @@ def test_layout_names_a_missing_frame_or_signal() -> None:
 def test_checksum_must_be_byte_aligned(tmp_path: Path) -> None:
     """A checksum signal that is not a whole byte is refused."""
     text = DEFAULT_DBC.read_text().replace(
-        ' SG_ Checksum : 16|8@1+ (1,0) [0|255] "" Controller\n\nBO_ 1794',
-        ' SG_ Checksum : 12|8@1+ (1,0) [0|255] "" Controller\n\nBO_ 1794', 1)
+        ' SG_ Checksum : 16|8@1+ (1,0) [0|255] "" Controller\n\nBO_ 353',
+        ' SG_ Checksum : 12|8@1+ (1,0) [0|255] "" Controller\n\nBO_ 353', 1)
     path = tmp_path / 'bad.dbc'
     path.write_text(text)
     with pytest.raises(DatabaseError, match='byte-aligned 8-bit'):

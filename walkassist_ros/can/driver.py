@@ -19,13 +19,34 @@ turns every problem into a *condition*:
   ``backoff_initial`` and doubles (up to ``backoff_max``) each time the same
   condition returns within ``backoff_max`` of clearing.
 
-An ERROR condition of a device makes that device's readings invalid; bus-off
-and error-passive make every reading invalid; a failed send (e.g. ENOBUFS)
+An ERROR condition of a device makes that device's readings invalid (except
+the drive *status* conditions below, which say what the drive does, not that
+its measurement is wrong); bus-off and error-passive make every reading invalid; a failed send (e.g. ENOBUFS)
 leaves the readings valid but :meth:`WalkerBus.healthy` false, and the next
 send is tried only after the back-off (the drives' watchdog meanwhile holds
 the walker). Malformed frames are dropped: a bad checksum, length or range is
 an ERROR of the device it claims to come from, a counter that repeats or jumps
 a WARN; unknown ids are a WARN of the bus. Nothing on the receive path raises.
+
+Drive supervision (each a condition of the drive, naming it and the status):
+``Enabled=0`` (``disabled``), ``WatchdogTripped`` (``watchdog_tripped``),
+``BrakeEngaged`` although the last command frames asked no hold for longer
+than ``status_grace`` (``brake_engaged``), heartbeat states other than the
+layout's operational ones, e.g. Boot, SafeStop (``state``): ERROR; ``TorqueLimited``
+(``torque_limited``): WARN; Fault* bits and the heartbeat state Fault stay
+``device_fault`` (ERROR, readings invalid), heartbeat silence a ``timeout``.
+
+Position plausibility: a feedback frame whose position moved further than
+its velocity allows over the frame interval (``1.5 max(|w_prev|, |w|) dt +
+position_tolerance``, dt the larger of the receive interval and the frames
+counted times the DBC cycle) is refused (``implausible``, ERROR). After
+``position_rebase_frames`` such frames that agree with each other (an
+encoder that restarted elsewhere) the position is re-based: the unwrapped
+position goes on from where it was, without the jump.
+
+Commands: a hold request goes out as zero torque with ``Hold=1``, and every
+torque goes out on the DBC's raw grid rounded toward zero, so that no frame
+carries more torque than was asked.
 """
 
 from __future__ import annotations
@@ -38,7 +59,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Self
+from typing import Any, Self
 
 import can
 
@@ -194,6 +215,12 @@ class DriverConfig:
     devices: tuple[str, ...] = DEVICES
     #: Size of the fault queue; the oldest report is dropped when full.
     queue_size: int = 1000
+    #: Time [s] a drive may take to follow a command (release its brake) before its status counts against it.
+    status_grace: float = 0.03
+    #: Position change [rad] a feedback frame may show beyond what its velocity explains.
+    position_tolerance: float = 0.05
+    #: Consecutive implausible but mutually consistent positions after which the position is re-based.
+    position_rebase_frames: int = 3
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -208,6 +235,12 @@ class DriverConfig:
         pos('backoff_max', self.backoff_max)
         pos('report_interval', self.report_interval)
         pos('send_timeout', self.send_timeout)
+        pos('status_grace', self.status_grace)
+        pos('position_tolerance', self.position_tolerance)
+        if not (isinstance(self.position_rebase_frames, int) and 1 <= self.position_rebase_frames <= 1000):
+            msg = f'CAN driver parameter position_rebase_frames must be an integer in [1, 1000], ' \
+                  f'got {self.position_rebase_frames!r}'
+            raise CanLayerInitializationError(msg)
         for k, v in self.timeouts.items():
             pos(f'timeouts[{k!r}]', v)
         if self.monitor_period is not None:
@@ -306,6 +339,8 @@ class _Condition:
     unreported: int = 0
     #: Evidence clears it after 0 s instead of the back-off (the back-off acts elsewhere).
     immediate: bool = False
+    #: An ERROR makes the source's readings invalid (False: a drive status, the measurement itself is good).
+    invalidates: bool = True
 
 
 @dataclass
@@ -325,6 +360,15 @@ class _Wheel:
     velocity: float = math.nan
     status: dict[str, int] = field(default_factory=dict)
     state: str | None = None
+    #: Counter of the last accepted feedback frame.
+    counter: int | None = None
+    #: The last refused (implausible) frame: raw counts, velocity, receive time, counter; and how many agree.
+    suspect: tuple[int, float, float, int | None] | None = None
+    suspects: int = 0
+
+
+#: Drive status conditions: ERROR (WARN for torque_limited) without making the readings invalid.
+STATUS_KINDS = ('disabled', 'watchdog_tripped', 'brake_engaged', 'torque_limited', 'state')
 
 
 class _Listener(can.Listener):
@@ -382,6 +426,9 @@ class WalkerBus:
         self._streams: dict[tuple[int, bool], _Stream] = {}
         self._by_device: dict[str, list[_Stream]] = {d: [] for d in self.config.devices}
         self._wheels = {d: _Wheel() for d in DRIVES}
+        #: Per drive: since when [s] the command frames that went out have asked no hold (None: hold asked, or
+        #: nothing sent yet, when a drive holds by itself).
+        self._released_at: dict[str, float | None] = dict.fromkeys(DRIVES)
         self._rad_per_count = 2.0 * math.pi / self.config.counts_per_rev
         self._rx_ignored: set[tuple[int, bool]] = set()
         lay = self.protocol.layout
@@ -453,7 +500,7 @@ class WalkerBus:
     # ----------------------------------------------------------------- conditions
 
     def _occur(self, now: float, source: str, kind: str, level: Level, message: str, frame: str = '',
-               *, quiet_clears: bool = False, immediate: bool = False) -> _Condition:
+               *, quiet_clears: bool = False, immediate: bool = False, invalidates: bool = True) -> _Condition:
         """The problem (source, kind, frame) happened now: begin or repeat its condition."""
         key = (source, kind, frame)
         c = self._conditions.get(key)
@@ -462,7 +509,8 @@ class WalkerBus:
             hist = self._history.get(key)
             if hist is not None and now - hist[1] < self.config.backoff_max:
                 backoff = min(self.config.backoff_max, hist[0] * self.config.backoff_factor)
-            c = _Condition(source, kind, frame, level, message, now, backoff, immediate=immediate)
+            c = _Condition(source, kind, frame, level, message, now, backoff, immediate=immediate,
+                           invalidates=invalidates)
             self._conditions[key] = c
             c.last_report = now
             self._pending.append(Fault(now, source, kind, level, message, True, frame, 1))
@@ -576,54 +624,155 @@ class WalkerBus:
             elif err.kind == 'counter':
                 self._occur(now, st.device, 'counter', Level.WARN, str(err), st.spec.name)
             else:
+                if err.kind != 'format':  # the sender's frame, refused before its counter was read
+                    self._counters_rx.rejected(st.spec.frame_id)
                 self._occur(now, st.device, err.kind,
                             Level.WARN if err.kind == 'format' else Level.ERROR, str(err), st.spec.name)
             return None
         if st is None:  # cannot happen: every id of the database is watched or ignored
             return None
-        self.stats['rx_valid'] += 1
+        dev = st.device
+        name = dec.spec.name
         values = dec.values
+        if st.role == 'feedback':
+            why = self._implausible(st, dec, now)
+            if why is not None:
+                self.stats['rx_dropped'] += 1
+                self._occur(now, dev, 'implausible', Level.ERROR, why, name)
+                return None
+        self.stats['rx_valid'] += 1
         faults = [s for s in dec.spec.fault_signals if values.get(s, 0)]
         st.last_rx = now
         st.values = values
-        dev = st.device
         if st.role == 'heartbeat':
             d = self.protocol.layout.drive(dev)
             state = self.protocol.choice(dec.spec, d.state, values[d.state])
             self._wheels[dev].state = state
-            if state in d.fault_states or str(int(values[d.state])) in d.fault_states:
+            number = str(int(values[d.state]))
+            if state in d.fault_states or number in d.fault_states:
                 faults.append(f'{d.state}={state}')
+                self._evidence(now, lambda c: c.source == dev and c.kind == 'state' and c.frame == name)
+            elif state not in d.operational_states and number not in d.operational_states:
+                self._occur(now, dev, 'state', Level.ERROR, f'{dev} heartbeat state {state} ({name}): '
+                            'the drive does not follow commands', name, invalidates=False)
+            else:
+                self._evidence(now, lambda c: c.source == dev and c.kind == 'state' and c.frame == name)
         if faults:
             self._occur(now, dev, 'device_fault', Level.ERROR,
                         f'{dev} reports {", ".join(faults)} in {dec.spec.name}', dec.spec.name)
-        name = dec.spec.name
-        # health evidence: this stream's own conditions, and the bus's (a valid frame got through)
-        self._evidence(now, lambda c: (c.source == dev and c.frame == name
+        # health evidence: this stream's own conditions (not the drive's status: that is judged below), and
+        # the bus's (a valid frame got through)
+        self._evidence(now, lambda c: (c.source == dev and c.frame == name and c.kind not in STATUS_KINDS
                                        and not (faults and c.kind == 'device_fault'))
                        or (c.source == BUS and c.kind in ('bus_off', 'error_passive', 'bus_error', 'receive')))
+        if st.role == 'feedback':
+            self._accept_feedback(st, dec, now)
+            self._supervise(dev, dec, now)
         self._settle(now)
         if st.role == 'feedback':
-            d = self.protocol.layout.drive(dev)
-            w = self._wheels[dev]
-            raw = int(values[d.position])
-            pos_sig = dec.spec.message.get_signal_by_name(d.position)
-            mod = 1 << pos_sig.length
-            if w.raw is None:
-                w.counts = raw
-            else:
-                delta = (raw - w.raw) % mod
-                if delta >= mod // 2:
-                    delta -= mod
-                w.counts += delta
-            w.raw = raw
-            w.velocity = float(values[d.velocity])
-            w.status = {s: int(values[s]) for s in (d.enabled, d.brake, d.watchdog, d.torque_limited)
-                        if s in values}
-            w.status.update({s: int(values[s]) for s in dec.spec.fault_signals})
             return dev, self._wheel_reading(dev, now)
         if st.role == 'data':
             return dev, (self._force_reading(now) if dev == FORCE else self._slope_reading(now))
         return None
+
+    def _position_delta(self, spec: FrameSpec, signal: str, raw: int, ref: int) -> int:
+        """Counts from ``ref`` to ``raw`` of a wrapping position signal (the shorter way round)."""
+        mod = 1 << spec.message.get_signal_by_name(signal).length
+        delta = (raw - ref) % mod
+        return delta - mod if delta >= mod // 2 else delta
+
+    def _plausible(self, st: _Stream, dec: Any, raw: int, velocity: float, ref: tuple[int, float, float, int | None],
+                   now: float) -> tuple[bool, float, float]:
+        """Whether the move from ``ref`` (raw, velocity, receive time, counter) to this frame fits the velocities.
+
+        Returns (plausible, move [rad], allowed [rad]).
+        """
+        d = self.protocol.layout.drive(st.device)
+        ref_raw, ref_v, ref_t, ref_counter = ref
+        move = self._position_delta(dec.spec, d.position, raw, ref_raw) * self._rad_per_count
+        cycle = st.spec.cycle_time or self.config.default_timeout / self.config.timeout_cycles
+        frames = 1
+        if dec.counter is not None and ref_counter is not None:
+            frames = (dec.counter - ref_counter) % st.spec.counter_modulus or st.spec.counter_modulus
+        dt = max(frames * cycle, now - ref_t)
+        allowed = 1.5 * max(abs(ref_v), abs(velocity)) * dt + self.config.position_tolerance
+        return abs(move) <= allowed, move, allowed
+
+    def _implausible(self, st: _Stream, dec: Any, now: float) -> str | None:
+        """Why a feedback frame's position cannot be right given the velocities (None: plausible, or no reference).
+
+        Re-bases after ``position_rebase_frames`` refused frames that agree with each other.
+        """
+        w = self._wheels[st.device]
+        if w.raw is None or st.last_rx is None or now - st.last_rx > st.timeout:
+            w.suspect, w.suspects = None, 0
+            return None  # no recent reference: the first frame (after silence) sets it
+        d = self.protocol.layout.drive(st.device)
+        raw = int(dec.values[d.position])
+        velocity = float(dec.values[d.velocity])
+        ok, move, allowed = self._plausible(st, dec, raw, velocity, (w.raw, w.velocity, st.last_rx, w.counter), now)
+        if ok:
+            w.suspect, w.suspects = None, 0
+            return None
+        agree = w.suspect is not None and self._plausible(st, dec, raw, velocity, w.suspect, now)[0]
+        w.suspects = w.suspects + 1 if agree else 1
+        last_suspect = w.suspect
+        w.suspect = (raw, velocity, now, dec.counter)
+        if w.suspects >= self.config.position_rebase_frames and last_suspect is not None:
+            # a lasting offset (an encoder that restarted elsewhere): go on from here without the jump
+            w.counts += self._position_delta(dec.spec, d.position, raw, last_suspect[0]) - \
+                self._position_delta(dec.spec, d.position, raw, w.raw)
+            self._occur(now, st.device, 'implausible', Level.ERROR,
+                        f'{st.device}: position offset by {move:.4g} rad for {w.suspects} frames of '
+                        f'{dec.spec.name}: re-based (the unwrapped position goes on without the jump)',
+                        dec.spec.name)
+            w.suspect, w.suspects = None, 0
+            return None
+        return (f'{st.device}: position moved {move:.4g} rad in one {dec.spec.name} frame while the velocity '
+                f'allows {allowed:.3g} rad: frame refused as implausible')
+
+    def _accept_feedback(self, st: _Stream, dec: Any, now: float) -> None:
+        """Store an accepted feedback frame: unwrap the position, keep velocity, status, counter."""
+        d = self.protocol.layout.drive(st.device)
+        w = self._wheels[st.device]
+        values = dec.values
+        raw = int(values[d.position])
+        if w.raw is None:
+            w.counts = raw
+        else:
+            w.counts += self._position_delta(dec.spec, d.position, raw, w.raw)
+        w.raw = raw
+        w.counter = dec.counter
+        w.velocity = float(values[d.velocity])
+        w.status = {s: int(values[s]) for s in (d.enabled, d.brake, d.watchdog, d.torque_limited) if s in values}
+        w.status.update({s: int(values[s]) for s in dec.spec.fault_signals})
+
+    def _supervise(self, dev: str, dec: Any, now: float) -> None:
+        """The drive's status bits against what it was asked: a condition per unexpected status."""
+        d = self.protocol.layout.drive(dev)
+        v = dec.values
+        name = dec.spec.name
+        tripped = bool(v.get(d.watchdog, 0))
+        released = self._released_at[dev]
+        checks = [
+            ('disabled', Level.ERROR, d.enabled in v and not v[d.enabled],
+             f'{dev} reports {d.enabled}=0 in {name}: the drive is disabled and applies no torque'),
+            ('watchdog_tripped', Level.ERROR, tripped,
+             f'{dev} reports {d.watchdog} in {name}: no valid command reached it for its watchdog time; '
+             'zero torque and holding brake'),
+            ('brake_engaged', Level.ERROR,
+             bool(v.get(d.brake, 0)) and not tripped and released is not None
+             and now - released >= self.config.status_grace,
+             f'{dev} reports {d.brake} in {name} although no hold was asked for '
+             f'{self.config.status_grace:.3g} s: it applies no torque'),
+            ('torque_limited', Level.WARN, bool(v.get(d.torque_limited, 0)),
+             f'{dev} reports {d.torque_limited} in {name}: it applies less than the commanded torque'),
+        ]
+        for kind, level, bad, text in checks:
+            if bad:
+                self._occur(now, dev, kind, level, text, name, invalidates=False)
+            else:
+                self._evidence(now, lambda c, k=kind: c.source == dev and c.kind == k and c.frame == name)
 
     # ----------------------------------------------------------------- timeouts
 
@@ -652,7 +801,7 @@ class WalkerBus:
             if c is not None:
                 return c.message
         for c in self._conditions.values():
-            if c.source == device and c.level >= Level.ERROR:
+            if c.source == device and c.level >= Level.ERROR and c.invalidates:
                 return c.message
         if stream is None or stream.last_rx is None:
             return f'no {device} data yet'
@@ -763,6 +912,8 @@ class WalkerBus:
         torque with the holding brake (an ERROR report); one outside the DBC
         range is limited to it (a WARN report); a failed send is reported and
         the next attempt waits for the back-off; during bus-off nothing is sent.
+        Hold means zero torque: with ``hold`` both frames carry Torque=0 and Hold=1.
+        Torques go out on the DBC's raw grid rounded toward zero (never more than asked).
         """
         if not (DRIVE_RIGHT in self.config.devices and DRIVE_LEFT in self.config.devices):
             msg = f'this WalkerBus watches {self.config.devices}, not both drives: it cannot command torques'
@@ -784,10 +935,12 @@ class WalkerBus:
                 if not math.isfinite(t):
                     bad = True
                     t, h = 0.0, True
+                elif h:
+                    t = 0.0  # the holding brake: no torque
                 else:
                     c = self.protocol.clamp(spec, lay.drive(dev).torque, t)
                     clamped = clamped or c != t
-                    t = c
+                    t = self.protocol.toward_zero(spec, lay.drive(dev).torque, c)
                 cmds.append((dev, t, h))
             if bad:
                 cmds = [(dev, 0.0, True) for dev, _, _ in cmds]
@@ -835,6 +988,10 @@ class WalkerBus:
                 return False
             self.stats['tx'] += 1
             self._counters_tx.advance(spec)
+            if hold:
+                self._released_at[dev] = None
+            elif self._released_at[dev] is None:
+                self._released_at[dev] = now
         self._evidence(now, lambda c: c.source == BUS and c.kind == 'send_failed')
         (_, tau_r, hold_r), (_, tau_l, _) = cmds
         self.last_command = (tau_r, tau_l, hold_r, now)

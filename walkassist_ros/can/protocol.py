@@ -153,6 +153,8 @@ class DriveLayout:
     state: str = 'State'
     #: Heartbeat states (VAL_ names or numbers) that mean the drive is in fault.
     fault_states: tuple[str, ...] = ('Fault',)
+    #: Heartbeat states in which the drive follows commands; any other (Boot, SafeStop) is an ERROR.
+    operational_states: tuple[str, ...] = ('Operational',)
 
 
 @dataclass(frozen=True)
@@ -291,19 +293,29 @@ class CounterCheck:
     The first frame of an id (or the first after :meth:`reset`) is accepted. A
     frame whose counter is not the previous plus one raises
     :class:`CounterError` and resynchronises, so that the next frame in
-    sequence is accepted again.
+    sequence is accepted again. Frames of the id that the receiver refused
+    before their counter was read (checksum, length, range: :meth:`rejected`)
+    explain a jump: after n of them, the next good frame may advance the
+    counter by 1 to n + 1 without an error, so that it is used, not dropped.
     """
 
     def __init__(self) -> None:
         """No frame seen yet."""
         self._last: dict[int, int] = {}
+        self._rejected: dict[int, int] = {}
 
     def reset(self, frame_id: int | None = None) -> None:
         """Forget one id's sequence (or all), e.g. after a device timed out."""
         if frame_id is None:
             self._last.clear()
+            self._rejected.clear()
         else:
             self._last.pop(frame_id, None)
+            self._rejected.pop(frame_id, None)
+
+    def rejected(self, frame_id: int) -> None:
+        """A frame of ``frame_id`` was refused before its counter could be checked (it still counted)."""
+        self._rejected[frame_id] = self._rejected.get(frame_id, 0) + 1
 
     def check(self, decoded: Decoded) -> None:
         """Accept the frame's counter or raise :class:`CounterError`."""
@@ -311,6 +323,7 @@ class CounterCheck:
         if c is None:
             return
         last = self._last.get(spec.frame_id)
+        skipped = self._rejected.pop(spec.frame_id, 0)
         self._last[spec.frame_id] = c
         if last is None:
             return
@@ -318,6 +331,8 @@ class CounterCheck:
         expected = (last + 1) % mod
         if c == expected:
             return
+        if skipped and (skipped + 1 >= mod or 1 <= (c - last) % mod <= skipped + 1):
+            return  # the refused frames in between explain the jump
         lost = (c - expected) % mod
         if c == last:
             msg = f'{spec.name} (0x{spec.frame_id:X}): counter repeated ({c}), a stale or duplicated frame'
@@ -589,6 +604,21 @@ class Protocol:
         """The VAL_ name of a signal's value, else the number as text."""
         table = spec.choices.get(signal, {})
         return table.get(int(value), str(int(value)) if float(value).is_integer() else str(value))
+
+    def toward_zero(self, spec: FrameSpec, signal: str, value: float) -> float:
+        """``value`` on the signal's raw grid (scale, offset 0), rounded toward zero: never larger in magnitude.
+
+        A value already on the grid (to 1e-6 of a step) stays exactly on it.
+        """
+        sig = spec.message.get_signal_by_name(signal)
+        scale = float(sig.scale)
+        if sig.offset != 0 or sig.is_float or scale <= 0:
+            return value
+        steps = value / scale
+        raw = math.trunc(steps + math.copysign(1e-6, steps)) if steps else 0
+        if abs(raw * scale) > abs(value):
+            raw = math.trunc(steps)
+        return raw * scale
 
     def clamp(self, spec: FrameSpec, signal: str, value: float) -> float:
         """``value`` limited to the signal's DBC range (unchanged if it has none)."""
