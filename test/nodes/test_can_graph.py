@@ -31,6 +31,21 @@ from walkassist_ros.nodes.can_graph import unique_channel  # noqa: E402
 from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 
+def _last_governor_report(bag: str | None) -> dict[str, str]:
+    """The key-values of the last 'can_driver: governor' status recorded in the session."""
+    from walkassist_ros.bag.reader import Reader
+
+    assert bag is not None
+    found: dict[str, str] = {}
+    with Reader(bag) as reader:
+        for m in reader.messages(['/diagnostics']):
+            for s in reader.deserialize(m).status:
+                if s.name == 'can_driver: governor':
+                    found = {kv.key: kv.value for kv in s.values}
+    assert found, 'no governor report on /diagnostics'
+    return found
+
+
 def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
     from walkassist_ros.nodes.graph import run_graph
 
@@ -56,6 +71,10 @@ def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 2]
     assert not bad, bad
+    # the safety governor sat in front of the drives and left the nominal commands alone
+    gov = _last_governor_report(r.bag)
+    assert int(gov['governed']) > 2500  # the last report, up to 1 s before the end
+    assert int(gov['clipped']) <= 0.001 * int(gov['governed']), gov  # measured: 0 of ~3,200
     # the recorded session replays through the controller: in the recorded order (the three receive
     # threads race, the recorder saw nearly the controller's order) the commands agree closely
     from walkassist_ros.bag.replay import replay

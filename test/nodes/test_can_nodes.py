@@ -202,6 +202,11 @@ def test_sensor_nodes_publish_the_frames_and_survive_silence_and_bad_checksums(c
 
 # ------------------------------------------------------------------------------------------- driver
 
+#: The scripted controller's answer: brake torques [N m] (the wheels turn forward at 2 rad/s, so that the
+#: safety governor passes them unchanged).
+LAW = (-1.5, -1.0)
+
+
 @dataclass
 class DriverRig:
     ex: Any
@@ -210,12 +215,12 @@ class DriverRig:
     bus: FailingBus
     devices: Devices
 
-    def torques_reach_the_drives(self, tau: float = 1.5) -> bool:
-        """The scripted controller's torque arrives at both drives, without the brake."""
+    def torques_reach_the_drives(self, tau: tuple[float, float] = LAW) -> bool:
+        """The scripted controller's torques arrive at both drives, without the brake."""
         def ok() -> bool:
             r, l = self.devices.last('drive_right'), self.devices.last('drive_left')  # noqa: E741
             return (r is not None and l is not None and not r.hold and not l.hold
-                    and r.torque == pytest.approx(tau) and l.torque == pytest.approx(-tau))
+                    and r.torque == pytest.approx(tau[0]) and l.torque == pytest.approx(tau[1]))
         return spin_until(self.ex, ok)
 
     def held(self) -> bool:
@@ -234,7 +239,7 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
         probe = Probe(ctx)
         driver = CanDriver(context=ctx, bus=bus,
                            parameter_overrides=bus_params(channel, bus__publish_from=request.param))
-        answerer = Answerer(ctx, lambda t, msg: (1.5, -1.5, False))
+        answerer = Answerer(ctx, lambda t, msg: (*LAW, False))
         nodes += [probe, driver, answerer]
         for n in nodes:
             ex.add_node(n)
@@ -242,7 +247,7 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
         assert spin_until(ex, lambda: len(probe.wheel) > 10)
         w = probe.wheel[-1]
         assert list(w.velocity) == pytest.approx([2.0, 2.0])
-        assert w.position[0] > 0.0 and w.effort[0] in (0.0, 1.5)
+        assert w.position[0] > 0.0 and w.effort[0] in (0.0, LAW[0])
         assert rig.torques_reach_the_drives()
         assert spin_until(ex, lambda: now_ok(probe, 'can_driver: safe_state'))
         try:
@@ -307,6 +312,34 @@ def test_driver_send_failure_enobufs(driver_rig: DriverRig) -> None:
     assert spin_until(rig.ex, lambda: rig.devices.emu.applied().locked and rig.devices.emu.applied().watchdog_l)
     rig.bus.fail = False
     _recovers(rig, 'can/bus')
+
+
+def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors(driver_rig: DriverRig,
+                                                                                   channel: str) -> None:
+    """CANopen nodes 1 and 2 (heartbeats of 1 byte at 0x701/0x702, TPDO1 at 0x181/0x182, NMT, SYNC) on the
+    walker's bus: an unknown-id WARN at most; no length or checksum error, no safe state, torques go on."""
+    rig, p = driver_rig, driver_rig.probe
+    other = can.Bus(interface='virtual', channel=channel, ignore_config=True)
+    n_diag = len(p.diag)
+    try:
+        def m(fid: int, data: bytes) -> can.Message:
+            return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+        for k in range(300):
+            for node in (1, 2):
+                other.send(m(0x700 + node, b'\x05'))
+                other.send(m(0x180 + node, bytes((k + node) % 256 for _ in range(8))))
+            if k % 50 == 0:
+                other.send(m(0x000, b'\x01\x00'))
+                other.send(m(0x080, b''))
+            rig.ex.spin_once(timeout_sec=0.001)
+        assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/bus', 1, 'unknown'))
+        assert rig.torques_reach_the_drives()
+    finally:
+        other.shutdown()
+    after = p.diag[n_diag:]
+    assert not [d for d in after if d[1] >= ERROR], [d for d in after if d[1] >= ERROR]
+    assert not [d for d in after if 'length' in d[2] or 'DLC' in d[2] or 'checksum' in d[2]]
+    assert not any(c.hold for c in rig.devices.commands[-20:])
 
 
 # ------------------------------------------------------------------------------------------- fuzz

@@ -146,8 +146,10 @@ def test_torque_command_helpers_round_trip_and_refuse_malformed_messages() -> No
 
 
 def test_can_driver_limits_commands_holds_on_timeout_and_publishes_checked_feedback() -> None:
-    feedback = WheelSample(None, (1.0, 2.0), (0.5, 0.6), (0.1, 0.2))
-    drive = Scripted({'valid': feedback, 'nan': WheelSample(None, (1.0, math.nan), (0.5, 0.6), (0.1, 0.2)),
+    # the right wheel turns backwards, the left forwards: the safety governor lets a positive right and a
+    # negative left torque through (each brakes or stays within the limit)
+    feedback = WheelSample(None, (1.0, 2.0), (-0.5, 0.6), (0.1, 0.2))
+    drive = Scripted({'valid': feedback, 'nan': WheelSample(None, (1.0, math.nan), (-0.5, 0.6), (0.1, 0.2)),
                       'range': WheelSample(None, (1.0, 2.0), (500.0, 0.6), (0.1, 0.2)), 'silent': None})
     assert isinstance(drive, WheelDrive)
     with ros() as (ctx, ex, nodes):
@@ -163,26 +165,30 @@ def test_can_driver_limits_commands_holds_on_timeout_and_publishes_checked_feedb
                           and cmd.pub.get_subscription_count() > 0)
         cmd.send(25.0, -3.0)
         assert spin_until(ex, lambda: drive.commands[-1] == (10.0, -3.0, False))
-        cmd.send(1.0, 1.0, hold=True)
-        assert spin_until(ex, lambda: drive.commands[-1] == (1.0, 1.0, True))
-        # malformed, unstamped and stale commands are refused and not applied
+        cmd.send(1.0, -1.0, hold=True)
+        assert spin_until(ex, lambda: drive.commands[-1] == (1.0, -1.0, True))
+        # malformed, unstamped and stale commands are refused and not applied; a non-finite one holds at once
         n_cmds = len(drive.commands)
         cmd.send(math.nan, 1.0)
         cmd.send(1.0, 1.0, name=['wheel_right', 'caster'])
         cmd.send(2.0, 2.0, stamp=torque_command(0.0, 0, 0).header.stamp)
         cmd.send(3.0, 3.0, stamp=torque_command(1.0, 0, 0).header.stamp)
-        assert spin_until(ex, lambda: node.counts['refused_commands'] == 4)
+        assert spin_until(ex, lambda: node.counts['refused_commands'] == 3 and node.counts['non_finite_commands'] == 1)
         assert all(c[2] or abs(c[0]) <= 10.0 for c in drive.commands[n_cmds:])
         assert (2.0, 2.0, False) not in drive.commands and (3.0, 3.0, False) not in drive.commands
         # the watchdog: no valid command for 0.1 s gives zero torque and the holding brake
         assert spin_until(ex, lambda: node.timed_out and drive.commands[-1] == (0.0, 0.0, True))
         assert spin_until(ex, lambda: saw(probe, 'can_driver: command', ERROR, 'holding brake'))
-        cmd.send(0.5, 0.5)
-        assert spin_until(ex, lambda: drive.commands[-1] == (0.5, 0.5, False) and not node.timed_out)
-        assert spin_until(ex, lambda: statuses(probe, 'can_driver: command')[-1][0] == OK)
+        cmd.send(0.5, -0.5)
+        assert spin_until(ex, lambda: drive.commands[-1] == (0.5, -0.5, False) and not node.timed_out)
+
+        def commanding() -> bool:  # a controller that goes on (one command alone times out after 0.05 s)
+            cmd.send(0.5, -0.5)
+            return statuses(probe, 'can_driver: command')[-1][0] == OK
+        assert spin_until(ex, commanding)
         # feedback: published when valid, refused when not, silence reported, recovery
         _sensor_cycle(ex, probe, drive, 'can_driver: drive', probe.wheel, ('nan', 'range'))
-        assert all(tuple(w.position) == (1.0, 2.0) and tuple(w.velocity) == (0.5, 0.6) for w in probe.wheel)
+        assert all(tuple(w.position) == (1.0, 2.0) and tuple(w.velocity) == (-0.5, 0.6) for w in probe.wheel)
         assert all(list(w.name) == list(topics.WHEEL_NAMES) for w in probe.wheel)
 
 

@@ -1,14 +1,29 @@
-"""can_driver: the wheel drives at topic level: torque commands in, wheel states out.
+"""can_driver: the wheel drives at topic level: torque commands in, wheel states out, every torque governed.
 
-Topic side (final): subscribes ``wheel_torque_cmd`` (sensor_msgs/JointState,
-effort N m per wheel by name; a 2-entry ``position`` asks for the holding
-brake), checks each command (names, finite, stamped and fresh), clips it to
-``torque_limit`` and hands it to the drives; a command watchdog gives zero
-torque and the holding brake when no valid command came for
-``command_timeout`` s. Publishes ``wheel_states`` (position rad, velocity
-rad/s, effort N m applied) from the drives' feedback, checked (finite, speed
-within ``max_wheel_speed``), and reports on /diagnostics: command timeout,
-invalid commands, silent or out-of-range drives.
+Topic side: subscribes ``wheel_torque_cmd`` (sensor_msgs/JointState, effort N m per wheel by
+name; a 2-entry ``position`` asks for the holding brake) and ``imu`` (sensor_msgs/Imu: the
+forward specific force ``linear_acceleration.x`` [m/s^2] feeds the safety governor's slope
+envelope; only finite messages fresher than ``governor.slope_max_age`` count). A command is
+checked (names, stamped and fresh by ``command_timeout``); a command with a non-finite effort
+gives zero torque and the holding brake *at once* (``command`` ERROR) until the next valid one.
+Publishes ``wheel_states`` (position rad, velocity rad/s, effort N m the drive applies) from
+the drives' feedback, checked (finite, speed within ``max_wheel_speed``), and reports on
+/diagnostics.
+
+**Every torque passes the safety governor** (:mod:`walkassist_ros.control.safety`, parameters
+``governor.*``, ``mode``, ``robot.*``, ``torque_limit``; docs/can.md, "Safety"): it is fed the
+drives' own wheel speeds of every accepted feedback pair and the imu's forward specific force;
+each command, each cyclic repeat and each safe-state frame is governed with the freshest
+measurements at the moment it goes out. Its counts go to /diagnostics (``governor``) once a second.
+
+**Timing.** The latest command is *held*: it goes out at once when it arrives and again from the
+node's own timer one DBC command cycle (``GenMsgCycleTime`` of DriveR_Cmd/DriveL_Cmd, 10 ms;
+plus a 2 % guard, so that a repeat never races the controller's answer to the feedback of the
+same cycle) after the last frame, whatever the controller's rate. No valid command for
+``command_timeout`` (default 0.05 s): zero torque and the holding brake, repeated at the cycle.
+``command_timeout`` must stay at least two command cycles below ``drive_watchdog`` (0.1 s, the
+drives' own watchdog, a property of the drives given here read-only), so that the node's hold
+frames are on the bus well before a drive's watchdog would trip.
 
 Device side (parameter ``source``):
 
@@ -17,41 +32,51 @@ Device side (parameter ``source``):
   bus from the ``bus.*`` parameters, socketcan ``can0`` by default, or the ``bus``
   constructor argument). A wheel_states message is published as soon as both
   drives' feedback frames arrived (position unwrapped from the encoder counts,
-  velocity, effort = the last torque sent, zero while the brake is engaged or the
-  drive's watchdog tripped; stamps strictly increasing: on sim time a pair whose
-  receive time is not newer than the last one, because the node clock follows /clock
-  a message late, is held until the clock moves on and stamped then); a valid
-  command goes out at once as the two torque frames. Bus faults (error frames / bus-off, a drive silent, malformed frames,
-  unknown ids, failed sends, the bus not open) go to /diagnostics as
-  ``can_driver: can/<source>`` with level and reason; while any ERROR condition is
-  active, or no valid command came for ``command_timeout``, the node is in the
-  **safe state** (status ``can_driver: safe_state`` ERROR with the reason): it sends
-  zero torque with the holding brake once per DBC command cycle (10 ms) instead of
-  the controller's torques, and passes torques on again once the CAN layer has
-  cleared the fault after its back-off.
+  velocity, effort = the torque of the last frame sent, zero while the drive reports
+  Enabled=0, BrakeEngaged, WatchdogTripped, a Fault bit or a heartbeat state other than
+  Operational; stamps strictly increasing: on sim time a pair whose receive time is not
+  newer than the last one, because the node clock follows /clock a message late, is held
+  until the clock moves on and stamped then). Bus faults and drive status (error frames /
+  bus-off, a drive silent, malformed or implausible frames, unknown ids, failed sends, the bus
+  not open, Enabled=0, WatchdogTripped, BrakeEngaged without a hold request, TorqueLimited,
+  heartbeat Boot/SafeStop/Fault) go to /diagnostics as ``can_driver: can/<source>`` with level
+  and reason; while any ERROR condition is active, or no valid command came for
+  ``command_timeout``, or the last command was not finite, the node is in the **safe state**
+  (status ``can_driver: safe_state`` ERROR with the reason): zero torque with the holding brake,
+  at once and then once per command cycle, and torques are passed on again once the CAN layer has
+  cleared the fault after its back-off. Hold means zero torque: Torque=0 with Hold=1.
 - ``external`` (the default when a :class:`~walkassist_ros.nodes.sources.WheelDrive`
-  is handed in, e.g. the mock hardware's in-process drives): read at ``rate``; a
-  command timeout sends one zero-torque hold. Without a drive the node reports
-  "no drive" and publishes nothing.
+  is handed in, e.g. the mock hardware's in-process drives): read at ``rate``; the same command
+  handling, governor, cyclic repeats and safe state (a hold request keeps its governed braking
+  torque there: the in-process drive engages its brake at standstill). Without a drive the node
+  reports "no drive" and publishes nothing.
 """
 
 from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.can.protocol import DRIVES
+from walkassist_ros.can.errors import CanLayerError
+from walkassist_ros.can.protocol import DRIVES, Protocol, default_dbc
 from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanAttachment, CanWheelDrive, bus_param_specs, can_settings
+from walkassist_ros.nodes.can_sources import (
+    CanAttachment,
+    CanWheelDrive,
+    bus_param_specs,
+    can_settings,
+    command_cycle,
+)
 from walkassist_ros.nodes.common import (
     ERROR,
     OK,
@@ -66,10 +91,17 @@ from walkassist_ros.nodes.common import (
     to_sec,
     to_time_msg,
 )
+from walkassist_ros.nodes.governor import GOVERNOR_ROBOT_SPECS, GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.sensor_node import SampleGate
 from walkassist_ros.nodes.sources import WheelDrive, WheelSample
 
-__all__ = ['CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command', 'torque_command']
+__all__ = ['REPEAT_GUARD', 'CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command',
+           'timing_check', 'torque_command']
+
+#: A held command is repeated once the last frame is this fraction of a command cycle older than the cycle
+#: (10.2 ms for the DBC's 10 ms): on simulated time in lock-step the clock stands still exactly one cycle after
+#: the last command while the mock awaits the controller's answer, and a repeat then would race that answer.
+REPEAT_GUARD = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,8 +174,11 @@ def _specs(external: bool = False) -> list[ParamSpec]:
     return [
         ParamSpec('rate', 200.0, 'rate at which drive feedback is read and wheel_states published', 'Hz',
                   1.0, 5000.0, read_only=True),
-        ParamSpec('command_timeout', 0.1, 'no valid command for this long: zero torque and holding brake', 's',
-                  0.001, 10.0),
+        ParamSpec('command_timeout', 0.05, 'no valid command for this long: zero torque and holding brake; must '
+                  'stay at least two command cycles below drive_watchdog', 's', 0.001, 10.0),
+        ParamSpec('drive_watchdog', 0.1, "the drives' own command watchdog, a property of the drives (not set by "
+                  'this node): a drive that gets no valid command frame for this long gives zero torque and its '
+                  'holding brake', 's', 0.01, 10.0, read_only=True),
         ParamSpec('torque_limit', 10.0, 'largest torque per wheel sent to a drive', 'N m', 1e-6, 1000.0),
         ParamSpec('max_wheel_speed', 60.0, 'feedback with a larger wheel speed is refused as out of range',
                   'rad/s', 1e-3, 1e4),
@@ -153,7 +188,55 @@ def _specs(external: bool = False) -> list[ParamSpec]:
                   'frames on the bus (bus.*); external = a WheelDrive handed to the node in process (the mock '
                   'hardware)', '', choices=('can', 'external'), read_only=True),
         *bus_param_specs(),
+        *GOVERNOR_SPECS,
+        *GOVERNOR_ROBOT_SPECS,
     ]
+
+
+#: Parameters whose change rebuilds the governor's parameters (its measurements and counts stay).
+_GOVERNOR_NAMES = frozenset({'torque_limit', *(s.name for s in (*GOVERNOR_SPECS, *GOVERNOR_ROBOT_SPECS))})
+
+
+def timing_check(values: Mapping[str, Any], cycle: float) -> str | None:
+    """Why ``command_timeout`` leaves too little margin below ``drive_watchdog`` (two command cycles [s]), or None."""
+    timeout, watchdog = float(values['command_timeout']), float(values['drive_watchdog'])
+    if timeout + 2.0 * cycle > watchdog + 1e-12:
+        return (f'command_timeout {timeout:.3g} s leaves {1e3 * (watchdog - timeout):.3g} ms below drive_watchdog '
+                f"{watchdog:.3g} s (the drives' watchdog); at least two command cycles ({2e3 * cycle:.3g} ms) are "
+                'needed, so that hold frames reach the drives before their watchdog trips')
+    return None
+
+
+def _cross_check(cycle: float) -> Callable[[dict[str, Any]], str | None]:
+    def check(values: dict[str, Any]) -> str | None:
+        reason = timing_check(values, cycle)
+        if reason is not None:
+            return reason
+        try:
+            governor_from_values(values, values['torque_limit'])
+        except (ParameterError, ValueError) as err:
+            return str(err)
+        return None
+    return check
+
+
+def _dbc_cycle(values: Mapping[str, Any], required: bool) -> float:
+    """The command cycle [s] of the DBC named by ``bus.dbc`` (0.01 s if it cannot be read and is not ``required``)."""
+    path = values.get('bus.dbc') or default_dbc()
+    try:
+        return command_cycle(Protocol.load(path))
+    except CanLayerError as err:
+        if required:
+            msg = f'parameter bus.dbc: {err}'
+            raise ParameterError(msg) from err
+        return 0.01
+
+
+def _finite(value: Any) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
 
 
 class CanDriver(Node):
@@ -161,56 +244,76 @@ class CanDriver(Node):
 
     def __init__(self, drive: WheelDrive | None = None, *, node_name: str = 'can_driver',
                  bus: can.BusABC | None = None, clock: Callable[[], float] | None = None, **kwargs: Any) -> None:
-        """Declare the parameters (descriptors, validation), open the device side, subscribe, start the timer.
+        """Declare the parameters (descriptors, validation), open the device side, subscribe, start the timers.
 
         ``drive``: an external WheelDrive; ``bus``: a python-can bus to use with ``source: can``
         instead of opening one from ``bus.*`` (it stays the caller's; tests hand in a virtual
-        bus); ``clock`` [s]: time base of the CAN receive stamps, timeouts and back-offs
-        (default: the node's clock). ``kwargs`` go to rclpy's Node (context=, parameter_overrides=, ...).
+        bus); ``clock`` [s]: time base of the CAN receive stamps, timeouts and back-offs, of the
+        command freshness and watchdog, the cyclic repeats and the governor (default: the node's
+        clock). ``kwargs`` go to rclpy's Node (context=, parameter_overrides=, ...).
         Raises ParameterError for bad parameters.
         """
         super().__init__(node_name, **kwargs)
-        #: Serialises the timer, the command callback and the CAN wake-ups (MultiThreadedExecutor).
+        #: Serialises the timers, the subscriptions and the CAN wake-ups (MultiThreadedExecutor).
         self._cb_lock = threading.RLock()
         self._specs = _specs(external=drive is not None)
         self._p = declare_parameters(self, self._specs)
-        install_validator(self, self._specs, on_change=self._p.update)
+        can_source = self._p['source'] == 'can'
+        self._cycle = _dbc_cycle(self._p, required=can_source)
+        check = _cross_check(self._cycle)
+        reason = check(dict(self._p))
+        if reason is not None:
+            msg = f'parameters: {reason}'
+            raise ParameterError(msg)
+        install_validator(self, self._specs, cross_check=check, on_change=self._on_params)
+        self._time: Callable[[], float] = clock or (lambda: now_sec(self))
         self._diag = Diagnostics(self, hardware_id='wheel_drives')
+        self._governor: SafetyGovernor = governor_from_values(self._p, self._p['torque_limit'])
+        self._gov_report = GovernorReport(self._diag, self._governor)
         self._can_drive: CanWheelDrive | None = None
         self._can: CanAttachment | None = None
-        if self._p['source'] == 'can':
+        if can_source:
             if drive is not None:
                 msg = 'parameter source is can but a WheelDrive object was handed to the node (use external)'
                 raise ParameterError(msg)
-            drive = self._can_drive = CanWheelDrive(can_settings(self._p, DRIVES), bus=bus,
-                                                    clock=clock or (lambda: now_sec(self)))
+            drive = self._can_drive = CanWheelDrive(can_settings(self._p, DRIVES), bus=bus, clock=self._time)
+            self._cycle = self._can_drive.cycle
+        self._repeat_period = self._cycle * (1.0 + REPEAT_GUARD)
         self._drive = drive
         self._pub = self.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         self._sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
                                              topics.CONTROL_QOS)
-        self._start = now_sec(self)
+        self._imu_sub = self.create_subscription(Imu, topics.IMU, self._on_imu, topics.CONTROL_QOS)
+        self._start = self._time()
+        #: The latest valid command (held and repeated until the next one or the timeout), None before.
+        self._cmd: TorqueRequest | None = None
+        #: Set by a non-finite command: zero torque and hold until the next valid command.
+        self._cmd_fault: str | None = None
         self._last_cmd: float | None = None
         self._timed_out = True
         self._ticks = 0
-        self._last_hold = -math.inf
         self._safe: str | None = None
+        #: Driver-clock time [s] of the last frame pair (or external command) handed to the drives.
+        self._last_tx = -math.inf
         self._last_stamp = -math.inf
         self._deferred: WheelSample | None = None
-        #: Counters: commands applied / refused, feedback published / refused, safe-state hold commands sent.
-        self.counts = {'commands': 0, 'refused_commands': 0, 'published': 0, 'refused_feedback': 0, 'holds': 0,
-                       'deferred': 0}
+        #: Counters: commands applied / refused / non-finite, imu readings taken / refused, feedback published /
+        #: refused, frames handed to the drives (in all, cyclic repeats, with the holding brake).
+        self.counts = {'commands': 0, 'refused_commands': 0, 'non_finite_commands': 0, 'imu': 0, 'refused_imu': 0,
+                       'published': 0, 'refused_feedback': 0, 'deferred': 0, 'frames': 0, 'repeats': 0, 'holds': 0}
         self._gate = SampleGate(self._diag, self.counts, key='drive', silent='drives silent',
                                 refused='feedback refused', counter='refused_feedback', ok='feedback arriving')
         if drive is None:
             self._diag.set('drive', ERROR, 'no drive: no data source configured')
         self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
         self._timer = self.create_timer(1.0 / self._p['rate'], self._on_timer)
+        #: The cyclic transmission: re-armed after every frame, fires one repeat period later.
+        self._cycle_timer = self.create_timer(self._repeat_period, self._on_cycle)
         if self._can_drive is not None:
             self._can = CanAttachment(self, self._diag, self._can_drive.link, self._on_data,
                                       self._cb_lock, publish_from=self._p['bus.publish_from'])
-            self._hold(now_sec(self), 'no command yet')
-        elif drive is not None:
-            drive.command(0.0, 0.0, True)
+        with self._cb_lock:
+            self._output(self._time())
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
@@ -220,44 +323,89 @@ class CanDriver(Node):
             self._can_drive.close()
         super().destroy_node()
 
-    # -- safe state (CAN) ------------------------------------------------------------------------
-    def _can_fault(self) -> str | None:
-        """Why the bus side is not fit to pass torques on (bus not open, an ERROR condition), or None."""
-        return None if self._can is None else self._can.error_reason()
+    def _on_params(self, changed: dict[str, Any]) -> None:
+        self._p.update(changed)
+        if _GOVERNOR_NAMES & set(changed):
+            with self._cb_lock:
+                self._governor.params = governor_from_values(self._p, self._p['torque_limit']).params
 
-    def _hold(self, now: float, reason: str) -> None:
-        """Safe state on the bus: zero torque and the holding brake, at most once per command cycle.
+    # -- what goes to the drives -----------------------------------------------------------------
+    def _safe_reason(self) -> str | None:
+        """Why the drives get zero torque with the holding brake instead of the held command, or None."""
+        if self._can is not None:
+            fault = self._can.error_reason()
+            if fault is not None:
+                return fault
+        if self._cmd_fault is not None:
+            return self._cmd_fault
+        if self._cmd is None:
+            return 'no command yet'
+        if self._timed_out:
+            return 'no valid command'
+        return None
 
-        Repeated at the DBC command cycle (from the timer and in place of the controller's
-        commands) so that the drives see a commanded brake rather than a silent bus.
-        """
-        assert self._can_drive is not None
-        if self._safe != reason:
-            self._safe = reason
-            self._diag.set('safe_state', ERROR, f'{reason}: zero torque and holding brake')
-        gate = self._can_drive.cycle - 0.5 / self._p['rate']
-        if now - self._last_hold >= gate or now < self._last_hold:
-            self._last_hold = now
-            self.counts['holds'] += 1
-            self._can_drive.command(0.0, 0.0, True)
-
-    def _release(self) -> None:
-        if self._safe is not None:
-            self._safe = None
+    def _set_safe(self, reason: str | None) -> None:
+        if reason == self._safe:
+            return
+        self._safe = reason
+        if reason is None:
             self._diag.set('safe_state', OK, 'released: torques passed on')
+        else:
+            self._diag.set('safe_state', ERROR, f'{reason}: zero torque and holding brake')
+
+    def _output(self, now: float) -> None:
+        """Govern what the drives should get now (the held command, or the safe state) and hand it to them."""
+        if self._drive is None:
+            return
+        reason = self._safe_reason()
+        self._set_safe(reason)
+        cmd = self._cmd
+        if reason is not None or cmd is None:
+            tau_r, tau_l, hold = 0.0, 0.0, True
+        else:
+            tau_r, tau_l, hold = cmd.tau_r, cmd.tau_l, cmd.hold
+        g = self._governor.govern(now, tau_r, tau_l, hold)
+        self._last_tx = now
+        self.counts['frames'] += 1
+        if g.hold:
+            self.counts['holds'] += 1
+        self._drive.command(g.tau_r, g.tau_l, g.hold)
+        self._cycle_timer.reset()
+
+    def _follow(self, now: float) -> None:
+        """Send at once when the safe state begins or ends (a CAN fault raised or cleared)."""
+        if self._drive is not None and self._safe_reason() != self._safe:
+            self._output(now)
 
     @property
     def safe_state(self) -> str | None:
-        """Why the CAN drives are held in the safe state (zero torque, holding brake), or None."""
+        """Why the drives are held in the safe state (zero torque, holding brake), or None."""
         return self._safe
 
-    # -- commands --------------------------------------------------------------------------------
+    @property
+    def governor(self) -> SafetyGovernor:
+        """The safety governor every torque passes."""
+        return self._governor
+
+    @property
+    def repeat_period(self) -> float:
+        """Time [s] after the last frame at which the held command goes out again (the DBC cycle plus the guard)."""
+        return self._repeat_period
+
+    # -- commands and imu ------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
         with self._cb_lock:
             self._command_in(msg)
 
     def _command_in(self, msg: JointState) -> None:
-        now = now_sec(self)
+        now = self._time()
+        if not all(_finite(e) for e in msg.effort):
+            self.counts['non_finite_commands'] += 1
+            self._cmd_fault = 'non-finite torque command'
+            self._diag.set('command', ERROR, 'non-finite torque command: zero torque and holding brake at once',
+                           {'non_finite': self.counts['non_finite_commands']})
+            self._output(now)
+            return
         req = parse_torque_command(msg)
         reason = req if isinstance(req, str) else check_fresh('torque command', msg.header.stamp, now,
                                                               self._p['command_timeout'])
@@ -265,39 +413,57 @@ class CanDriver(Node):
             self.counts['refused_commands'] += 1
             self._diag.set('command', WARN, f'refused: {reason}', {'refused': self.counts['refused_commands']})
             return
-        limit = self._p['torque_limit']
+        self._cmd = req
+        self._cmd_fault = None
         self._last_cmd = now
         self._timed_out = False
         self.counts['commands'] += 1
         self._diag.set('command', OK, 'commands arriving')
-        if self._can_drive is not None:
-            fault = self._can_fault()
-            if fault is not None:
-                self._hold(now, fault)
-                return
-            self._release()
-        if self._drive is not None:
-            self._drive.command(clip(req.tau_r, limit), clip(req.tau_l, limit), req.hold)
+        self._output(now)
 
-    # -- feedback --------------------------------------------------------------------------------
+    def _on_imu(self, msg: Imu) -> None:
+        with self._cb_lock:
+            now = self._time()
+            fx = msg.linear_acceleration.x
+            reason = None if _finite(fx) else 'imu: forward specific force not finite'
+            if reason is None:
+                reason = check_fresh('imu', msg.header.stamp, now, self._p['governor.slope_max_age'])
+            if reason is None and not self._governor.update_slope(to_sec(msg.header.stamp), float(fx)):
+                self.counts['refused_imu'] += 1  # not newer than the last reading (a repeat): nothing to learn
+                return
+            if reason is not None:
+                self.counts['refused_imu'] += 1
+                self._diag.set('imu', WARN, f'refused: {reason}', {'refused': self.counts['refused_imu']})
+                return
+            self.counts['imu'] += 1
+            self._diag.set('imu', OK, 'slope readings arriving')
+
+    # -- timers ----------------------------------------------------------------------------------
+    def _on_cycle(self) -> None:
+        """The cyclic transmission: the held command (or the safe state) again, re-governed, once per cycle."""
+        with self._cb_lock:
+            now = self._time()
+            self._watchdog(now)
+            if now - self._last_tx >= self._repeat_period - 1e-9 or now < self._last_tx:
+                self.counts['repeats'] += 1
+                self._output(now)
+
     def _on_timer(self) -> None:
         with self._cb_lock:
             self._timer_tick()
 
     def _timer_tick(self) -> None:
-        now = now_sec(self)
+        now = self._time()
         self._ticks += 1
         if self._ticks % max(1, round(self._p['rate'])) == 0:
+            self._gov_report.report()
             self._diag.publish()  # once a second
         if self._start <= 0.0:
             self._start = now  # simulated time had not started at construction
         if self._can is not None:
             self._can.service()
         self._watchdog(now)
-        if self._can_drive is not None:
-            fault = self._can_fault() or ('no valid command' if self._timed_out else None)
-            if fault is not None:
-                self._hold(now, fault)
+        self._follow(now)
         if self._drive is None:
             return
         if self._deferred is not None and now > self._last_stamp:
@@ -305,6 +471,15 @@ class CanDriver(Node):
             self._publish_deferred(sample, now)
         self._read(now, from_timer=True)
 
+    def _watchdog(self, now: float) -> None:
+        since = self._last_cmd if self._last_cmd is not None else self._start
+        if not self._timed_out and now - since > self._p['command_timeout']:
+            self._timed_out = True
+            self._diag.set('command', ERROR,
+                           f'no valid command for {self._p["command_timeout"]:.3f} s: zero torque, holding brake')
+            self._output(now)
+
+    # -- feedback --------------------------------------------------------------------------------
     def _publish_deferred(self, sample: WheelSample, now: float) -> None:
         self._last_stamp = now
         self._pub.publish(joint_state_message(sample, to_time_msg(now)))
@@ -313,9 +488,11 @@ class CanDriver(Node):
         self._gate.passed(now, report=False)
 
     def _on_data(self) -> None:
-        """A feedback pair arrived on the bus: publish it now (frame rate, low latency)."""
+        """A feedback pair arrived on the bus: publish it now (frame rate, low latency); follow a new fault."""
         if self._drive is not None:
-            self._read(now_sec(self), from_timer=False)
+            now = self._time()
+            self._read(now, from_timer=False)
+            self._follow(now)
 
     def _read(self, now: float, from_timer: bool) -> None:
         assert self._drive is not None
@@ -324,6 +501,7 @@ class CanDriver(Node):
         if got is None:
             return
         sample, stamp = got
+        self._governor.update_speeds(stamp, sample.velocity[0], sample.velocity[1])
         if self._can_drive is not None and stamp <= self._last_stamp:
             # on sim time the node clock follows /clock a message late: a new feedback pair can carry
             # the previous pair's receive time; hold it until the clock has moved on, then stamp it now
@@ -334,17 +512,6 @@ class CanDriver(Node):
         self._pub.publish(joint_state_message(sample, to_time_msg(stamp)))
         self.counts['published'] += 1
         self._gate.passed(now)
-
-    def _watchdog(self, now: float) -> None:
-        since = self._last_cmd if self._last_cmd is not None else self._start
-        if not self._timed_out and now - since > self._p['command_timeout']:
-            self._timed_out = True
-            if self._can_drive is not None:
-                self._hold(now, 'no valid command')
-            elif self._drive is not None:
-                self._drive.command(0.0, 0.0, True)
-            self._diag.set('command', ERROR,
-                           f'no valid command for {self._p["command_timeout"]:.3f} s: zero torque, holding brake')
 
     def _check(self, sample: WheelSample) -> str | None:
         values: Sequence[float] = (*sample.position, *sample.velocity, *sample.effort)

@@ -8,8 +8,9 @@ python-can bus (opened from the node's ``bus.*`` parameters, or a
 
 - :class:`CanWheelDrive` (a :class:`~walkassist_ros.nodes.sources.WheelDrive`):
   ``read()`` gives a :class:`WheelSample` once *both* drives delivered a valid
-  feedback frame since the previous read (stamp: the later receive time);
-  ``command()`` sends the two torque frames (``WalkerBus.send_torque``).
+  feedback frame since the previous read (stamp: the later receive time; effort: the
+  torque the drive applies, zero while it reports that it applies none);
+  ``command()`` sends the two torque frames (``WalkerBus.send_torque``: hold means zero torque).
 - :class:`CanForceSource`, :class:`CanImuSource`: the newest valid HandleForce /
   SlopeSensor reading since the previous read.
 
@@ -358,14 +359,24 @@ class CanWheelDrive(_CanSource):
         r, l = got  # noqa: E741
         with self._sent_lock:
             tau_r, tau_l, hold = self._sent
-        effort = (self._effort(r, tau_r, hold), self._effort(l, tau_l, hold))
+        effort = (self._effort(DRIVE_RIGHT, r, tau_r, hold), self._effort(DRIVE_LEFT, l, tau_l, hold))
         return WheelSample(max(r.stamp, l.stamp), (r.position, l.position), (r.velocity, l.velocity), effort)
 
-    @staticmethod
-    def _effort(reading: WheelReading, tau: float, hold: bool) -> float:
-        """The torque the drive applies: the last command, zero with the brake engaged or the watchdog tripped."""
+    def _effort(self, device: str, reading: WheelReading, tau: float, hold: bool) -> float:
+        """The torque [N m] the drive applies: the last frame's, zero when it says it applies none.
+
+        Zero with the holding brake asked for, and while the drive reports Enabled=0,
+        BrakeEngaged, WatchdogTripped, a Fault bit, or a heartbeat state other than
+        operational (Boot, SafeStop, Fault). TorqueLimited keeps the commanded value (the
+        drive does not say how much it applies).
+        """
+        d = self.link.protocol.layout.drive(device)
         st = reading.status
-        if hold or st.get('BrakeEngaged') or st.get('WatchdogTripped'):
+        if hold or st.get(d.brake) or st.get(d.watchdog) or st.get(d.enabled, 1) == 0:
+            return 0.0
+        if any(v for k, v in st.items() if k.startswith('Fault')):
+            return 0.0
+        if reading.state is not None and reading.state not in d.operational_states:
             return 0.0
         return tau
 
