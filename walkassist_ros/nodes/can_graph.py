@@ -116,8 +116,12 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         common = [*bus, Parameter('source', value='can'), Parameter('use_sim_time', value=bool(sim_time)),
                   *node_overrides]
         clock: Callable[[], float] | None = (lambda: mock.sim_time) if sim_time else None
+        robot = config.robot  # the governor in can_driver judges with the run's own mode and robot
         driver = CanDriver(context=context, clock=clock, parameter_overrides=[
-            *common, Parameter('torque_limit', value=float(config.guidance.torque_limit))])
+            *common, Parameter('torque_limit', value=float(config.guidance.torque_limit)),
+            Parameter('mode', value=config.mode.value), Parameter('robot.mass', value=float(robot.mass)),
+            Parameter('robot.wheel_radius', value=float(robot.wheel_radius)),
+            Parameter('robot.gravity', value=float(robot.gravity))])
         nodes.append(driver)
         force = ForceSensor(context=context, clock=clock, parameter_overrides=common)
         nodes.append(force)
