@@ -99,7 +99,6 @@ WARN: bytes = DiagnosticStatus.WARN
 ERROR: bytes = DiagnosticStatus.ERROR
 STALE: bytes = DiagnosticStatus.STALE
 _LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
-_SEVERITY = {OK: 0, WARN: 1, STALE: 2, ERROR: 3}
 
 #: /diagnostics: reliable, keep the last 10, volatile (as diagnostic_updater does).
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -437,9 +436,9 @@ class Diagnostics:
     ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
     may call it at its sample rate. Messages are meant to be stable (a reason, not a
     measurement: ages and counts go in ``values``), and faults stay readable even when they
-    are not: a change publishes at once only if it raises the level or the last publication
-    is ``min_interval`` [s, wall] old, else it goes out with the next ``set`` or ``publish``
-    after that; a change of message at the same level is logged at most once per
+    are not: a change of level publishes at once, a change of message at the same level only
+    if the last publication is ``min_interval`` [s, wall] old, else it goes out with the next
+    ``set`` or ``publish`` after that; such a change is also logged at most once per
     ``log_interval`` [s, wall] per status (level changes are always logged).
     """
 
@@ -470,8 +469,7 @@ class Diagnostics:
         changed = old is None or old[0] != level or old[1] != message
         now = time.monotonic()
         if changed:
-            raised = old is None or _SEVERITY[level] > _SEVERITY[old[0]]
-            if raised or now - self._last_publish >= self._min_interval:
+            if old is None or old[0] != level or now - self._last_publish >= self._min_interval:
                 self.publish()
             else:
                 self._pending = True
