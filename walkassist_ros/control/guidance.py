@@ -26,7 +26,10 @@ Choices the paper leaves open, and ours:
   released; the walker then brakes to a standstill with ``release_gain``
   instead of rolling freely (the paper's K = 0). At a standstill where the
   push cannot move the walker forwards (brakes only, uphill) the holding
-  brake is engaged, and the walker never rolls back.
+  brake is engaged, and the walker never rolls back. At the goal the walker
+  brakes to a standstill at ``goal_deceleration`` against the push and the
+  holding brake holds it until a new route (it does not roll on at the
+  release gain's pace while the user keeps pushing).
 """
 
 from __future__ import annotations
@@ -296,7 +299,7 @@ class Guidance:
             self.goal_reached = True
             self.index = len(self.route)
         if self.goal_reached:
-            return self._brake(m, Action.GOAL, 'goal reached')
+            return self._goal(m)
         self._advance(m)
         push = net_push(m.force, m.theta, m.slope, self.robot, self.mode)
         if m.v < p.v_tol:
@@ -312,6 +315,24 @@ class Guidance:
         except PlanningError as err:
             log.warning('planning failed: %s', err)
             return self._brake(m, Action.RELEASED, f'planning failed: {err}')
+
+    def _goal(self, m: Measurement) -> GuidanceOutput:
+        """At the goal: brake to a standstill at ``goal_deceleration`` against the push, then hold.
+
+        Braking with tau = -K w on both wheels gives the force 2 K v / r^2 along the path; to
+        decelerate at a [m/s^2] against the push F [N] it must be F + m a, so
+        K = (F + m a) r^2 / (2 v) [N m s/rad], with v no smaller than the standstill speed (the
+        torque stays (F + m a) r / 2 per wheel: gentle, and within the torque limit). The
+        holding brake is asked for once the walker stands, and stays until a new route.
+        """
+        p = self.params
+        r = self.robot.wheel_radius
+        v = max(abs(m.v), p.standstill_speed)
+        gain = (max(m.force, 0.0) + self.robot.mass * p.goal_deceleration) * r * r / (2.0 * v)
+        standing = abs(m.v) < p.standstill_speed
+        schedule = GainSchedule(brake=max(gain, p.release_gain), hold=standing)
+        return GuidanceOutput(m.t, Action.GOAL, schedule, self.index, goal_reached=True,
+                              message='goal reached: holding' if standing else 'goal reached: braking to a standstill')
 
     def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False) -> GuidanceOutput:
         standing = _finite(m.v) and abs(m.v) < self.params.standstill_speed

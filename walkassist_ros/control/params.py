@@ -182,12 +182,16 @@ class GuidanceParams:
     hold_gain: float = 2.0
     #: Largest torque a wheel drive may apply, N m (each wheel, brake and motor).
     torque_limit: float = 10.0
+    #: Deceleration with which the walker brakes to a standstill at the goal, m/s^2. Not in the
+    #: paper (it ends at the goal); 0.5 m/s^2 stops a walker at 0.3 m/s in about a second and a
+    #: half without a jolt, against the user's push; then the holding brake holds until a new goal.
+    goal_deceleration: float = 0.5
 
     def __post_init__(self) -> None:
         """Validate every field."""
         for name in ('period', 'v_bar', 'omega_bar', 'v_tol', 'gamma', 'turn_radius', 'waypoint_tolerance'):
             _check_positive(f'guidance.{name}', getattr(self, name))
-        for name in ('release_gain', 'hold_gain', 'torque_limit'):
+        for name in ('release_gain', 'hold_gain', 'torque_limit', 'goal_deceleration'):
             _check_positive(f'guidance.{name}', getattr(self, name))
         for name in ('force_tol', 'p_min', 'p_max', 'standstill_speed'):
             _check_nonnegative(f'guidance.{name}', getattr(self, name))

@@ -36,7 +36,10 @@ node clock):
 
 from __future__ import annotations
 
+import functools
+import json
 import math
+import os
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,7 +48,7 @@ from typing import Any
 import rclpy
 import rclpy.clock
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -54,7 +57,7 @@ from sensor_msgs.msg import Imu, JointState
 from walkassist_ros.control.errors import PlanningError
 from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import TorqueCommand, torque_law
-from walkassist_ros.control.params import Config, RobotParams
+from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.slope import SlopeEstimator
 from walkassist_ros.nodes import topics
@@ -86,9 +89,19 @@ __all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
 
 #: Node-level parameters (beside the library Config's robot.*, guidance.*, mode, terrain.*).
 NODE_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('initial_pose.x', 0.0, 'odometry start x', 'm'),
-    ParamSpec('initial_pose.y', 0.0, 'odometry start y', 'm'),
+    ParamSpec('initial_pose.x', 0.0, 'odometry start x', 'm', -1e4, 1e4),
+    ParamSpec('initial_pose.y', 0.0, 'odometry start y', 'm', -1e4, 1e4),
     ParamSpec('initial_pose.theta', math.pi / 2, 'odometry start heading', 'rad', -2 * math.pi, 2 * math.pi),
+    ParamSpec('initial_pose.trusted', True, 'initial_pose.* is where the walker stands when the node starts; false: '
+              'no guidance until a pose arrives on initialpose (or is resumed from pose_file)', read_only=True),
+    ParamSpec('pose_file', '', 'file that keeps the pose (and the wheel positions) so that a controller restarted '
+              'after a crash resumes from it; empty: off', read_only=True),
+    ParamSpec('resume.max_wheel_motion', 2.0, 'largest wheel turn since the saved pose that a resume dead-reckons; '
+              'beyond it the pose is unknown', 'rad', 0.0, 1e3),
+    ParamSpec('max_future', 0.02, 'largest amount an input stamp may lie ahead of the node clock (beyond: refused)',
+              's', 0.0, 1.0),
+    ParamSpec('limits.max_wheel_accel', 400.0, 'a wheel-speed change faster than this between samples is '
+              'implausible: the sample is refused', 'rad/s^2', 1.0, 1e6),
     ParamSpec('max_age.wheel_states', 0.1, 'largest age of a wheel_states stamp still used', 's', 1e-3, 10.0),
     ParamSpec('max_age.user_force', 0.1, 'largest age of a user_force stamp still used', 's', 1e-3, 10.0),
     ParamSpec('max_age.imu', 0.1, 'largest age of an imu stamp still used', 's', 1e-3, 10.0),
@@ -120,6 +133,10 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
 )
 
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
+#: Wheel-speed change [rad/s] always plausible between samples (quantised speeds), beside limits.max_wheel_accel.
+_SPEED_SLACK = 0.5
+#: Actions whose brake engages the holding brake as soon as the walker stands.
+_HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID})
 
 
 def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, float]:
@@ -191,8 +208,17 @@ class MpcController(Node):
         self._fault_flag = False
         self._order_warned = False
         self._step_count = 0
+        #: Whether the odometry pose is one to guide from (initial_pose.trusted, initialpose, a resume).
+        self._pose_ok = bool(values['initial_pose.trusted'])
+        self._pose_reason = 'pose unknown: waiting for initialpose'
+        self._resume: dict[str, Any] | None = None
+        self._hold_at_rest = False  # the current action asks for the holding brake once the walker stands
+        self._held = False  # the last command asked for the holding brake
+        self._errors = 0
+        self._error_in_period = False
 
-        self.diagnostics = Diagnostics(self)
+        self.diagnostics = Diagnostics(self, hardware_id='walker')
+        self._load_pose_file()
         self._validator = install_validator(self, self._specs, cross_check=config_cross_check(),
                                             on_change=self._on_parameters)
         sensors = MutuallyExclusiveCallbackGroup()
@@ -214,23 +240,33 @@ class MpcController(Node):
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
         # force and imu first: an executor that finds all three ready takes them in this order, so a
         # sample's torque uses the force and slope of the same instant
-        self.create_subscription(WrenchStamped, topics.USER_FORCE, self._on_force, topics.CONTROL_QOS,
+        guard = self._guarded
+        self.create_subscription(WrenchStamped, topics.USER_FORCE, guard('user_force', self._on_force),
+                                 topics.CONTROL_QOS, callback_group=sensors)
+        self.create_subscription(Imu, topics.IMU, guard('imu', self._on_imu), topics.CONTROL_QOS,
                                  callback_group=sensors)
-        self.create_subscription(Imu, topics.IMU, self._on_imu, topics.CONTROL_QOS, callback_group=sensors)
-        self.create_subscription(JointState, topics.WHEEL_STATES, self._on_wheel_states, topics.CONTROL_QOS,
-                                 callback_group=sensors)
-        self.create_subscription(Path, topics.WAYPOINTS, self._on_waypoints, topics.LATCHED_QOS,
+        self.create_subscription(JointState, topics.WHEEL_STATES, guard('wheel_states', self._on_wheel_states),
+                                 topics.CONTROL_QOS, callback_group=sensors)
+        self.create_subscription(Path, topics.WAYPOINTS, guard('waypoints', self._on_waypoints), topics.LATCHED_QOS,
                                  callback_group=guidance)
-        self._timer = self.create_timer(self._config.guidance.period, self._on_period, callback_group=guidance)
+        # RViz's "2D Pose Estimate" publishes reliable; a volatile subscription matches it and the CLI
+        self.create_subscription(PoseWithCovarianceStamped, topics.INITIAL_POSE,
+                                 guard('initialpose', self._on_initial_pose), topics.CONTROL_QOS,
+                                 callback_group=guidance)
+        self._timer = self.create_timer(self._config.guidance.period, guard('period', self._on_period),
+                                        callback_group=guidance)
         # the asynchronous step: a steady-clock timer of period 0, armed (reset) when a slot is due;
         # a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
-        self._step_timer = self.create_timer(0.0, self._on_step_due, callback_group=guidance,
+        self._step_timer = self.create_timer(0.0, guard('step', self._on_step_due), callback_group=guidance,
                                              clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self._step_timer.cancel()
-        self._watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog, callback_group=sensors)
+        self._watchdog = self.create_timer(self._watchdog_period(), guard('watchdog', self._on_watchdog),
+                                           callback_group=sensors)
         for what in ('wheel_states', 'user_force', 'imu'):
             self.diagnostics.set(what, STALE, f'no {what} yet')
         self.diagnostics.set('route', WARN, 'no route yet (waypoints)')
+        self._report_pose()
+        self._save_pose(clean=False)
         self.get_logger().info(f'mpc_controller up: {self._config.mode.value} mode, period '
                                f'{self._config.guidance.period} s')
 
@@ -243,6 +279,10 @@ class MpcController(Node):
         self._max_wheel_speed = float(v['limits.max_wheel_speed'])
         self._max_force = float(v['limits.max_force'])
         self._max_specific_force = float(v['limits.max_specific_force'])
+        self._max_wheel_accel = float(v['limits.max_wheel_accel'])
+        self._max_future = float(v['max_future'])
+        self._pose_file = str(v['pose_file'])
+        self._resume_max = float(v['resume.max_wheel_motion'])
         self._speed_limit = float(v['speed_limit'])
         self._ramp_duration = float(v['fault.ramp_time'])
         self._fault_gain = float(v['fault.brake_gain'])
@@ -304,6 +344,134 @@ class MpcController(Node):
         o = self._odom
         return o.x, o.y, o.theta
 
+    # -- faults of our own: every callback guarded ------------------------------------------------
+
+    def _guarded(self, what: str, callback: Any) -> Any:
+        """``callback`` wrapped so that an exception gives the safe state and a diagnostic, not a dead node."""
+        @functools.wraps(callback)
+        def run(*args: Any) -> None:
+            try:
+                callback(*args)
+            except Exception as err:  # noqa: BLE001 - the node must go on, whatever the bug
+                self._internal_error(what, err)
+        return run
+
+    def _internal_error(self, what: str, err: Exception) -> None:
+        """Safe state after a failed callback: brake with the fault gain and hold until the next good step."""
+        self._errors += 1
+        self._error_in_period = True
+        self.get_logger().debug(f'{what} callback failed: {err!r}')
+        self.diagnostics.set('internal', ERROR, f'{what} callback failed ({type(err).__name__}): brake and hold '
+                                                'until the next good guidance step',
+                             {'error': str(err)[:200], 'errors': self._errors})
+        try:
+            with self._lock:
+                self._schedule = GainSchedule(brake=self._fault_gain, hold=True)
+                self._hold_at_rest = True
+                now = now_sec(self)
+                self._command(now, to_time_msg(max(now, 0.0)), self._odom.wheel_speeds, fault=True)
+        except Exception as again:  # noqa: BLE001 - nothing more to do here; the drives' timeouts hold
+            self.get_logger().debug(f'safe command failed too: {again!r}')
+
+    # -- the pose: trusted or unknown -------------------------------------------------------------
+
+    def _report_pose(self) -> None:
+        if self._pose_ok:
+            self.diagnostics.set('pose', OK, 'pose known')
+        else:
+            self.diagnostics.set('pose', ERROR, f'{self._pose_reason}: no guidance, brake and hold')
+
+    def _load_pose_file(self) -> None:
+        """After an unclean stop (the file says so, or cannot be read), the pose must be resumed or given."""
+        path = self._pose_file
+        if not path or not os.path.exists(path):
+            return
+        try:
+            with open(path, encoding='utf-8') as f:
+                data = json.load(f)
+            if data.get('clean') is True:
+                return  # a clean stop: a new session starts where initial_pose.* says
+            record = {k: float(data[k]) for k in ('x', 'y', 'theta')}
+            positions = [float(v) for v in data['positions']]
+            if len(positions) != 2 or not all(map(math.isfinite, (*record.values(), *positions))):
+                raise ValueError('pose or positions not finite')
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+            self._pose_ok = False
+            self._pose_reason = f'pose file {path} unreadable after a stop ({type(err).__name__})'
+            return
+        self._resume = {**record, 'positions': positions}
+        self._pose_ok = False
+        self._pose_reason = 'resuming after an unclean stop: checking the saved pose against the wheel positions'
+
+    def _save_pose(self, *, clean: bool) -> None:
+        """Keep the pose and the wheel positions in ``pose_file`` (atomically); ``clean`` at a normal stop."""
+        if not self._pose_file or not self._pose_ok:
+            return
+        o = self._odom
+        data = {'x': o.x, 'y': o.y, 'theta': o.theta, 'positions': list(o.positions), 'clean': clean,
+                'stamp': o.stamp if math.isfinite(o.stamp) else None}
+        tmp = f'{self._pose_file}.tmp'
+        try:
+            with open(tmp, 'w', encoding='utf-8') as f:
+                json.dump(data, f)
+            os.replace(tmp, self._pose_file)
+        except OSError as err:
+            self.diagnostics.set('pose_file', WARN, f'cannot write the pose file ({type(err).__name__})',
+                                 {'file': self._pose_file, 'error': str(err)})
+
+    def _try_resume(self, positions: tuple[float, float]) -> None:
+        """Dead-reckon the wheel turns since the saved pose (an arc); too much motion: the pose stays unknown."""
+        rec, self._resume = self._resume, None
+        assert rec is not None
+        d_r, d_l = positions[0] - rec['positions'][0], positions[1] - rec['positions'][1]
+        if not (math.isfinite(d_r) and math.isfinite(d_l)) or max(abs(d_r), abs(d_l)) > self._resume_max:
+            self._pose_reason = (f'pose unknown: the wheels turned beyond {self._resume_max:.3g} rad since the saved '
+                                 'pose; waiting for initialpose')
+            self._report_pose()
+            return
+        r, b = self._config.robot.wheel_radius, self._config.robot.half_track
+        ds, dth = 0.5 * r * (d_r + d_l), 0.5 * r * (d_r - d_l) / b
+        th_mid = rec['theta'] + 0.5 * dth
+        self._set_pose(rec['x'] + ds * math.cos(th_mid), rec['y'] + ds * math.sin(th_mid), rec['theta'] + dth)
+        self.diagnostics.set('pose', OK, 'resumed from the pose file after an unclean stop',
+                             {'x': self._odom.x, 'y': self._odom.y, 'theta': self._odom.theta})
+
+    def _set_pose(self, x: float, y: float, theta: float) -> None:
+        o = self._odom
+        o.x, o.y, o.theta = x, y, math.remainder(theta, 2.0 * math.pi)
+        o.z = self._terrain.eval_scalar(y)[0]
+        o.distance = 0.0
+        self._pose_ok = True
+        self._next_step = -math.inf  # guide from the new pose at the next sample
+
+    def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        frame = msg.header.frame_id.lstrip('/')
+        reason = None
+        if frame not in ('', topics.FRAME_ODOM):
+            reason = f'initialpose in frame {frame!r}: only {topics.FRAME_ODOM!r} (or empty) is accepted'
+        elif check_finite('initialpose', (p.x, p.y, q.x, q.y, q.z, q.w)) is not None:
+            reason = 'initialpose not finite'
+        elif max(abs(p.x), abs(p.y)) > 1e4 or abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-3:
+            reason = 'initialpose out of range (|x|, |y| <= 1e4 m, unit quaternion)'
+        if reason is not None:
+            self.diagnostics.set('initialpose', WARN, f'refused: {reason}')
+            return
+        with self._lock:
+            self._resume = None
+            self._set_pose(p.x, p.y, quaternion_yaw(q.x, q.y, q.z, q.w))
+            self._save_pose(clean=False)
+        self.diagnostics.set('initialpose', OK, 'pose set from initialpose',
+                             {'x': p.x, 'y': p.y, 'theta': self._odom.theta})
+        self._report_pose()
+
+    def destroy_node(self) -> None:
+        """Mark the pose file clean (a normal stop), then destroy the node."""
+        try:
+            self._save_pose(clean=True)
+        finally:
+            super().destroy_node()
+
     # -- inputs -----------------------------------------------------------------------------------
 
     def _map_slope(self, y: float) -> float:
@@ -314,9 +482,9 @@ class MpcController(Node):
         now = now_sec(self)
         reason = check_finite('user_force', (f, msg.wrench.force.y, msg.wrench.force.z))
         if reason is None and abs(f) > self._max_force:
-            reason = f'user_force: {f:.6g} N beyond +-{self._max_force:.6g} N'
+            reason = f'user_force: beyond +-{self._max_force:.6g} N'
         if reason is None:
-            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force)
+            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force, self._max_future)
         with self._lock:
             if reason is None:
                 self._force = f
@@ -342,9 +510,10 @@ class MpcController(Node):
         if reason is None:
             mag = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
             if mag > self._max_specific_force or a.z <= 0.0:
-                reason = f'imu: specific force ({a.x:.3g}, {a.y:.3g}, {a.z:.3g}) m/s^2 out of range'
+                reason = (f'imu: specific force out of range (magnitude above {self._max_specific_force:.3g} m/s^2 '
+                          'or not upwards)')
         if reason is None:
-            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu)
+            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
         with self._lock:
             if reason is None:
                 o = self._odom
@@ -392,20 +561,25 @@ class MpcController(Node):
         with self._lock:
             self._last_wheel_rx = now
             if reason is None and stamp <= self._odom.stamp:
-                # delayed / reordered sample: no odometry update, answer with the current state
-                self.diagnostics.set('wheel_order', WARN, f'sample stamped {stamp:.3f} s is not newer than '
-                                                          f'{self._odom.stamp:.3f} s: dropped')
+                # delayed / reordered sample: no odometry update, answer with the current (newest) state
+                self.diagnostics.set('wheel_order', WARN, 'sample not newer than the last one: dropped',
+                                     {'stamp': stamp, 'last': self._odom.stamp})
                 self._order_warned = True
                 self._command(self._odom.stamp, msg.header.stamp, self._odom.wheel_speeds,
                               fault=not self._imu_ok)
                 return
+            if reason is None:
+                reason = self._implausible(msg, stamp)
             if reason is not None:
+                # refused: never decides a torque; the fault brake acts on the last valid speeds
                 self._wheel_fault(reason, now)
                 self._command(now, msg.header.stamp, self._odom.wheel_speeds, fault=True)
                 return
             w_r, w_l = msg.velocity[0], msg.velocity[1]
-            self._integrate(stamp, w_r, w_l, (msg.position[0], msg.position[1]) if len(msg.position) >= 2
-                            else self._odom.positions)
+            positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else self._odom.positions
+            if self._resume is not None and len(msg.position) >= 2:
+                self._try_resume(positions)
+            self._integrate(stamp, w_r, w_l, positions)
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')
@@ -439,10 +613,21 @@ class MpcController(Node):
         if reason is None:
             fastest = max(abs(msg.velocity[0]), abs(msg.velocity[1]))
             if fastest > self._max_wheel_speed:
-                reason = f'wheel_states: wheel speed {fastest:.6g} rad/s beyond {self._max_wheel_speed:.6g} rad/s'
+                reason = f'wheel_states: wheel speed beyond {self._max_wheel_speed:.6g} rad/s'
         if reason is None:
-            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel)
+            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel, self._max_future)
         return reason
+
+    def _implausible(self, msg: JointState, stamp: float) -> str | None:
+        """A speed change faster than limits.max_wheel_accel since the last accepted sample, or None."""
+        o = self._odom
+        dt = stamp - o.stamp
+        if not math.isfinite(dt) or dt <= 0.0:
+            return None
+        jump = max(abs(msg.velocity[0] - o.wheel_speeds[0]), abs(msg.velocity[1] - o.wheel_speeds[1]))
+        if jump > self._max_wheel_accel * dt + _SPEED_SLACK:
+            return f'wheel_states: implausible speed change (faster than {self._max_wheel_accel:.6g} rad/s^2)'
+        return None
 
     def _wheel_fault(self, reason: str, now: float) -> None:
         if self._wheel_ok or self._wheel_reason != reason:
@@ -451,12 +636,11 @@ class MpcController(Node):
 
     def _check_force_age(self, now: float) -> None:
         if self._force_ok and self._force_stamp is not None and now - self._force_stamp > self._max_age_force:
-            self._set_force_state(False, f'user_force: stale, {now - self._force_stamp:.3f} s old '
-                                         f'(max {self._max_age_force:.3f} s)')
+            self._set_force_state(False, f'user_force: stale (older than {self._max_age_force:.3f} s)')
 
     def _check_imu_age(self, now: float) -> None:
         if self._imu_ok and self._imu_stamp is not None and now - self._imu_stamp > self._max_age_imu:
-            self._set_imu_bad(f'imu: stale, {now - self._imu_stamp:.3f} s old (max {self._max_age_imu:.3f} s)')
+            self._set_imu_bad(f'imu: stale (older than {self._max_age_imu:.3f} s)')
 
     def _integrate(self, stamp: float, w_r: float, w_l: float, positions: tuple[float, float]) -> None:
         """Odometry on the slope (midpoint rule): dx = v cos(theta) dt, dy = v sin(theta) cos(alpha) dt."""
@@ -494,12 +678,22 @@ class MpcController(Node):
 
     def _step(self, t: float) -> None:
         """One guidance step for the slot at ``t`` [s] (node clock), inline; schedules the next slot."""
-        self._apply_step(self._guidance.step(self._measurement(t)))
+        self._apply_step(self._guide(self._guidance, self._measurement(t)))
         self._next_step = self._slot_after(t)
+
+    def _guide(self, guidance: Guidance, m: Measurement) -> GuidanceOutput:
+        """The guidance step, or brake-and-hold while the pose is unknown (no guidance from a guessed pose)."""
+        if not self._pose_ok:
+            g = self._config.guidance
+            standing = abs(m.v) < g.standstill_speed
+            return GuidanceOutput(m.t, Action.INVALID, GainSchedule(brake=g.hold_gain, hold=standing),
+                                  guidance.index, message=self._pose_reason)
+        return guidance.step(m)
 
     def _apply_step(self, out: GuidanceOutput) -> None:
         self._output = out
         self._schedule = out.schedule
+        self._hold_at_rest = out.action in _HOLD_AT_REST
         self._last_step_t = out.t if math.isfinite(out.t) else self._last_step_t
         self._step_count += 1
         self._unpublished = out  # status and plan go out after the torque command
@@ -512,7 +706,7 @@ class MpcController(Node):
             guidance = self._guidance
         if m is None:
             return
-        out = guidance.step(m)  # outside the lock: the sensor callbacks go on meanwhile
+        out = self._guide(guidance, m)  # outside the lock: the sensor callbacks go on meanwhile
         with self._lock:
             if guidance is self._guidance:
                 self._apply_step(out)
@@ -544,7 +738,10 @@ class MpcController(Node):
             hold = (not self._wheel_ok) or abs(o.v) < g.standstill_speed
         else:
             k_r, k_l = self._schedule.gains(t)
-            hold = self._schedule.hold
+            hold = self._schedule.hold or (self._hold_at_rest and abs(o.v) < g.standstill_speed)
+        if (not hold and self._held and self._config.mode is Mode.ACTIVE and ramp < 1.0
+                and abs(o.v) < g.standstill_speed):
+            hold = True  # the gravity compensation is not back yet: the brake lets go only once it is
         if abs(o.v) > self._speed_limit:
             k_r, k_l = max(k_r, self._fault_gain), max(k_l, self._fault_gain)
             if not self._fault_flag:
@@ -559,12 +756,19 @@ class MpcController(Node):
         alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
         cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._config.robot,
                          self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
+        if not (math.isfinite(cmd.tau_r) and math.isfinite(cmd.tau_l)):
+            # a bug or an input no check caught: never a non-finite torque, brake and hold instead
+            self.diagnostics.set('command', ERROR, 'non-finite torque computed: zero torque and hold instead',
+                                 {'gains': f'{k_r!r}, {k_l!r}'})
+            self._schedule = GainSchedule(brake=self._fault_gain, hold=True)
+            cmd = TorqueCommand(0.0, 0.0, True)
         msg = self._cmd_msg
         msg.header.stamp = stamp_msg
         msg.effort = [cmd.tau_r, cmd.tau_l]
         msg.position = [float(o.positions[0]), float(o.positions[1])] if cmd.hold else []
         self._torque_pub.publish(msg)
         self.last_command = cmd
+        self._held = cmd.hold
         return cmd
 
     # -- timers -----------------------------------------------------------------------------------
@@ -578,7 +782,7 @@ class MpcController(Node):
             silent = now - self._last_wheel_rx
             age = now - self._odom.stamp
             if self._samples and age > self._max_age_wheel and silent > self._max_age_wheel:
-                self._wheel_fault(f'wheel_states: stale, {age:.3f} s old (max {self._max_age_wheel:.3f} s)', now)
+                self._wheel_fault(f'wheel_states: stale (older than {self._max_age_wheel:.3f} s)', now)
                 self._command(now, to_time_msg(max(now, 0.0)), self._odom.wheel_speeds, fault=True)
 
     def _on_period(self) -> None:
@@ -593,6 +797,10 @@ class MpcController(Node):
             if now - max(self._last_step_t, self._timer_since) > 1.5 * self._config.guidance.period:
                 self._step(now)
             self._flush_step()
+            self._save_pose(clean=False)
+        if not self._error_in_period and self.diagnostics.level('internal') == ERROR:
+            self.diagnostics.set('internal', OK, 'no callback failed for a period', {'errors': self._errors})
+        self._error_in_period = False
         self.diagnostics.publish()
 
     # -- outputs ---------------------------------------------------------------------------------
@@ -610,10 +818,15 @@ class MpcController(Node):
             'arrival_time': out.arrival_time if out.arrival_time is not None else math.nan,
             'hold': out.hold, 'saturated': out.saturated,
         }
+        overrun = bool(getattr(out, 'overrun', False))
+        if overrun:
+            level = WARN
+            values['overrun'] = True
         status = make_status(f'{self.get_name()}: guidance', level, out.message or out.action.value, values)
         self._status_pub.publish(status)
-        self.diagnostics.set('guidance', level, out.message or out.action.value,
-                             {'action': out.action.value, 'waypoint': out.waypoint_index})
+        self.diagnostics.set('guidance', level, 'step cut short: over its time budget' if overrun
+                             else out.action.value,
+                             {'action': out.action.value, 'waypoint': out.waypoint_index, 'message': out.message})
         if out.schedule.pieces:
             self._publish_plan(out)
 
@@ -627,8 +840,10 @@ class MpcController(Node):
             ps = PoseStamped()
             ps.header.frame_id = topics.FRAME_ODOM
             poses.append(ps)
-        for ps, t, x, y, th in zip(poses, pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
-                                   pred['theta'].tolist()):
+        rows = [row for row in zip(pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
+                                   pred['theta'].tolist()) if all(map(math.isfinite, row))]
+        n = len(rows)  # a non-finite prediction is left out, never published
+        for ps, (t, x, y, th) in zip(poses, rows):
             ns = round(max(t, 0.0) * 1e9)
             ps.header.stamp.sec, ps.header.stamp.nanosec = divmod(ns, 1_000_000_000)
             pos, q = ps.pose.position, ps.pose.orientation

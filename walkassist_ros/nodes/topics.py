@@ -39,6 +39,8 @@ PLAN = 'plan'
 GUIDANCE_STATUS = 'guidance_status'
 DIAGNOSTICS = '/diagnostics'
 CLOCK = '/clock'
+#: The pose the walker stands at, as RViz's "2D Pose Estimate" sends it (geometry_msgs/PoseWithCovarianceStamped).
+INITIAL_POSE = 'initialpose'
 
 #: Joint names of the two wheels, in the order of every JointState.
 WHEEL_NAMES = ('wheel_right', 'wheel_left')
