@@ -1,0 +1,25 @@
+"""The docs name only what exists: every test that docs/safety.md cites is a test of the suite."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+_CITED = re.compile(r'`(test/[\w/]+\.py)::(test_\w+)`')
+
+
+def _tests_of(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding='utf-8'))
+    return {node.name for node in ast.walk(tree)
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name.startswith('test_')}
+
+
+def test_safety_doc_names_only_existing_tests() -> None:
+    """Every `test/...py::test_name` in docs/safety.md is a test function in that file."""
+    text = (ROOT / 'docs' / 'safety.md').read_text(encoding='utf-8')
+    cited = _CITED.findall(text)
+    assert len(cited) >= 10, 'docs/safety.md cites too few tests'
+    missing = [f'{f}::{t}' for f, t in cited if not (ROOT / f).is_file() or t not in _tests_of(ROOT / f)]
+    assert not missing, missing
