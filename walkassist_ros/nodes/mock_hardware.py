@@ -956,3 +956,7 @@ class MockHardware(Node):
 def main(args: list[str] | None = None) -> int:
     """Console entry point: ``ros2 run walkassist_ros mock_hardware``."""
     return run_node(MockHardware, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
