@@ -62,6 +62,21 @@ def test_s_shape_reaches_the_goal_on_sim_time(s_shape: GraphResult) -> None:
     assert not bad, bad
 
 
+def test_the_mock_governor_clips_nothing_on_the_nominal_run(s_shape: GraphResult) -> None:
+    """Every command of the S-shaped run is within the safety envelope (the mock's governor status, from the bag)."""
+    from walkassist_ros.bag import Reader
+
+    assert s_shape.bag is not None
+    with Reader(s_shape.bag) as bag:
+        statuses = [st for m in bag.messages(['/diagnostics']) for st in bag.deserialize(m).status
+                    if st.name == 'mock_hardware: governor']
+    assert statuses
+    counts = {kv.key: kv.value for kv in statuses[-1].values}
+    print(f'governor on the S-shaped run: {counts}')
+    assert int(counts["governed"]) > 150 * s_shape.duration and counts['clipped'] == '0'
+    assert all(st.level == statuses[0].level == b'\x00' for st in statuses)
+
+
 def test_s_shape_figures_agree_with_walkassist_sim(s_shape: GraphResult) -> None:
     config = load_config()
     sim = run_walk('s_shape', config)

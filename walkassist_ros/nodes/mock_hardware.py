@@ -14,7 +14,20 @@ applies them. Its drive model:
 
 - ``wheel_torque_cmd`` (JointState, effort N m by wheel name) is checked like
   can_driver checks it (:func:`~walkassist_ros.nodes.can_driver.parse_torque_command`,
-  stamped and at most ``command_timeout`` s old) and clipped to ``guidance.torque_limit``.
+  stamped and at most ``command_timeout`` s old).
+- Safety governor (interface ``topics``, where the mock stands for can_driver and the
+  drives): every command passes a :class:`~walkassist_ros.control.safety.SafetyGovernor`
+  (``governor.*``, ``mode``, ``robot.*``, ``guidance.torque_limit``;
+  :func:`~walkassist_ros.nodes.governor.governor_from_values`) fed with the mock's *measured*
+  readings, the ones it emits after the faults (the encoder speeds of ``wheel_states``, the
+  accelerometer's forward specific force of ``imu``), never the true state. The command held
+  between commands is governed again at the start of every tick with the freshest readings
+  (a held torque that turns into a driving one when the speed changes sign is clipped); its
+  safe state for an unknown speed, zero torque and the holding brake, is the watchdog's brake
+  below. The counts go to /diagnostics (``mock_hardware: governor``, WARN at once when a
+  command is clipped). With interface ``devices`` or ``bus`` the real wheel-drive node
+  (can_driver) is in front of the simulated drives and governs; the mock only clips to
+  ``guidance.torque_limit``.
 - Holding brake: a command with a 2-entry ``position`` asks for it; the wheels lock
   (``Plant.lock()``) once |v| < ``guidance.standstill_speed``, as ``sim/walk.py``
   does, and unlock on the first valid command with an empty ``position``.
@@ -28,7 +41,10 @@ Interfaces (``interface``): ``topics`` publishes ``user_force``, ``imu`` and
 ``wheel_torque_cmd``; ``devices`` publishes nothing but /clock and diagnostics
 and serves in-process sources (:meth:`MockHardware.force_source`,
 :meth:`MockHardware.imu_source`, :meth:`MockHardware.wheel_drive`) that the real
-force_sensor, slope_sensor and can_driver nodes read.
+force_sensor, slope_sensor and can_driver nodes read; ``bus`` answers on a CAN bus
+as the drives and sensors do. With ``ground_truth`` the mock also publishes the true
+pose and speeds (nav_msgs/Odometry, frame odom, child base_link) on ``ground_truth``
+every 5th tick, for tests and benchmarks in other processes.
 
 Time: with ``use_sim_clock`` the mock owns time: it publishes /clock = t_k
 before the samples of tick k, and ticks as fast as it can (``real_time: false``)
@@ -37,8 +53,14 @@ or at wall-clock pace; with ``lock_step`` it waits (at most
 command stamped like it, so that a run is deterministic. Sim time (the
 stamps, /clock and the plant's ``t``) is ``start_time`` + walk time; walk time
 is the time of the user force model and of the fault windows, as in
-``walkassist sim``. Without ``use_sim_clock`` the mock runs at wall-clock pace
-and its sim time is the node clock's at the start plus the walk time.
+``walkassist sim``. Without ``use_sim_clock`` the stamps follow the node clock:
+walk time 0 is the node clock's now at the first tick, and each tick (a timer
+of period 1/rate, about ``rate`` per second) integrates the real time elapsed
+since the last samples (in steps of at most 1/rate, the drive model evaluated at
+each, RK4 steps of ``step`` within) and stamps the new samples with the clock's
+now, so a late or skipped timer callback never makes the stamps fall behind. A
+clock step beyond ``max_clock_jump`` (or backwards) is not integrated: sim time is
+re-based onto the clock (WARN ``clock``).
 """
 
 from __future__ import annotations
@@ -52,6 +74,7 @@ from typing import Any
 
 import can
 from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -65,6 +88,7 @@ from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
 from walkassist_ros.control.path import Pose2D
+from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
@@ -84,8 +108,10 @@ from walkassist_ros.nodes.common import (
     parameter_values,
     run_node,
     to_time_msg,
+    yaw_quaternion,
 )
 from walkassist_ros.nodes.force_sensor import wrench_message
+from walkassist_ros.nodes.governor import GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
 from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
@@ -110,6 +136,8 @@ INTERFACES = ('topics', 'devices', 'bus')
 CAN_FAULTS = ('silent', 'bad_checksum', 'counter_jump', 'wrong_dlc', 'fault_bits', 'bus_off')
 #: Device of each sample stream on the bus.
 _STREAM_DEVICES = {topics.USER_FORCE: (FORCE,), topics.IMU: (SLOPE,), topics.WHEEL_STATES: DRIVES}
+#: ground_truth goes out on every n-th tick (the controller's odom rate at 200 Hz samples: 40 Hz).
+_TRUTH_EVERY = 5
 #: Wall time [s] the lock-step peers must stay matched before the first sample.
 _SETTLE = 0.05
 #: Period [s, wall] of the lock-step timer: start and timeouts only (the answering command ticks
@@ -143,8 +171,14 @@ class SimulatedWalker:
                  encoder_counts: int = 0, force_noise: float = 0.0, accel_noise: float = 0.0, seed: int = 0,
                  command_timeout: float = 0.1, brake_gain: float = 50.0,
                  faults: Mapping[str, StreamFaults[Sample]] | None = None,
-                 stuck: tuple[StuckEncoder, StuckEncoder] | None = None, history: bool = False) -> None:
-        """Build the walker at rest at ``start`` (z from the terrain); see the module docstring for the rest."""
+                 stuck: tuple[StuckEncoder, StuckEncoder] | None = None, history: bool = False,
+                 governor: SafetyGovernor | None = None) -> None:
+        """Build the walker at rest at ``start`` (z from the terrain); see the module docstring for the rest.
+
+        ``governor``: the safety governor every command passes before the drives apply it
+        (re-governed at every tick with the freshest measured samples); None: the commands are
+        only clipped to the torque limit (the driver node in front of the drives governs).
+        """
         robot = config.robot
         self.config = config
         self.user = user
@@ -154,6 +188,8 @@ class SimulatedWalker:
         self.start_time = start_time
         self.plant.t = start_time  # the plant runs on sim time; the user's F(t) on walk time
         self.ticks = 0
+        self._t = 0.0
+        self.governor = governor
         self.encoders = (Encoder(encoder_counts), Encoder(encoder_counts))
         self.force_sensor = ForceSensor(force_noise, seed)
         self.accelerometer = Accelerometer(accel_noise, robot.gravity, seed + 1)
@@ -167,6 +203,8 @@ class SimulatedWalker:
         self.stuck = stuck or (StuckEncoder(), StuckEncoder())
         self._cmd = (0.0, 0.0)
         self._cmd_hold = False
+        #: The torques [N m] the drives apply over the current tick (the governed command).
+        self._drive = (0.0, 0.0)
         self._cmd_time: float | None = None
         self._braking = True
         self._brakes = (True, True)
@@ -179,8 +217,8 @@ class SimulatedWalker:
     # -- time -----------------------------------------------------------------------------------
     @property
     def t(self) -> float:
-        """Walk time [s]: ticks / rate (exact multiples, no drift)."""
-        return self.ticks * self.dt
+        """Walk time [s]: ticks / rate (exact multiples, no drift) with :meth:`advance`."""
+        return self._t
 
     @property
     def stamp(self) -> float:
@@ -192,9 +230,29 @@ class SimulatedWalker:
         return self.user(t - self.start_time)
 
     # -- drives ---------------------------------------------------------------------------------
+    def rebase(self, stamp: float) -> None:
+        """Let the current samples' sim time be ``stamp`` [s] (walk time, state and command stay).
+
+        For the wall clock: the start of ticking, or a jump of the node clock that is not
+        integrated (see the module docstring).
+        """
+        if not math.isfinite(stamp):
+            msg = f'stamp must be finite, got {stamp!r}'
+            raise ValueError(msg)
+        shift = stamp - self.stamp
+        self.start_time += shift
+        self.plant.t += shift
+
     def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
-        """Apply torques [N m] (clipped to the torque limit) from now on; ``hold`` asks for the holding brake."""
-        self._cmd = (clip(tau_r, self.torque_limit), clip(tau_l, self.torque_limit))
+        """Hold torques [N m] from now on; ``hold`` asks for the holding brake.
+
+        With a governor the drives apply what it allows at each tick (the torque limit
+        included); without, the torques are clipped to the torque limit.
+        """
+        if self.governor is None:
+            self._cmd = (clip(tau_r, self.torque_limit), clip(tau_l, self.torque_limit))
+        else:
+            self._cmd = (float(tau_r), float(tau_l))
         self._cmd_hold = bool(hold)
         self._cmd_time = self.t
 
@@ -211,15 +269,16 @@ class SimulatedWalker:
         drives have their own.
         """
         self._cmd = (clip(tau_r, self.torque_limit), clip(tau_l, self.torque_limit))
+        self._drive = self._cmd
         self._external = (bool(brake_r), bool(brake_l))
 
     def _torques(self, t: float, s: PlantState) -> tuple[float, float]:
         b_r, b_l = self._brakes
         if not (b_r or b_l):
-            return self._cmd
+            return self._drive
         w_r, w_l = self.plant.wheel_speeds(s)
         g, lim = self.brake_gain, self.torque_limit
-        return (clip(-g * w_r, lim) if b_r else self._cmd[0]), (clip(-g * w_l, lim) if b_l else self._cmd[1])
+        return (clip(-g * w_r, lim) if b_r else self._drive[0]), (clip(-g * w_l, lim) if b_l else self._drive[1])
 
     def applied_torques(self) -> tuple[float, float]:
         """Torques [N m] the drives apply now."""
@@ -231,12 +290,41 @@ class SimulatedWalker:
         The holding brake (asked for, or the watchdog's) engages first if the walker
         stands (|v| < standstill_speed), and during the tick at the integrator step
         where v changes sign (a brake never drives the walker backwards); it is
-        released when no longer asked for.
+        released when no longer asked for. With a governor, the held command passes it
+        again at the start of the tick, with the freshest measured samples.
         """
+        self._sub_tick((self.ticks + 1) * self.dt)
+        self.ticks += 1
+        self._t = self.ticks * self.dt  # exact multiples: no drift
+        self._record()
+
+    def advance_to(self, stamp: float) -> None:
+        """Integrate to sim time ``stamp`` [s] (later than :attr:`stamp`) as one tick, for the wall clock.
+
+        The real elapsed time is integrated in steps of at most 1/rate s, the drive model
+        (watchdog, brakes, governor) evaluated at the start of each, and in RK4 steps of
+        ``step`` within; the samples are then those of ``stamp``.
+        """
+        end = stamp - self.start_time
+        if not (math.isfinite(end) and end > self._t):
+            msg = f'advance_to needs a finite stamp after {self.stamp!r} s, got {stamp!r}'
+            raise ValueError(msg)
+        while self._t < end - 1e-12:
+            walk_end = min(end, self._t + self.dt)
+            self._sub_tick(walk_end)
+            self._t = walk_end
+        self._t = end
+        self.ticks += 1
+        self._record()
+
+    def _sub_tick(self, walk_end: float) -> None:
+        """The drive model at the current time, then the plant integrated to walk time ``walk_end`` [s]."""
         if self._external is None:
             self._braking = self.watchdog_tripped()
-            self._brakes = (self._braking, self._braking)
             hold = self._braking or self._cmd_hold
+            if not self._braking:
+                hold = self._govern() or self._braking
+            self._brakes = (self._braking, self._braking)
         else:
             self._brakes = self._external
             self._braking = all(self._external)
@@ -247,11 +335,25 @@ class SimulatedWalker:
             plant.lock()
         elif s.locked and not hold:
             plant.unlock()
-        self.ticks += 1
         self._v_ref = plant.state.v
         on_step = self._lock_on_reversal if hold and not plant.state.locked else None
-        plant.advance(self.stamp - plant.t, self._torques, on_step)
-        self._record()
+        plant.advance(self.start_time + walk_end - plant.t, self._torques, on_step)
+
+    def _govern(self) -> bool:
+        """Set the torques of this tick from the held command; whether the holding brake is asked for.
+
+        With a governor: what it allows now. A speed it does not know (no fresh measured
+        sample) gives its safe state, zero torque and the holding brake, which the drives
+        apply as the watchdog's brake (friction brake while moving, lock at standstill).
+        """
+        if self.governor is None:
+            self._drive = self._cmd
+            return self._cmd_hold
+        g = self.governor.govern(self.stamp, self._cmd[0], self._cmd[1], self._cmd_hold)
+        self._drive = (g.tau_r, g.tau_l)
+        if 'unknown_speed' in g.clipped or 'non_finite' in g.clipped:
+            self._braking = True
+        return g.hold
 
     def _lock_on_reversal(self, t: float, s: PlantState) -> None:
         if not s.locked and s.v * self._v_ref <= 0.0:
@@ -282,7 +384,20 @@ class SimulatedWalker:
         produced: tuple[Sample, ...] = (force, imu, wheel)
         for topic, item in zip(STREAMS, produced):
             out += [(topic, x) for x in self.faults[topic].emit(t, item, _nan_sample)]
+        if self.governor is not None:
+            self._measure(out)
         return out
+
+    def _measure(self, emitted: list[tuple[str, Sample]]) -> None:
+        """Feed the governor what the devices emit (after the faults): encoder speeds, forward specific force."""
+        gov = self.governor
+        assert gov is not None
+        for _, sample in emitted:
+            stamp = self.stamp if sample.stamp is None else sample.stamp
+            if isinstance(sample, WheelSample):
+                gov.update_speeds(stamp, sample.velocity[0], sample.velocity[1])
+            elif isinstance(sample, ImuSample):
+                gov.update_slope(stamp, sample.accel[0])
 
     def active_faults(self) -> list[str]:
         """Faults acting now, as 'kind(topic)'."""
@@ -338,6 +453,10 @@ def mock_param_specs() -> list[ParamSpec]:
                   read_only=True),
         ParamSpec('history', False, 'keep the time series of the true state (SimulatedWalker.history)',
                   read_only=True),
+        ParamSpec('ground_truth', False, 'publish the true pose and speeds on ground_truth (nav_msgs/Odometry, '
+                  'every 5th tick)', read_only=True),
+        ParamSpec('max_clock_jump', 1.0, 'without use_sim_clock: a node-clock step beyond this (or backwards) is '
+                  'not integrated, sim time is re-based onto the clock', 's', 0.01, 60.0, read_only=True),
         ParamSpec('user.mean', 10.0, 'mean handle force F0 of the user, F = F0 (1 + k sin(2 pi t / T))', 'N',
                   -1000.0, 1000.0),
         ParamSpec('user.ripple', 0.1, 'relative ripple k of the user force', '', -10.0, 10.0),
@@ -400,7 +519,8 @@ def build_faults(values: Mapping[str, Any]) -> tuple[dict[str, StreamFaults[Samp
     return faults, stuck
 
 
-def build_walker(values: Mapping[str, Any], start_time: float | None = None) -> SimulatedWalker:
+def build_walker(values: Mapping[str, Any], start_time: float | None = None,
+                 governor: SafetyGovernor | None = None) -> SimulatedWalker:
     """The simulated walker from the mock's parameter values (raises ParameterError with the reason)."""
     config = config_from_values(values)
     terrain = terrain_from_config(config.terrain, config.base_dir)
@@ -419,7 +539,7 @@ def build_walker(values: Mapping[str, Any], start_time: float | None = None) -> 
         encoder_counts=int(values['sensors.encoder_counts']), force_noise=values['sensors.force_noise'],
         accel_noise=values['sensors.accel_noise'], seed=int(values['sensors.seed']),
         command_timeout=values['command_timeout'], brake_gain=values['brake_gain'],
-        faults=faults, stuck=stuck, history=bool(values['history']))  # type: ignore[arg-type]
+        faults=faults, stuck=stuck, history=bool(values['history']), governor=governor)  # type: ignore[arg-type]
 
 
 def _cross_check(values: dict[str, Any]) -> str | None:
@@ -500,7 +620,8 @@ class MockHardware(Node):
         for a bad parameter file, or when the bus cannot be opened.
         """
         super().__init__(node_name, **kwargs)
-        self._specs = mock_param_specs() + [dataclasses.replace(s, read_only=True) for s in config_param_specs()]
+        self._specs = mock_param_specs() + [dataclasses.replace(s, read_only=True)
+                                            for s in (*config_param_specs(), *GOVERNOR_SPECS)]
         values = declare_parameters(self, self._specs)
         self._p = values
         self._sim_clock = bool(values['use_sim_clock'])
@@ -508,7 +629,12 @@ class MockHardware(Node):
         start = values['start_time']
         if not self._sim_clock and now_sec(self) > 0.0:
             start = now_sec(self)
-        self.walker = build_walker(values, start)
+        #: The safety governor in front of the simulated drives (interface topics only; else None: the
+        #: driver node governs).
+        self.governor: SafetyGovernor | None = None
+        if values['interface'] == 'topics':
+            self.governor = governor_from_values(values, config_from_values(values).guidance.torque_limit)
+        self.walker = build_walker(values, start, self.governor)
         #: The plant (true state, user's work integral), for the graph runner and tests.
         self.plant = self.walker.plant
         install_validator(self, self._specs, cross_check=_cross_check, on_change=self._on_params)
@@ -518,7 +644,14 @@ class MockHardware(Node):
         self._lock_step = self._sim_clock and bool(values['lock_step']) and not self._devices
         self._real_time = bool(values['real_time']) or not self._sim_clock
         self._diag = Diagnostics(self, hardware_id='mock_hardware')
+        self._governor_report = GovernorReport(self._diag, self.governor) if self.governor is not None else None
+        self._gov_clipped = 0
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, CLOCK_QOS) if self._sim_clock else None
+        self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, topics.CONTROL_QOS)
+                           if values['ground_truth'] else None)
+        self._truth_msg = Odometry()
+        self._truth_msg.header.frame_id = topics.FRAME_ODOM
+        self._truth_msg.child_frame_id = topics.FRAME_BASE
         self._pubs: dict[str, Any] = {}
         self._slots: dict[str, _Slot] = {}
         self._cmd_sub = None
@@ -558,9 +691,11 @@ class MockHardware(Node):
         self._last_clock_kick = 0.0
         self._ready_since: float | None = None
         #: Counters for tests and diagnostics.
-        self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0}
+        self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0, 'clock_jumps': 0}
         self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
         self._diag.set('faults', OK, 'none active')
+        if self._governor_report is not None:
+            self._governor_report.report()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         period = self.walker.dt if self._real_time else (_LOCK_STEP_POLL if self._lock_step else 0.0)
         if self._bus_mode and self._lock_step:
@@ -844,9 +979,18 @@ class MockHardware(Node):
                         self._last_clock_kick = wall
                         self._clock_pub.publish(ClockMsg(clock=to_time_msg(self.walker.stamp)))
                     return
+            if not self._sim_clock:
+                now = now_sec(self)
+                if now <= 0.0:
+                    return  # the node clock has no time yet
+                with self._lock:
+                    self.walker.rebase(now)  # walk time 0 is now
             self._started = True
             self._next_due = wall
             self._emit()
+            return
+        if not self._sim_clock:
+            self._on_timer_wall()
             return
         if self._bus_mode and self._lock_step and not self._real_time:
             with self._tick_lock:
@@ -865,6 +1009,23 @@ class MockHardware(Node):
                 return
             self._next_due = max(self._next_due + self.walker.dt, wall - 0.1)
         self._tick()
+
+    def _on_timer_wall(self) -> None:
+        """Wall clock: integrate the real time elapsed since the last samples, stamp with the node clock's now."""
+        now = now_sec(self)
+        gap = now - self.walker.stamp
+        jump = self._p['max_clock_jump']
+        if -jump <= gap < 0.5 * self.walker.dt:
+            return  # early (timer jitter), or a small step back of the clock: wait for it
+        if gap > jump or gap < -jump:
+            with self._lock:
+                self.walker.rebase(now)
+            self.counts['clock_jumps'] += 1
+            self._diag.set('clock', WARN, 'the node clock jumped: sim time re-based onto it, the jump not '
+                           'integrated', {'jumps': self.counts['clock_jumps'], 'jump': gap})
+            self._emit()
+            return
+        self._tick(now)
 
     def _on_timer_bus(self, wall: float) -> None:
         """Bus lock-step: time out a missing answer; without an awaited answer, tick at wall-clock pace."""
@@ -885,13 +1046,19 @@ class MockHardware(Node):
         self._next_due = max(self._next_due + self.walker.dt, wall - 0.1)
         self._tick()
 
-    def _tick(self) -> int:
-        """Advance one tick and emit the new samples; the number of frames sent (bus interface)."""
+    def _tick(self, stamp: float | None = None) -> int:
+        """Advance one tick (to sim time ``stamp`` [s] if given) and emit the new samples.
+
+        Returns the number of frames sent (bus interface).
+        """
         with self._lock:
             if self.emulator is not None:
                 a = self.emulator.applied(self.walker.stamp)
                 self.walker.set_drive(a.tau_r, a.tau_l, a.hold_r, a.hold_l)
-            self.walker.advance()
+            if stamp is None:
+                self.walker.advance()
+            else:
+                self.walker.advance_to(stamp)
         return self._emit()
 
     def _emit(self) -> int:
@@ -906,6 +1073,8 @@ class MockHardware(Node):
         stamp_msg = to_time_msg(walker.stamp)
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=stamp_msg))
+        if self._truth_pub is not None and walker.ticks % _TRUTH_EVERY == 0:
+            self._publish_truth(stamp_msg, state)
         if self.emulator is not None:
             sent = self._emit_bus(samples, walker.stamp)
             a = self.emulator.applied(walker.stamp)
@@ -939,17 +1108,35 @@ class MockHardware(Node):
         self._report(tripped, active, state)
         return 0
 
+    def _publish_truth(self, stamp: Any, state: PlantState) -> None:
+        """The true pose [m, rad] and speeds [m/s, rad/s] on ground_truth (the message reused)."""
+        msg = self._truth_msg
+        msg.header.stamp = stamp
+        pose, twist = msg.pose.pose, msg.twist.twist
+        pose.position.x, pose.position.y, pose.position.z = state.x, state.y, state.z
+        q = pose.orientation
+        q.x, q.y, q.z, q.w = yaw_quaternion(state.theta)
+        twist.linear.x, twist.angular.z = state.v, state.omega
+        self._truth_pub.publish(msg)  # type: ignore[union-attr]
+
     def _report(self, tripped: bool, active: list[str], state: PlantState) -> None:
         if tripped and self.walker.ticks > 0:
             self._diag.set('command', ERROR, f'no valid command for {self.walker.command_timeout:.3g} s: '
                            'zero torque, holding brake')
         self._diag.set('faults', WARN if active else OK, ('active: ' + ', '.join(active)) if active else 'none active')
+        if self._governor_report is not None and self.governor is not None:
+            clipped = self.governor.counts['clipped']
+            if clipped != self._gov_clipped:  # a clip goes out at once (WARN), the counts with it
+                self._gov_clipped = clipped
+                self._governor_report.report()
         rate_ticks = max(1, round(1.0 / self.walker.dt))
         if self.walker.ticks % rate_ticks == 0:
             self._diag.set('simulation', OK, 'running', {
                 'walk_time': self.walker.t, 'x': state.x, 'y': state.y, 'theta': state.theta, 'v': state.v,
                 'omega': state.omega, 'locked': state.locked, 'user_work': state.user_work,
                 'gravity_work': state.gravity_work})
+            if self._governor_report is not None:
+                self._governor_report.report()
             self._diag.publish()
 
 

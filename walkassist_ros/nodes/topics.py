@@ -14,6 +14,7 @@ whole graph; /diagnostics and /clock are absolute as ROS expects.
 | odom | nav_msgs/Odometry | pose on the slope (z from the map), twist v, omega; odom -> base_link | mpc_controller | planner, recorder |
 | plan | nav_msgs/Path | predicted trajectory to the current waypoint, frame odom | mpc_controller | (viewers) |
 | guidance_status | diagnostic_msgs/DiagnosticStatus | key-values: action, K_r, K_l, p, a, n, planner, waypoint, goal_reached, mode, t_f | mpc_controller | recorder |
+| ground_truth | nav_msgs/Odometry | the true pose on the slope and twist v, omega of the simulated walker, frame odom, child base_link, every 5th tick (parameter ground_truth) | mock_hardware | tests, benchmarks |
 | /diagnostics | diagnostic_msgs/DiagnosticArray | faults with level and reason | every node | (monitors) |
 | /clock | rosgraph_msgs/Clock | simulated time | mock_hardware (sim time) | every node with use_sim_time |
 """
@@ -24,7 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 __all__ = [
     'CONTROL_QOS', 'FRAME_BASE', 'FRAME_ODOM', 'LATCHED_QOS', 'WHEEL_NAMES',
-    'CLOCK', 'DIAGNOSTICS', 'GOAL_POSE', 'GUIDANCE_STATUS', 'IMU', 'ODOM', 'PLAN', 'USER_FORCE',
+    'CLOCK', 'DIAGNOSTICS', 'GOAL_POSE', 'GROUND_TRUTH', 'GUIDANCE_STATUS', 'IMU', 'ODOM', 'PLAN', 'USER_FORCE',
     'WAYPOINTS', 'WHEEL_STATES', 'WHEEL_TORQUE_CMD',
 ]
 
@@ -38,6 +39,7 @@ ODOM = 'odom'
 PLAN = 'plan'
 GUIDANCE_STATUS = 'guidance_status'
 DIAGNOSTICS = '/diagnostics'
+GROUND_TRUTH = 'ground_truth'
 CLOCK = '/clock'
 
 #: Joint names of the two wheels, in the order of every JointState.
