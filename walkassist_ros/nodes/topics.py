@@ -41,6 +41,8 @@ GUIDANCE_STATUS = 'guidance_status'
 DIAGNOSTICS = '/diagnostics'
 GROUND_TRUTH = 'ground_truth'
 CLOCK = '/clock'
+#: The pose the walker stands at, as RViz's "2D Pose Estimate" sends it (geometry_msgs/PoseWithCovarianceStamped).
+INITIAL_POSE = 'initialpose'
 
 #: Joint names of the two wheels, in the order of every JointState.
 WHEEL_NAMES = ('wheel_right', 'wheel_left')
