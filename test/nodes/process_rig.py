@@ -17,7 +17,8 @@ API::
     with ProcessGraph(tmp_path, params={...}, node_params={'mpc_controller': {...}}) as g:
         g.wait_for(lambda: g.goal_reached, timeout=60.0, what='goal reached')  # spins; AssertionError
         g.spin(0.5)                                          # spin for a while (wall s)
-        g.publish(topic, msg)                                 # inject (publisher made on first use)
+        g.publish(topic, msg)                                 # inject (publisher made on first use,
+                                                              # the topic's QoS)
         pub = g.publisher(topic, msg_type)                    # for callbacks that inject
         rx = g.subscribe(topic, msg_type, callback=None)      # -> list of (rig clock s, msg)
         g.set_param('mpc_controller', name, value)            # -> SetParametersResult, via the service
@@ -37,9 +38,11 @@ Parameters: ``params`` go to every node (a node ignores those it does not declar
 (bool, int, float, str, list). ``sim_time=False`` runs everything on the wall clock (the
 mock without /clock, the others without use_sim_time, the rig too).
 
-Start order: mpc_controller first (the rig waits until its /diagnostics reach the rig),
-then planner (the rig waits for the controller's 'route' OK status), then mock_hardware, so
-the walk starts with the route in place. A node that exits on its own fails the next wait.
+Start order: mpc_controller and mock_hardware (``autostart: false``) at once; planner when the
+controller's /diagnostics reach the rig; when the controller reports its route (status
+'route' OK) the rig sets the mock's ``autostart`` to true through its parameter service, so
+the walk starts with the route in place (without planner or controller the mock starts at
+once). A node that exits on its own fails the next wait.
 Teardown (always): SIGINT to every child, bounded waits, SIGKILL to what is left.
 """
 
@@ -83,6 +86,9 @@ CONFIG = ROOT / 'config' / 'walkassist.yaml'
 NODES = ('mpc_controller', 'planner', 'mock_hardware')
 #: Wall seconds a child gets after SIGINT (and after SIGKILL) before the rig moves on.
 _STOP_WAIT = 5.0
+#: QoS of the topics that do not use CONTROL_QOS.
+_QOS = {topics.GOAL_POSE: topics.LATCHED_QOS, topics.WAYPOINTS: topics.LATCHED_QOS,
+        topics.DIAGNOSTICS: DIAGNOSTICS_QOS}
 
 
 @dataclass(frozen=True)
@@ -138,7 +144,9 @@ class ProcessGraph:
         }
         self.params = {n: {**base[n], **dict(params or {}), **dict((node_params or {}).get(n, {}))} for n in NODES}
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        #: Per node, each start's log file and process.
         self.logs: dict[str, list[Path]] = {n: [] for n in NODES}
+        self._runs: dict[str, list[subprocess.Popen[bytes]]] = {n: [] for n in NODES}
         self._stopped: set[str] = set()
         self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                         ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', '0'), ROS_LOG_DIR=str(self.dir / 'ros_log'),
@@ -160,15 +168,23 @@ class ProcessGraph:
         """Start the rig's node, then the graph in order (see the module docstring)."""
         try:
             self._open()
-            for name in self.nodes:
-                self.start(name)
-                if name == 'mpc_controller':
-                    self.wait_for(lambda: self._diag_sub.get_publisher_count() >= 1, 30.0,
-                                  'the controller\'s /diagnostics to reach the rig')
-                    self.spin(0.2)
-                elif name == 'planner' and 'mpc_controller' in self.nodes:
-                    self.wait_for(lambda: (self.diag('mpc_controller: route') or (1,))[0] == 0, 30.0,
-                                  'the controller to get the route (its route status OK)')
+            routed = 'planner' in self.nodes and 'mpc_controller' in self.nodes
+            if 'mock_hardware' in self.nodes:
+                self.start('mock_hardware', {'autostart': False} if routed else None)
+            if 'mpc_controller' in self.nodes:
+                self.start('mpc_controller')
+            if routed:
+                self.wait_for(lambda: self._diag_sub.get_publisher_count() >= 2, 30.0,
+                              'the controller\'s and the mock\'s /diagnostics to reach the rig')
+                self.spin(0.2)
+            if 'planner' in self.nodes:
+                self.start('planner')
+            if routed:
+                self.wait_for(lambda: (self.diag('mpc_controller: route') or (1,))[0] == 0, 30.0,
+                              'the controller to get the route (its route status OK)')
+                if 'mock_hardware' in self.nodes:
+                    result = self.set_param('mock_hardware', 'autostart', True)
+                    assert result.successful, result.reason
         except BaseException:
             self.__exit__(*sys.exc_info())
             raise
@@ -242,6 +258,7 @@ class ProcessGraph:
         with log.open('wb') as out:
             self.procs[node] = subprocess.Popen(self.command(node, extra), stdout=out, stderr=subprocess.STDOUT,
                                                 stdin=subprocess.DEVNULL, env=self.env, cwd=self.dir)
+        self._runs[node].append(self.procs[node])
         self._stopped.discard(node)
 
     def alive(self, node: str) -> bool:
@@ -291,18 +308,16 @@ class ProcessGraph:
         """The last ``tail`` lines of every child's logs, with its exit code."""
         parts = []
         for node, files in self.logs.items():
-            for path in files:
+            for path, proc in zip(files, self._runs[node]):
                 lines = path.read_text(errors='replace').splitlines() if path.exists() else []
-                proc = self.procs.get(node)
-                rc = None if proc is None else proc.poll()
-                parts.append(f'----- {path.name} (exit code {rc}) -----')
+                parts.append(f'----- {path.name} (exit code {proc.poll()}) -----')
                 parts += lines[-tail:]
         return '\n'.join(parts)
 
     def _check_children(self) -> None:
         for node, proc in self.procs.items():
             if node not in self._stopped and proc.poll() is not None:
-                msg = f'{node} exited with code {proc.returncode}\n{self.log_text()}'
+                msg = f'{node} exited with code {proc.returncode} (its log is printed below)'
                 raise AssertionError(msg)
 
     # -- spinning --------------------------------------------------------------------------------
@@ -321,7 +336,7 @@ class ProcessGraph:
         while not done():
             self._check_children()
             if time.monotonic() > end:
-                msg = f'timed out after {timeout} s waiting for {what}\n{self.log_text()}'
+                msg = f'timed out after {timeout} s waiting for {what} (the logs are printed below)'
                 raise AssertionError(msg)
             self.ex.spin_once(timeout_sec=0.02)
 
@@ -331,23 +346,27 @@ class ProcessGraph:
         return now_sec(self.node)
 
     # -- injecting -------------------------------------------------------------------------------
-    def publisher(self, topic: str, msg_type: Any, qos: QoSProfile = topics.CONTROL_QOS,
+    def publisher(self, topic: str, msg_type: Any, qos: QoSProfile | None = None,
                   wait: float = 10.0) -> Publisher:
-        """The rig's publisher on ``topic`` (made on first use; waits up to ``wait`` s for a subscriber)."""
+        """The rig's publisher on ``topic`` (made on first use; waits up to ``wait`` s for a subscriber).
+
+        ``qos`` defaults to the topic's own (nodes/topics.py: latched for goal_pose and waypoints,
+        CONTROL_QOS for the rest).
+        """
         assert self.node is not None
         pub = self._pubs.get(topic)
         if pub is None:
-            pub = self.node.create_publisher(msg_type, topic, qos)
+            pub = self.node.create_publisher(msg_type, topic, qos or _QOS.get(topic, topics.CONTROL_QOS))
             self._pubs[topic] = pub
             self.wait_for(lambda: pub.get_subscription_count() >= 1, wait, f'a subscriber of {topic}')
         return pub
 
-    def publish(self, topic: str, msg: Any, qos: QoSProfile = topics.CONTROL_QOS) -> None:
+    def publish(self, topic: str, msg: Any, qos: QoSProfile | None = None) -> None:
         """Publish ``msg`` on ``topic`` from the rig."""
         self.publisher(topic, type(msg), qos).publish(msg)
 
     def subscribe(self, topic: str, msg_type: Any, callback: Callable[[float, Any], None] | None = None,
-                  qos: QoSProfile = topics.CONTROL_QOS) -> list[tuple[float, Any]]:
+                  qos: QoSProfile | None = None) -> list[tuple[float, Any]]:
         """Record ``topic`` as (rig clock at receipt [s], msg); ``callback(t, msg)`` runs on each too."""
         assert self.node is not None
         received: list[tuple[float, Any]] = []
@@ -358,7 +377,7 @@ class ProcessGraph:
             if callback is not None:
                 callback(t, msg)
 
-        self.node.create_subscription(msg_type, topic, on_msg, qos)
+        self.node.create_subscription(msg_type, topic, on_msg, qos or _QOS.get(topic, topics.CONTROL_QOS))
         return received
 
     def set_param(self, node: str, name: str, value: Any, timeout: float = 10.0) -> SetParametersResult:

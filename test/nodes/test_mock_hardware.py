@@ -239,6 +239,15 @@ def test_autostart_false_publishes_nothing_until_start() -> None:
         assert m.walker.ticks == 0 and not probe.wheel and not probe.clock
         m.start()
         assert spin_until(ex, lambda: len(probe.wheel) >= 5 and len(probe.clock) >= 5)
+        # or through the parameter (a separate process: its set_parameters service)
+        late = mock(ctx, autostart=False, lock_step=False, use_sim_clock=False)
+        nodes.append(late)
+        ex.add_node(late)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.01)
+        assert late.walker.ticks == 0
+        assert late.set_parameters([Parameter('autostart', value=True)])[0].successful
+        assert spin_until(ex, lambda: late.walker.ticks >= 5)
 
 
 def test_without_the_sim_clock_it_runs_at_wall_pace_on_the_node_clock() -> None:

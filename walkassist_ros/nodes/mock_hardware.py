@@ -449,8 +449,8 @@ def mock_param_specs() -> list[ParamSpec]:
         ParamSpec('brake_gain', 50.0, 'holding brake as a friction brake while it stops the walker: '
                   'tau = -brake_gain w, clipped to guidance.torque_limit', 'N m s/rad', 1e-3, 1000.0,
                   read_only=True),
-        ParamSpec('autostart', True, 'start ticking at once; false: publish nothing until start() is called',
-                  read_only=True),
+        ParamSpec('autostart', True, 'start ticking at once; false: publish nothing until start() is called or '
+                  'the parameter is set to true (setting it false later has no effect)'),
         ParamSpec('history', False, 'keep the time series of the true state (SimulatedWalker.history)',
                   read_only=True),
         ParamSpec('ground_truth', False, 'publish the true pose and speeds on ground_truth (nav_msgs/Odometry, '
@@ -914,6 +914,8 @@ class MockHardware(Node):
     def _on_params(self, changed: dict[str, Any]) -> None:
         values = parameter_values(self, [s.name for s in self._specs])
         self._p = values
+        if changed.get('autostart') is True:
+            self.start()
         with self._lock:
             if any(name.startswith('user.') for name in changed):
                 self.walker.user = build_user(values)
