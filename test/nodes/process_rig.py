@@ -150,6 +150,7 @@ class ProcessGraph:
         self._stopped: set[str] = set()
         self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                         ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', '0'), ROS_LOG_DIR=str(self.dir / 'ros_log'),
+                        ROS_HOME=str(self.dir / 'ros_home'),
                         PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0',
                         PYTHONPATH=os.pathsep.join([str(ROOT), *filter(None, [os.environ.get('PYTHONPATH')])]))
         self.status: list[dict[str, str]] = []

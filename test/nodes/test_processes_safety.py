@@ -14,13 +14,13 @@ from typing import Any
 
 import pytest
 from process_rig import ProcessGraph  # type: ignore[import-not-found]
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.control.params import load_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import torque_command
-from walkassist_ros.nodes.common import to_sec
+from walkassist_ros.nodes.common import to_sec, to_time_msg, yaw_quaternion
 
 GOVERNOR = 'mock_hardware: governor'
 
@@ -81,6 +81,79 @@ def test_rogue_torque_publisher_across_processes_is_clipped(tmp_path: Path) -> N
         assert drives <= 9.81 * (0.02 + 0.005) * 3.0
         g.wait_for(lambda: _clipped(g) > clipped_before, timeout=20.0, what='the governor to report clipped commands')
         print(f'governor {g.diag(GOVERNOR)}')
+
+
+def _walking(g: ProcessGraph, y: float = 0.5) -> None:
+    g.wait_for(lambda: bool(g.truth) and g.truth[-1].v > 0.2 and g.truth[-1].y > y, timeout=90.0,
+               what='the walker walking')
+
+
+def _reached_on_the_true_pose(g: ProcessGraph) -> float:
+    """Wait for goal_reached; the true distance [m] from the goal at the planned arrival."""
+    g.wait_for(lambda: g.goal_reached, timeout=150.0, what='guidance_status goal_reached')
+    arrival = g.arrival()
+    g.wait_for(lambda: g.truth and g.truth[-1].t >= arrival, timeout=10.0, what='ground truth at the arrival')
+    at = g.truth_at(arrival)
+    return math.hypot(at.x - g.scenario.goal.x, at.y - g.scenario.goal.y)
+
+
+def test_hostile_inputs_across_processes_are_refused_and_the_walk_goes_on(tmp_path: Path) -> None:
+    """A wheel sample 90 ms ahead at -40 rad/s, a goal at 1e300, tf_candidates 1e8: refused; goal reached."""
+    with ProcessGraph(tmp_path) as g:
+        _walking(g)
+        t = g.truth[-1].t
+        js = JointState()
+        js.header.stamp = to_time_msg(t + 0.09)
+        js.name = list(topics.WHEEL_NAMES)
+        js.velocity = [-40.0, -40.0]
+        js.position = [0.0, 0.0]
+        g.publish(topics.WHEEL_STATES, js)
+        goal = PoseStamped()
+        goal.header.frame_id = 'odom'
+        goal.header.stamp = to_time_msg(t)
+        goal.pose.position.x, goal.pose.position.y = 1e300, 6.0
+        goal.pose.orientation.w = 1.0
+        g.publish(topics.GOAL_POSE, goal)
+        result = g.set_param('mpc_controller', 'guidance.tf_candidates', 100_000_000)
+        assert not result.successful and 'tf_candidates' in result.reason
+        g.wait_for(lambda: g.truth[-1].t > t + 1.0, timeout=30.0, what='a second of walk time')
+        fastest = max(r.v for r in g.truth if r.t >= t)
+        planner = g.diag('planner: goal')
+        error = _reached_on_the_true_pose(g)
+        print(f'hostile inputs: fastest {fastest:.3f} m/s after the injection, planner {planner}, '
+              f'final error {error * 1e3:.2f} mm')
+        assert fastest < 0.45, fastest
+        assert planner is not None and planner[0] == 2  # ERROR: the goal refused
+        assert all(math.isfinite(tau) for m in g.torques for tau in m.effort)
+        assert error <= 0.05
+        assert g.alive('mpc_controller') and g.alive('planner')
+
+
+def test_controller_killed_and_restarted_never_guides_from_a_wrong_pose(tmp_path: Path) -> None:
+    """SIGKILL mid-walk, restart: it resumes from its pose file (or waits for initialpose); the goal is true."""
+    with ProcessGraph(tmp_path) as g:
+        _walking(g, y=1.0)
+        g.kill('mpc_controller')
+        g.spin(1.0)
+        seen = len(g.diagnostics)
+        g.start('mpc_controller')
+        g.wait_for(lambda: any(d[0] == 'mpc_controller: pose' for d in g.diagnostics[seen:]), timeout=60.0,
+                   what='the restarted controller\'s pose status')
+        g.wait_for(lambda: g.diag('mpc_controller: pose')[0] == 0 or 'initialpose' in g.diag(
+            'mpc_controller: pose')[1], timeout=30.0, what='a resumed pose or the wait for initialpose')
+        level, message, _ = g.diag('mpc_controller: pose')
+        if level != 0:  # refused to guide: give it the true pose, as RViz's 2D Pose Estimate would
+            truth = g.truth[-1]
+            msg = PoseWithCovarianceStamped()
+            msg.header.frame_id = 'odom'
+            msg.header.stamp = to_time_msg(truth.t)
+            msg.pose.pose.position.x, msg.pose.pose.position.y = truth.x, truth.y
+            q = msg.pose.pose.orientation
+            q.x, q.y, q.z, q.w = yaw_quaternion(truth.theta)
+            g.publish(topics.INITIAL_POSE, msg)
+        error = _reached_on_the_true_pose(g)
+        print(f'controller restart: pose status {message!r}, final error on the true pose {error * 1e3:.2f} mm')
+        assert error <= 0.05
 
 
 if __name__ == '__main__':  # pragma: no cover

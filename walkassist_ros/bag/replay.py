@@ -506,6 +506,7 @@ class _Session:
             overrides = [Parameter(k, value=v) for k, v in values.items()]
             overrides.append(Parameter('use_sim_time', value=True))
             overrides.append(Parameter('start_type_description_service', value=False))
+            overrides.append(Parameter('pose_file', value=''))  # a replay starts where the session did
             self.node = MpcController(context=self.context, namespace=self.ns, enable_rosout=False,
                                       start_parameter_services=False, use_global_arguments=False,
                                       cli_args=['--ros-args', '-r', f'/clock:={self.ns}/clock'],

@@ -203,7 +203,8 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
         nodes.append(ForceSensor(context=ctx, parameter_overrides=bus_params))
         nodes.append(SlopeSensor(context=ctx, parameter_overrides=bus_params))
         controller = MpcController(context=ctx, parameter_overrides=parameters_of(
-            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta))
+            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
+            pose_file=''))
         nodes.append(controller)
         nodes.append(Planner(context=ctx, parameter_overrides=parameters_of(
             config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,

@@ -224,7 +224,7 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             ex.add_node(mock)
         controller = MpcController(context=ctx, parameter_overrides=parameters_of(
             config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
-            odom__decimation=5, async_step=False) + [sim_time, *controller_overrides])
+            odom__decimation=5, async_step=False, pose_file='') + [sim_time, *controller_overrides])
         planner = Planner(context=ctx, parameter_overrides=parameters_of(
             config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
             start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
@@ -378,7 +378,8 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
     nodes: list[Node] = []
     try:
         controller = MpcController(context=ctx, parameter_overrides=parameters_of(
-            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta))
+            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
+            pose_file=''))
         driver = Node('bench_driver', context=ctx)
         nodes = [controller, driver]
         sent: dict[int, float] = {}

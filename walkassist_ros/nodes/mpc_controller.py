@@ -94,8 +94,9 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('initial_pose.theta', math.pi / 2, 'odometry start heading', 'rad', -2 * math.pi, 2 * math.pi),
     ParamSpec('initial_pose.trusted', True, 'initial_pose.* is where the walker stands when the node starts; false: '
               'no guidance until a pose arrives on initialpose (or is resumed from pose_file)', read_only=True),
-    ParamSpec('pose_file', '', 'file that keeps the pose (and the wheel positions) so that a controller restarted '
-              'after a crash resumes from it; empty: off', read_only=True),
+    ParamSpec('pose_file', 'auto', 'file that keeps the pose (and the wheel positions) so that a controller '
+              'restarted after a crash resumes from it; auto: $ROS_HOME/walkassist/<node>.pose.json (ROS_HOME '
+              'defaults to ~/.ros); empty: off', read_only=True),
     ParamSpec('resume.max_wheel_motion', 2.0, 'largest wheel turn since the saved pose that a resume dead-reckons; '
               'beyond it the pose is unknown', 'rad', 0.0, 1e3),
     ParamSpec('max_future', 0.02, 'largest amount an input stamp may lie ahead of the node clock (beyond: refused)',
@@ -281,7 +282,7 @@ class MpcController(Node):
         self._max_specific_force = float(v['limits.max_specific_force'])
         self._max_wheel_accel = float(v['limits.max_wheel_accel'])
         self._max_future = float(v['max_future'])
-        self._pose_file = str(v['pose_file'])
+        self._pose_file = self._resolve_pose_file(str(v['pose_file']))
         self._resume_max = float(v['resume.max_wheel_motion'])
         self._speed_limit = float(v['speed_limit'])
         self._ramp_duration = float(v['fault.ramp_time'])
@@ -295,6 +296,18 @@ class MpcController(Node):
         self._w_std = float(v['odom.turn_rate_stddev'])
         self._plan_samples = int(v['plan.samples'])
         self._async_step = bool(v['async_step'])
+
+    def _resolve_pose_file(self, value: str) -> str:
+        if value != 'auto':
+            return os.path.expanduser(value)
+        home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+        name = self.get_fully_qualified_name().strip('/').replace('/', '_')
+        folder = os.path.join(home, 'walkassist')
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError:
+            return ''  # reported when writing fails; the node still runs (without resume)
+        return os.path.join(folder, f'{name}.pose.json')
 
     def _initial_odometry(self) -> _Odometry:
         v = self._values
