@@ -67,7 +67,8 @@ class Bench:
 
     def raised(self, source: str | None = None) -> list[tuple[str, str, Level]]:
         """(source, kind, level) of the reports that raised or repeated a condition."""
-        return [(f.source, f.kind, f.level) for f in self.reports if f.active and (source is None or f.source == source)]
+        return [(f.source, f.kind, f.level) for f in self.reports
+                if f.active and (source is None or f.source == source)]
 
     def close(self) -> None:
         """Stop the driver."""

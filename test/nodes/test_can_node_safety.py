@@ -212,7 +212,8 @@ def make_rig(channel: str) -> Iterator[Callable[..., SimRig]]:
         def make(**params: Any) -> SimRig:
             sim = Node('sim', context=ctx)
             nodes.append(sim)
-            clock_pub = sim.create_publisher(Clock, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            clock_pub = sim.create_publisher(Clock, '/clock', clock_qos)
             cmd_pub = sim.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
             imu_pub = sim.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
             bus = can.Bus(interface='virtual', channel=channel, ignore_config=True)

@@ -117,7 +117,8 @@ stamp_kind = st.sampled_from(['fresh', 'fresh', 'fresh', 'stale', 'future', 'zer
 speed = st.one_of(st.floats(-25.0, 25.0, allow_nan=False), st.sampled_from([0.0, 0.005, -0.005, 0.011, -0.011]))
 bits = st.sampled_from([{}, {}, {}, {}, {'Enabled': 0}, {'BrakeEngaged': 1}, {'WatchdogTripped': 1},
                         {'TorqueLimited': 1}, {'FaultEncoder': 1}])
-dt = st.one_of(st.sampled_from([0.001, 0.005, 0.01, 0.01, 0.01]), st.floats(0.001, 0.3))
+short = st.sampled_from([0.001, 0.005, 0.01, 0.01, 0.01])
+dt = st.one_of(short, short, short, short, st.floats(0.001, 0.3))
 
 feedback = st.tuples(st.just('feedback'), dt, speed, speed, bits, bits, st.booleans(), st.integers(0, 9))
 command = st.tuples(st.just('command'), dt, any_torque, any_torque, st.booleans(), stamp_kind)
@@ -224,10 +225,15 @@ def test_every_torque_frame_satisfies_the_invariant() -> None:
             rig.driver.governor.reset()
             oracle = SafetyGovernor(GovernorParams(mode=mode, torque_limit=LIMIT))
             start = len(rig.log)
-            # warm-up: healthy drives at w0 (their conditions clear after the 0.1 s back-off), a slope reading and
-            # a fresh command, so that the sequence starts from a walker in use
-            for _ in range(15):
-                _act(rig, ('feedback', 0.01, w0, w0, {}, {}, True, 0))
+            # warm-up: healthy drives at w0 until the driver publishes their feedback again (their conditions
+            # clear after the back-off, up to 5 s when the last example made them recur), a slope reading and a
+            # fresh command, so that the sequence starts from a walker in use
+            c = rig.driver.counts
+            for _ in range(150):  # 40 ms apart: inside every timeout, 6 s at most
+                n = c['published']
+                _act(rig, ('feedback', 0.04, w0, w0, {}, {}, True, 0))
+                if c['published'] > n and rig.driver.can_drive.link.driver.healthy():  # type: ignore[union-attr]
+                    break
             _act(rig, ('imu', 0.0, fx0, 'fresh'))
             _act(rig, ('command', 0.0, tau0, tau0, False, 'fresh'))
             for action in seq:
