@@ -31,13 +31,23 @@ _BUDGET = 0.02
 
 
 def _in(b: Bound, high: float | None = None) -> st.SearchStrategy[float]:
+    """Values within ``b`` (and below ``high``); log-uniform over a positive range, which spans decades."""
     hi = b.high if high is None else min(high, b.high)
-    return st.floats(b.low, hi, exclude_min=b.low_open, exclude_max=b.high_open and hi == b.high)
+    exclude_max = b.high_open and hi == b.high
+    plain = st.floats(b.low, hi, exclude_min=b.low_open, exclude_max=exclude_max)
+    if b.low <= 0.0 or hi / b.low < 100.0:
+        return plain
+    logs = st.floats(math.log(b.low), math.log(hi)).map(math.exp).filter(
+        lambda v: (v > b.low if b.low_open else v >= b.low) and (v < hi if exclude_max else v <= hi))
+    return st.one_of(logs, plain)
 
 
-def _any(realistic: float) -> st.SearchStrategy[float]:
-    """Mostly plausible values, sometimes any finite float."""
-    return st.one_of(st.floats(-realistic, realistic), st.floats(allow_nan=False, allow_infinity=False))
+_FINITE = st.floats(allow_nan=False, allow_infinity=False)
+
+
+def _mostly(draw: st.DrawFn, plausible: st.SearchStrategy[float]) -> float:
+    """A plausible value, or one time in eight any finite float."""
+    return draw(_FINITE if draw(st.integers(0, 7)) == 0 else plausible)
 
 
 @st.composite
@@ -49,17 +59,20 @@ def configs(draw: st.DrawFn) -> Config:
         default = getattr(GuidanceParams(), f.name)
         if isinstance(default, int):
             g[f.name] = draw(st.integers(int(BOUNDS[name].low), int(BOUNDS[name].high)))
-    n = g['max_iterations']
-    g['rho_i'] = draw(_in(BOUNDS['guidance.rho_i'], MAX_SPEED_SCALING ** (1.0 / n)))
-    g['rho_d'] = draw(st.floats(max(BOUNDS['guidance.rho_d'].low, MAX_SPEED_SCALING ** (-1.0 / n)),
+    scale = math.log(MAX_SPEED_SCALING) / g['max_iterations']  # rho_i^n <= MAX and rho_d^n >= 1/MAX
+    g['rho_i'] = draw(_in(BOUNDS['guidance.rho_i'], math.exp(scale) * (1.0 - 1e-12)))
+    g['rho_d'] = draw(st.floats(max(BOUNDS['guidance.rho_d'].low, math.exp(-scale) * (1.0 + 1e-12)),
                                 BOUNDS['guidance.rho_d'].high, exclude_max=True))
-    for key in ('period', 'v_bar', 'omega_bar', 'force_tol', 'v_tol', 'beta', 'gamma', 'turn_radius',
-                'max_arc_angle', 'waypoint_tolerance', 'standstill_speed', 'release_gain', 'hold_gain',
-                'torque_limit', 'max_route_length'):
+    for key in ('period', 'v_bar', 'omega_bar', 'beta', 'gamma', 'waypoint_tolerance', 'standstill_speed',
+                'release_gain', 'hold_gain', 'torque_limit'):
         g[key] = draw(_in(BOUNDS[f'guidance.{key}']))
+    for key in ('force_tol', 'v_tol', 'turn_radius', 'max_arc_angle', 'max_route_length'):
+        # half the time the default: routes are then mostly plannable and the step mostly guides
+        g[key] = draw(st.one_of(st.just(getattr(GuidanceParams(), key)), _in(BOUNDS[f'guidance.{key}'])))
     g['p_max'] = draw(_in(BOUNDS['guidance.p_max']))
     g['p_min'] = draw(_in(BOUNDS['guidance.p_min'], g['p_max']))
-    g['step_budget'] = draw(_in(BOUNDS['guidance.step_budget'], min(g['period'], _BUDGET)))
+    budget = min(g['period'], _BUDGET)
+    g['step_budget'] = draw(st.one_of(st.just(budget), _in(BOUNDS['guidance.step_budget'], budget)))
     lo, hi = sorted(draw(st.lists(_in(BOUNDS['guidance.tf_search']), min_size=2, max_size=2, unique=True)))
     g['tf_search'] = (lo, hi)
     g['index_evaluation'] = draw(st.sampled_from([e.value for e in IndexEvaluation]))
@@ -73,19 +86,51 @@ def configs(draw: st.DrawFn) -> Config:
     return config_from_mapping({'robot': robot, 'guidance': g, 'terrain': terrain, 'mode': mode})
 
 
-poses = st.builds(Pose2D, st.floats(-60, 60), st.floats(-60, 60), st.floats(-7, 7))
-measurements = st.builds(
-    Measurement, st.floats(0.0, 1e6), _any(60.0), _any(60.0), _any(7.0), _any(2.0), _any(2.0), _any(300.0),
-    _any(1.2), st.one_of(st.none(), _any(10.0)))
+poses = st.builds(Pose2D, st.floats(-20, 20), st.floats(-20, 20), st.floats(-7, 7))
+
+
+@st.composite
+def goals(draw: st.DrawFn, start: Pose2D) -> Pose2D:
+    """A goal 0-30 m from the start (or, rarely, the start itself)."""
+    if draw(st.integers(0, 15)) == 0:
+        return start
+    d, phi = draw(st.floats(0.0, 30.0)), draw(st.floats(-math.pi, math.pi))
+    return Pose2D(start.x + d * math.cos(phi), start.y + d * math.sin(phi), draw(st.floats(-7, 7)))
+
+
+@st.composite
+def walks(draw: st.DrawFn, start: Pose2D, cfg: Config) -> list[Measurement]:
+    """One to three measurements a period apart, near the start, with plausible or any finite fields."""
+    t = draw(st.floats(0.0, 1e4))
+    period, f_tol = cfg.guidance.period, cfg.guidance.force_tol
+    out = []
+    for k in range(draw(st.integers(1, 3))):
+        out.append(Measurement(
+            t + k * period if draw(st.integers(0, 7)) else draw(_FINITE),
+            _mostly(draw, st.floats(start.x - 5.0, start.x + 5.0)),
+            _mostly(draw, st.floats(start.y - 5.0, start.y + 5.0)),
+            _mostly(draw, st.floats(start.theta - 1.0, start.theta + 1.0)),
+            _mostly(draw, st.floats(0.0, 2.0)), _mostly(draw, st.floats(-1.0, 1.0)),
+            _mostly(draw, st.floats(f_tol, f_tol + 100.0)), _mostly(draw, st.floats(-0.5, 0.5)),
+            draw(st.one_of(st.none(), st.none(), st.none(), _FINITE))))
+    return out
+
+
 wheel_speeds = st.floats(-100.0, 100.0)
 
 
 @settings(max_examples=300, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(configs(), poses, poses, st.lists(measurements, min_size=1, max_size=3), wheel_speeds, wheel_speeds)
-def test_in_bounds_configs_give_finite_gains_and_torques(cfg: Config, start: Pose2D, goal: Pose2D,
-                                                         ms: list[Measurement], w_r: float, w_l: float) -> None:
+@given(configs(), poses, st.data(), wheel_speeds, wheel_speeds)
+def test_in_bounds_configs_give_finite_gains_and_torques(cfg: Config, start: Pose2D, data: st.DataObject,
+                                                         w_r: float, w_l: float) -> None:
     """Any in-bounds Config, route and finite measurements: finite gains, plan and torque_law output."""
+    check_steps(cfg, start, data.draw(goals(start)), data.draw(walks(start, cfg)), w_r, w_l)
+
+
+def check_steps(cfg: Config, start: Pose2D, goal: Pose2D, ms: list[Measurement], w_r: float, w_l: float) -> list:
+    """Step the guidance through ``ms`` and assert every output finite; return the outputs."""
+    outs = []
     g = Guidance(cfg)
     try:
         g.plan_route(start, goal)
@@ -108,3 +153,5 @@ def test_in_bounds_configs_give_finite_gains_and_torques(cfg: Config, start: Pos
             assert all(math.isfinite(v) for v in (out.t_f, out.p, out.a))
             assert out.arrival_time is None or math.isfinite(out.arrival_time)
             assert all(np.isfinite(v).all() for v in out.predicted().values())
+        outs.append(out)
+    return outs

@@ -129,7 +129,7 @@ def test_speed_scalings_at_the_loop_bound_stay_finite() -> None:
     with pytest.raises(ParameterError, match='guidance.rho_i'):
         GuidanceParams(rho_i=1.5, max_iterations=10000)
     with pytest.raises(ParameterError, match='guidance.rho_d'):
-        GuidanceParams(rho_d=0.5, max_iterations=10000)
+        GuidanceParams(rho_d=0.5, rho_i=1.0001, max_iterations=10000)
 
 
 # -- bounded routes ----------------------------------------------------------------------------
@@ -150,8 +150,8 @@ def test_a_non_finite_goal_is_a_planning_error(goal: Pose2D) -> None:
 
 def test_a_route_longer_than_the_bound_is_refused() -> None:
     """Start and goal within the bound, but the planned path longer: refused with its length."""
-    g = Guidance(Config(guidance=GuidanceParams(max_route_length=8.6)))  # 8.49 m apart, the path is 9.01 m
-    with pytest.raises(PlanningError, match=r'9\.009 m.*max_route_length = 8\.6 m'):
+    g = Guidance(Config(guidance=GuidanceParams(max_route_length=8.6)))  # 8.49 m apart, the path is 8.925 m
+    with pytest.raises(PlanningError, match=r'8\.925 m.*max_route_length = 8\.6 m'):
         g.plan_route(START, GOAL)
 
 
@@ -252,7 +252,7 @@ def test_an_overrun_returns_before_the_remaining_work(monkeypatch: pytest.Monkey
         return real(*args, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(gains_module, 'evaluate_candidates', counted)
-    big = GuidanceParams(max_iterations=10000, rho_d=0.9995, period_samples=1000, cost_samples=1000,
+    big = GuidanceParams(max_iterations=10000, rho_d=0.9995, rho_i=1.001, period_samples=1000, cost_samples=200,
                          tf_candidates=200, step_budget=0.05)
     g = Guidance(Config(guidance=big))
     g.set_route([Pose2D(0.0, 3.0, math.pi / 2)])

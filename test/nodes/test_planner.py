@@ -234,8 +234,8 @@ def test_goals_beyond_the_route_length_are_refused(rig: _Rig) -> None:
     assert 'beyond route.max_length = 100 m' in (rig.status('goal')[1] or '')
     r = rig.planner.set_parameters([Parameter('route.max_length', value=8.6)])[0]
     assert r.successful
-    rig.goal(6.0, 6.0, math.pi / 2)  # 8.49 m away, but the route is 9.009 m long
-    assert rig.spin_until(lambda: '9.009 m' in (rig.status('goal')[1] or ''))
+    rig.goal(6.0, 6.0, math.pi / 2)  # 8.49 m away, but the route is 8.925 m long
+    assert rig.spin_until(lambda: '8.925 m' in (rig.status('goal')[1] or ''))
     assert rig.status('goal')[0] == ERROR and 'route.max_length = 8.6 m' in (rig.status('goal')[1] or '')
     assert not rig.got
     rig.goal(3.0, 4.0, math.pi / 2)

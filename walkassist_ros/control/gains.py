@@ -9,7 +9,10 @@ a = rho_i^n. The paper's while-loops have no bound; here n runs to at most
 ``max_iterations``. The constant-speed plan is evaluated first (it is the
 common case), then the loop's candidates in vectorised batches, n = 1-8,
 9-40, then the rest; the first n that ends the loop is the one the loop
-would find.
+would find. A batch holds at most ``MAX_BATCH`` candidate-samples (larger
+ones are split in order), which bounds its memory and the time between two
+checks of the step's time budget (a :class:`StepBudget`, checked before
+every batch).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from walkassist_ros.control.flatness import brake_gains, flat_state, passive_index
-from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, TimeTransform, _chain
+from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, StepBudget, TimeTransform, _chain
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -29,12 +32,14 @@ if TYPE_CHECKING:
     from walkassist_ros.control.params import GuidanceParams, Mode, RobotParams
     from walkassist_ros.control.terrain import Terrain
 
-__all__ = ['Evaluation', 'Selection', 'evaluate_candidates', 'select_trajectory']
+__all__ = ['MAX_BATCH', 'Evaluation', 'Selection', 'evaluate_candidates', 'select_trajectory']
 
 log = logging.getLogger(__name__)
 
 #: Batches of n evaluated at once: the loops mostly end within the first.
 _BATCHES = ((1, 8), (9, 40), (41, 10**9))
+#: Most candidates x evaluation times in one batch [1]. The defaults' largest batch, 160 x 26, is one.
+MAX_BATCH = 8192
 _ONE = np.ones(1)
 
 Planner = Literal['constant', 'decelerate', 'accelerate']
@@ -94,16 +99,30 @@ def evaluate_candidates(
                       gains.K_r, gains.K_l)
 
 
+def _batches(max_iterations: int, samples: int) -> list[tuple[int, int]]:
+    """The n ranges (first, last) evaluated at once: _BATCHES up to max_iterations, split to MAX_BATCH."""
+    size = max(1, MAX_BATCH // max(samples, 1))
+    out = []
+    for first, last in _BATCHES:
+        if first > max_iterations:
+            break
+        last = min(last, max_iterations)
+        out += [(lo, min(lo + size - 1, last)) for lo in range(first, last + 1, size)]
+    return out
+
+
 def select_trajectory(
     base: QuinticTrajectory, force: float, times: NDArray, terrain: Terrain,
     robot: RobotParams, params: GuidanceParams, mode: Mode, v_from: int = 0,
+    budget: StepBudget | None = None,
 ) -> Selection:
     """Run the algorithm for brake gain K selection (Section V) on a constant-speed plan.
 
     ``force`` F [N] >= F_tol and the walker moving at v >= v_tol are the
     caller's to check (the algorithm's first branch, K = 0). ``times`` [s]
     are where p, v and omega are evaluated (see ``index_evaluation``), v and
-    omega from ``times[v_from]`` on.
+    omega from ``times[v_from]`` on. ``budget`` is checked before each batch of
+    the loop (StepOverrun once it is spent).
     """
     pr = params
     ev = evaluate_candidates(base, _ONE, times, force, terrain, robot, mode, pr.gamma, v_from)
@@ -115,10 +134,10 @@ def select_trajectory(
     rho = pr.rho_d if slow else pr.rho_i
     ns = np.empty(0)
     pn = vn = np.empty(0)
-    for first, last in _BATCHES:
-        if first > pr.max_iterations:
-            break
-        ns = np.arange(first, min(last, pr.max_iterations) + 1)
+    for first, last in _batches(pr.max_iterations, len(times)):
+        if budget is not None:
+            budget.check('gain selection')
+        ns = np.arange(first, last + 1)
         ev = evaluate_candidates(base, rho ** ns.astype(float), times, force, terrain, robot, mode, pr.gamma,
                                  v_from)
         pn, vn, wn = ev.p, ev.v, ev.omega

@@ -27,6 +27,13 @@ Choices the paper leaves open, and ours:
   instead of rolling freely (the paper's K = 0). At a standstill where the
   push cannot move the walker forwards (brakes only, uphill) the holding
   brake is engaged, and the walker never rolls back.
+- Bounded work and numbers: a route (planned, set, or from the walker to
+  its current waypoint) longer than ``max_route_length`` is refused; a step
+  that runs past ``step_budget`` (time.perf_counter, checked in the t_f
+  search, the gain loop and between waypoints) is cut short: it brakes as
+  when planning fails and says so (``GuidanceOutput.overrun``); a plan
+  whose gains or predicted path are not finite is a failed plan. None of
+  these checks changes a number of a plan that passes them.
 """
 
 from __future__ import annotations
@@ -34,21 +41,28 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from walkassist_ros.control.errors import PlanningError
+from walkassist_ros.control.errors import ParameterError, PlanningError, StepOverrun
 from walkassist_ros.control.flatness import brake_gains, flat_state
 from walkassist_ros.control.gains import Selection, select_trajectory
 from walkassist_ros.control.law import needs_hold, net_push
 from walkassist_ros.control.params import Config, IndexEvaluation
 from walkassist_ros.control.path import Pose2D, StaticPath, plan_path
 from walkassist_ros.control.terrain import CubicSlope, Terrain, terrain_from_config
-from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, plan_constant_speed
+from walkassist_ros.control.trajectory import (
+    QuinticTrajectory,
+    ScaledTrajectory,
+    StepBudget,
+    plan_constant_speed,
+    prepare_speed_cost,
+)
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -59,6 +73,9 @@ log = logging.getLogger(__name__)
 
 #: Fraction of a period within which a waypoint counts as reached, or the goal as committed.
 COMMIT_FRACTION = 0.3
+#: Largest brake gain [N m s/rad] a plan may ask for: beyond it the plan has failed numerically (at the
+#: singular wheel speed of eq. (20), 1e-3 rad/s, it would be 1e9 N m).
+MAX_GAIN = 1e12
 
 
 class Action(str, Enum):
@@ -175,7 +192,8 @@ class GuidanceOutput:
     The gains for the coming period (``schedule``); the passive index p,
     speed scaling a and planner chosen for the current waypoint; which
     waypoint is current (index into the route); whether the goal is reached
-    and, when the plan reaches the goal, the absolute arrival time [s].
+    and, when the plan reaches the goal, the absolute arrival time [s];
+    whether the step ran past its budget and was cut short (``overrun``).
     """
 
     t: float
@@ -191,6 +209,7 @@ class GuidanceOutput:
     t_f: float = math.nan
     saturated: bool = False
     message: str = ''
+    overrun: bool = False
 
     @property
     def hold(self) -> bool:
@@ -238,27 +257,68 @@ class Guidance:
         self._committed: GuidanceOutput | None = None
         dt = self.params.period
         self._period_times = np.linspace(0.0, dt, self.params.period_samples)
+        prepare_speed_cost(self.params.cost_samples)  # not in a step: no budget check can cut it short
+        #: The clock [s] of the step budget (time.perf_counter; a test may replace it).
+        self.clock: Callable[[], float] = time.perf_counter
 
     # -- route -------------------------------------------------------------
 
     def plan_route(self, start: Pose2D, goal: Pose2D) -> StaticPath:
-        """Plan the static path (Section IV-A) and take its waypoints as the route (steps 1-3)."""
-        slope = self._slope_of
-        self.path = plan_path(start, goal, turn_radius=self.params.turn_radius,
-                              max_arc_angle=self.params.max_arc_angle, slope=slope)
-        self.set_route(self.path.waypoints)
-        return self.path
+        """Plan the static path (Section IV-A) and take its waypoints as the route (steps 1-3).
+
+        Raises PlanningError, and keeps the current route, when start or goal [m, m, rad] is not
+        finite, lies farther than ``max_route_length`` [m] from the other, or the planned path
+        is longer than that.
+        """
+        limit = self.params.max_route_length
+        for name, pose in (('start', start), ('goal', goal)):
+            for key in ('x', 'y', 'theta'):
+                if not _finite(getattr(pose, key)):
+                    msg = f'{name}.{key} must be a finite number, got {getattr(pose, key)!r}'
+                    raise PlanningError(msg)
+        distance = math.hypot(goal.x - start.x, goal.y - start.y)
+        if not distance <= limit:
+            msg = (f'goal ({goal.x:.6g}, {goal.y:.6g}) is {distance:.6g} m from the start ({start.x:.6g}, '
+                   f'{start.y:.6g}), beyond guidance.max_route_length = {limit:g} m')
+            raise PlanningError(msg)
+        try:
+            path = plan_path(start, goal, turn_radius=self.params.turn_radius,
+                             max_arc_angle=self.params.max_arc_angle, slope=self._slope_of)
+        except ParameterError as err:
+            raise PlanningError(str(err)) from err
+        if not path.length <= limit:
+            msg = (f'the route to ({goal.x:.6g}, {goal.y:.6g}) is {path.length:.3f} m long, beyond '
+                   f'guidance.max_route_length = {limit:g} m')
+            raise PlanningError(msg)
+        self._check_route(path.waypoints)
+        self.path = path
+        self.set_route(path.waypoints)
+        return path
 
     def _slope_of(self, y: float) -> float:
         return self.terrain.eval_scalar(y)[1]
 
-    def set_route(self, waypoints: Sequence[Pose2D]) -> None:
-        """Follow these waypoints [m, m, rad] in order, the last being the goal; restarts the guidance."""
+    def _check_route(self, waypoints: Sequence[Pose2D]) -> None:
         for k, w in enumerate(waypoints):
             if not all(_finite(c) for c in (w.x, w.y, w.theta)):
                 msg = f'waypoint {k} is not finite: {w}'
                 raise PlanningError(msg)
-        self.route = tuple(waypoints)
+        length = math.fsum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(waypoints, waypoints[1:]))
+        limit = self.params.max_route_length
+        if not length <= limit:
+            msg = (f'route of {length:.6g} m through {len(waypoints)} waypoints is longer than '
+                   f'guidance.max_route_length = {limit:g} m')
+            raise PlanningError(msg)
+
+    def set_route(self, waypoints: Sequence[Pose2D]) -> None:
+        """Follow these waypoints [m, m, rad] in order, the last being the goal; restarts the guidance.
+
+        Raises PlanningError, and keeps the current route, when a waypoint is not finite or the
+        polyline through them is longer than ``max_route_length`` [m].
+        """
+        waypoints = tuple(waypoints)
+        self._check_route(waypoints)
+        self.route = waypoints
         if self.path is not None and self.path.waypoints != self.route:
             self.path = None
         self.index = 0
@@ -273,7 +333,13 @@ class Guidance:
     # -- the step ------------------------------------------------------------
 
     def step(self, m: Measurement) -> GuidanceOutput:
-        """One MPC step (steps 4-6): gains for the period starting at m.t [s]."""
+        """One MPC step (steps 4-6): gains for the period starting at m.t [s].
+
+        It never raises for a Measurement of numbers: a plan that fails (PlanningError, or a
+        floating-point error on extreme input) and a step past ``step_budget`` [s] give braking
+        with the release gain and a message (``overrun`` True for the latter).
+        """
+        budget = StepBudget(self.params.step_budget, self.clock)
         bad = m.invalid_fields()
         if bad:
             return self._brake(m, Action.INVALID, f'measurement not finite: {", ".join(bad)}')
@@ -308,17 +374,24 @@ class Guidance:
             return GuidanceOutput(m.t, Action.START, GainSchedule(), self.index,
                                   message='starting: K = 0 below v_tol')
         try:
-            return self._guide(m)
-        except PlanningError as err:
+            with np.errstate(all='ignore'):  # extreme input: the checks below catch what is not finite
+                return self._guide(m, budget)
+        except StepOverrun as err:
+            text = (f'guidance step cut short after {err.elapsed * 1e3:.3f} ms (budget {p.step_budget * 1e3:g} ms, '
+                    f'in the {err.where}): braking')
+            log.warning('%s', text)
+            return self._brake(m, Action.RELEASED, text, overrun=True)
+        except (PlanningError, ArithmeticError, ValueError) as err:
             log.warning('planning failed: %s', err)
             return self._brake(m, Action.RELEASED, f'planning failed: {err}')
 
-    def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False) -> GuidanceOutput:
+    def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False,
+               overrun: bool = False) -> GuidanceOutput:
         standing = _finite(m.v) and abs(m.v) < self.params.standstill_speed
         p = self.params
         schedule = GainSchedule(brake=p.hold_gain if hold else p.release_gain, hold=hold or standing)
         return GuidanceOutput(m.t if _finite(m.t) else math.nan, action, schedule, self.index,
-                              goal_reached=self.goal_reached, message=message)
+                              goal_reached=self.goal_reached, message=message, overrun=overrun)
 
     def _along(self, w: Pose2D, x: float, y: float) -> float:
         """Distance [m] from (x, y) to the line through w normal to its planar heading (negative: past it)."""
@@ -339,8 +412,9 @@ class Guidance:
         z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
         return CubicSlope.fit(m.y, z_now, m.slope, w.y, z_w, math.atan(z1_w))
 
-    def _guide(self, m: Measurement) -> GuidanceOutput:
+    def _guide(self, m: Measurement, budget: StepBudget) -> GuidanceOutput:
         dt = self.params.period
+        limit = self.params.max_route_length
         pieces: list[PlanPiece] = []
         first: Selection | None = None
         first_tf = math.nan
@@ -353,15 +427,22 @@ class Guidance:
         horizon = dt
         while True:
             w = self.route[index]
+            if pieces:
+                budget.check('next waypoint')
+            reach = math.hypot(w.x - state[0], w.y - state[1])
+            if not reach <= limit:
+                msg = f'waypoint {index} is {reach:.6g} m away, beyond guidance.max_route_length = {limit:g} m'
+                raise PlanningError(msg)
             meas = Measurement(m.t + t_rel, state[0], state[1], state[2], state[3], state[4], m.force,
                                slope_alpha, z_now)
             terrain = self._slope_model(meas, w)
             base = plan_constant_speed(*state, w, terrain, search=self.params.tf_search,
                                        candidates=self.params.tf_candidates, samples=self.params.cost_samples,
-                                       end_curvature=self._curvature(index))
+                                       end_curvature=self._curvature(index), budget=budget)
             span = min(horizon - t_rel, base.tf)
             times, v_from = self._index_times(span, base.tf)
-            sel = select_trajectory(base, m.force, times, terrain, self.robot, self.params, self.mode, v_from)
+            sel = select_trajectory(base, m.force, times, terrain, self.robot, self.params, self.mode, v_from,
+                                    budget)
             tf = sel.trajectory.tf
             if first is None:
                 first, first_tf = sel, tf
@@ -393,6 +474,7 @@ class Guidance:
             first.n, first.planner, first_tf, first.saturated,
             'approaching the goal' if arrival is not None else '',
         )
+        _check_finite(out)
         if arrival is not None:
             self._committed = out
         return out
@@ -431,3 +513,19 @@ class Guidance:
         fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
         g = brake_gains(fs, force, self.robot, self.mode)
         return PlanPiece(start, end, tuple(g.K_r.tolist()), tuple(g.K_l.tolist()), sel.trajectory, origin)
+
+
+def _check_finite(out: GuidanceOutput) -> None:
+    """Raise PlanningError unless the plan's gains (|K| <= MAX_GAIN), numbers and predicted path are finite."""
+    for piece in out.schedule.pieces:
+        k = np.asarray((piece.K_r, piece.K_l), dtype=float)
+        if not (np.isfinite(k).all() and np.abs(k).max() <= MAX_GAIN):
+            msg = f'the plan from t = {piece.start:.3f} s has gains that are not finite or beyond {MAX_GAIN:g} N m s/rad'
+            raise PlanningError(msg)
+    numbers = (out.p, out.a, out.t_f, 0.0 if out.arrival_time is None else out.arrival_time)
+    if not all(math.isfinite(v) for v in numbers):
+        msg = f'the plan is not finite (p = {out.p}, a = {out.a}, t_f = {out.t_f} s, arrival {out.arrival_time} s)'
+        raise PlanningError(msg)
+    if not all(np.isfinite(v).all() for v in out.predicted().values()):
+        msg = 'the predicted path of the plan is not finite'
+        raise PlanningError(msg)

@@ -24,6 +24,8 @@ from typing import Any
 from walkassist_ros.control.errors import ParameterError
 
 __all__ = [
+    'BOUNDS',
+    'Bound',
     'Config',
     'GuidanceParams',
     'IndexEvaluation',
@@ -32,6 +34,7 @@ __all__ = [
     'config_from_mapping',
     'load_config',
     'DEFAULT_CONFIG',
+    'MAX_SPEED_SCALING',
 ]
 
 
@@ -72,21 +75,100 @@ class IndexEvaluation(str, Enum):
     PLAN = 'plan'
 
 
-def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        msg = f'{name} must be a positive finite number, got {value!r}'
+@dataclass(frozen=True, slots=True)
+class Bound:
+    """The interval a parameter must lie in, in its SI unit; an open end excludes its value."""
+
+    low: float
+    high: float
+    #: SI unit of the parameter ('' for dimensionless), for messages.
+    unit: str = ''
+    low_open: bool = False
+    high_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` is a finite number within the interval."""
+        if not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        """The interval as ``[low, high]``, round brackets at open ends, with the unit."""
+        text = f'{"(" if self.low_open else "["}{self.low:g}, {self.high:g}{")" if self.high_open else "]"}'
+        return f'{text} {self.unit}' if self.unit else text
+
+
+_TWO_PI = 2.0 * math.pi
+
+#: The bounds of every numeric parameter of the Config, by dotted name (``tf_search``: each end).
+#: They hold every value used in config/, test/ and docs/, and are finite so that no parameter can ask
+#: the guidance for an unbounded amount of work or memory (the search sizes) or for a non-finite
+#: number (masses, gains, times). The node descriptors (``nodes/common.config_param_specs``) use them.
+#: cost_samples stops at 200: its Gauss-Legendre rule is computed once per value (an eigenvalue
+#: problem of that size, about 0.5 s at 1000 on the robot PC) and it integrates a quintic's speed.
+BOUNDS: dict[str, Bound] = {
+    'robot.mass': Bound(1.0, 1000.0, 'kg'),
+    'robot.inertia_11': Bound(1e-3, 1000.0, 'kg m^2'),
+    'robot.inertia_22': Bound(1e-3, 1000.0, 'kg m^2'),
+    'robot.inertia_33': Bound(1e-3, 1000.0, 'kg m^2'),
+    'robot.inertia_13': Bound(-1000.0, 1000.0, 'kg m^2'),
+    'robot.wheel_radius': Bound(0.01, 1.0, 'm'),
+    'robot.half_track': Bound(0.05, 2.0, 'm'),
+    'robot.gravity': Bound(1.0, 30.0, 'm/s^2'),
+    'guidance.period': Bound(0.01, 10.0, 's'),
+    'guidance.v_bar': Bound(0.01, 5.0, 'm/s'),
+    'guidance.omega_bar': Bound(0.01, 10.0, 'rad/s'),
+    'guidance.force_tol': Bound(0.0, 100.0, 'N'),
+    'guidance.v_tol': Bound(1e-3, 1.0, 'm/s'),
+    'guidance.p_min': Bound(0.0, 100.0),
+    'guidance.p_max': Bound(0.0, 100.0),
+    'guidance.beta': Bound(0.5, 1.0, low_open=True, high_open=True),
+    'guidance.rho_d': Bound(0.5, 1.0, high_open=True),
+    'guidance.rho_i': Bound(1.0, 2.0, low_open=True),
+    'guidance.gamma': Bound(0.01, 100.0, 's'),
+    'guidance.max_iterations': Bound(1, 10000),
+    'guidance.turn_radius': Bound(0.1, 100.0, 'm'),
+    'guidance.max_arc_angle': Bound(0.01, _TWO_PI, 'rad'),
+    'guidance.period_samples': Bound(3, 1000),
+    'guidance.cost_samples': Bound(8, 200),
+    'guidance.tf_search': Bound(0.01, 100.0),
+    'guidance.tf_candidates': Bound(8, 200),
+    'guidance.waypoint_tolerance': Bound(1e-4, 10.0, 'm'),
+    'guidance.standstill_speed': Bound(0.0, 1.0, 'm/s'),
+    'guidance.release_gain': Bound(1e-3, 100.0, 'N m s/rad'),
+    'guidance.hold_gain': Bound(1e-3, 1000.0, 'N m s/rad'),
+    'guidance.torque_limit': Bound(0.01, 1000.0, 'N m'),
+    'guidance.max_route_length': Bound(1.0, 10000.0, 'm'),
+    'guidance.step_budget': Bound(1e-9, 10.0, 's'),
+    'terrain.height': Bound(-10.0, 10.0, 'm'),
+    'terrain.steepness': Bound(1e-3, 100.0, '1/m'),
+    'terrain.center': Bound(-10000.0, 10000.0, 'm'),
+}
+
+#: Largest speed scaling a = rho_i^n (and smallest 1/a = rho_d^n) the gain loops may reach at their
+#: bound n = max_iterations [1]: beyond it a plan is sped up or slowed down absurdly (and rho^n could
+#: overflow or vanish). The defaults reach 1.02^200 = 52 and 0.98^200 = 0.018.
+MAX_SPEED_SCALING = 1e6
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_bound(name: str, value: object, *, integer: bool = False) -> None:
+    """Raise ParameterError unless ``value`` is a number (an integer if asked) within BOUNDS[name]."""
+    bound = BOUNDS[name]
+    if integer:
+        if not isinstance(value, int) or isinstance(value, bool):
+            msg = f'{name} must be an integer in {bound}, got {value!r}'
+            raise ParameterError(msg)
+    elif not (_is_number(value) and math.isfinite(value)):  # type: ignore[arg-type]
+        msg = f'{name} must be a finite number in {bound}, got {value!r}'
         raise ParameterError(msg)
-
-
-def _check_nonnegative(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        msg = f'{name} must be a non-negative finite number, got {value!r}'
-        raise ParameterError(msg)
-
-
-def _check_finite(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value)):
-        msg = f'{name} must be a finite number, got {value!r}'
+    if not bound.contains(value):  # type: ignore[arg-type]
+        msg = f'{name} must lie in {bound}, got {value!r}'
         raise ParameterError(msg)
 
 
@@ -112,10 +194,9 @@ class RobotParams:
     gravity: float = 9.81
 
     def __post_init__(self) -> None:
-        """Validate every field."""
-        for name in ('mass', 'inertia_11', 'inertia_22', 'inertia_33', 'wheel_radius', 'half_track', 'gravity'):
-            _check_positive(f'robot.{name}', getattr(self, name))
-        _check_finite('robot.inertia_13', self.inertia_13)
+        """Validate every field against its bounds (:data:`BOUNDS`)."""
+        for f in dataclasses.fields(self):
+            _check_bound(f'robot.{f.name}', getattr(self, f.name))
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,38 +263,49 @@ class GuidanceParams:
     hold_gain: float = 2.0
     #: Largest torque a wheel drive may apply, N m (each wheel, brake and motor).
     torque_limit: float = 10.0
+    #: Longest route the guidance plans or follows, m: a planned path, the polyline of a route that
+    #: is set, and the distance from the walker to its current waypoint. Not in the paper; 100 m is
+    #: far beyond a walk between two rooms, and keeps every plan's numbers finite.
+    max_route_length: float = 100.0
+    #: Longest time a guidance step may compute, s (time.perf_counter), at most the period: past it
+    #: the step is cut short and brakes (GuidanceOutput.overrun). Not in the paper; a step takes
+    #: about 1 ms, the default leaves the rest of the 0.25 s period to the torque law.
+    step_budget: float = 0.1
 
     def __post_init__(self) -> None:
-        """Validate every field."""
-        for name in ('period', 'v_bar', 'omega_bar', 'v_tol', 'gamma', 'turn_radius', 'waypoint_tolerance'):
-            _check_positive(f'guidance.{name}', getattr(self, name))
-        for name in ('release_gain', 'hold_gain', 'torque_limit'):
-            _check_positive(f'guidance.{name}', getattr(self, name))
-        for name in ('force_tol', 'p_min', 'p_max', 'standstill_speed'):
-            _check_nonnegative(f'guidance.{name}', getattr(self, name))
+        """Validate every field against its bounds (:data:`BOUNDS`), then the relations between fields."""
+        for f in dataclasses.fields(self):
+            name = f'guidance.{f.name}'
+            if name not in BOUNDS:
+                continue
+            value = getattr(self, f.name)
+            if f.name == 'tf_search':
+                if not (isinstance(value, tuple) and len(value) == 2):
+                    msg = f'guidance.tf_search must be (low, high) with 0 < low < high, got {value!r}'
+                    raise ParameterError(msg)
+                for end in value:
+                    _check_bound(name, end)
+            else:
+                _check_bound(name, value, integer=isinstance(f.default, int))
+        lo, hi = self.tf_search
+        if not lo < hi:
+            msg = f'guidance.tf_search must be (low, high) with 0 < low < high, got {self.tf_search!r}'
+            raise ParameterError(msg)
         if self.p_min > self.p_max:
             msg = f'guidance.p_min ({self.p_min}) must not exceed guidance.p_max ({self.p_max})'
             raise ParameterError(msg)
-        if not 0.5 < self.beta < 1.0:
-            msg = f'guidance.beta must lie in (0.5, 1), got {self.beta!r}'
+        if self.step_budget > self.period:
+            msg = f'guidance.step_budget ({self.step_budget:g} s) must not exceed guidance.period ({self.period:g} s)'
             raise ParameterError(msg)
-        if not 0.0 < self.rho_d < 1.0:
-            msg = f'guidance.rho_d must lie in (0, 1), got {self.rho_d!r}'
+        limit = math.log(MAX_SPEED_SCALING)
+        n = self.max_iterations
+        if n * math.log(self.rho_i) > limit:
+            msg = (f'guidance.rho_i ** guidance.max_iterations ({self.rho_i:g} ** {n}) must be at most '
+                   f'{MAX_SPEED_SCALING:g}, the largest speed scaling of the gain loop')
             raise ParameterError(msg)
-        if not (math.isfinite(self.rho_i) and self.rho_i > 1.0):
-            msg = f'guidance.rho_i must be greater than 1, got {self.rho_i!r}'
-            raise ParameterError(msg)
-        if not 0.0 < self.max_arc_angle <= 2 * math.pi:
-            msg = f'guidance.max_arc_angle must lie in (0, 2 pi] rad, got {self.max_arc_angle!r}'
-            raise ParameterError(msg)
-        for name, low in (('max_iterations', 1), ('period_samples', 3), ('cost_samples', 8), ('tf_candidates', 8)):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                msg = f'guidance.{name} must be an integer >= {low}, got {value!r}'
-                raise ParameterError(msg)
-        lo, hi = self.tf_search
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-            msg = f'guidance.tf_search must be (low, high) with 0 < low < high, got {self.tf_search!r}'
+        if -n * math.log(self.rho_d) > limit:
+            msg = (f'guidance.rho_d ** guidance.max_iterations ({self.rho_d:g} ** {n}) must be at least '
+                   f'{1.0 / MAX_SPEED_SCALING:g}, the smallest speed scaling of the gain loop')
             raise ParameterError(msg)
         if self.waypoint_turn_rate not in ('zero', 'path'):
             msg = f"guidance.waypoint_turn_rate must be 'zero' or 'path', got {self.waypoint_turn_rate!r}"
@@ -244,6 +336,14 @@ class Config:
         default_factory=lambda: {'kind': 'sigmoid', 'height': 0.3, 'steepness': 2.0, 'center': 3.0})
     #: Directory that relative file names in the terrain description are relative to.
     base_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        """Validate the sigmoid terrain's numbers against their bounds (the rest is terrain_from_config's)."""
+        terrain = self.terrain
+        if isinstance(terrain, Mapping) and terrain.get('kind', 'sigmoid') == 'sigmoid':
+            for key in ('height', 'steepness', 'center'):
+                if key in terrain:
+                    _check_bound(f'terrain.{key}', terrain[key])
 
     def replace(self, **changes: Any) -> Config:
         """Return a copy with some fields changed."""

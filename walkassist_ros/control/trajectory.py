@@ -14,12 +14,14 @@ through ``eval(t)``, in the manner of python-control's flatsys.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from walkassist_ros.control.errors import PlanningError
+from walkassist_ros.control.errors import PlanningError, StepOverrun
 from walkassist_ros.control.flatness import boundary_conditions
 
 if TYPE_CHECKING:
@@ -34,11 +36,38 @@ __all__ = [
     'ScaledTrajectory',
     'TimeTransform',
     'plan_constant_speed',
+    'prepare_speed_cost',
     'derivative_matrix',
     'quintic_coefficients',
     'SpeedCost',
+    'StepBudget',
     'speed_cost',
 ]
+
+
+class StepBudget:
+    """A time budget of ``seconds`` [s] from now on ``clock`` [s] (default time.perf_counter).
+
+    :meth:`check` raises :class:`~walkassist_ros.control.errors.StepOverrun` once the
+    budget is spent; the search loops call it between their passes, so that a step that
+    overruns is cut short there. It reads the clock and compares: no number of the
+    computation depends on it.
+    """
+
+    __slots__ = ('clock', 'deadline', 'seconds', 'start')
+
+    def __init__(self, seconds: float, clock: Callable[[], float] = time.perf_counter) -> None:
+        """Start the budget now."""
+        self.clock = clock
+        self.seconds = seconds
+        self.start = clock()
+        self.deadline = self.start + seconds
+
+    def check(self, where: str) -> None:
+        """Raise StepOverrun(where, elapsed [s]) if the budget is spent."""
+        now = self.clock()
+        if now > self.deadline:
+            raise StepOverrun(where, now - self.start)
 
 #: Gauss-Legendre nodes and weights on [0, 1] for the integral of eq. (24), by count.
 _GAUSS: dict[int, tuple[NDArray, NDArray]] = {}
@@ -283,6 +312,16 @@ def _powers(n: int) -> tuple[NDArray, NDArray, NDArray]:
     return _POWERS[n]
 
 
+def prepare_speed_cost(samples: int) -> None:
+    """Compute now (once per count) the quadrature nodes of :class:`SpeedCost` with ``samples`` nodes.
+
+    Their Gauss-Legendre rule is an eigenvalue problem of that size, the one part of a step
+    that no budget check can interrupt; :class:`~walkassist_ros.control.guidance.Guidance`
+    calls this when it is built, so that its steps find the nodes cached.
+    """
+    _powers(samples)
+
+
 class SpeedCost:
     """J(t_f) = 1/t_f * integral_0^t_f (v(t) - v(0))^2 dt of eq. (24) [m^2/s^2] for fixed boundary conditions.
 
@@ -327,7 +366,7 @@ def speed_cost(bc: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: i
 def plan_constant_speed(
     x: float, y: float, theta: float, v: float, omega: float, goal: Pose2D, terrain: Terrain, *,
     search: tuple[float, float] = (0.6, 3.0), candidates: int = 24, samples: int = 16,
-    end_curvature: float = 0.0,
+    end_curvature: float = 0.0, budget: StepBudget | None = None,
 ) -> QuinticTrajectory:
     """The constant-speed trajectory from a state to a waypoint, eqs. (21)-(24).
 
@@ -338,7 +377,8 @@ def plan_constant_speed(
     coefficients by eq. (22), t_f [s] by minimising J of eq. (24) over a
     geometric grid of candidates between search[0] and search[1] times
     distance / speed (extended once when the best lies at an end), refined
-    to the vertex of the parabola through the best three.
+    to the vertex of the parabola through the best three. ``budget``: checked after each pass
+    of the search (StepOverrun once it is spent).
     """
     if not v > 0.0:
         msg = f'a constant-speed trajectory needs a positive speed, got v = {v!r} m/s'
@@ -355,12 +395,16 @@ def plan_constant_speed(
     cost_of = SpeedCost(bc, v, terrain, samples)
     grid = t_nominal * unit
     cost = cost_of(grid)
+    if budget is not None:
+        budget.check('t_f search')
     k = int(np.argmin(cost))
     if k in (0, candidates - 1):
         # the minimum lies at an end of the search range: search beyond it once
         factor = unit[-1] / unit[0]
         grid = grid * (factor if k else 1.0 / factor)
         cost = cost_of(grid)
+        if budget is not None:
+            budget.check('t_f search')
         k = int(np.argmin(cost))
     tf = float(grid[k])
     if 0 < k < candidates - 1:

@@ -76,6 +76,7 @@ from rclpy.time import Time
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import (
+    BOUNDS,
     Config,
     GuidanceParams,
     IndexEvaluation,
@@ -277,68 +278,82 @@ def install_validator(node: Node, specs: Iterable[ParamSpec],
     return ParameterValidator(node, specs, cross_check=cross_check, on_change=on_change)
 
 
-# Units, ranges and descriptions of the library's Config fields (params.py is the source of
-# the values and of the full validation; these make the descriptors informative).
-_ROBOT_META: dict[str, tuple[str, str, float | None, float | None]] = {
-    'mass': ('mass m of the walker (and the part of the user it carries)', 'kg', 0.0, None),
-    'inertia_11': ('body inertia I11 about the forward axis', 'kg m^2', 0.0, None),
-    'inertia_22': ('body inertia I22 about the lateral axis', 'kg m^2', 0.0, None),
-    'inertia_33': ('body inertia I33 about the vertical axis', 'kg m^2', 0.0, None),
-    'inertia_13': ('product of inertia I13', 'kg m^2', None, None),
-    'wheel_radius': ('wheel radius r', 'm', 0.0, None),
-    'half_track': ('half the distance b between the wheels', 'm', 0.0, None),
-    'gravity': ('gravitational acceleration g', 'm/s^2', 0.0, None),
+# Descriptions of the library's Config fields (params.py is the source of the values, of their
+# units and bounds, BOUNDS, and of the full validation; these make the descriptors informative).
+_ROBOT_META: dict[str, str] = {
+    'mass': 'mass m of the walker (and the part of the user it carries)',
+    'inertia_11': 'body inertia I11 about the forward axis',
+    'inertia_22': 'body inertia I22 about the lateral axis',
+    'inertia_33': 'body inertia I33 about the vertical axis',
+    'inertia_13': 'product of inertia I13',
+    'wheel_radius': 'wheel radius r',
+    'half_track': 'half the distance b between the wheels',
+    'gravity': 'gravitational acceleration g',
 }
-_GUIDANCE_META: dict[str, tuple[str, str, float | None, float | None]] = {
-    'period': ('MPC period dt (the guidance step runs every period on the node clock)', 's', 0.0, None),
-    'v_bar': ('desired walking speed v_bar', 'm/s', 0.0, None),
-    'omega_bar': ('desired turning speed omega_bar', 'rad/s', 0.0, None),
-    'force_tol': ('handle force below which K = 0 (user not pushing)', 'N', 0.0, None),
-    'v_tol': ('speed below which K = 0 (start from rest)', 'm/s', 0.0, None),
-    'p_min': ('minimum passive index p_min, eq. (29)', '', 0.0, None),
-    'p_max': ('maximum passive index p_max, eq. (29)', '', 0.0, None),
-    'beta': ('speed-increase margin beta in (0.5, 1)', '', 0.5, 1.0),
-    'rho_d': ('deceleration factor rho_d in (0, 1)', '', 0.0, 1.0),
-    'rho_i': ('acceleration factor rho_i > 1', '', 1.0, None),
-    'gamma': ('time constant gamma of the speed scaling, eq. (26)', 's', 0.0, None),
-    'max_iterations': ('bound on n in the gain-selection loops', '', 1, None),
-    'turn_radius': ('radius c of the planner tangent circles', 'm', 0.0, None),
-    'max_arc_angle': ('largest arc angle theta_m before an arc is split', 'rad', 0.0, 2 * math.pi),
-    'index_evaluation': ('where p, v, omega are evaluated in the gain loops', '', None, None),
-    'period_samples': ('samples of a control period for p, v, omega, K', '', 3, None),
-    'cost_samples': ('samples of the plan for the integral of eq. (24)', '', 8, None),
-    'tf_search': ('t_f search interval as multiples of distance / speed', '', None, None),
-    'tf_candidates': ('t_f candidates per search pass', '', 8, None),
-    'waypoint_tolerance': ('distance to the waypoint normal line counted as reached', 'm', 0.0, None),
-    'standstill_speed': ('speed below which the holding brake may engage', 'm/s', 0.0, None),
-    'release_gain': ('brake gain when released, at the goal or on invalid input', 'N m s/rad', 0.0, None),
-    'hold_gain': ('holding-brake gain while it engages', 'N m s/rad', 0.0, None),
-    'torque_limit': ('largest torque per wheel (brake and motor)', 'N m', 0.0, None),
+_GUIDANCE_META: dict[str, str] = {
+    'period': 'MPC period dt (the guidance step runs every period on the node clock)',
+    'v_bar': 'desired walking speed v_bar',
+    'omega_bar': 'desired turning speed omega_bar',
+    'force_tol': 'handle force below which K = 0 (user not pushing)',
+    'v_tol': 'speed below which K = 0 (start from rest)',
+    'p_min': 'minimum passive index p_min, eq. (29)',
+    'p_max': 'maximum passive index p_max, eq. (29)',
+    'beta': 'speed-increase margin beta in (0.5, 1)',
+    'rho_d': 'deceleration factor rho_d in [0.5, 1)',
+    'rho_i': 'acceleration factor rho_i in (1, 2]',
+    'gamma': 'time constant gamma of the speed scaling, eq. (26)',
+    'max_iterations': 'bound on n in the gain-selection loops (rho_i^n <= 1e6, rho_d^n >= 1e-6)',
+    'turn_radius': 'radius c of the planner tangent circles',
+    'max_arc_angle': 'largest arc angle theta_m before an arc is split',
+    'index_evaluation': 'where p, v, omega are evaluated in the gain loops',
+    'period_samples': 'samples of a control period for p, v, omega, K',
+    'cost_samples': 'samples of the plan for the integral of eq. (24)',
+    'tf_search': 't_f search interval as multiples of distance / speed (each in [0.01, 100])',
+    'tf_candidates': 't_f candidates per search pass',
+    'waypoint_tolerance': 'distance to the waypoint normal line counted as reached',
+    'waypoint_turn_rate': "turn rate planned at a waypoint: 'zero' (Section IV-B) or 'path' (v / c on an arc)",
+    'standstill_speed': 'speed below which the holding brake may engage',
+    'release_gain': 'brake gain when released, at the goal or on invalid input',
+    'hold_gain': 'holding-brake gain while it engages',
+    'torque_limit': 'largest torque per wheel (brake and motor)',
+    'max_route_length': 'longest route planned or followed, and farthest a waypoint may be from the walker',
+    'step_budget': 'longest computation of a guidance step (at most the period); past it the step brakes',
 }
-_TERRAIN_META: dict[str, tuple[Any, str, str]] = {
-    'kind': ('sigmoid', 'terrain kind', ''),
-    'height': (0.3, 'sigmoid slope height', 'm'),
-    'steepness': (2.0, 'sigmoid steepness', '1/m'),
-    'center': (3.0, 'sigmoid centre along y', 'm'),
-    'file': ('', "CSV of surveyed y,z points for kind 'table' (relative to the config directory)", ''),
+_TERRAIN_META: dict[str, tuple[Any, str]] = {
+    'kind': ('sigmoid', 'terrain kind'),
+    'height': (0.3, 'sigmoid slope height'),
+    'steepness': (2.0, 'sigmoid steepness'),
+    'center': (3.0, 'sigmoid centre along y'),
+    'file': ('', "CSV of surveyed y,z points for kind 'table' (relative to the config directory)"),
 }
 _TERRAIN_KINDS = ('sigmoid', 'flat', 'table')
 
 
-def _dataclass_specs(section: str, obj: Any, meta: Mapping[str, tuple[str, str, Any, Any]],
-                     prefix: str) -> list[ParamSpec]:
+def _bounds(name: str, integer: bool) -> tuple[str, float | None, float | None]:
+    """Unit and inclusive (low, high) of a Config parameter from the library's BOUNDS (None: not numeric)."""
+    bound = BOUNDS.get(name)
+    if bound is None:
+        return '', None, None
+    if integer:
+        return bound.unit, int(math.ceil(bound.low)), int(math.floor(bound.high))
+    return bound.unit, bound.low, bound.high
+
+
+def _dataclass_specs(section: str, obj: Any, meta: Mapping[str, str], prefix: str) -> list[ParamSpec]:
     specs = []
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        text, unit, low, high = meta.get(f.name, (f'{section}.{f.name} (see walkassist_ros/control/params.py)',
-                                                  '', None, None))
+        text = meta.get(f.name, f'{section}.{f.name} (see walkassist_ros/control/params.py)')
         choices: tuple[str, ...] = ()
         if isinstance(value, IndexEvaluation):
             value, choices = value.value, tuple(m.value for m in IndexEvaluation)
-        elif isinstance(value, tuple):
+        elif f.name == 'waypoint_turn_rate':
+            choices = ('zero', 'path')
+        integer = isinstance(value, int) and not isinstance(value, bool)
+        unit, low, high = _bounds(f'{section}.{f.name}', integer)
+        if isinstance(value, tuple):
             value = [float(v) for v in value]
-        if isinstance(value, int) and not isinstance(value, bool) and low is not None:
-            low = int(math.ceil(low))
+            low = high = None  # an array: its ends are checked by the library (config_cross_check)
         specs.append(ParamSpec(f'{prefix}{section}.{f.name}', value, text, unit, low, high, choices))
     return specs
 
@@ -347,9 +362,10 @@ def config_param_specs(config: Config | None = None, prefix: str = '') -> list[P
     """The library Config as parameter specs: ``robot.*``, ``guidance.*``, ``mode``, ``terrain.*``.
 
     Defaults come from ``config`` (default: the library defaults, i.e. Section VII);
-    a parameter file overrides them. Ranges here are the simple bounds (inclusive);
-    the full validation (e.g. p_min <= p_max, strict positivity) is the library's, via
-    :func:`config_cross_check`.
+    a parameter file overrides them. Every number has the library's finite bounds
+    (:data:`walkassist_ros.control.params.BOUNDS`) as its inclusive range; the full
+    validation (open ends, e.g. beta in (0.5, 1), and relations such as p_min <= p_max or
+    step_budget <= period) is the library's, via :func:`config_cross_check`.
     """
     config = config or Config()
     specs = _dataclass_specs('robot', config.robot, _ROBOT_META, prefix)
@@ -358,13 +374,14 @@ def config_param_specs(config: Config | None = None, prefix: str = '') -> list[P
                            'active: brakes + gravity compensation; passive: brakes only', '',
                            choices=tuple(m.value for m in Mode)))
     terrain = dict(config.terrain)
-    for key, (default, text, unit) in _TERRAIN_META.items():
+    for key, (default, text) in _TERRAIN_META.items():
         value = terrain.get(key, default)
         if key == 'file' and config.base_dir is not None and value and not Path(value).is_absolute():
             value = str(Path(config.base_dir) / value)
+        unit, low, high = _bounds(f'terrain.{key}', False)
         if isinstance(default, float):
             value = float(value)
-        specs.append(ParamSpec(f'{prefix}terrain.{key}', value, text, unit,
+        specs.append(ParamSpec(f'{prefix}terrain.{key}', value, text, unit, low, high,
                                choices=_TERRAIN_KINDS if key == 'kind' else ()))
     return specs
 

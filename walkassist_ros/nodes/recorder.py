@@ -79,7 +79,8 @@ def _specs() -> list[ParamSpec]:
         ParamSpec('compression', 'zstd', 'chunk compression', choices=_COMPRESSIONS, read_only=True),
         ParamSpec('flush_interval', 0.5, 'longest time a chunk stays in memory', 's', low=0.01, high=1.0,
                   read_only=True),
-        ParamSpec('discovery_period', 0.5, 'how often topics of unknown type are looked up', 's', low=0.01),
+        ParamSpec('discovery_period', 0.5, 'how often topics of unknown type are looked up', 's', low=0.01,
+                  high=60.0),
     ]
 
 
