@@ -136,10 +136,11 @@ BOUNDS: dict[str, Bound] = {
     'guidance.tf_search': Bound(0.01, 100.0),
     'guidance.tf_candidates': Bound(8, 200),
     'guidance.waypoint_tolerance': Bound(1e-4, 10.0, 'm'),
-    'guidance.standstill_speed': Bound(0.0, 1.0, 'm/s'),
+    'guidance.standstill_speed': Bound(1e-4, 1.0, 'm/s'),
     'guidance.release_gain': Bound(1e-3, 100.0, 'N m s/rad'),
     'guidance.hold_gain': Bound(1e-3, 1000.0, 'N m s/rad'),
     'guidance.torque_limit': Bound(0.01, 1000.0, 'N m'),
+    'guidance.goal_deceleration': Bound(0.01, 10.0, 'm/s^2'),
     'guidance.max_route_length': Bound(1.0, 10000.0, 'm'),
     'guidance.step_budget': Bound(1e-9, 10.0, 's'),
     'terrain.height': Bound(-10.0, 10.0, 'm'),
@@ -263,6 +264,10 @@ class GuidanceParams:
     hold_gain: float = 2.0
     #: Largest torque a wheel drive may apply, N m (each wheel, brake and motor).
     torque_limit: float = 10.0
+    #: Deceleration with which the walker brakes to a standstill at the goal, m/s^2. Not in the
+    #: paper (it ends at the goal); 0.5 m/s^2 stops a walker at 0.3 m/s in about a second and a
+    #: half without a jolt, against the user's push; then the holding brake holds until a new goal.
+    goal_deceleration: float = 0.5
     #: Longest route the guidance plans or follows, m: a planned path, the polyline of a route that
     #: is set, and the distance from the walker to its current waypoint. Not in the paper; 100 m is
     #: far beyond a walk between two rooms, and keeps every plan's numbers finite.
