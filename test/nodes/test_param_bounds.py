@@ -42,8 +42,6 @@ SPECS: dict[str, list[ParamSpec]] = {
 #: Parameters without finite bounds in files other sessions own (reported to the lead, not edited here).
 #: strict: the marker fails once its owner adds the bounds, so that it is removed then.
 KNOWN_UNBOUNDED = {
-    ('mpc_controller', 'initial_pose.x'),
-    ('mpc_controller', 'initial_pose.y'),
     ('mock_hardware', 'start.x'),
     ('mock_hardware', 'start.y'),
 }
@@ -110,3 +108,16 @@ def test_a_parameter_file_beyond_a_bound_stops_the_node(ctx: rclpy.context.Conte
     """An override beyond a bound (as from a parameter file) refuses to start the node, naming it."""
     with pytest.raises(ParameterError, match='guidance.max_iterations'):
         planner.Planner(context=ctx, parameter_overrides=[Parameter('guidance.max_iterations', value=10**6)])
+
+
+def test_the_controller_refuses_the_freezing_value(ctx: rclpy.context.Context) -> None:
+    """The reported case: mpc_controller refuses guidance.tf_candidates = 1e8 and keeps guiding with 24."""
+    node = mpc_controller.MpcController(context=ctx)
+    try:
+        r = node.set_parameters([Parameter('guidance.tf_candidates', value=100_000_000)])[0]
+        assert not r.successful and 'guidance.tf_candidates' in r.reason
+        assert node.guidance.params.tf_candidates == 24
+        r = node.set_parameters([Parameter('guidance.max_iterations', value=10**6)])[0]
+        assert not r.successful and 'guidance.max_iterations' in r.reason
+    finally:
+        node.destroy_node()

@@ -60,8 +60,8 @@ from walkassist_ros.nodes.common import (
 
 __all__ = ['NODE_SPECS', 'Planner', 'main', 'route_message']
 
-#: Largest |x|, |y| [m] of a goal or fixed start given as a parameter (frame odom): 100 km.
-POSITION_LIMIT = 1e5
+#: Largest |x|, |y| [m] of a goal or fixed start given as a parameter (frame odom): 10 km, as initial_pose.
+POSITION_LIMIT = 1e4
 
 NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('goal.enabled', False, 'plan to goal.x, goal.y, goal.theta (else wait for goal_pose)'),
