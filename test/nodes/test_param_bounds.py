@@ -41,10 +41,7 @@ SPECS: dict[str, list[ParamSpec]] = {
 
 #: Parameters without finite bounds in files other sessions own (reported to the lead, not edited here).
 #: strict: the marker fails once its owner adds the bounds, so that it is removed then.
-KNOWN_UNBOUNDED = {
-    ('mock_hardware', 'start.x'),
-    ('mock_hardware', 'start.y'),
-}
+KNOWN_UNBOUNDED: set[tuple[str, str]] = set()
 
 _NUMERIC = (ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_DOUBLE)
 
@@ -99,7 +96,7 @@ def test_ros2_param_set_refuses_the_freezing_value(ctx: rclpy.context.Context) -
         r = node.set_parameters([Parameter('guidance.step_budget', value=0.2)])[0]
         assert r.successful  # <= period 0.25 s
         r = node.set_parameters([Parameter('guidance.period', value=0.1)])[0]
-        assert not r.successful and 'guidance.step_budget' in r.reason
+        assert r.successful  # the step's budget is then the period
     finally:
         node.destroy_node()
 

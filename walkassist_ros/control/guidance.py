@@ -342,7 +342,7 @@ class Guidance:
         floating-point error on extreme input) and a step past ``step_budget`` [s] give braking
         with the release gain and a message (``overrun`` True for the latter).
         """
-        budget = StepBudget(self.params.step_budget, self.clock)
+        budget = StepBudget(min(self.params.step_budget, self.params.period), self.clock)
         bad = m.invalid_fields()
         if bad:
             return self._brake(m, Action.INVALID, f'measurement not finite: {", ".join(bad)}')

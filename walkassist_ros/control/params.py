@@ -272,8 +272,8 @@ class GuidanceParams:
     #: is set, and the distance from the walker to its current waypoint. Not in the paper; 100 m is
     #: far beyond a walk between two rooms, and keeps every plan's numbers finite.
     max_route_length: float = 100.0
-    #: Longest time a guidance step may compute, s (time.perf_counter), at most the period: past it
-    #: the step is cut short and brakes (GuidanceOutput.overrun). Not in the paper; a step takes
+    #: Longest time a guidance step may compute, s (time.perf_counter; the step takes the smaller of
+    #: this and the period): past it the step is cut short and brakes (GuidanceOutput.overrun). Not in the paper; a step takes
     #: about 1 ms, the default leaves the rest of the 0.25 s period to the torque law.
     step_budget: float = 0.1
 
@@ -298,9 +298,6 @@ class GuidanceParams:
             raise ParameterError(msg)
         if self.p_min > self.p_max:
             msg = f'guidance.p_min ({self.p_min}) must not exceed guidance.p_max ({self.p_max})'
-            raise ParameterError(msg)
-        if self.step_budget > self.period:
-            msg = f'guidance.step_budget ({self.step_budget:g} s) must not exceed guidance.period ({self.period:g} s)'
             raise ParameterError(msg)
         limit = math.log(MAX_SPEED_SCALING)
         n = self.max_iterations

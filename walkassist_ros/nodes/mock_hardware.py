@@ -440,8 +440,9 @@ def mock_param_specs() -> list[ParamSpec]:
         ParamSpec('start_time', 1.0, 'sim time of the walk start (not 0: a zero stamp reads as unset; a '
                   'multiple of guidance.period keeps the guidance steps where walkassist sim has them)', 's',
                   1e-3, 1e9, read_only=True),
-        ParamSpec('start.x', 0.0, 'start position x (default: the s_shape scenario)', 'm', read_only=True),
-        ParamSpec('start.y', 0.0, 'start position y', 'm', read_only=True),
+        ParamSpec('start.x', 0.0, 'start position x (default: the s_shape scenario)', 'm', -1e4, 1e4,
+                  read_only=True),
+        ParamSpec('start.y', 0.0, 'start position y', 'm', -1e4, 1e4, read_only=True),
         ParamSpec('start.theta', math.pi / 2, 'start heading', 'rad', -2 * math.pi, 2 * math.pi, read_only=True),
         ParamSpec('step', 1e-3, 'integrator step (RK4) of the plant', 's', 1e-5, 5e-3, read_only=True),
         ParamSpec('command_timeout', 0.1, 'drive watchdog: no valid command for this long (walk time) gives '

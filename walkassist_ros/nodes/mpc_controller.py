@@ -328,7 +328,11 @@ class MpcController(Node):
                 self._guidance = Guidance(self._config)
                 self._terrain = self._guidance.terrain
                 if self._route:
-                    self._guidance.set_route(self._route)
+                    try:
+                        self._guidance.set_route(self._route)
+                    except PlanningError as err:  # e.g. guidance.max_route_length lowered below the route
+                        self._route = ()
+                        self.diagnostics.set('route', ERROR, f'route dropped after the parameter change: {err}')
                 self._next_step = -math.inf
                 if self._config.guidance.period != old_period:
                     self._timer.timer_period_ns = int(self._config.guidance.period * 1e9)
