@@ -108,7 +108,7 @@ class Harness:
             js.name = list(topics.WHEEL_NAMES)
             wr, wl = w if w is not None else (self.v / R, self.v / R)
             js.velocity = [wr, wl]
-            js.position = [0.0, 0.0]
+            js.position = []  # no encoder positions: the odometry dead-reckons from the speeds
             self.wheels.publish(js)
         deadline = time.monotonic() + (2.0 if wheels else 0.02)
         while time.monotonic() < deadline:

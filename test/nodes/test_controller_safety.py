@@ -33,7 +33,7 @@ class SafetyHarness(Harness):
         publish = self.wheels.publish
 
         def with_positions(msg: JointState) -> None:
-            if list(msg.position) == [0.0, 0.0]:
+            if not msg.position:
                 msg.position = list(self.positions)
             publish(msg)
 

@@ -42,7 +42,6 @@ import math
 import os
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import rclpy
@@ -57,6 +56,7 @@ from sensor_msgs.msg import Imu, JointState
 from walkassist_ros.control.errors import PlanningError
 from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import TorqueCommand, torque_law
+from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry, counts_resolution
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.slope import SlopeEstimator
@@ -122,18 +122,35 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               'loop through gravity compensation and the walker\'s own acceleration)', 's', 0.0, 10.0),
     ParamSpec('odom.decimation', 5, 'publish odom on every n-th wheel-state sample (5: 40 Hz at 200 Hz samples)', '',
               1, 1000),
-    ParamSpec('odom.position_noise', 0.01, 'position drift: standard deviation per sqrt(distance travelled)',
-              'm/sqrt(m)', 0.0, 10.0),
-    ParamSpec('odom.heading_noise', 0.01, 'heading drift: standard deviation per sqrt(distance travelled)',
-              'rad/sqrt(m)', 0.0, 10.0),
+    ParamSpec('odom.position_noise', 0.01, 'distance drift of the wheels (slip, radius): standard deviation per '
+              'sqrt(distance travelled)', 'm/sqrt(m)', 0.0, 10.0),
+    ParamSpec('odom.heading_noise', 0.01, 'heading drift of the wheels (slip): standard deviation per sqrt(distance '
+              'travelled)', 'rad/sqrt(m)', 0.0, 10.0),
+    ParamSpec('odom.track_stddev', 0.02, "relative uncertainty of the wheels' turn (half track, wheel radii)", '',
+              0.0, 1.0),
+    ParamSpec('odom.encoder_counts', 4096, 'encoder counts per wheel revolution of wheel_states.position (the '
+              "counts' rounding in the wheel/gyro weighting; 0: ideal)", '', 0, 2 ** 24),
+    ParamSpec('odom.position_tolerance', 0.05, 'a wheel position change this much beyond what the wheel speeds '
+              'explain is a jump: that interval is dead-reckoned from the speeds', 'rad', 1e-6, 100.0),
+    ParamSpec('odom.gyro', True, "fuse the imu's yaw rate (angular_velocity.z) into the heading when it has one"),
+    ParamSpec('odom.gyro_noise', 5e-4, "the gyro's angle random walk", 'rad/s/sqrt(Hz)', 0.0, 1.0),
+    ParamSpec('odom.gyro_bias_stddev', 1e-3, 'standard deviation of the gyro bias before the first standstill',
+              'rad/s', 0.0, 1.0),
+    ParamSpec('odom.gyro_bias_walk', 1e-5, "random walk of the gyro bias", 'rad/s/sqrt(s)', 0.0, 1.0),
+    ParamSpec('odom.disagreement_window', 1.0, 'time constant of the wheel/gyro disagreement window', 's',
+              0.01, 600.0),
+    ParamSpec('odom.disagreement_warn', 0.005, 'wheel/gyro disagreement rate beyond which /diagnostics warns '
+              '(wheel slip, a wrong half track or wheel radius)', 'rad/s', 0.0, 10.0),
     ParamSpec('odom.speed_stddev', 0.005, 'standard deviation of the speed v', 'm/s', 0.0, 10.0),
-    ParamSpec('odom.turn_rate_stddev', 0.01, 'standard deviation of the turn rate omega', 'rad/s', 0.0, 10.0),
+    ParamSpec('odom.turn_rate_stddev', 0.01, "standard deviation of the wheels' turn rate omega", 'rad/s', 0.0, 10.0),
     ParamSpec('async_step', True, 'run the guidance step in its own callback after the torque of the slot '
               'sample is out (that sample keeps the previous gains); false: inline before it, as walkassist sim'),
     ParamSpec('plan.samples', 20, 'poses of the predicted plan (nav_msgs/Path)', '', 2, 1000),
 )
 
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
+#: Variance floor [m^2, rad^2] of the published pose (float rounding, the counts' last digit).
+_ODOM_FLOOR = 1e-6
 #: Wheel-speed change [rad/s] always plausible between samples (quantised speeds), beside limits.max_wheel_accel.
 _SPEED_SLACK = 0.5
 #: Actions whose brake engages the holding brake as soon as the walker stands.
@@ -147,23 +164,6 @@ def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, fl
     """
     r, b = robot.wheel_radius, robot.half_track
     return 0.5 * r * (w_r + w_l), 0.5 * r * (w_r - w_l) / b
-
-
-@dataclass(slots=True)
-class _Odometry:
-    """Dead-reckoned pose on the slope: x, y, z [m], theta [rad], v [m/s], omega [rad/s], distance [m]."""
-
-    x: float
-    y: float
-    theta: float
-    z: float = 0.0
-    v: float = 0.0
-    omega: float = 0.0
-    v_dot: float = 0.0
-    distance: float = 0.0
-    stamp: float = -math.inf
-    positions: tuple[float, float] = (0.0, 0.0)
-    wheel_speeds: tuple[float, float] = (0.0, 0.0)
 
 
 class MpcController(Node):
@@ -290,10 +290,8 @@ class MpcController(Node):
         self._accel_tau = float(v['accel_filter'])
         self._slope = SlopeEstimator(float(v['slope_filter']))
         self._odom_every = int(v['odom.decimation'])
-        self._pos_noise = float(v['odom.position_noise'])
-        self._head_noise = float(v['odom.heading_noise'])
         self._v_std = float(v['odom.speed_stddev'])
-        self._w_std = float(v['odom.turn_rate_stddev'])
+        self._disagreement_warn = float(v['odom.disagreement_warn'])
         self._plan_samples = int(v['plan.samples'])
         self._async_step = bool(v['async_step'])
 
@@ -309,10 +307,25 @@ class MpcController(Node):
             return ''  # reported when writing fails; the node still runs (without resume)
         return os.path.join(folder, f'{name}.pose.json')
 
-    def _initial_odometry(self) -> _Odometry:
+    def _initial_odometry(self) -> WheelGyroOdometry:
         v = self._values
         x, y, th = float(v['initial_pose.x']), float(v['initial_pose.y']), float(v['initial_pose.theta'])
-        return _Odometry(x, y, th, z=self._terrain.eval_scalar(y)[0])
+        return WheelGyroOdometry(self._odometry_params(), self._terrain, x, y, th)
+
+    def _odometry_params(self) -> OdometryParams:
+        """The odometry's parameters from odom.*, the robot geometry and the input limits."""
+        v, robot = self._values, self._config.robot
+        return OdometryParams(
+            robot.wheel_radius, robot.half_track, position_noise=float(v['odom.position_noise']),
+            heading_noise=float(v['odom.heading_noise']), track_stddev=float(v['odom.track_stddev']),
+            resolution=counts_resolution(int(v['odom.encoder_counts'])),
+            position_tolerance=float(v['odom.position_tolerance']), max_gap=10.0 * self._max_age_wheel,
+            max_wheel_speed=self._max_wheel_speed, use_gyro=bool(v['odom.gyro']),
+            gyro_noise=float(v['odom.gyro_noise']), gyro_bias_stddev=float(v['odom.gyro_bias_stddev']),
+            gyro_bias_walk=float(v['odom.gyro_bias_walk']), gyro_max_age=self._max_age_imu,
+            standstill_speed=self._config.guidance.standstill_speed / robot.wheel_radius,
+            disagreement_window=float(v['odom.disagreement_window']), accel_filter=self._accel_tau,
+            turn_rate_stddev=float(v['odom.turn_rate_stddev']))
 
     def _watchdog_period(self) -> float:
         return max(1e-3, min(self._max_age_wheel, self._max_age_imu, self._max_age_force) / 2.0)
@@ -337,6 +350,7 @@ class MpcController(Node):
                 if self._config.guidance.period != old_period:
                     self._timer.timer_period_ns = int(self._config.guidance.period * 1e9)
                     self._timer.reset()
+            self._odom.configure(self._odometry_params(), self._terrain)
             self._watchdog.timer_period_ns = int(self._watchdog_period() * 1e9)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
 
@@ -454,10 +468,7 @@ class MpcController(Node):
                              {'x': self._odom.x, 'y': self._odom.y, 'theta': self._odom.theta})
 
     def _set_pose(self, x: float, y: float, theta: float) -> None:
-        o = self._odom
-        o.x, o.y, o.theta = x, y, math.remainder(theta, 2.0 * math.pi)
-        o.z = self._terrain.eval_scalar(y)[0]
-        o.distance = 0.0
+        self._odom.reset_pose(x, y, theta)
         self._pose_ok = True
         self._next_step = -math.inf  # guide from the new pose at the next sample
 
@@ -539,6 +550,8 @@ class MpcController(Node):
                 self._alpha = self._slope.update(to_sec(msg.header.stamp), a.x, a.y, a.z, o.theta, o.v_dot, o.v,
                                                  o.omega)
                 self._imu_stamp = to_sec(msg.header.stamp)
+                if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
+                    self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
                 if not self._imu_ok:
                     self.diagnostics.set('imu', OK, 'fresh')
                 self._imu_ok, self._imu_reason = True, 'ok'
@@ -593,10 +606,10 @@ class MpcController(Node):
                 self._command(now, msg.header.stamp, self._odom.wheel_speeds, fault=True)
                 return
             w_r, w_l = msg.velocity[0], msg.velocity[1]
-            positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else self._odom.positions
-            if self._resume is not None and len(msg.position) >= 2:
+            positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else None
+            if self._resume is not None and positions is not None:
                 self._try_resume(positions)
-            self._integrate(stamp, w_r, w_l, positions)
+            self._odom.update(stamp, positions, (w_r, w_l))
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')
@@ -659,29 +672,19 @@ class MpcController(Node):
         if self._imu_ok and self._imu_stamp is not None and now - self._imu_stamp > self._max_age_imu:
             self._set_imu_bad(f'imu: stale (older than {self._max_age_imu:.3f} s)')
 
-    def _integrate(self, stamp: float, w_r: float, w_l: float, positions: tuple[float, float]) -> None:
-        """Odometry on the slope (midpoint rule): dx = v cos(theta) dt, dy = v sin(theta) cos(alpha) dt."""
-        o = self._odom
-        v, omega = wheel_to_body(w_r, w_l, self._config.robot)
-        dt = stamp - o.stamp
-        if math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel:
-            v_mid = 0.5 * (v + o.v)
-            th_mid = o.theta + 0.25 * (omega + o.omega) * dt
-            s_th = math.sin(th_mid)
-            z1 = self._terrain.eval_scalar(o.y)[1]
-            y_mid = o.y + 0.5 * v_mid * s_th * dt / math.sqrt(1.0 + z1 * z1)  # alpha at the midpoint
-            z1 = self._terrain.eval_scalar(y_mid)[1]
-            cos_a = 1.0 / math.sqrt(1.0 + z1 * z1)
-            o.x += v_mid * math.cos(th_mid) * dt
-            o.y += v_mid * s_th * cos_a * dt
-            o.theta = math.remainder(o.theta + 0.5 * (omega + o.omega) * dt, 2.0 * math.pi)
-            o.distance += abs(v_mid) * dt
-            acc = (v - o.v) / dt
-            k = dt / (self._accel_tau + dt) if self._accel_tau > 0 else 1.0
-            o.v_dot += k * (acc - o.v_dot)
-        o.z = self._terrain.eval_scalar(o.y)[0]
-        o.v, o.omega, o.stamp = v, omega, stamp
-        o.positions, o.wheel_speeds = positions, (w_r, w_l)
+    def _report_odometry(self) -> None:
+        """The wheel/gyro agreement on /diagnostics (``odometry``): WARN beyond odom.disagreement_warn."""
+        d = self._odom.disagreement()
+        values = {'disagreement': d.rate, 'turn_ratio': d.ratio, 'gyro': d.gyro, 'gyro_bias': d.bias,
+                  'gyro_bias_stddev': d.bias_stddev, 'position_jumps': d.jumps, 'speed_intervals': d.speed_intervals,
+                  'heading_stddev': math.sqrt(max(float(self._odom.P[2, 2]), 0.0))}
+        if not d.gyro:
+            self.diagnostics.set('odometry', OK, 'wheels only (no gyro)', values)
+        elif abs(d.rate) > self._disagreement_warn:
+            self.diagnostics.set('odometry', WARN, 'wheels and gyro disagree (wheel slip, or a wrong half track '
+                                 'or wheel radius): heading from the gyro', values)
+        else:
+            self.diagnostics.set('odometry', OK, 'wheels and gyro agree', values)
 
     def _measurement(self, t: float) -> Measurement:
         o = self._odom
@@ -815,6 +818,7 @@ class MpcController(Node):
                 self._step(now)
             self._flush_step()
             self._save_pose(clean=False)
+            self._report_odometry()
         if not self._error_in_period and self.diagnostics.level('internal') == ERROR:
             self.diagnostics.set('internal', OK, 'no callback failed for a period', {'errors': self._errors})
         self._error_in_period = False
@@ -876,21 +880,23 @@ class MpcController(Node):
         p = msg.pose.pose
         p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
-        var_xy = 1e-6 + self._pos_noise ** 2 * o.distance
-        var_th = 1e-6 + self._head_noise ** 2 * o.distance
+        p3 = o.pose_covariance()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
         z1 = self._terrain.eval_scalar(o.y)[1]
         cov = [0.0] * 36
-        cov[0], cov[7], cov[14] = var_xy, var_xy, var_xy * z1 * z1 + 1e-6
+        for i, row in enumerate((0, 1, 5)):
+            for j, col in enumerate((0, 1, 5)):
+                cov[6 * row + col] = float(p3[i, j]) + (_ODOM_FLOOR if i == j else 0.0)
+        cov[14] = cov[7] * z1 * z1 + _ODOM_FLOOR  # z = z(y): its variance follows y's
         cov[21] = cov[28] = _UNKNOWN_VARIANCE
-        cov[35] = var_th
         msg.pose.covariance = cov
         msg.twist.twist.linear.x = o.v
         msg.twist.twist.angular.z = o.omega
+        var_v, var_w = o.twist_variances(self._v_std)
         tcov = [0.0] * 36
-        tcov[0] = self._v_std ** 2
+        tcov[0] = var_v
         tcov[7] = tcov[14] = 1e-6  # no side slip, no vertical speed (nonholonomic)
         tcov[21] = tcov[28] = _UNKNOWN_VARIANCE
-        tcov[35] = self._w_std ** 2
+        tcov[35] = var_w
         msg.twist.covariance = tcov
         self._odom_pub.publish(msg)
 

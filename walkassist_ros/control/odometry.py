@@ -1,0 +1,492 @@
+"""Odometry from the wheel encoders' positions, the heading aided by a yaw-rate gyro, with its covariance.
+
+The walker's pose on the slope, x, y [m] (horizontal, frame odom), z [m] (from the map) and the
+heading theta [rad], comes from the *positions* of the two wheels (encoder counts, as the drives
+report them), not from their speeds: the pose after k samples is then a function of the counts
+of sample k alone, up to the path between samples, so the counts' rounding never accumulates
+(diff_drive_controller's default, ``position_feedback``). Integrating the speeds instead adds
+each sample's speed error; with speeds that are themselves count differences over a window
+shorter than the sample interval (a drive at 200 Hz read through 100 Hz CAN frames) that error
+is a random walk, measured at 0.01 rad of heading over the S-shaped route. The speeds are used
+only where positions are missing or implausible. Where an IMU gives the yaw rate (sensor_msgs/Imu
+``angular_velocity.z``), a small Kalman filter fuses it with the wheels' heading change.
+
+Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; wheel radius r
+[m], half track b [m]; phi_i [rad] the wheel positions, w_i [rad/s] the wheel speeds, i = r, l):
+
+(O1) wheel increments, unwrapped: dphi_i = phi_i,k - phi_i,k-1 - 2 pi round((phi_i,k - phi_i,k-1
+     - dphibar_i) / 2 pi), dphibar_i = (w_i,k + w_i,k-1) dt / 2 (the speeds' trapezoid; a source
+     that wraps its angle at 2 pi and an unwrapped one give the same increments).
+(O2) plausibility: |dphi_i - dphibar_i| <= max(|w_i,k|, |w_i,k-1|) dt / 2 + tol, else (an encoder
+     that jumped or was re-based) dphi_i = dphibar_i for that interval; positions missing: the same.
+     After a gap dt > max_gap the speeds say nothing: the positions are used if |dphi_i| <=
+     max_wheel_speed dt, else the interval is skipped.
+(O3) ds = r (dphi_r + dphi_l) / 2 [m], dth_w = r (dphi_r - dphi_l) / (2 b) [rad].
+(O4) gyro increment: dth_g = Gam(t_k) - Gam(t_{k-1}), Gam the integral of the gyro's yaw rate
+     [rad] with the rate linear between samples (trapezoid) and held after the newest; corrected
+     for the bias estimate b_g [rad/s]: g = dth_g - b_g dt.
+(O5) variances of the two increments [rad^2]: V_w = sigma_h^2 |ds| + (kappa dth_w)^2 + V_q, V_q =
+     r^2 delta^2 / (12 b^2) (two counts' rounding, delta [rad] one count); V_g = sigma_g^2 dt +
+     P_bb dt^2 (sigma_h [rad/sqrt(m)] slip, kappa [1] relative track uncertainty, sigma_g
+     [rad/s/sqrt(Hz)] the gyro's angle random walk).
+(O6) fused heading increment (minimum variance): K = V_g / (V_g + V_w), dth = g + K (dth_w - g);
+     K = 1 (wheels alone) without a usable gyro and at a standstill (both wheels' counts and
+     speeds still: the heading cannot change, whatever the gyro reads).
+(O7) pose on the slope (midpoint rule), cos(alpha(y)) = 1 / sqrt(1 + z'(y)^2):
+     th_m = theta + dth / 2, y_m = y + ds sin(th_m) cos(alpha(y)) / 2,
+     x += ds cos(th_m), y += ds sin(th_m) cos(alpha(y_m)), theta += dth, z = z(y).
+(O8) covariance of the state s = (x, y, theta, b_g): P <- F P F^T + G diag(V_s, V_th) G^T +
+     diag(0, 0, 0, sigma_bw^2 dt), with c = cos(alpha(y_m)), u = (1 - K) dt,
+     F = I + [[0, 0, -ds sin(th_m), ds sin(th_m) u / 2], [0, 0, ds cos(th_m) c, -ds cos(th_m) c u / 2],
+              [0, 0, 0, -u], [0, 0, 0, 0]],
+     G = [[cos(th_m), -ds sin(th_m) / 2], [sin(th_m) c, ds cos(th_m) c / 2], [0, 1], [0, 0]],
+     V_s = sigma_p^2 |ds| (sigma_p [m/sqrt(m)]), V_th = (1 - K)^2 sigma_g^2 dt + K^2 (V_w - V_q) +
+     delta_f^2 tau dt. V_q is left out of the propagation: the counts' rounding does not add up
+     (positions, not increments, are rounded); the disagreement term (O10) makes the heading
+     variance grow while the two sensors disagree. sigma_bw [rad/s/sqrt(s)]: the bias's random walk.
+(O9) zero-velocity update at a standstill: the gyro then measures its bias, z = dth_g / dt with
+     variance R = sigma_g^2 / dt; S = P_bb + R, k = P[:, b] / S, s += k (z - b_g),
+     P <- P - k P[b, :]; the heading (and position) errors that the bias caused are corrected
+     through their correlation with it. In motion the bias is left alone: a wrong track or a
+     slipping wheel gives a wheel/gyro disagreement proportional to the turn rate, which a bias
+     estimated from moving data would absorb (and so turn the gyro's heading wrong).
+(O10) disagreement: d = dth_w - g, windowed with the time constant tau [s]: W <- e^{-dt/tau} W +
+     dth_w, Gs <- e^{-dt/tau} Gs + g; rate delta_f = (W - Gs) / tau [rad/s] (the rounding of the
+     counts telescopes out of the sums); turn ratio W / Gs (the factor by which the wheels
+     over-read the turn: a track set too short by 3 % reads 1.03).
+(O11) twist: v = r (w_r + w_l) / 2 [m/s] (the drives' speeds); omega [rad/s] the inverse-variance
+     mean of omega_w = r (w_r - w_l) / (2 b) (variance sigma_tw^2) and the bias-corrected gyro rate
+     (variance sigma_g^2 / dt + P_bb); v_dot [m/s^2] the first-order-filtered difference of v.
+
+No rclpy here; the node (mpc_controller) feeds the wheel states and the gyro and publishes
+``odom`` with :meth:`WheelGyroOdometry.pose_covariance` and :meth:`WheelGyroOdometry.twist_variances`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from walkassist_ros.control.errors import ParameterError
+
+if TYPE_CHECKING:
+    from walkassist_ros.control.terrain import Terrain
+
+__all__ = ['Disagreement', 'OdometryParams', 'WheelGyroOdometry', 'counts_resolution']
+
+log = logging.getLogger(__name__)
+
+_TWO_PI = 2.0 * math.pi
+#: Gyro samples kept for the integral Gam(t) [samples].
+_GYRO_BUFFER = 64
+#: Window turn [rad] below which the turn ratio (O10) is not defined (too little turned).
+_MIN_RATIO_TURN = 0.02
+
+
+def counts_resolution(counts_per_rev: int) -> float:
+    """The angle [rad] of one encoder count for ``counts_per_rev`` counts per revolution (0: ideal, 0 rad)."""
+    if not (isinstance(counts_per_rev, int) and counts_per_rev >= 0):
+        msg = f'counts per revolution must be an integer >= 0, got {counts_per_rev!r}'
+        raise ParameterError(msg)
+    return _TWO_PI / counts_per_rev if counts_per_rev else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryParams:
+    """Parameters of :class:`WheelGyroOdometry` (SI units; the symbols of the module's equations)."""
+
+    #: Wheel radius r [m].
+    wheel_radius: float
+    #: Half the distance between the wheels, b [m].
+    half_track: float
+    #: sigma_p: along-track distance noise [m/sqrt(m)] (wheel slip, radius uncertainty).
+    position_noise: float = 0.01
+    #: sigma_h: heading noise of the wheels [rad/sqrt(m)] (slip).
+    heading_noise: float = 0.01
+    #: kappa: relative uncertainty of the wheels' turn (half track, radius difference) [1].
+    track_stddev: float = 0.02
+    #: delta: one encoder count [rad] (0: ideal encoders).
+    resolution: float = _TWO_PI / 4096
+    #: tol of (O2): position change beyond what the speeds explain that is still believed [rad].
+    position_tolerance: float = 0.05
+    #: Longest interval [s] over which the speeds are integrated (O2).
+    max_gap: float = 1.0
+    #: Fastest possible wheel [rad/s] (positions after a long gap, O2).
+    max_wheel_speed: float = 50.0
+    #: Fuse the gyro's yaw rate when it is there.
+    use_gyro: bool = True
+    #: sigma_g: the gyro's angle random walk [rad/s/sqrt(Hz)].
+    gyro_noise: float = 5e-4
+    #: Standard deviation of the gyro bias before any standstill [rad/s].
+    gyro_bias_stddev: float = 1e-3
+    #: sigma_bw: the gyro bias's random walk [rad/s/sqrt(s)].
+    gyro_bias_walk: float = 1e-5
+    #: A gyro sample older than this [s] at a wheel sample is not used (and a gap as long restarts Gam).
+    gyro_max_age: float = 0.1
+    #: Wheel speed [rad/s] below which a wheel whose counts did not change stands.
+    standstill_speed: float = 0.05
+    #: tau: time constant [s] of the disagreement window (O10).
+    disagreement_window: float = 1.0
+    #: Time constant [s] of the v_dot filter (0: unfiltered).
+    accel_filter: float = 0.05
+    #: sigma_tw: standard deviation of the wheels' turn rate [rad/s] (O11).
+    turn_rate_stddev: float = 0.01
+
+    def __post_init__(self) -> None:
+        """Validate: every value finite, lengths and times positive, noises >= 0."""
+        positive = ('wheel_radius', 'half_track', 'max_gap', 'max_wheel_speed', 'gyro_max_age',
+                    'disagreement_window')
+        nonneg = ('position_noise', 'heading_noise', 'track_stddev', 'resolution', 'position_tolerance',
+                  'gyro_noise', 'gyro_bias_stddev', 'gyro_bias_walk', 'standstill_speed', 'accel_filter',
+                  'turn_rate_stddev')
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                msg = f'odometry parameter {name} must be a finite number > 0, got {value!r}'
+                raise ParameterError(msg)
+        for name in nonneg:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                msg = f'odometry parameter {name} must be a finite number >= 0, got {value!r}'
+                raise ParameterError(msg)
+
+
+@dataclass(frozen=True, slots=True)
+class Disagreement:
+    """What the wheels and the gyro say about each other (O10); rates in rad/s, angles in rad.
+
+    ``rate``: delta_f, the windowed disagreement (wheels minus gyro) [rad/s]; ``ratio``: wheel turn
+    over gyro turn in the window [1] (nan while less than 0.02 rad was turned); ``gyro``: the last
+    interval used the gyro; ``bias``: the gyro bias estimate [rad/s] and ``bias_stddev`` its
+    standard deviation [rad/s]; ``jumps``: wheel positions refused as implausible (O2) and
+    ``speed_intervals``: intervals dead-reckoned from the speeds, since the start.
+    """
+
+    rate: float
+    ratio: float
+    gyro: bool
+    bias: float
+    bias_stddev: float
+    jumps: int
+    speed_intervals: int
+
+
+@dataclass(slots=True)
+class _Gyro:
+    """The gyro's yaw-rate samples (t [s], rate [rad/s], integral Gam [rad]) of one unbroken segment."""
+
+    samples: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=_GYRO_BUFFER))
+    #: Time [s] of the segment's first sample; a gap longer than gyro_max_age starts a new one.
+    start: float = math.inf
+    segment: int = 0
+
+    def add(self, t: float, rate: float, max_age: float) -> None:
+        s = self.samples
+        if s:
+            t0, w0, g0 = s[-1]
+            if t <= t0:
+                return  # out of order or repeated: the integral only goes forward
+            if t - t0 <= max_age:
+                s.append((t, rate, g0 + 0.5 * (w0 + rate) * (t - t0)))
+                return
+        s.clear()
+        s.append((t, rate, 0.0))
+        self.start = t
+        self.segment += 1
+
+    def integral(self, t: float) -> float:
+        """Gam(t) [rad]: the rate linear between samples, held after the newest and before the oldest."""
+        s = self.samples
+        tn, wn, gn = s[-1]
+        if t >= tn:
+            return gn + wn * (t - tn)
+        later = s[-1]
+        for i in range(len(s) - 2, -1, -1):
+            ta, wa, ga = s[i]
+            if t >= ta:
+                tb, wb, _ = later
+                tau = t - ta
+                return ga + wa * tau + 0.5 * (wb - wa) / (tb - ta) * tau * tau
+            later = s[i]
+        t0, w0, g0 = s[0]
+        return g0 - w0 * (t0 - t)
+
+    def latest(self) -> tuple[float, float] | None:
+        """(t [s], rate [rad/s]) of the newest sample, or None."""
+        return (self.samples[-1][0], self.samples[-1][1]) if self.samples else None
+
+
+class WheelGyroOdometry:
+    """The odometry of the module docstring: feed :meth:`add_gyro` and :meth:`update`, read the pose.
+
+    Attributes (read them, set them only through :meth:`reset_pose`): ``x``, ``y``, ``z`` [m],
+    ``theta`` [rad] (wrapped to (-pi, pi]), ``v`` [m/s], ``omega`` [rad/s], ``v_dot`` [m/s^2],
+    ``distance`` [m] travelled since the last reset, ``stamp`` [s] of the last sample (-inf
+    before), ``positions`` (phi_r, phi_l) [rad] and ``wheel_speeds`` (w_r, w_l) [rad/s] as last
+    received, ``bias`` the gyro bias estimate [rad/s], ``P`` the 4x4 covariance of (x, y, theta,
+    bias) [m^2, rad^2, (rad/s)^2 and products].
+    """
+
+    def __init__(self, params: OdometryParams, terrain: Terrain, x: float = 0.0, y: float = 0.0,
+                 theta: float = 0.0) -> None:
+        """Start at rest at (x [m], y [m], theta [rad]) on ``terrain`` (z and the slope come from it)."""
+        self.params = params
+        self.terrain = terrain
+        self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
+        self.z = terrain.eval_scalar(self.y)[0]
+        self.v = 0.0
+        self.omega = 0.0
+        self.v_dot = 0.0
+        self.distance = 0.0
+        self.stamp = -math.inf
+        self.positions: tuple[float, float] = (0.0, 0.0)
+        self.wheel_speeds: tuple[float, float] = (0.0, 0.0)
+        self.bias = 0.0
+        self.P = np.zeros((4, 4))
+        self.P[3, 3] = params.gyro_bias_stddev ** 2
+        self._check_pose()
+        #: The last positions used (None: unknown, the next interval uses the speeds).
+        self._phi: tuple[float, float] | None = None
+        self._gyro = _Gyro()
+        #: Gam(t_{k-1}) as used at the previous sample, and the segment it belongs to.
+        self._gam_prev: float | None = None
+        self._gam_segment = -1
+        self._gyro_used = False
+        self._win_w = 0.0
+        self._win_g = 0.0
+        self._gain = 1.0
+        self._var_omega = params.turn_rate_stddev ** 2
+        self.jumps = 0
+        self.speed_intervals = 0
+
+    # -- set-up -------------------------------------------------------------------------------------
+
+    def configure(self, params: OdometryParams, terrain: Terrain | None = None) -> None:
+        """New parameters (and terrain) from now on; the pose, its covariance and the bias stay."""
+        self.params = params
+        if terrain is not None:
+            self.terrain = terrain
+
+    def reset_pose(self, x: float, y: float, theta: float) -> None:
+        """Put the walker at (x [m], y [m], theta [rad]): known exactly, distance 0; the bias estimate stays."""
+        self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
+        self._check_pose()
+        self.z = self.terrain.eval_scalar(self.y)[0]
+        self.distance = 0.0
+        p_bb = self.P[3, 3]
+        self.P = np.zeros((4, 4))
+        self.P[3, 3] = p_bb
+
+    def _check_pose(self) -> None:
+        if not all(map(math.isfinite, (self.x, self.y, self.theta))):
+            msg = f'odometry pose must be finite, got ({self.x!r}, {self.y!r}, {self.theta!r})'
+            raise ParameterError(msg)
+
+    # -- inputs -------------------------------------------------------------------------------------
+
+    def add_gyro(self, t: float, rate: float) -> None:
+        """A yaw-rate sample [rad/s] at time t [s] (body z, the imu's angular_velocity.z); non-finite: ignored."""
+        if self.params.use_gyro and math.isfinite(t) and math.isfinite(rate):
+            self._gyro.add(t, rate, self.params.gyro_max_age)
+
+    def update(self, t: float, positions: Sequence[float] | None, speeds: Sequence[float]) -> bool:
+        """One wheel sample at time t [s]: positions (phi_r, phi_l) [rad] or None, speeds (w_r, w_l) [rad/s].
+
+        Returns whether the pose moved on (False for the first sample, a sample not newer than the
+        last, and a skipped gap, O2); the speeds, positions and stamp are taken in every case.
+        """
+        p = self.params
+        w_r, w_l = float(speeds[0]), float(speeds[1])
+        phi = (float(positions[0]), float(positions[1])) if positions is not None and len(positions) >= 2 else None
+        if phi is not None and not (math.isfinite(phi[0]) and math.isfinite(phi[1])):
+            phi = None
+        dt = t - self.stamp
+        moved = False
+        if math.isfinite(dt) and dt > 0.0:
+            inc = self._increments(dt, phi, (w_r, w_l))
+            if inc is not None:
+                self._step(t, dt, inc[0], inc[1], (w_r, w_l))
+                moved = True
+            v = 0.5 * p.wheel_radius * (w_r + w_l)
+            k = dt / (p.accel_filter + dt) if p.accel_filter > 0 else 1.0
+            self.v_dot += k * ((v - self.v) / dt - self.v_dot)
+        elif math.isfinite(dt):
+            return False  # not newer: nothing changes
+        self._set_rates(t, dt, w_r, w_l)
+        if phi is not None:
+            self.positions = phi
+        self._phi = phi
+        self.wheel_speeds = (w_r, w_l)
+        self.stamp = t
+        if not moved:
+            self._gam_prev, self._gam_segment = self._gamma(t), self._gyro.segment
+        return moved
+
+    # -- the equations ------------------------------------------------------------------------------
+
+    def _increments(self, dt: float, phi: tuple[float, float] | None,
+                    w: tuple[float, float]) -> tuple[float, float] | None:
+        """(dphi_r, dphi_l) [rad] of the interval by (O1)-(O2), or None to skip it."""
+        p = self.params
+        prev, w0 = self._phi, self.wheel_speeds
+        if dt > p.max_gap:
+            if phi is None or prev is None:
+                return None
+            d = (phi[0] - prev[0], phi[1] - prev[1])
+            if max(abs(d[0]), abs(d[1])) > p.max_wheel_speed * dt:
+                self.jumps += 1
+                return None
+            return d
+        pred = (0.5 * (w[0] + w0[0]) * dt, 0.5 * (w[1] + w0[1]) * dt)
+        if phi is None or prev is None:
+            self.speed_intervals += 1
+            return pred
+        out = []
+        for i in (0, 1):
+            d = phi[i] - prev[i]
+            d -= _TWO_PI * round((d - pred[i]) / _TWO_PI)
+            allowed = 0.5 * max(abs(w[i]), abs(w0[i])) * dt + p.position_tolerance
+            if abs(d - pred[i]) > allowed:
+                self.jumps += 1
+                self.speed_intervals += 1
+                d = pred[i]
+            out.append(d)
+        return out[0], out[1]
+
+    def _gamma(self, t: float) -> float | None:
+        """Gam(t) [rad] if the gyro is usable at t (fresh, its segment begun), else None."""
+        g = self._gyro
+        latest = g.latest()
+        if not self.params.use_gyro or latest is None or t - latest[0] > self.params.gyro_max_age:
+            return None
+        return g.integral(t)
+
+    def _step(self, t: float, dt: float, d_r: float, d_l: float, w: tuple[float, float]) -> None:
+        p = self.params
+        r, b = p.wheel_radius, p.half_track
+        ds = 0.5 * r * (d_r + d_l)
+        dth_w = 0.5 * r * (d_r - d_l) / b
+        # (O4): the gyro over (t_{k-1}, t_k], if its segment covers it
+        gam = self._gamma(t)
+        g_inc: float | None = None
+        if (gam is not None and self._gam_prev is not None and self._gam_segment == self._gyro.segment
+                and self._gyro.start <= self.stamp + 1e-9):
+            g_inc = gam - self._gam_prev
+        self._gam_prev, self._gam_segment = gam, self._gyro.segment
+        res = p.resolution
+        standstill = (max(abs(d_r), abs(d_l)) <= 0.5 * res and max(abs(w[0]), abs(w[1])) < p.standstill_speed
+                      and max(abs(self.wheel_speeds[0]), abs(self.wheel_speeds[1])) < p.standstill_speed)
+        # (O5)
+        v_q = (r * res) ** 2 / (12.0 * b * b)
+        v_w = p.heading_noise ** 2 * abs(ds) + (p.track_stddev * dth_w) ** 2 + v_q
+        sg2 = p.gyro_noise ** 2
+        if g_inc is None:
+            k_gain, g = 1.0, dth_w
+        else:
+            g = g_inc - self.bias * dt
+            v_g = sg2 * dt + self.P[3, 3] * dt * dt
+            k_gain = 1.0 if standstill else (v_g / (v_g + v_w) if v_g + v_w > 0.0 else 0.5)
+            # (O10): the disagreement window
+            decay = math.exp(-dt / p.disagreement_window)
+            self._win_w = decay * self._win_w + dth_w
+            self._win_g = decay * self._win_g + g
+        self._gain = k_gain
+        self._gyro_used = g_inc is not None
+        dth = g + k_gain * (dth_w - g)  # (O6)
+        # (O7)
+        y0 = self.y
+        th_m = self.theta + 0.5 * dth
+        s_th, c_th = math.sin(th_m), math.cos(th_m)
+        z1 = self.terrain.eval_scalar(y0)[1]
+        y_m = y0 + 0.5 * ds * s_th / math.sqrt(1.0 + z1 * z1)
+        z1 = self.terrain.eval_scalar(y_m)[1]
+        c = 1.0 / math.sqrt(1.0 + z1 * z1)
+        self.x += ds * c_th
+        self.y += ds * s_th * c
+        self.theta = math.remainder(self.theta + dth, _TWO_PI)
+        self.z = self.terrain.eval_scalar(self.y)[0]
+        self.distance += abs(ds)
+        # (O8)
+        u = (1.0 - k_gain) * dt
+        f = np.eye(4)
+        f[0, 2], f[0, 3] = -ds * s_th, 0.5 * ds * s_th * u
+        f[1, 2], f[1, 3] = ds * c_th * c, -0.5 * ds * c_th * c * u
+        f[2, 3] = -u
+        gm = np.array([[c_th, -0.5 * ds * s_th], [s_th * c, 0.5 * ds * c_th * c], [0.0, 1.0], [0.0, 0.0]])
+        rate = self.disagreement_rate() if g_inc is not None else 0.0
+        v_th = ((1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q)
+                + rate * rate * p.disagreement_window * dt)
+        noise = np.array([p.position_noise ** 2 * abs(ds), v_th])
+        pm = f @ self.P @ f.T + (gm * noise) @ gm.T
+        pm[3, 3] += p.gyro_bias_walk ** 2 * dt
+        self.P = pm
+        if standstill and g_inc is not None:
+            self._zero_velocity_update(g_inc / dt, sg2 / dt)
+
+    def _zero_velocity_update(self, z: float, var: float) -> None:
+        """(O9): the gyro's reading z [rad/s] at a standstill measures its bias (variance var [(rad/s)^2])."""
+        pm = self.P
+        s = pm[3, 3] + var
+        if not s > 0.0:
+            return
+        k = pm[:, 3] / s
+        innovation = z - self.bias
+        self.x += k[0] * innovation
+        self.y += k[1] * innovation
+        self.theta = math.remainder(self.theta + k[2] * innovation, _TWO_PI)
+        self.bias += k[3] * innovation
+        pm = pm - np.outer(k, pm[3, :])
+        self.P = 0.5 * (pm + pm.T)
+
+    def _set_rates(self, t: float, dt: float, w_r: float, w_l: float) -> None:
+        """(O11): v [m/s] and omega [rad/s] of the sample, and omega's variance."""
+        p = self.params
+        r, b = p.wheel_radius, p.half_track
+        self.v = 0.5 * r * (w_r + w_l)
+        omega_w = 0.5 * r * (w_r - w_l) / b
+        var_w = p.turn_rate_stddev ** 2
+        latest = self._gyro.latest()
+        if latest is None or not p.use_gyro or t - latest[0] > p.gyro_max_age:
+            self.omega, self._var_omega = omega_w, var_w
+            return
+        interval = dt if math.isfinite(dt) and dt > 0.0 else 0.005
+        var_g = p.gyro_noise ** 2 / interval + self.P[3, 3]
+        omega_g = latest[1] - self.bias
+        if var_w + var_g <= 0.0:
+            self.omega, self._var_omega = 0.5 * (omega_w + omega_g), 0.0
+            return
+        k = var_g / (var_w + var_g)
+        self.omega = omega_g + k * (omega_w - omega_g)
+        self._var_omega = var_w * var_g / (var_w + var_g)
+
+    # -- outputs ------------------------------------------------------------------------------------
+
+    def disagreement_rate(self) -> float:
+        """delta_f of (O10) [rad/s]: the windowed wheel-minus-gyro heading rate."""
+        return (self._win_w - self._win_g) / self.params.disagreement_window
+
+    def disagreement(self) -> Disagreement:
+        """The wheel/gyro comparison of (O10) and the estimator's counts."""
+        ratio = self._win_w / self._win_g if abs(self._win_g) >= _MIN_RATIO_TURN else math.nan
+        return Disagreement(self.disagreement_rate(), ratio, self._gyro_used, self.bias,
+                            math.sqrt(max(self.P[3, 3], 0.0)), self.jumps, self.speed_intervals)
+
+    @property
+    def gain(self) -> float:
+        """K of (O6) in the last interval [1]: 1 = the wheels alone, 0 = the gyro alone."""
+        return self._gain
+
+    def pose_covariance(self) -> np.ndarray:
+        """The 3x3 covariance of (x [m], y [m], theta [rad]), symmetric (a copy)."""
+        c = self.P[:3, :3].copy()
+        return 0.5 * (c + c.T)
+
+    def twist_variances(self, speed_stddev: float) -> tuple[float, float]:
+        """Variances of v [(m/s)^2] (the drives' speed noise ``speed_stddev`` [m/s]) and omega [(rad/s)^2]."""
+        return speed_stddev ** 2, self._var_omega
