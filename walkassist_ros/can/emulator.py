@@ -46,7 +46,7 @@ from walkassist_ros.can.protocol import (
     RollingCounter,
 )
 
-__all__ = ['AppliedTorques', 'Command', 'EmulatorFaults', 'WalkerEmulator', 'WheelsFn']
+__all__ = ['AppliedTorques', 'Command', 'EmulatorFaults', 'WalkerEmulator', 'WheelsFn', 'encoder_counts']
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +122,20 @@ class _Tx:
     role: str
     period: float
     due: float = -math.inf
+
+
+#: Counts [1] by which an angle may fall short of a whole count and still read it (float rounding of
+#: an angle that is a whole number of counts, as a quantised encoder upstream gives it).
+_COUNT_EPS = 1e-6
+
+
+def encoder_counts(angle: float, counts_per_rev: int) -> int:
+    """The encoder count of a wheel angle [rad]: floor(angle / 2 pi * counts_per_rev), robust to float rounding.
+
+    An angle that is a whole number c of counts (c * 2 pi / counts_per_rev, e.g. from an encoder
+    model in front) reads c, not c - 1 as a bare floor gives for about one count in fourteen.
+    """
+    return math.floor(angle / (2.0 * math.pi) * counts_per_rev + _COUNT_EPS)
 
 
 class _Listener(can.Listener):
@@ -259,7 +273,7 @@ class WalkerEmulator:
                     faults.add(d.encoder_fault)
                 sig = spec.message.get_signal_by_name(d.position)
                 mod = 1 << sig.length
-                counts = math.floor(angle / (2.0 * math.pi) * self.counts_per_rev)
+                counts = encoder_counts(angle, self.counts_per_rev)
                 counts = (counts + mod // 2) % mod - mod // 2 if sig.is_signed else counts % mod
                 vals[d.position] = counts
                 vals[d.velocity] = self.protocol.clamp(spec, d.velocity, speed)

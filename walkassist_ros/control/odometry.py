@@ -16,12 +16,17 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
 
 (O1) wheel increments, unwrapped: dphi_i = phi_i,k - phi_i,k-1 - 2 pi round((phi_i,k - phi_i,k-1
      - dphibar_i) / 2 pi), dphibar_i = (w_i,k + w_i,k-1) dt / 2 (the speeds' trapezoid; a source
-     that wraps its angle at 2 pi and an unwrapped one give the same increments).
+     that wraps its angle at 2 pi and an unwrapped one give the same increments); u_i += dphi_i.
+     Within a count the speeds know more than the counts: the sub-count estimate phi_hat_i <-
+     clamp(phi_hat_i + dphibar_i, u_i - delta, u_i + delta) (delta [rad] one count) follows the
+     speeds but never leaves the counts' cell, and its increments drive the pose: with exact
+     speeds the counts' rounding never shows, with poor ones the error stays within a count.
 (O2) plausibility: |dphi_i - dphibar_i| <= max(|w_i,k|, |w_i,k-1|) dt / 2 + tol, else (an encoder
      that jumped or was re-based) dphi_i = dphibar_i for that interval; positions missing: the same.
      After a gap dt > max_gap the speeds say nothing: the positions are used if |dphi_i| <=
      max_wheel_speed dt, else the interval is skipped.
-(O3) ds = r (dphi_r + dphi_l) / 2 [m], dth_w = r (dphi_r - dphi_l) / (2 b) [rad].
+(O3) with dphi_i now the increments of phi_hat_i: ds = r (dphi_r + dphi_l) / 2 [m],
+     dth_w = r (dphi_r - dphi_l) / (2 b) [rad].
 (O4) gyro increment: dth_g = Gam(t_k) - Gam(t_{k-1}), Gam the integral of the gyro's yaw rate
      [rad] with the rate linear between samples (trapezoid) and held after the newest; corrected
      for the bias estimate b_g [rad/s]: g = dth_g - b_g dt.
@@ -31,29 +36,35 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
      [rad/s/sqrt(Hz)] the gyro's angle random walk).
 (O6) fused heading increment (minimum variance): K = V_g / (V_g + V_w), dth = g + K (dth_w - g);
      K = 1 (wheels alone) without a usable gyro and at a standstill (both wheels' counts and
-     speeds still: the heading cannot change, whatever the gyro reads).
+     speeds still for standstill_time: the heading cannot change, whatever the gyro reads; a
+     wheel slower than a count per sample reads still, so a moment's stillness is not one).
 (O7) pose on the slope (midpoint rule), cos(alpha(y)) = 1 / sqrt(1 + z'(y)^2):
      th_m = theta + dth / 2, y_m = y + ds sin(th_m) cos(alpha(y)) / 2,
      x += ds cos(th_m), y += ds sin(th_m) cos(alpha(y_m)), theta += dth, z = z(y).
 (O8) covariance of the state s = (x, y, theta, b_g): P <- F P F^T + G diag(V_s, V_th) G^T +
-     diag(0, 0, 0, sigma_bw^2 dt), with c = cos(alpha(y_m)), u = (1 - K) dt,
+     diag(0, 0, 0, sigma_bw^2 dt), F and G the Jacobians of (O6)-(O7) with respect to s and to
+     the noises on (ds, dth) (:func:`motion`); with c = cos(alpha(y_m)), u = (1 - K) dt and the
+     derivatives of c left out (they are in :func:`motion`),
      F = I + [[0, 0, -ds sin(th_m), ds sin(th_m) u / 2], [0, 0, ds cos(th_m) c, -ds cos(th_m) c u / 2],
               [0, 0, 0, -u], [0, 0, 0, 0]],
      G = [[cos(th_m), -ds sin(th_m) / 2], [sin(th_m) c, ds cos(th_m) c / 2], [0, 1], [0, 0]],
      V_s = sigma_p^2 |ds| (sigma_p [m/sqrt(m)]), V_th = (1 - K)^2 sigma_g^2 dt + K^2 (V_w - V_q) +
-     delta_f^2 tau dt. V_q is left out of the propagation: the counts' rounding does not add up
-     (positions, not increments, are rounded); the disagreement term (O10) makes the heading
-     variance grow while the two sensors disagree. sigma_bw [rad/s/sqrt(s)]: the bias's random walk.
+     delta_x^2 tau dt. V_q is left out of the propagation: the counts' rounding does not add up
+     (positions, not increments, are rounded); the disagreement term delta_x (O10) makes the
+     heading variance grow while the two sensors disagree beyond what their noise explains.
+     sigma_bw [rad/s/sqrt(s)]: the bias's random walk.
 (O9) zero-velocity update at a standstill: the gyro then measures its bias, z = dth_g / dt with
      variance R = sigma_g^2 / dt; S = P_bb + R, k = P[:, b] / S, s += k (z - b_g),
-     P <- P - k P[b, :]; the heading (and position) errors that the bias caused are corrected
-     through their correlation with it. In motion the bias is left alone: a wrong track or a
+     P <- P - k P[b, :], refused beyond a 3-sigma gate (z - b_g)^2 > 9 S; the heading (and
+     position) errors that the bias caused are corrected through their correlation with it. In motion the bias is left alone: a wrong track or a
      slipping wheel gives a wheel/gyro disagreement proportional to the turn rate, which a bias
      estimated from moving data would absorb (and so turn the gyro's heading wrong).
 (O10) disagreement: d = dth_w - g, windowed with the time constant tau [s]: W <- e^{-dt/tau} W +
      dth_w, Gs <- e^{-dt/tau} Gs + g; rate delta_f = (W - Gs) / tau [rad/s] (the rounding of the
      counts telescopes out of the sums); turn ratio W / Gs (the factor by which the wheels
-     over-read the turn: a track set too short by 3 % reads 1.03).
+     over-read the turn: a track set too short by 3 % reads 1.03). What the noise model explains:
+     Sw <- e^{-2 dt/tau} Sw + V_w + V_g, E = Sw / tau^2 [(rad/s)^2]; the excess delta_x^2 =
+     delta_f^2 - E where delta_f^2 > 9 E (a 3-sigma gate), else 0.
 (O11) twist: v = r (w_r + w_l) / 2 [m/s] (the drives' speeds); omega [rad/s] the inverse-variance
      mean of omega_w = r (w_r - w_l) / (2 b) (variance sigma_tw^2) and the bias-corrected gyro rate
      (variance sigma_g^2 / dt + P_bb); v_dot [m/s^2] the first-order-filtered difference of v.
@@ -78,13 +89,15 @@ from walkassist_ros.control.errors import ParameterError
 if TYPE_CHECKING:
     from walkassist_ros.control.terrain import Terrain
 
-__all__ = ['Disagreement', 'OdometryParams', 'WheelGyroOdometry', 'counts_resolution']
+__all__ = ['Disagreement', 'OdometryParams', 'WheelGyroOdometry', 'counts_resolution', 'motion']
 
 log = logging.getLogger(__name__)
 
 _TWO_PI = 2.0 * math.pi
 #: Gyro samples kept for the integral Gam(t) [samples].
 _GYRO_BUFFER = 64
+#: Gate [sigma] of (O10): a disagreement within it is what the noise model explains.
+_GATE = 3.0
 #: Window turn [rad] below which the turn ratio (O10) is not defined (too little turned).
 _MIN_RATIO_TURN = 0.02
 
@@ -131,6 +144,8 @@ class OdometryParams:
     gyro_max_age: float = 0.1
     #: Wheel speed [rad/s] below which a wheel whose counts did not change stands.
     standstill_speed: float = 0.05
+    #: How long [s] both wheels must have stood (counts and speeds) before it counts as a standstill (O6, O9).
+    standstill_time: float = 0.25
     #: tau: time constant [s] of the disagreement window (O10).
     disagreement_window: float = 1.0
     #: Time constant [s] of the v_dot filter (0: unfiltered).
@@ -143,7 +158,8 @@ class OdometryParams:
         positive = ('wheel_radius', 'half_track', 'max_gap', 'max_wheel_speed', 'gyro_max_age',
                     'disagreement_window')
         nonneg = ('position_noise', 'heading_noise', 'track_stddev', 'resolution', 'position_tolerance',
-                  'gyro_noise', 'gyro_bias_stddev', 'gyro_bias_walk', 'standstill_speed', 'accel_filter',
+                  'gyro_noise', 'gyro_bias_stddev', 'gyro_bias_walk', 'standstill_speed', 'standstill_time',
+                  'accel_filter',
                   'turn_rate_stddev')
         for name in positive:
             value = getattr(self, name)
@@ -161,7 +177,8 @@ class OdometryParams:
 class Disagreement:
     """What the wheels and the gyro say about each other (O10); rates in rad/s, angles in rad.
 
-    ``rate``: delta_f, the windowed disagreement (wheels minus gyro) [rad/s]; ``ratio``: wheel turn
+    ``rate``: delta_f, the windowed disagreement (wheels minus gyro) [rad/s]; ``expected``: the
+    standard deviation of delta_f that the noise model explains [rad/s]; ``ratio``: wheel turn
     over gyro turn in the window [1] (nan while less than 0.02 rad was turned); ``gyro``: the last
     interval used the gyro; ``bias``: the gyro bias estimate [rad/s] and ``bias_stddev`` its
     standard deviation [rad/s]; ``jumps``: wheel positions refused as implausible (O2) and
@@ -169,6 +186,7 @@ class Disagreement:
     """
 
     rate: float
+    expected: float
     ratio: float
     gyro: bool
     bias: float
@@ -222,6 +240,47 @@ class _Gyro:
         return (self.samples[-1][0], self.samples[-1][1]) if self.samples else None
 
 
+def motion(state: Sequence[float], ds: float, dth_w: float, g_inc: float | None, dt: float, gain: float,
+           terrain: Terrain) -> tuple[tuple[float, float, float, float], np.ndarray, np.ndarray]:
+    """One interval of (O6)-(O7) from ``state`` (x [m], y [m], theta [rad], b_g [rad/s]) and its Jacobians.
+
+    ``ds`` [m] and ``dth_w`` [rad] are the wheels' increments (O3), ``g_inc`` [rad] the gyro's
+    (O4, None: no gyro), ``dt`` [s] the interval, ``gain`` K of (O6). Returns the new state (theta
+    not wrapped), F = d(new state)/d(state) (4x4) and G = d(new state)/d(ds, dth) (4x2), the
+    derivatives of cos(alpha(y)) included: c'(y) = -z' z'' c^3.
+    """
+    x, y, theta, bias = (float(v) for v in state)
+    if g_inc is None:
+        g, dg_db = dth_w, 0.0
+    else:
+        g, dg_db = g_inc - bias * dt, -dt
+    dth = g + gain * (dth_w - g)
+    ddth_db = (1.0 - gain) * dg_db
+    th_m = theta + 0.5 * dth
+    s_th, c_th = math.sin(th_m), math.cos(th_m)
+    _, z1, z2, _ = terrain.eval_scalar(y)
+    c0 = 1.0 / math.sqrt(1.0 + z1 * z1)
+    dc0 = -z1 * z2 * c0 ** 3
+    y_m = y + 0.5 * ds * s_th * c0
+    _, z1, z2, _ = terrain.eval_scalar(y_m)
+    cm = 1.0 / math.sqrt(1.0 + z1 * z1)
+    dcm = -z1 * z2 * cm ** 3
+    new = (x + ds * c_th, y + ds * s_th * cm, theta + dth, bias)
+    dym_dy = 1.0 + 0.5 * ds * s_th * dc0
+    dym_dthm = 0.5 * ds * c_th * c0
+    dx_dthm = -ds * s_th
+    dy_dthm = ds * c_th * cm + ds * s_th * dcm * dym_dthm
+    f = np.eye(4)
+    f[1, 1] = 1.0 + ds * s_th * dcm * dym_dy
+    f[0, 2], f[1, 2] = dx_dthm, dy_dthm
+    f[0, 3], f[1, 3], f[2, 3] = 0.5 * ddth_db * dx_dthm, 0.5 * ddth_db * dy_dthm, ddth_db
+    gm = np.zeros((4, 2))
+    gm[0, 0] = c_th
+    gm[1, 0] = s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0
+    gm[0, 1], gm[1, 1], gm[2, 1] = 0.5 * dx_dthm, 0.5 * dy_dthm, 1.0
+    return new, f, gm
+
+
 class WheelGyroOdometry:
     """The odometry of the module docstring: feed :meth:`add_gyro` and :meth:`update`, read the pose.
 
@@ -253,6 +312,9 @@ class WheelGyroOdometry:
         self._check_pose()
         #: The last positions used (None: unknown, the next interval uses the speeds).
         self._phi: tuple[float, float] | None = None
+        #: The positions unwrapped (O1) and their sub-count estimate phi_hat (O1) [rad].
+        self._phi_u = [0.0, 0.0]
+        self._phi_hat = [0.0, 0.0]
         self._gyro = _Gyro()
         #: Gam(t_{k-1}) as used at the previous sample, and the segment it belongs to.
         self._gam_prev: float | None = None
@@ -260,10 +322,15 @@ class WheelGyroOdometry:
         self._gyro_used = False
         self._win_w = 0.0
         self._win_g = 0.0
+        self._win_var = 0.0
         self._gain = 1.0
         self._var_omega = params.turn_rate_stddev ** 2
         self.jumps = 0
         self.speed_intervals = 0
+        #: Time [s] since which both wheels stand (inf: they move).
+        self._still_since = math.inf
+        #: Zero-velocity updates refused by the 3-sigma gate (O9).
+        self.zupt_refused = 0
 
     # -- set-up -------------------------------------------------------------------------------------
 
@@ -311,13 +378,15 @@ class WheelGyroOdometry:
         if math.isfinite(dt) and dt > 0.0:
             inc = self._increments(dt, phi, (w_r, w_l))
             if inc is not None:
-                self._step(t, dt, inc[0], inc[1], (w_r, w_l))
+                self._step(t, dt, inc[0], inc[1], (w_r, w_l), still=inc[2])
                 moved = True
             v = 0.5 * p.wheel_radius * (w_r + w_l)
             k = dt / (p.accel_filter + dt) if p.accel_filter > 0 else 1.0
             self.v_dot += k * ((v - self.v) / dt - self.v_dot)
         elif math.isfinite(dt):
             return False  # not newer: nothing changes
+        elif phi is not None:  # the first sample: the sub-count estimate starts at the positions
+            self._phi_u[:] = self._phi_hat[:] = phi
         self._set_rates(t, dt, w_r, w_l)
         if phi is not None:
             self.positions = phi
@@ -331,10 +400,11 @@ class WheelGyroOdometry:
     # -- the equations ------------------------------------------------------------------------------
 
     def _increments(self, dt: float, phi: tuple[float, float] | None,
-                    w: tuple[float, float]) -> tuple[float, float] | None:
-        """(dphi_r, dphi_l) [rad] of the interval by (O1)-(O2), or None to skip it."""
+                    w: tuple[float, float]) -> tuple[float, float, bool] | None:
+        """(dphi_r, dphi_l) [rad] of the interval by (O1)-(O2) and whether the counts stood, or None to skip it."""
         p = self.params
         prev, w0 = self._phi, self.wheel_speeds
+        hat, unwrapped = self._phi_hat, self._phi_u
         if dt > p.max_gap:
             if phi is None or prev is None:
                 return None
@@ -342,22 +412,35 @@ class WheelGyroOdometry:
             if max(abs(d[0]), abs(d[1])) > p.max_wheel_speed * dt:
                 self.jumps += 1
                 return None
-            return d
+            for i in (0, 1):
+                unwrapped[i] += d[i]
+                hat[i] = unwrapped[i]
+            return d[0], d[1], False
         pred = (0.5 * (w[0] + w0[0]) * dt, 0.5 * (w[1] + w0[1]) * dt)
         if phi is None or prev is None:
             self.speed_intervals += 1
-            return pred
+            if phi is not None:  # positions (again): the sub-count estimate starts from them
+                unwrapped[:] = hat[:] = phi
+            return pred[0], pred[1], phi is None
         out = []
+        still = True
         for i in (0, 1):
             d = phi[i] - prev[i]
             d -= _TWO_PI * round((d - pred[i]) / _TWO_PI)
+            still = still and abs(d) <= 0.5 * p.resolution
             allowed = 0.5 * max(abs(w[i]), abs(w0[i])) * dt + p.position_tolerance
             if abs(d - pred[i]) > allowed:
                 self.jumps += 1
                 self.speed_intervals += 1
-                d = pred[i]
-            out.append(d)
-        return out[0], out[1]
+                hat[i] += pred[i]
+                unwrapped[i] = hat[i]  # the encoder's new origin: go on from the speeds' estimate
+                out.append(pred[i])
+                continue
+            unwrapped[i] += d
+            new = min(max(hat[i] + pred[i], unwrapped[i] - p.resolution), unwrapped[i] + p.resolution)
+            out.append(new - hat[i])
+            hat[i] = new
+        return out[0], out[1], still
 
     def _gamma(self, t: float) -> float | None:
         """Gam(t) [rad] if the gyro is usable at t (fresh, its segment begun), else None."""
@@ -367,7 +450,7 @@ class WheelGyroOdometry:
             return None
         return g.integral(t)
 
-    def _step(self, t: float, dt: float, d_r: float, d_l: float, w: tuple[float, float]) -> None:
+    def _step(self, t: float, dt: float, d_r: float, d_l: float, w: tuple[float, float], *, still: bool) -> None:
         p = self.params
         r, b = p.wheel_radius, p.half_track
         ds = 0.5 * r * (d_r + d_l)
@@ -380,8 +463,14 @@ class WheelGyroOdometry:
             g_inc = gam - self._gam_prev
         self._gam_prev, self._gam_segment = gam, self._gyro.segment
         res = p.resolution
-        standstill = (max(abs(d_r), abs(d_l)) <= 0.5 * res and max(abs(w[0]), abs(w[1])) < p.standstill_speed
-                      and max(abs(self.wheel_speeds[0]), abs(self.wheel_speeds[1])) < p.standstill_speed)
+        standing = (still and max(abs(w[0]), abs(w[1])) < p.standstill_speed
+                    and max(abs(self.wheel_speeds[0]), abs(self.wheel_speeds[1])) < p.standstill_speed)
+        if not standing:
+            self._still_since = math.inf
+        elif self._still_since == math.inf:
+            self._still_since = self.stamp
+        # a wheel slower than a count per sample reads still: only a standstill that lasts is one
+        standstill = standing and t - self._still_since >= p.standstill_time - 1e-9
         # (O5)
         v_q = (r * res) ** 2 / (12.0 * b * b)
         v_w = p.heading_noise ** 2 * abs(ds) + (p.track_stddev * dth_w) ** 2 + v_q
@@ -396,32 +485,18 @@ class WheelGyroOdometry:
             decay = math.exp(-dt / p.disagreement_window)
             self._win_w = decay * self._win_w + dth_w
             self._win_g = decay * self._win_g + g
+            self._win_var = decay * decay * self._win_var + v_w + v_g
         self._gain = k_gain
         self._gyro_used = g_inc is not None
-        dth = g + k_gain * (dth_w - g)  # (O6)
-        # (O7)
-        y0 = self.y
-        th_m = self.theta + 0.5 * dth
-        s_th, c_th = math.sin(th_m), math.cos(th_m)
-        z1 = self.terrain.eval_scalar(y0)[1]
-        y_m = y0 + 0.5 * ds * s_th / math.sqrt(1.0 + z1 * z1)
-        z1 = self.terrain.eval_scalar(y_m)[1]
-        c = 1.0 / math.sqrt(1.0 + z1 * z1)
-        self.x += ds * c_th
-        self.y += ds * s_th * c
-        self.theta = math.remainder(self.theta + dth, _TWO_PI)
+        # (O6), (O7) and the Jacobians of (O8)
+        (x, y, theta, _), f, gm = motion((self.x, self.y, self.theta, self.bias), ds, dth_w, g_inc, dt, k_gain,
+                                         self.terrain)
+        self.x, self.y = x, y
+        self.theta = math.remainder(theta, _TWO_PI)
         self.z = self.terrain.eval_scalar(self.y)[0]
         self.distance += abs(ds)
-        # (O8)
-        u = (1.0 - k_gain) * dt
-        f = np.eye(4)
-        f[0, 2], f[0, 3] = -ds * s_th, 0.5 * ds * s_th * u
-        f[1, 2], f[1, 3] = ds * c_th * c, -0.5 * ds * c_th * c * u
-        f[2, 3] = -u
-        gm = np.array([[c_th, -0.5 * ds * s_th], [s_th * c, 0.5 * ds * c_th * c], [0.0, 1.0], [0.0, 0.0]])
-        rate = self.disagreement_rate() if g_inc is not None else 0.0
         v_th = ((1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q)
-                + rate * rate * p.disagreement_window * dt)
+                + (self._excess() * p.disagreement_window * dt if g_inc is not None else 0.0))
         noise = np.array([p.position_noise ** 2 * abs(ds), v_th])
         pm = f @ self.P @ f.T + (gm * noise) @ gm.T
         pm[3, 3] += p.gyro_bias_walk ** 2 * dt
@@ -433,10 +508,11 @@ class WheelGyroOdometry:
         """(O9): the gyro's reading z [rad/s] at a standstill measures its bias (variance var [(rad/s)^2])."""
         pm = self.P
         s = pm[3, 3] + var
-        if not s > 0.0:
+        innovation = z - self.bias
+        if not s > 0.0 or innovation * innovation > _GATE * _GATE * s:
+            self.zupt_refused += s > 0.0  # beyond 3 sigma: not standing after all, or a gyro glitch
             return
         k = pm[:, 3] / s
-        innovation = z - self.bias
         self.x += k[0] * innovation
         self.y += k[1] * innovation
         self.theta = math.remainder(self.theta + k[2] * innovation, _TWO_PI)
@@ -471,11 +547,21 @@ class WheelGyroOdometry:
         """delta_f of (O10) [rad/s]: the windowed wheel-minus-gyro heading rate."""
         return (self._win_w - self._win_g) / self.params.disagreement_window
 
+    def expected_disagreement(self) -> float:
+        """The standard deviation [rad/s] of delta_f that the noise model (O5) explains, sqrt(E) of (O10)."""
+        return math.sqrt(max(self._win_var, 0.0)) / self.params.disagreement_window
+
+    def _excess(self) -> float:
+        """delta_x^2 of (O10) [(rad/s)^2]: the squared disagreement beyond the model, past a 3-sigma gate."""
+        rate2 = self.disagreement_rate() ** 2
+        expected2 = self.expected_disagreement() ** 2
+        return rate2 - expected2 if rate2 > _GATE * _GATE * expected2 else 0.0
+
     def disagreement(self) -> Disagreement:
         """The wheel/gyro comparison of (O10) and the estimator's counts."""
         ratio = self._win_w / self._win_g if abs(self._win_g) >= _MIN_RATIO_TURN else math.nan
-        return Disagreement(self.disagreement_rate(), ratio, self._gyro_used, self.bias,
-                            math.sqrt(max(self.P[3, 3], 0.0)), self.jumps, self.speed_intervals)
+        return Disagreement(self.disagreement_rate(), self.expected_disagreement(), ratio, self._gyro_used,
+                            self.bias, math.sqrt(max(self.P[3, 3], 0.0)), self.jumps, self.speed_intervals)
 
     @property
     def gain(self) -> float:

@@ -116,7 +116,7 @@ from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
 from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
 from walkassist_ros.sim.plant import Plant, PlantState
-from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
+from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor, Gyro
 from walkassist_ros.sim.user import UserForce
 
 __all__ = ['CAN_FAULTS', 'CLOCK_QOS', 'HISTORY_COLUMNS', 'INTERFACES', 'STREAMS', 'MockHardware', 'SimulatedWalker', 'main',
@@ -172,8 +172,12 @@ class SimulatedWalker:
                  command_timeout: float = 0.1, brake_gain: float = 50.0,
                  faults: Mapping[str, StreamFaults[Sample]] | None = None,
                  stuck: tuple[StuckEncoder, StuckEncoder] | None = None, history: bool = False,
-                 governor: SafetyGovernor | None = None) -> None:
+                 governor: SafetyGovernor | None = None, gyro_noise: float = 0.0, gyro_bias: float = 0.0,
+                 half_track_scale: float = 1.0) -> None:
         """Build the walker at rest at ``start`` (z from the terrain); see the module docstring for the rest.
+
+        ``half_track_scale``: the plant's half track is the configured one times this (a walker
+        whose real track differs from the controller's model; 1: the same).
 
         ``governor``: the safety governor every command passes before the drives apply it
         (re-governed at every tick with the freshest measured samples); None: the commands are
@@ -183,7 +187,11 @@ class SimulatedWalker:
         self.config = config
         self.user = user
         z0 = terrain.eval_scalar(start.y)[0]
-        self.plant = Plant(robot, terrain, self._force, PlantState(start.x, start.y, z0, start.theta), step=step)
+        if not (math.isfinite(half_track_scale) and half_track_scale > 0.0):
+            msg = f'half_track_scale must be a finite number > 0, got {half_track_scale!r}'
+            raise ParameterError(msg)
+        true_robot = dataclasses.replace(robot, half_track=robot.half_track * half_track_scale)
+        self.plant = Plant(true_robot, terrain, self._force, PlantState(start.x, start.y, z0, start.theta), step=step)
         self.dt = 1.0 / rate
         self.start_time = start_time
         self.plant.t = start_time  # the plant runs on sim time; the user's F(t) on walk time
@@ -193,6 +201,7 @@ class SimulatedWalker:
         self.encoders = (Encoder(encoder_counts), Encoder(encoder_counts))
         self.force_sensor = ForceSensor(force_noise, seed)
         self.accelerometer = Accelerometer(accel_noise, robot.gravity, seed + 1)
+        self.gyro = Gyro(gyro_noise, gyro_bias, seed + 3)
         self.command_timeout = command_timeout
         self.brake_gain = brake_gain
         self.torque_limit = config.guidance.torque_limit
@@ -375,7 +384,7 @@ class SimulatedWalker:
         alpha = plant.slope(s.y)
         v_dot = 0.0 if s.locked else plant.accelerations(plant.t, s, *tau)[0]
         accel = self.accelerometer.read(alpha, s.theta, v_dot, s.v, s.omega)
-        imu = ImuSample(stamp, accel, (0.0, 0.0, s.omega))
+        imu = ImuSample(stamp, accel, self.gyro.read(s.omega))
         angles, speeds = plant.wheel_angles(), plant.wheel_speeds()
         readings = [enc.read(a, w, t) for enc, a, w in zip(self.encoders, angles, speeds)]
         readings = [stuck.apply(t, p, w) for stuck, (p, w) in zip(self.stuck, readings)]
@@ -470,6 +479,11 @@ def mock_param_specs() -> list[ParamSpec]:
                   0.0, 0.99, read_only=True),
         ParamSpec('sensors.accel_noise', 0.0, 'accelerometer white noise per axis', 'm/s^2', 0.0, 100.0,
                   read_only=True),
+        ParamSpec('sensors.gyro_noise', 0.0, 'yaw-rate gyro white noise per reading (each axis)', 'rad/s', 0.0, 10.0,
+                  read_only=True),
+        ParamSpec('sensors.gyro_bias', 0.0, 'yaw-rate gyro bias', 'rad/s', -1.0, 1.0, read_only=True),
+        ParamSpec('plant.half_track_scale', 1.0, "the simulated walker's half track over robot.half_track (the "
+                  "controller's model): a track that is not what the model says", '', 0.5, 2.0, read_only=True),
         ParamSpec('sensors.seed', 0, 'seed of the sensor noise and of the reordering', '', 0, 2**31 - 1,
                   read_only=True),
         _topic_choice('dropout'), *_window_specs('dropout'),
@@ -540,7 +554,9 @@ def build_walker(values: Mapping[str, Any], start_time: float | None = None,
         encoder_counts=int(values['sensors.encoder_counts']), force_noise=values['sensors.force_noise'],
         accel_noise=values['sensors.accel_noise'], seed=int(values['sensors.seed']),
         command_timeout=values['command_timeout'], brake_gain=values['brake_gain'],
-        faults=faults, stuck=stuck, history=bool(values['history']), governor=governor)  # type: ignore[arg-type]
+        faults=faults, stuck=stuck, history=bool(values['history']), governor=governor,  # type: ignore[arg-type]
+        gyro_noise=values['sensors.gyro_noise'], gyro_bias=values['sensors.gyro_bias'],
+        half_track_scale=values['plant.half_track_scale'])
 
 
 def _cross_check(values: dict[str, Any]) -> str | None:
@@ -684,6 +700,7 @@ class MockHardware(Node):
             self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
                                                      topics.CONTROL_QOS)
         self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
+        self._gyro_variance = max(values['sensors.gyro_noise'] ** 2, 1e-6)
         self._started = False
         self._enabled = bool(values['autostart'])
         self._awaiting: tuple[int, int] | None = None
@@ -1101,7 +1118,8 @@ class MockHardware(Node):
                 self._pubs[topic].publish(wrench_message(sample.force, stamp))
             elif isinstance(sample, ImuSample):
                 self._pubs[topic].publish(imu_message(sample.accel, sample.gyro, stamp,
-                                                      accel_variance=self._accel_variance))
+                                                      accel_variance=self._accel_variance,
+                                                      gyro_variance=self._gyro_variance))
             else:
                 self._pubs[topic].publish(joint_state_message(sample, stamp))
                 awaited = (stamp.sec, stamp.nanosec)

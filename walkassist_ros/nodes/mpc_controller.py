@@ -217,6 +217,7 @@ class MpcController(Node):
         self._held = False  # the last command asked for the holding brake
         self._errors = 0
         self._error_in_period = False
+        self._odom_warned = False  # the odometry status is WARN (wheel/gyro disagreement)
 
         self.diagnostics = Diagnostics(self, hardware_id='walker')
         self._load_pose_file()
@@ -675,12 +676,15 @@ class MpcController(Node):
     def _report_odometry(self) -> None:
         """The wheel/gyro agreement on /diagnostics (``odometry``): WARN beyond odom.disagreement_warn."""
         d = self._odom.disagreement()
-        values = {'disagreement': d.rate, 'turn_ratio': d.ratio, 'gyro': d.gyro, 'gyro_bias': d.bias,
+        values = {'disagreement': d.rate, 'disagreement_expected': d.expected, 'turn_ratio': d.ratio, 'gyro': d.gyro, 'gyro_bias': d.bias,
                   'gyro_bias_stddev': d.bias_stddev, 'position_jumps': d.jumps, 'speed_intervals': d.speed_intervals,
                   'heading_stddev': math.sqrt(max(float(self._odom.P[2, 2]), 0.0))}
+        # hysteresis: WARN beyond odom.disagreement_warn, OK again below half of it
+        limit = self._disagreement_warn * (0.5 if self._odom_warned else 1.0)
+        self._odom_warned = d.gyro and abs(d.rate) > limit
         if not d.gyro:
             self.diagnostics.set('odometry', OK, 'wheels only (no gyro)', values)
-        elif abs(d.rate) > self._disagreement_warn:
+        elif self._odom_warned:
             self.diagnostics.set('odometry', WARN, 'wheels and gyro disagree (wheel slip, or a wrong half track '
                                  'or wheel radius): heading from the gyro', values)
         else:

@@ -1,4 +1,4 @@
-"""Sensor models of the simulated walker: wheel encoders, handle force sensor, accelerometer."""
+"""Sensor models of the simulated walker: wheel encoders, handle force sensor, accelerometer, yaw-rate gyro."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.slope import specific_force
 
-__all__ = ['Accelerometer', 'Encoder', 'ForceSensor']
+__all__ = ['Accelerometer', 'Encoder', 'ForceSensor', 'Gyro']
 
 
 @dataclass(slots=True)
@@ -91,3 +91,34 @@ class Accelerometer:
             return f
         n = self._rng.normal(0.0, self.noise, 3)
         return f[0] + n[0], f[1] + n[1], f[2] + n[2]
+
+
+@dataclass(slots=True)
+class Gyro:
+    """A three-axis rate gyro in body axes: the true rates + ``bias`` [rad/s] (yaw only) + white noise.
+
+    ``noise`` [rad/s] is the standard deviation of each reading (at 200 Hz, 0.005 rad/s is a
+    density of 3.5e-4 rad/s/sqrt(Hz), a consumer MEMS part), drawn anew per reading, seeded.
+    """
+
+    noise: float = 0.0
+    bias: float = 0.0
+    seed: int = 3
+    _rng: np.random.Generator = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        """Validate and seed."""
+        if not (math.isfinite(self.noise) and self.noise >= 0.0):
+            msg = f'gyro noise must be >= 0 rad/s, got {self.noise!r}'
+            raise ParameterError(msg)
+        if not math.isfinite(self.bias):
+            msg = f'gyro bias must be finite, got {self.bias!r}'
+            raise ParameterError(msg)
+        self._rng = np.random.default_rng(self.seed)
+
+    def read(self, omega: float) -> tuple[float, float, float]:
+        """Measured (wx, wy, wz) [rad/s] for the true yaw rate omega [rad/s] (no roll or pitch rate)."""
+        if self.noise == 0.0:
+            return 0.0, 0.0, omega + self.bias
+        n = self._rng.normal(0.0, self.noise, 3)
+        return float(n[0]), float(n[1]), omega + self.bias + float(n[2])
