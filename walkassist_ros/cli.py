@@ -154,32 +154,56 @@ def cmd_walk(args: argparse.Namespace) -> int:
     return 0 if result.goal_reached else 1
 
 
+def _usage_error(text: str) -> int:
+    print(f'walkassist: error: {text}', file=sys.stderr)
+    return 2
+
+
 def _bag_error(err: Exception) -> int:
     print(f'walkassist: error: {err}', file=sys.stderr)
     return 2
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
-    """Print a bag's topics, types, counts, duration and rates."""
+    """Print a bag's topics, types, counts, duration and rates (with --check: read and verify everything)."""
     from walkassist_ros.bag import BagError, format_info, info
 
     try:
         print(format_info(info(args.bag)))
     except BagError as err:
+        if not args.check:
+            return _bag_error(err)
+        print(f'walkassist: error: {err}', file=sys.stderr)
+        return cmd_bag_check(args) or 2
+    return cmd_bag_check(args) if args.check else 0
+
+
+def cmd_bag_check(args: argparse.Namespace) -> int:
+    """Read every chunk and message of a bag; verify CRCs, sizes, indexes and metadata.yaml. Exit 1 if damaged."""
+    from walkassist_ros.bag import BagError
+    from walkassist_ros.bag.check import check_bag
+
+    try:
+        report = check_bag(args.bag)
+    except BagError as err:
         return _bag_error(err)
-    return 0
+    print(report.format())
+    return 0 if report.healthy else 1
 
 
 def cmd_bag_recover(args: argparse.Namespace) -> int:
-    """Complete a bag left unfinished by a killed recorder."""
+    """Repair a damaged or unfinished bag: every intact chunk into a new bag (or in place)."""
     from walkassist_ros.bag import BagError, recover
 
     def progress(done: int, total: int) -> None:
         if total and sys.stderr.isatty():
             print(f'\rrecovering: {done}/{total} messages', end='' if done < total else '\n', file=sys.stderr)
 
+    if args.out is not None and args.in_place:
+        return _usage_error('--out and --in-place exclude each other')
     try:
-        result = recover(args.bag, progress=progress, keep_original=args.keep_original)
+        result = recover(args.bag, progress=progress, in_place=args.in_place, out=args.out,
+                         overwrite=args.overwrite, keep_original=args.keep_original)
     except BagError as err:
         return _bag_error(err)
     print(result.summary())
@@ -326,9 +350,19 @@ def build_parser() -> argparse.ArgumentParser:
     bag_info = bag_sub.add_parser('info', help='topics, types, counts, duration and rates of a bag')
     bag_info.add_argument('bag', type=Path, help='bag directory or .mcap file')
     bag_info.set_defaults(func=cmd_bag_info)
-    bag_recover = bag_sub.add_parser('recover', help='complete a bag left by a killed recorder')
+    bag_info.add_argument('--check', action='store_true',
+                          help='also read every chunk and message and verify them (as bag check)')
+    bag_check = bag_sub.add_parser('check', help='read every chunk and message; verify CRCs, sizes and indexes')
+    bag_check.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    bag_check.set_defaults(func=cmd_bag_check)
+    bag_recover = bag_sub.add_parser('recover', help='repair a damaged or unfinished bag (keeps every intact chunk)')
     bag_recover.add_argument('bag', type=Path, help='bag directory or .mcap file')
-    bag_recover.add_argument('--keep-original', action='store_true', help='keep the unfinished file as *.mcap.orig')
+    bag_recover.add_argument('--out', type=Path, default=None, metavar='DIR',
+                             help='the repaired bag (default: BAG_recovered beside BAG)')
+    bag_recover.add_argument('--overwrite', action='store_true', help='replace an existing --out bag')
+    bag_recover.add_argument('--in-place', action='store_true', help="put the repaired file in the original's place")
+    bag_recover.add_argument('--keep-original', action='store_true',
+                             help='with --in-place: keep the old file as *.mcap.orig')
     bag_recover.set_defaults(func=cmd_bag_recover)
 
     rec = sub.add_parser('record', help='record topics to a rosbag2-compatible MCAP bag until Ctrl-C')

@@ -26,7 +26,7 @@ def test_bag_recover_completes(walker_bag: Callable[..., Path], capsys: pytest.C
     (path / 'metadata.yaml').unlink()
     assert main(['bag', 'recover', str(path)]) == 0
     assert 'recovered' in capsys.readouterr().out
-    assert main(['bag', 'info', str(path)]) == 0
+    assert main(['bag', 'info', str(path.with_name('session_recovered'))]) == 0
 
 
 @pytest.mark.parametrize('command', ['info', 'recover'])

@@ -53,7 +53,7 @@ def test_recover_after_simulated_kill(tmp_path: Path) -> None:
     assert not (copy / 'metadata.yaml').exists()
     with pytest.raises(ReaderError, match='walkassist bag recover'):
         info(copy)
-    result = recover(copy)
+    result = recover(copy, in_place=True)
     assert result.rewritten and result.messages == 20 * len(WALKER_TYPES)
     assert result.topics == len(WALKER_TYPES)
     bag = info(copy)
@@ -74,7 +74,7 @@ def test_recover_file_cut_inside_a_chunk(tmp_path: Path) -> None:
     data = file.read_bytes()
     file.write_bytes(data[:len(data) // 2])
     (tmp_path / 'cut' / 'metadata.yaml').unlink()
-    result = recover(tmp_path / 'cut')
+    result = recover(tmp_path / 'cut', in_place=True)
     assert 0 < result.messages < 1000 and result.lost_bytes > 0
     with_times = info(tmp_path / 'cut')
     assert with_times.message_count == result.messages
@@ -87,7 +87,7 @@ def test_complete_bag_only_gets_metadata(walker_bag: Callable[..., Path]) -> Non
     before = (path / 'session_0.mcap').read_bytes()
     (path / 'metadata.yaml').unlink()
     result = recover(path)
-    assert not result.rewritten and result.messages == 3 * len(WALKER_TYPES)
+    assert result.action == 'metadata' and result.messages == 3 * len(WALKER_TYPES)
     assert (path / 'session_0.mcap').read_bytes() == before
     assert _rosbags_count(path) == 3 * len(WALKER_TYPES)
 
@@ -136,7 +136,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=10)
-    result = recover(bag)
+    result = recover(bag, in_place=True)
     assert result.messages > 100
     last = info(bag).end_ns
     assert killed_at - last < 1_000_000_000
