@@ -39,22 +39,26 @@ def test_sim_table_log_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_passive_mode_reports_the_stall(capsys: pytest.CaptureFixture[str]) -> None:
-    """Brakes only: the JSON says the walker stalled and was held."""
-    assert main(['sim', '--mode', 'passive', '--json']) == 0
-    out = json.loads(capsys.readouterr().out)
+    """Brakes only: the walker stalls; exit 1, the JSON says so and stderr gives the stall message."""
+    assert main(['sim', '--mode', 'passive', '--json']) == 1
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
     assert out['stalled'] is True and out['goal_reached'] is False
     assert out['user_energy_brakes_only'] == out['user_energy']
+    assert captured.err.strip() == f'walkassist sim: goal not reached: {out["message"]}'
+    assert 'cannot move the walker' in out['message']
 
 
 def test_bad_params_file_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A bad parameter file exits 2 with the parameter named."""
     p = tmp_path / 'p.yaml'
-    p.write_text('robot:\n  mass: -3\n')
+    p.write_text('/**:\n  ros__parameters:\n    robot:\n      mass: -3\n')
     assert main(['sim', '--params', str(p)]) == 2
-    assert 'robot.mass' in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert 'robot.mass' in err and str(p) in err and len(err.splitlines()) == 1
 
 
-def test_bad_noise_is_refused() -> None:
-    """A force noise outside [0, 1) is a usage error."""
-    with pytest.raises(SystemExit):
-        main(['sim', '--force-noise', '1.5'])
+def test_bad_noise_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    """A force noise outside [0, 1) is a usage error: one line, exit 2."""
+    assert main(['sim', '--force-noise', '1.5']) == 2
+    assert capsys.readouterr().err.strip().endswith("the force noise must be a fraction in [0, 1), got '1.5'")

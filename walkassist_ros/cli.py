@@ -1,4 +1,11 @@
-"""The ``walkassist`` command: simulate a guided walk, benchmark the guidance."""
+"""The ``walkassist`` command: simulate a guided walk, run the node graph, benchmark, record and replay bags.
+
+Every command runs inside one error boundary (:func:`main`): a bad input (an option,
+a parameter file, a bag, an output path) is one line on stderr naming the input and
+what is expected, exit code 2; an unexpected error is one line and the hint
+``--verbose for the traceback``, exit code 1. A command whose goal is not met (the
+walk did not reach its goal, the bag check found damage) exits 1.
+"""
 
 from __future__ import annotations
 
@@ -6,27 +13,177 @@ import argparse
 import csv
 import json
 import logging
+import math
 import sys
-from collections.abc import Sequence
+import traceback
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from walkassist_ros.control.errors import ControlError
-from walkassist_ros.control.params import Config, Mode, load_config
-from walkassist_ros.sim.walk import LOG_COLUMNS, PAPER, SCENARIOS, SimOptions, SimResult, run_walk
+from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.sim.walk import LOG_COLUMNS, PAPER, SCENARIOS, Scenario, SimOptions, SimResult, run_walk
 
-__all__ = ['main']
+__all__ = ['CliError', 'main']
 
 log = logging.getLogger('walkassist')
 
+#: The figure files of --plot and plot --out.
+FIGURES = ('path.png', 'states.png', 'torques.png')
+#: Largest |x|, |y| [m] of --start and --goal (as the planner's goal.x, goal.y), and of |theta| [rad].
+POSITION_LIMIT = 1e4
+THETA_LIMIT = 2.0 * math.pi
+
+
+class CliError(Exception):
+    """A bad input: one line on stderr, exit code 2."""
+
+
+class _UsageError(CliError):
+    """A bad command line, as argparse words it (``prog: error: ...``)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (no usage block), exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Raise _UsageError with ``prog: error: message``."""
+        raise _UsageError(f'{self.prog}: error: {message}')
+
+
+def _number(what: str, low: float, high: float, *, low_open: bool = False, integer: bool = False,
+            unit: str = '') -> Callable[[str], Any]:
+    """An argparse type: a finite number (an integer if asked) in [low, high] (``low_open``: (low, high])."""
+    ends = (f'{low}', f'{high}') if integer else (f'{low:g}', f'{high:g}')
+    interval = f'{"(" if low_open else "["}{ends[0]}, {ends[1]}]' + (f' {unit}' if unit else '')
+
+    def parse(text: str) -> float | int:
+        try:
+            value: float | int = int(text, 10) if integer else float(text)
+        except ValueError:
+            kind = 'an integer' if integer else 'a number'
+            msg = f'{what} must be {kind} in {interval}, got {text!r}'
+            raise argparse.ArgumentTypeError(msg) from None
+        ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+        if not ok:
+            msg = f'{what} must be {"an integer" if integer else "a finite number"} in {interval}, got {text!r}'
+            raise argparse.ArgumentTypeError(msg)
+        return value
+    parse.__name__ = what
+    return parse
+
+
+_TIMEOUT = _number('a wall-clock time', 0.0, 86400.0, low_open=True, unit='s')
+_DURATION = _number('a duration', 0.0, 1e6, low_open=True, unit='s')
+_PACE = _number('a pace factor', 0.0, 1000.0, low_open=True)
+_CLOCK_RATE = _number('a /clock rate', 0.0, 10000.0, low_open=True, unit='Hz')
+_TOLERANCE = _number('a tolerance', 0.0, 1e6)
+_REPEAT = _number('a count of runs', 1, 1000, integer=True)
+_SEED = _number('a seed', 0, 2**32 - 1, integer=True)
+_COUNTS = _number('encoder counts per revolution', 0, 10**7, integer=True)
+_ACCEL_NOISE = _number('an accelerometer noise', 0.0, 100.0, unit='m/s^2')
+
+
+def _force_noise(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        msg = f'the force noise must be a fraction in [0, 1), got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    """An argparse type: ``X,Y,THETA`` [m, m, rad], finite, |X|, |Y| <= 10 km, |THETA| <= 2 pi."""
+    parts = text.split(',')
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        msg = f'a pose must be X,Y,THETA (three numbers: m, m, rad), got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    x, y, theta = values
+    if abs(x) > POSITION_LIMIT or abs(y) > POSITION_LIMIT or abs(theta) > THETA_LIMIT:
+        msg = (f'a pose must have |X|, |Y| <= {POSITION_LIMIT:g} m and |THETA| <= 2 pi rad, got {text!r}')
+        raise argparse.ArgumentTypeError(msg)
+    return x, y, theta
+
+
+def _topic(text: str) -> str:
+    """An argparse type: a valid ROS 2 topic name."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_topic_name import validate_topic_name
+
+    try:
+        validate_topic_name(text)
+    except InvalidTopicNameException as err:
+        reason = str(err).splitlines()[0].removeprefix('Invalid topic name: ').rstrip(':')
+        msg = f'invalid topic name {text!r}: {reason}'
+        raise argparse.ArgumentTypeError(msg) from None
+    return text
+
+
+def _new_file(path: Path, overwrite: bool, option: str) -> None:
+    """Refuse to replace an existing file (without --overwrite) or a directory."""
+    if path.is_dir():
+        raise CliError(f'{option} {path}: is a directory; {option} names a file')
+    if path.exists() and not overwrite:
+        raise CliError(f'{option} {path}: exists; pass --overwrite to replace it')
+    _check_parent(path, option)
+
+
+def _figure_dir(path: Path, overwrite: bool, option: str) -> None:
+    """Refuse a figure directory that is a file, or holds figures already (without --overwrite)."""
+    if path.exists() and not path.is_dir():
+        raise CliError(f'{option} {path}: is a file; {option} names a directory for {", ".join(FIGURES)}')
+    existing = [f for f in FIGURES if (path / f).exists()]
+    if existing and not overwrite:
+        raise CliError(f'{option} {path}: holds {", ".join(existing)} already; pass --overwrite to replace them')
+    _check_parent(path / FIGURES[0], option)
+
+
+def _check_parent(path: Path, option: str) -> None:
+    """The nearest existing ancestor of ``path`` must be a directory."""
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise CliError(f'{option} {path}: {parent} is not a directory')
+            return
+
+
+def _params(path: Path | None) -> Config:
+    """The library Config from a ROS 2 parameter file (ROS's parser and rules; default config/walkassist.yaml)."""
+    from walkassist_ros.rosparams import load_config
+
+    return load_config(path)
+
 
 def _config(args: argparse.Namespace) -> Config:
-    config = load_config(args.params)
+    config = _params(args.params)
     if getattr(args, 'mode', None):
         config = config.replace(mode=Mode(args.mode))
     return config
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    """The named scenario with the route of the parameter file's planner section, then --start and --goal."""
+    from walkassist_ros.control.path import Pose2D
+    from walkassist_ros.rosparams import route_from_file
+
+    base = SCENARIOS[args.scenario]
+    start, goal = route_from_file(args.params)
+    start = args.start or start
+    goal = args.goal or goal
+    if start is None and goal is None:
+        return base
+    s = Pose2D(*start) if start is not None else base.start
+    g = Pose2D(*goal) if goal is not None else base.goal
+    return Scenario('route', s, g)
 
 
 def _fmt(value: Any, unit: str = '', digits: int = 3) -> str:
@@ -80,12 +237,22 @@ def write_log(result: SimResult, path: Path) -> None:
             w.writerow([f'{v:.9g}' for v in row])
 
 
+def _not_reached(command: str, message: str) -> int:
+    print(f'walkassist {command}: goal not reached: {message}', file=sys.stderr)
+    return 1
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
-    """Simulate a guided walk and print the result table or JSON."""
+    """Simulate a guided walk and print the result table or JSON; exit 1 when the goal is not reached."""
+    if args.log is not None:
+        _new_file(args.log, args.overwrite, '--log')
+    if args.plot is not None:
+        _figure_dir(args.plot, args.overwrite, '--plot')
     config = _config(args)
+    scenario = _scenario(args)
     opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
                       accel_noise=args.accel_noise)
-    result = run_walk(args.scenario, config, opts)
+    result = run_walk(scenario, config, opts)
     if args.log:
         write_log(result, Path(args.log))
     if args.plot:
@@ -104,7 +271,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(result_table(result))
         if args.log:
             print(f'time series: {args.log}')
-    return 0 if (result.goal_reached or config.mode is Mode.PASSIVE) else 1
+    return 0 if result.goal_reached else _not_reached('sim', result.message)
 
 
 def _json_default(o: object) -> Any:
@@ -123,27 +290,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
     sections = args.only.split(',') if args.only else list(SECTIONS)
     unknown = [s for s in sections if s not in SECTIONS]
     if unknown:
-        print(f'walkassist: error: unknown bench section(s) {", ".join(unknown)}; choose from {", ".join(SECTIONS)}',
-              file=sys.stderr)
-        return 2
+        raise CliError(f'--only: unknown bench section(s) {", ".join(unknown)}; choose from {", ".join(SECTIONS)}')
     out = run_bench(_config(args), sections, args.repeat)
     print(json.dumps(out, indent=2, default=_json_default))
     return 1 if any(isinstance(v, dict) and 'error' in v for v in out.values()) else 0
 
 
 def cmd_walk(args: argparse.Namespace) -> int:
-    """Run the node graph (planner, mpc_controller, mock_hardware) in one process; print the table or JSON."""
+    """Run the node graph (planner, mpc_controller, mock_hardware) in one process; exit 1 if the goal is not reached."""
     from walkassist_ros.nodes.graph import result_table as graph_table
     from walkassist_ros.nodes.graph import run_graph
 
-    config = _config(args)
     if args.record and Path(args.record).exists() and not args.overwrite:
-        print(f'walkassist: error: {args.record} exists; pass --overwrite to replace it', file=sys.stderr)
-        return 2
-    result = run_graph(args.scenario, config, real_time=args.real_time, executor=args.executor,
+        raise CliError(f'--record {args.record}: exists; pass --overwrite to replace it')
+    config = _config(args)
+    scenario = _scenario(args)
+    result = run_graph(scenario, config, real_time=args.real_time, executor=args.executor,
                        timeout=args.timeout, record=args.record, record_overwrite=args.overwrite,
                        hardware=args.hardware)
-    sim = None if args.no_compare else run_walk(args.scenario, config)
+    sim = None if args.no_compare else run_walk(scenario, config)
     if args.json:
         out = result.summary()
         if sim is not None:
@@ -151,75 +316,65 @@ def cmd_walk(args: argparse.Namespace) -> int:
         print(json.dumps(out, default=_json_default))
     else:
         print(graph_table(result, sim))
-    return 0 if result.goal_reached else 1
-
-
-def _usage_error(text: str) -> int:
-    print(f'walkassist: error: {text}', file=sys.stderr)
-    return 2
-
-
-def _bag_error(err: Exception) -> int:
-    print(f'walkassist: error: {err}', file=sys.stderr)
-    return 2
+    return 0 if result.goal_reached else _not_reached('walk', result.message)
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
     """Print a bag's topics, types, counts, duration and rates (with --check: read and verify everything)."""
     from walkassist_ros.bag import BagError, format_info, info
 
+    if not args.check:
+        print(format_info(info(args.bag)))
+        return 0
     try:
         print(format_info(info(args.bag)))
     except BagError as err:
-        if not args.check:
-            return _bag_error(err)
-        print(f'walkassist: error: {err}', file=sys.stderr)
-        return cmd_bag_check(args) or 2
-    return cmd_bag_check(args) if args.check else 0
+        print(f'walkassist: error: {_name_bag(str(err), args.bag)}', file=sys.stderr)
+    return cmd_bag_check(args)
 
 
 def cmd_bag_check(args: argparse.Namespace) -> int:
     """Read every chunk and message of a bag; verify CRCs, sizes, indexes and metadata.yaml. Exit 1 if damaged."""
-    from walkassist_ros.bag import BagError
     from walkassist_ros.bag.check import check_bag
 
-    try:
-        report = check_bag(args.bag)
-    except BagError as err:
-        return _bag_error(err)
+    report = check_bag(args.bag)
     print(report.format())
     return 0 if report.healthy else 1
 
 
 def cmd_bag_recover(args: argparse.Namespace) -> int:
     """Repair a damaged or unfinished bag: every intact chunk into a new bag (or in place)."""
-    from walkassist_ros.bag import BagError, recover
+    from walkassist_ros.bag import recover
 
     def progress(done: int, total: int) -> None:
         if total and sys.stderr.isatty():
             print(f'\rrecovering: {done}/{total} messages', end='' if done < total else '\n', file=sys.stderr)
 
     if args.out is not None and args.in_place:
-        return _usage_error('--out and --in-place exclude each other')
-    try:
-        result = recover(args.bag, progress=progress, in_place=args.in_place, out=args.out,
-                         overwrite=args.overwrite, keep_original=args.keep_original)
-    except BagError as err:
-        return _bag_error(err)
+        raise CliError('bag recover: --out and --in-place exclude each other')
+    if args.keep_original and not args.in_place:
+        raise CliError('bag recover: --keep-original goes with --in-place (without it the original is kept anyway)')
+    result = recover(args.bag, progress=progress, in_place=args.in_place, out=args.out,
+                     overwrite=args.overwrite, keep_original=args.keep_original)
+    print(result.summary())
+    return 0
+
+
+def cmd_bag_convert(args: argparse.Namespace) -> int:
+    """Convert a sqlite3 (.db3) bag to an MCAP bag (messages byte for byte)."""
+    from walkassist_ros.bag.convert import convert
+
+    result = convert(args.bag, args.out, overwrite=args.overwrite)
     print(result.summary())
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record topics to a bag until Ctrl-C (or --duration)."""
-    from walkassist_ros.bag import BagError
     from walkassist_ros.nodes.recorder import record
 
-    try:
-        result = record(args.output, args.topics, overwrite=args.overwrite, use_sim_time=args.use_sim_time,
-                        duration=args.duration, compression='' if args.compression == 'none' else args.compression)
-    except BagError as err:
-        return _bag_error(err)
+    result = record(args.output, args.topics, overwrite=args.overwrite, use_sim_time=args.use_sim_time,
+                    duration=args.duration, compression='' if args.compression == 'none' else args.compression)
     print(f'recorded {result.messages} messages on {len(result.topics)} topics to {result.path}')
     return 0
 
@@ -243,15 +398,11 @@ def _progress(what: str) -> Any:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recorded session through the mpc_controller node; write a bag; compare the commands."""
-    from walkassist_ros.bag import BagError
     from walkassist_ros.bag.replay import replay
 
-    try:
-        result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
-                        tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
-                        quiet=not args.verbose, order=args.order)
-    except (BagError, ControlError) as err:
-        return _bag_error(err)
+    result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
+                    tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
+                    quiet=not args.verbose, order=args.order)
     if args.json:
         out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport, 'order': result.order,
                'inputs': result.inputs, 'outputs': result.outputs, 'session_s': result.sim_duration,
@@ -266,69 +417,78 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Publish a bag's topics at their recorded pace (x --rate), optionally with /clock."""
-    from walkassist_ros.bag import BagError
     from walkassist_ros.bag.play import play
 
-    if not args.rate > 0:
-        print(f'walkassist: error: --rate must be > 0, got {args.rate}', file=sys.stderr)
-        return 2
-    try:
-        result = play(args.bag, rate=args.rate, topics=args.topics or None, clock=args.clock,
-                      clock_rate=args.clock_rate, progress=None if args.quiet else _progress('play'))
-    except BagError as err:
-        return _bag_error(err)
+    result = play(args.bag, rate=args.rate, topics=args.topics or None, clock=args.clock,
+                  clock_rate=args.clock_rate, progress=None if args.quiet else _progress('play'))
     print(result.format())
     return 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Draw the figures of walkassist sim --plot from a recorded session (and a second one over it)."""
-    from walkassist_ros.bag import BagError
     from walkassist_ros.bag.plot import plot_bag
 
+    _figure_dir(args.out, args.overwrite, '--out')
+    config = _params(args.params)
     try:
-        config = load_config(args.params)
         files, main, other = plot_bag(args.bag, args.out, compare=args.compare, config=config,
                                       progress=None if args.quiet else _progress('plot'))
-    except (BagError, ControlError) as err:
-        return _bag_error(err)
     except RuntimeError as err:  # matplotlib missing
-        return _bag_error(err)
+        raise CliError(str(err)) from None
     print(f'figures ({main.duration:.2f} s, pose from {main.pose_source}'
           + (f'; compared with {args.compare}' if other is not None else '') + '): '
           + ', '.join(str(f) for f in files))
     return 0
 
 
+def _route_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--start', type=_pose, default=None, metavar='X,Y,THETA',
+                        help="start pose [m, m, rad] (default: the scenario's, or the params file's planner start.*)")
+    parser.add_argument('--goal', type=_pose, default=None, metavar='X,Y,THETA',
+                        help="goal pose [m, m, rad] (default: the scenario's, or the params file's planner goal.*)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``walkassist``."""
-    parser = argparse.ArgumentParser(prog='walkassist', description=__doc__)
-    parser.add_argument('-v', '--verbose', action='store_true', help='log debug messages')
+    common = _Parser(add_help=False)
+    common.add_argument('-v', '--verbose', action='store_true', default=argparse.SUPPRESS,
+                        help='log debug messages; print the traceback of an unexpected error')
+    parser = _Parser(prog='walkassist', description=__doc__.split('\n')[0], parents=[common])
+    parser.set_defaults(verbose=False)
     sub = parser.add_subparsers(dest='command', required=True)
 
-    sim = sub.add_parser('sim', help='simulate a guided walk (the paper\'s Section VII)')
+    def add(name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[common], **kwargs)
+
+    params_help = 'ROS 2 parameter file (default: config/walkassist.yaml); read with ROS\'s own parser'
+    sim = add('sim', help='simulate a guided walk (the paper\'s Section VII)')
     sim.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
+    _route_options(sim)
     sim.add_argument('--mode', choices=[m.value for m in Mode], default=None,
                      help='active (brakes + gravity compensation) or passive (brakes only); default from --params')
-    sim.add_argument('--params', type=Path, default=None, help='parameter YAML (default: config/walkassist.yaml)')
-    sim.add_argument('--force-noise', type=float, default=0.0, metavar='FRACTION',
+    sim.add_argument('--params', type=Path, default=None, help=params_help)
+    sim.add_argument('--force-noise', type=_force_noise, default=0.0, metavar='FRACTION',
                      help='force sensor noise, uniform within this fraction of F, drawn each period')
-    sim.add_argument('--seed', type=int, default=0)
-    sim.add_argument('--encoder-counts', type=int, default=0, help='encoder counts per wheel revolution (0: ideal)')
-    sim.add_argument('--accel-noise', type=float, default=0.0, help='accelerometer noise, m/s^2 per axis')
+    sim.add_argument('--seed', type=_SEED, default=0)
+    sim.add_argument('--encoder-counts', type=_COUNTS, default=0,
+                     help='encoder counts per wheel revolution (0: ideal)')
+    sim.add_argument('--accel-noise', type=_ACCEL_NOISE, default=0.0, help='accelerometer noise, m/s^2 per axis')
     sim.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     sim.add_argument('--plot', type=Path, default=None, metavar='DIR', help='write PNG figures like Figs. 5-10')
     sim.add_argument('--log', type=Path, default=None, metavar='FILE', help='write the time series as CSV')
+    sim.add_argument('--overwrite', action='store_true', help='replace an existing --log file or --plot figures')
     sim.set_defaults(func=cmd_sim)
 
-    walk = sub.add_parser('walk', help='the ROS 2 node graph with the mock hardware on a scenario (one process)')
+    walk = add('walk', help='the ROS 2 node graph with the mock hardware on a scenario (one process)')
     walk.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
+    _route_options(walk)
     walk.add_argument('--mode', choices=[m.value for m in Mode], default=None)
-    walk.add_argument('--params', type=Path, default=None, help='parameter YAML (default: config/walkassist.yaml)')
+    walk.add_argument('--params', type=Path, default=None, help=params_help)
     walk.add_argument('--real-time', action='store_true', help='run at wall-clock pace (default: simulated time)')
     walk.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
                       help='rclpy executor of the graph (default: %(default)s, the fastest here)')
-    walk.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit, s')
+    walk.add_argument('--timeout', type=_TIMEOUT, default=600.0, help='wall-clock limit, s')
     walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
     walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     walk.add_argument('--hardware', choices=('can', 'topics'), default='can',
@@ -338,24 +498,29 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)
 
-    bench = sub.add_parser('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
-    bench.add_argument('--params', type=Path, default=None)
-    bench.add_argument('--repeat', type=int, default=3, help='closed-loop runs per scenario')
+    bench = add('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
+    bench.add_argument('--params', type=Path, default=None, help=params_help)
+    bench.add_argument('--repeat', type=_REPEAT, default=3, help='closed-loop runs per scenario')
     bench.add_argument('--only', default='', metavar='SECTIONS',
-                       help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, replay (default: all)')
+                       help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, recorder, '
+                            'replay (default: all)')
     bench.set_defaults(func=cmd_bench, mode=None)
 
-    bag = sub.add_parser('bag', help='inspect and repair rosbag2 (MCAP) bags')
+    bag = add('bag', help='inspect, check, repair and convert rosbag2 bags')
     bag_sub = bag.add_subparsers(dest='bag_command', required=True)
-    bag_info = bag_sub.add_parser('info', help='topics, types, counts, duration and rates of a bag')
-    bag_info.add_argument('bag', type=Path, help='bag directory or .mcap file')
-    bag_info.set_defaults(func=cmd_bag_info)
+
+    def add_bag(name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        return bag_sub.add_parser(name, parents=[common], **kwargs)
+
+    bag_info = add_bag('info', help='topics, types, counts, duration and rates of a bag')
+    bag_info.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file')
     bag_info.add_argument('--check', action='store_true',
-                          help='also read every chunk and message and verify them (as bag check)')
-    bag_check = bag_sub.add_parser('check', help='read every chunk and message; verify CRCs, sizes and indexes')
+                          help='also read every chunk and message and verify them (as bag check); exit 1 if damaged')
+    bag_info.set_defaults(func=cmd_bag_info)
+    bag_check = add_bag('check', help='read every chunk and message; verify CRCs, sizes and indexes; exit 1 if damaged')
     bag_check.add_argument('bag', type=Path, help='bag directory or .mcap file')
     bag_check.set_defaults(func=cmd_bag_check)
-    bag_recover = bag_sub.add_parser('recover', help='repair a damaged or unfinished bag (keeps every intact chunk)')
+    bag_recover = add_bag('recover', help='repair a damaged or unfinished bag (keeps every intact chunk)')
     bag_recover.add_argument('bag', type=Path, help='bag directory or .mcap file')
     bag_recover.add_argument('--out', type=Path, default=None, metavar='DIR',
                              help='the repaired bag (default: BAG_recovered beside BAG)')
@@ -364,19 +529,25 @@ def build_parser() -> argparse.ArgumentParser:
     bag_recover.add_argument('--keep-original', action='store_true',
                              help='with --in-place: keep the old file as *.mcap.orig')
     bag_recover.set_defaults(func=cmd_bag_recover)
+    bag_convert = add_bag('convert', help='convert a sqlite3 (.db3, Humble-era) bag to MCAP')
+    bag_convert.add_argument('bag', type=Path, help='bag directory or .db3 file')
+    bag_convert.add_argument('--out', type=Path, default=None, metavar='DIR', help='MCAP bag (default: BAG_mcap)')
+    bag_convert.add_argument('--overwrite', action='store_true', help='replace an existing --out bag')
+    bag_convert.set_defaults(func=cmd_bag_convert)
 
-    rec = sub.add_parser('record', help='record topics to a rosbag2-compatible MCAP bag until Ctrl-C')
+    rec = add('record', help='record topics to a rosbag2-compatible MCAP bag until Ctrl-C')
     rec.add_argument('-o', '--output', type=Path, default=None,
                      help='bag directory (default: walkassist_<date>-<time>)')
-    rec.add_argument('topics', nargs='*', help='topics (default: every walker topic, /diagnostics and /clock)')
+    rec.add_argument('topics', nargs='*', type=_topic,
+                     help='topics (default: every walker topic, /diagnostics and /clock)')
     rec.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     rec.add_argument('--use-sim-time', action='store_true', help='stamp messages with /clock time')
-    rec.add_argument('--duration', type=float, default=None, metavar='S', help='stop after S seconds')
+    rec.add_argument('--duration', type=_DURATION, default=None, metavar='S', help='stop after S seconds')
     rec.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunk compression')
     rec.set_defaults(func=cmd_record)
 
-    rep = sub.add_parser('replay', help='replay a recorded session through the mpc_controller node; compare')
-    rep.add_argument('bag', type=Path, help='bag directory or .mcap file (recorded inputs: wheel_states, '
+    rep = add('replay', help='replay a recorded session through the mpc_controller node; compare')
+    rep.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file (recorded inputs: wheel_states, '
                      'user_force, imu, waypoints)')
     rep.add_argument('--params', type=Path, default=None, metavar='YAML',
                      help='controller parameters (ROS 2 parameter file; overrides what the bag recorded)')
@@ -388,48 +559,88 @@ def build_parser() -> argparse.ArgumentParser:
                      help="inputs of one instant (equal log times) in the contract's order (as the topic-level "
                      'mock publishes them) or as recorded (independent publishers: the CAN nodes, the robot); '
                      'auto: contract for a session of the topic-level mock, else recorded')
-    rep.add_argument('--tolerance', type=float, default=1e-6, help='difference still counted as equal')
+    rep.add_argument('--tolerance', type=_TOLERANCE, default=1e-6, help='difference still counted as equal')
     rep.add_argument('--quiet', action='store_true', help='no progress on stderr')
     rep.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     rep.set_defaults(func=cmd_replay)
 
-    ply = sub.add_parser('play', help="publish a bag's topics at their recorded pace (live replay)")
-    ply.add_argument('bag', type=Path, help='bag directory or .mcap file')
-    ply.add_argument('--rate', type=float, default=1.0, metavar='FACTOR', help='pace factor (2: twice as fast)')
+    ply = add('play', help="publish a bag's topics at their recorded pace (live replay)")
+    ply.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file')
+    ply.add_argument('--rate', type=_PACE, default=1.0, metavar='FACTOR', help='pace factor (2: twice as fast)')
     ply.add_argument('--topics', nargs='+', default=None, metavar='TOPIC', help='only these topics (bag names)')
     ply.add_argument('--clock', action='store_true', help='publish /clock with the bag time (for use_sim_time)')
-    ply.add_argument('--clock-rate', type=float, default=100.0, metavar='HZ', help='/clock rate in bag time')
+    ply.add_argument('--clock-rate', type=_CLOCK_RATE, default=100.0, metavar='HZ', help='/clock rate in bag time')
     ply.add_argument('--quiet', action='store_true', help='no progress on stderr')
     ply.set_defaults(func=cmd_play)
 
-    plt = sub.add_parser('plot', help='the figures of walkassist sim --plot from a recorded session')
-    plt.add_argument('bag', type=Path, help='bag directory or .mcap file')
+    plt = add('plot', help='the figures of walkassist sim --plot from a recorded session')
+    plt.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file')
     plt.add_argument('--out', type=Path, required=True, metavar='DIR', help='directory of the PNG files')
+    plt.add_argument('--overwrite', action='store_true', help='replace figures already in --out')
     plt.add_argument('--compare', type=Path, default=None, metavar='BAG2',
                      help='a second session drawn over the first (e.g. the replayed bag)')
-    plt.add_argument('--params', type=Path, default=None, help='parameter YAML (terrain, wheel geometry)')
+    plt.add_argument('--params', type=Path, default=None, help=params_help + ' (terrain, wheel geometry)')
     plt.add_argument('--quiet', action='store_true', help='no progress on stderr')
     plt.set_defaults(func=cmd_plot)
     return parser
 
 
+def _name_bag(text: str, bag: object) -> str:
+    """``text``, prefixed with the bag's path unless it names a path of the bag already."""
+    if bag is None or str(bag) in text:
+        return text
+    return f'{bag}: {text}'
+
+
+def _one_line(text: str) -> str:
+    return ' '.join(text.split())
+
+
+def _oserror(err: OSError) -> str:
+    where = err.filename if err.filename is not None else ''
+    what = err.strerror or str(err)
+    return f'{where}: {what}' if where else what
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``walkassist``."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format='%(levelname)s %(name)s: %(message)s')
-    if getattr(args, 'force_noise', 0.0) and not 0.0 <= args.force_noise < 1.0:
-        parser.error(f'--force-noise must be a fraction in [0, 1), got {args.force_noise}')
+    """Entry point of ``walkassist``: the error boundary of every command (see the module docstring)."""
+    from walkassist_ros.bag.errors import BagError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    verbose = any(a in ('-v', '--verbose') for a in argv)
+    args = None
     try:
+        args = build_parser().parse_args(argv)
+        verbose = bool(args.verbose)
+        logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
+                            format='%(levelname)s %(name)s: %(message)s')
         return int(args.func(args))
-    except ControlError as err:
-        print(f'walkassist: error: {err}', file=sys.stderr)
+    except _UsageError as err:
+        print(_one_line(str(err)), file=sys.stderr)
         return 2
+    except CliError as err:
+        text = str(err)
+    except BagError as err:
+        text = _name_bag(str(err), getattr(args, 'bag', None))
+    except ControlError as err:
+        text = str(err)
+    except OSError as err:
+        text = _oserror(err)
     except KeyboardInterrupt:
         return 130
+    except SystemExit as err:  # --help, --version
+        return int(err.code or 0) if not isinstance(err.code, str) else 2
+    except Exception as err:  # noqa: BLE001 - the boundary: one line, the traceback on request
+        if verbose:
+            traceback.print_exc()
+        print(f'walkassist: internal error: {type(err).__name__}: {_one_line(str(err))}'
+              + ('' if verbose else ' (--verbose for the traceback)'), file=sys.stderr)
+        return 1
+    if verbose:
+        traceback.print_exc()
+    print(f'walkassist: error: {_one_line(text)}', file=sys.stderr)
+    return 2
 
 
 if __name__ == '__main__':
     raise SystemExit(main())
-

@@ -200,56 +200,131 @@ def dump_metadata(meta: BagMetadata, wrapped: bool = True) -> str:
     return dump_yaml(meta.as_dict())
 
 
-def _ns(node: Any, key: str) -> int:
-    if isinstance(node, Mapping):
-        return int(node.get(key, 0) or 0)
-    return int(node or 0)
+class _Shape:
+    """Reads metadata fields, raising ReaderError naming the file, the field and what it must be."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, where: str, expected: str, value: Any) -> ReaderError:
+        shown = repr(value)
+        if len(shown) > 60:
+            shown = shown[:57] + '...'
+        msg = f'{self.source}: {where} must be {expected}, got {shown}'
+        return ReaderError(msg)
+
+    def mapping(self, node: Any, where: str, optional: bool = False) -> Mapping[str, Any]:
+        if node is None and optional:
+            return {}
+        if not isinstance(node, Mapping):
+            raise self.fail(where, 'a mapping', node)
+        return node
+
+    def seq(self, node: Any, where: str) -> list[Any]:
+        if node is None:
+            return []
+        if not isinstance(node, list):
+            raise self.fail(where, 'a list', node)
+        return node
+
+    def integer(self, node: Mapping[str, Any], key: str, where: str, default: int = 0) -> int:
+        value = node.get(key, default)
+        if value is None:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise self.fail(f'{where}.{key}', 'an integer >= 0', value)
+        return value
+
+    def text(self, node: Mapping[str, Any], key: str, where: str, default: str = '') -> str:
+        value = node.get(key, default)
+        if value is None:
+            return default
+        if isinstance(value, (Mapping, list)):
+            raise self.fail(f'{where}.{key}', 'a string', value)
+        return str(value)
+
+    def ns(self, node: Mapping[str, Any], key: str, inner: str, where: str) -> int:
+        value = node.get(key)
+        if value is None:
+            return 0
+        if isinstance(value, Mapping):
+            return self.integer(value, inner, f'{where}.{key}')
+        return self.integer(node, key, where)
 
 
 def parse_metadata(text: str, source: str = 'metadata.yaml') -> BagMetadata:
-    """Parse metadata.yaml text (wrapped or not); raise ReaderError naming ``source`` when it is not one."""
+    """Parse metadata.yaml text (wrapped or not); raise ReaderError naming ``source`` when it is not one.
+
+    Every field is checked for its shape: a wrong one is one line naming the field and
+    what it must be (no Python error text).
+    """
     try:
         data = safe_load(text)
     except yaml.YAMLError as err:
         msg = f'{source}: not valid YAML ({str(err).splitlines()[0]})'
         raise ReaderError(msg) from None
-    if isinstance(data, Mapping) and 'rosbag2_bagfile_information' in data:
-        data = data['rosbag2_bagfile_information']
+    top = 'rosbag2_bagfile_information'
+    if isinstance(data, Mapping) and top in data:
+        data = data[top]
+        if not isinstance(data, Mapping):
+            raise _Shape(source).fail(top, 'a mapping of the bag information', data)
     if not isinstance(data, Mapping) or 'version' not in data:
-        msg = f'{source}: not rosbag2 metadata (no rosbag2_bagfile_information.version)'
+        msg = f'{source}: not rosbag2 metadata (no {top}.version)'
         raise ReaderError(msg)
-    try:
-        topics = []
-        for entry in data.get('topics_with_message_count') or []:
-            tm = entry['topic_metadata']
-            qos = tm.get('offered_qos_profiles') or []
-            if isinstance(qos, str):
+    sh = _Shape(source)
+    where = top
+    version = sh.integer(data, 'version', where)
+    topics = []
+    for i, entry in enumerate(sh.seq(data.get('topics_with_message_count'), f'{where}.topics_with_message_count')):
+        at = f'{where}.topics_with_message_count[{i}]'
+        entry = sh.mapping(entry, at)
+        tm = sh.mapping(entry.get('topic_metadata'), f'{at}.topic_metadata')
+        at_tm = f'{at}.topic_metadata'
+        for key in ('name', 'type'):
+            if not isinstance(tm.get(key), str) or not tm[key]:
+                raise sh.fail(f'{at_tm}.{key}', 'a non-empty string', tm.get(key))
+        qos = tm.get('offered_qos_profiles') or []
+        if isinstance(qos, str):
+            try:
                 qos = safe_load(qos) or []
-            topics.append(TopicInfo(name=str(tm['name']), type=str(tm['type']),
-                                    serialization_format=str(tm.get('serialization_format', 'cdr')),
-                                    offered_qos_profiles=list(qos),
-                                    type_description_hash=str(tm.get('type_description_hash', '') or ''),
-                                    message_count=int(entry.get('message_count', 0))))
-        files = [{'path': str(f['path']), 'starting_time_ns': _ns(f.get('starting_time'), 'nanoseconds_since_epoch'),
-                  'duration_ns': _ns(f.get('duration'), 'nanoseconds'),
-                  'message_count': int(f.get('message_count', 0))} for f in data.get('files') or []]
-        return BagMetadata(
-            storage_identifier=str(data.get('storage_identifier', '')),
-            starting_time_ns=_ns(data.get('starting_time'), 'nanoseconds_since_epoch'),
-            duration_ns=_ns(data.get('duration'), 'nanoseconds'),
-            message_count=int(data.get('message_count', 0)),
-            topics=topics,
-            compression_format=str(data.get('compression_format', '') or ''),
-            compression_mode=str(data.get('compression_mode', '') or ''),
-            relative_file_paths=[str(p) for p in data.get('relative_file_paths') or []],
-            files=files,
-            custom_data={str(k): str(v) for k, v in (data.get('custom_data') or {}).items()},
-            ros_distro=str(data.get('ros_distro', '') or ''),
-            version=int(data['version']),
-        )
-    except (KeyError, TypeError, ValueError, AttributeError, yaml.YAMLError) as err:
-        msg = f'{source}: malformed rosbag2 metadata ({type(err).__name__}: {err})'
-        raise ReaderError(msg) from None
+            except yaml.YAMLError:
+                raise sh.fail(f'{at_tm}.offered_qos_profiles', 'a list of QoS profiles (or its YAML text)',
+                              qos) from None
+        if not isinstance(qos, list) or not all(isinstance(q, Mapping) for q in qos):
+            raise sh.fail(f'{at_tm}.offered_qos_profiles', 'a list of QoS profiles', qos)
+        topics.append(TopicInfo(name=tm['name'], type=tm['type'],
+                                serialization_format=sh.text(tm, 'serialization_format', at_tm, 'cdr'),
+                                offered_qos_profiles=list(qos),
+                                type_description_hash=sh.text(tm, 'type_description_hash', at_tm),
+                                message_count=sh.integer(entry, 'message_count', at)))
+    files = []
+    for i, f in enumerate(sh.seq(data.get('files'), f'{where}.files')):
+        at = f'{where}.files[{i}]'
+        f = sh.mapping(f, at)
+        if not isinstance(f.get('path'), str):
+            raise sh.fail(f'{at}.path', 'a file name', f.get('path'))
+        files.append({'path': f['path'], 'starting_time_ns': sh.ns(f, 'starting_time', 'nanoseconds_since_epoch', at),
+                      'duration_ns': sh.ns(f, 'duration', 'nanoseconds', at),
+                      'message_count': sh.integer(f, 'message_count', at)})
+    paths = sh.seq(data.get('relative_file_paths'), f'{where}.relative_file_paths')
+    for i, rel in enumerate(paths):
+        if not isinstance(rel, str) or not rel:
+            raise sh.fail(f'{where}.relative_file_paths[{i}]', 'a file name', rel)
+    custom = sh.mapping(data.get('custom_data'), f'{where}.custom_data', optional=True)
+    return BagMetadata(
+        storage_identifier=sh.text(data, 'storage_identifier', where),
+        starting_time_ns=sh.ns(data, 'starting_time', 'nanoseconds_since_epoch', where),
+        duration_ns=sh.ns(data, 'duration', 'nanoseconds', where),
+        message_count=sh.integer(data, 'message_count', where),
+        topics=topics,
+        compression_format=sh.text(data, 'compression_format', where),
+        compression_mode=sh.text(data, 'compression_mode', where),
+        relative_file_paths=list(paths),
+        files=files,
+        custom_data={str(k): str(v) for k, v in custom.items()},
+        ros_distro=sh.text(data, 'ros_distro', where),
+        version=version,
+    )
 
 
 def qos_from_string(text: str) -> list[QosDict]:

@@ -26,7 +26,7 @@ from .metadata import BagMetadata, TopicInfo, parse_metadata, qos_from_string
 from .msgdefs import normalize_type
 from .storage_mcap import MAGIC, OP_FOOTER
 
-__all__ = ['BagInfo', 'BagMessage', 'Reader', 'TopicSummary', 'format_info', 'info', 'message_class']
+__all__ = ['BagInfo', 'BagMessage', 'Reader', 'TopicSummary', 'format_info', 'format_ns', 'info', 'message_class']
 
 _FOOTER = struct.Struct('<BQQQI')
 _TAIL = _FOOTER.size + len(MAGIC)
@@ -344,6 +344,13 @@ def info(path: str | os.PathLike[str]) -> BagInfo:
                        topics=topics)
 
 
+def format_ns(ns: int) -> str:
+    """Integer nanoseconds as seconds with all nine decimals, digit for digit (no float rounding)."""
+    sign = '-' if ns < 0 else ''
+    ns = abs(int(ns))
+    return f'{sign}{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}'
+
+
 def _size(n: int) -> str:
     value = float(n)
     for unit in ('B', 'KiB', 'MiB', 'GiB'):
@@ -362,9 +369,9 @@ def format_info(bag: BagInfo) -> str:
         f'Bag size:          {_size(sum(size for _, size in bag.files))}',
         f'Storage id:        {bag.storage}' + (f' (chunks: {bag.compression})' if bag.compression else ''),
         f'ROS Distro:        {bag.ros_distro or "-"}',
-        f'Duration:          {bag.duration_s:.3f} s',
-        f'Start:             {bag.start_ns * 1e-9:.9f} s ({bag.start_ns} ns)',
-        f'End:               {bag.end_ns * 1e-9:.9f} s ({bag.end_ns} ns)',
+        f'Duration:          {format_ns(bag.end_ns - bag.start_ns)} s',
+        f'Start:             {format_ns(bag.start_ns)} s ({bag.start_ns} ns)',
+        f'End:               {format_ns(bag.end_ns)} s ({bag.end_ns} ns)',
         f'Messages:          {bag.message_count}',
         'Topic information:',
     ]

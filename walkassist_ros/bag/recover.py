@@ -39,17 +39,11 @@ import yaml
 from .check import FileScan, Problem, metadata_problems, scan_file
 from .errors import BagError, ReaderError, WriterError
 from .metadata import dump_yaml, parse_metadata, qos_from_string, safe_load
+from .reader import format_ns
 from .storage_mcap import McapWriter
 from .writer import LIBRARY, Topic, bag_file_name, build_metadata, prepare_directory
 
-__all__ = ['Loss', 'RecoverResult', 'format_ns', 'recover']
-
-
-def format_ns(ns: int) -> str:
-    """Integer nanoseconds as seconds with all nine decimals, from the integer (no float rounding)."""
-    sign = '-' if ns < 0 else ''
-    ns = abs(ns)
-    return f'{sign}{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}'
+__all__ = ['Loss', 'RecoverResult', 'recover']
 
 
 @dataclass

@@ -226,45 +226,24 @@ def _coerce(spec: Any, value: Any) -> Any:
     return value
 
 
-def _flatten(prefix: str, data: Mapping[str, Any], out: dict[str, Any]) -> None:
-    for key, value in data.items():
-        name = f'{prefix}{key}'
-        if isinstance(value, Mapping):
-            _flatten(f'{name}.', value, out)
-        else:
-            out[name] = value
-
-
 def yaml_parameters(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parameters of mpc_controller in a ROS 2 parameter file (sections ``/**`` then ``[/]mpc_controller``)."""
-    import yaml
+    """Parameters of mpc_controller in a ROS 2 parameter file, read by ROS's own parser and applied as ROS does.
+
+    Every section that matches ``/mpc_controller`` (``/**``, ``mpc_controller``, ...) in file
+    order, a later one overriding an earlier one (walkassist_ros.rosparams). A parameter no
+    walker node declares is refused by name (ParameterError); a file without parameters for
+    mpc_controller is a ReplayError.
+    """
+    from walkassist_ros.rosparams import check_sections, node_parameters, parse_file
 
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except OSError as err:
-        msg = f'{path}: cannot read the parameter file ({err.strerror})'
-        raise ReplayError(msg) from None
-    except yaml.YAMLError as err:
-        msg = f'{path}: not YAML ({str(err).splitlines()[0]})'
-        raise ReplayError(msg) from None
-    if not isinstance(data, Mapping):
-        msg = f'{path}: not a ROS 2 parameter file (no mapping of node names)'
+    sections = parse_file(path)
+    check_sections(path, sections)
+    values = node_parameters(sections, 'mpc_controller')
+    if not values:
+        msg = f'{path}: no parameters for mpc_controller (no section /**, mpc_controller or a wildcard matching it)'
         raise ReplayError(msg)
-    out: dict[str, Any] = {}
-    sections = [k for k in data if k in ('/**', '**')] + \
-        [k for k in data if isinstance(k, str) and k.split('/')[-1] == 'mpc_controller']
-    if not sections:
-        msg = f'{path}: no section /** or mpc_controller with ros__parameters'
-        raise ReplayError(msg)
-    for key in sections:
-        body = data[key]
-        params = body.get('ros__parameters') if isinstance(body, Mapping) else None
-        if not isinstance(params, Mapping):
-            msg = f'{path}: section {key} has no ros__parameters mapping'
-            raise ReplayError(msg)
-        _flatten('', params, out)
-    return out
+    return values
 
 
 def _python_value(value: Any) -> Any:
@@ -929,7 +908,11 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
             except (struct.error, UnicodeDecodeError):
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset}'
                 raise ReaderError(msg) from None
-            data = decompress(name, body, size)
+            try:
+                data = decompress(name, body, size)
+            except ReaderError as err:
+                msg = f'{path}: chunk at offset {ci.chunk_start_offset}: {err}'
+                raise ReaderError(msg) from None
             if crc and zlib.crc32(data) != crc:
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (CRC mismatch)'
                 raise ReaderError(msg)

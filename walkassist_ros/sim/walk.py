@@ -197,6 +197,10 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
 
     t = 0.0
     message = ''
+    if _at_goal(sc.start, sc.goal, params.waypoint_tolerance):
+        arrival = 0.0  # the start is the goal: reached at once
+        t_max = 0.0
+        record(0.0, plant.state)
     while t < t_max:
         s = plant.state
         # sensors: ideal pose, encoder speeds, accelerometer slope, noisy force
@@ -267,6 +271,17 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
         step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
     )
+
+
+#: Largest heading difference [rad] at which a start counts as the goal (with the position within
+#: guidance.waypoint_tolerance): the walker cannot turn on the spot, so only a start that is the goal is.
+AT_GOAL_HEADING = 1e-3
+
+
+def _at_goal(start: Pose2D, goal: Pose2D, tolerance: float) -> bool:
+    """Whether ``start`` is ``goal``: within ``tolerance`` [m] and AT_GOAL_HEADING [rad]."""
+    return (math.hypot(goal.x - start.x, goal.y - start.y) <= tolerance
+            and abs(_wrap(goal.theta - start.theta)) <= AT_GOAL_HEADING)
 
 
 def _torque_signs_ok(series: dict[str, np.ndarray], robot: Any, mode: Mode) -> bool:
