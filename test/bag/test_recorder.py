@@ -22,7 +22,7 @@ def _spin_until(executor: object, predicate: object, timeout: float = 20.0) -> N
 
 
 def test_records_every_message_unchanged_on_sim_time(tmp_path: Path) -> None:
-    """Every published message is in the bag, exact-length and equal, stamped with the node's (simulated) clock."""
+    """Every message is in the bag, exact and equal: log time the node's (simulated) clock, publish time DDS's."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
@@ -49,12 +49,14 @@ def test_records_every_message_unchanged_on_sim_time(tmp_path: Path) -> None:
         clock_pub.publish(Clock(clock=make_message('rosgraph_msgs/msg/Clock', 100).clock))
         _spin_until(executor, lambda: recorder.received.get('/clock', 0) == 1)
         sent = []
+        before = time.time_ns()
         for i in range(500):
             msg = make_message('sensor_msgs/msg/JointState', i)
             sent.append(msg)
             pub.publish(msg)
             if i % 50 == 0:
                 executor.spin_once(timeout_sec=0.0)
+        after = time.time_ns()
         _spin_until(executor, lambda: recorder.received.get('/wheel_states', 0) >= 500)
         assert recorder.received['/wheel_states'] == 500
         executor.remove_node(recorder)
@@ -66,6 +68,9 @@ def test_records_every_message_unchanged_on_sim_time(tmp_path: Path) -> None:
         stored = list(reader.messages(topics=['/wheel_states']))
         assert [reader.deserialize(m) for m in stored] == sent
     assert all(m.log_time_ns // 1_000_000_000 == 100 for m in stored)  # sim time of /clock
+    # publish time: the DDS source timestamp (the publisher's system clock), as rosbag2 records it
+    assert all(before <= m.publish_time_ns <= after for m in stored)
+    assert [m.publish_time_ns for m in stored] == sorted(m.publish_time_ns for m in stored)
     assert all(len(m.data) == cdr_length(m.data, 'sensor_msgs/msg/JointState') for m in stored)
     with AnyReader([tmp_path / 'rec']) as reader:
         assert sum(1 for _ in reader.messages()) == 501

@@ -664,14 +664,54 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
              executor_cls: Callable[..., rclpy.executors.Executor] = SingleThreadedExecutor) -> int:
     """``main()`` of a node: rclpy.init(args), spin ``node_cls()``, clean shutdown; exit code.
 
-    A ParameterError raised by the node's constructor (bad parameter file) is
-    logged and gives exit code 2.
+    The node script's error boundary: a bad input (a parameter file rcl cannot parse, a
+    parameter the node refuses, an invalid name) is one line on stderr and exit code 2;
+    an unexpected error is one line with the hint ``--verbose for the traceback`` (the
+    traceback follows when ``--verbose`` is among the arguments before ``--ros-args``),
+    exit code 1.
     """
-    rclpy.init(args=None if args is None else list(args))
+    import re
+    import sys
+    import traceback
+
+    import rclpy.exceptions
+    from rclpy._rclpy_pybind11 import RCLError
+
+    argv = list(sys.argv[1:] if args is None else args)
+    verbose = '--verbose' in (argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv)
+    name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(node_cls, '__name__', 'node')).lower()
+
+    def fail(text: str, code: int) -> int:
+        if verbose and code == 1:
+            traceback.print_exc()
+        text = ' '.join(re.sub(r', at \S+:\d+', '', text).split())
+        hint = ' (--verbose for the traceback)' if code == 1 and not verbose else ''
+        print(f'{name}: {"error" if code == 2 else "internal error"}: {text}{hint}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return code
+
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    for i, arg in enumerate(ros_args[:-1]):
+        if arg == '--params-file':  # parsed here first: rcl would log a second line about it
+            from walkassist_ros.rosparams import parse_file
+
+            try:
+                parse_file(ros_args[i + 1])
+            except ParameterError as err:
+                return fail(f'cannot start: {err}', 2)
+    try:
+        rclpy.init(args=None if args is None else list(args))
+    except RCLError as err:
+        return fail(f'cannot start: {err}', 2)
     try:
         node = node_cls()
-    except ParameterError as err:
-        rclpy.logging.get_logger('walkassist_ros').error(f'cannot start: {err}')
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes([node], executor_cls())
+    except (ParameterError, rclpy.exceptions.ParameterException, rclpy.exceptions.InvalidParameterException,
+            rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException,
+            rclpy.exceptions.NameValidationException) as err:
+        return fail(f'cannot start: {err}', 2)
+    except Exception as err:  # noqa: BLE001 - the boundary
+        return fail(f'cannot start: {type(err).__name__}: {err}', 1)
+    try:
+        return spin_nodes([node], executor_cls())
+    except Exception as err:  # noqa: BLE001 - the boundary
+        return fail(f'{type(err).__name__}: {err}', 1)

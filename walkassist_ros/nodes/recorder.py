@@ -3,10 +3,13 @@
 Subscribes with raw subscriptions (the serialized CDR as it arrived, stored
 unchanged unless it carries trailing padding) and history KEEP_ALL, so that at the
 walker's rates nothing is dropped: a reliable publisher waits rather than lose a
-message. Each message is stamped with the node clock in integer nanoseconds (the
-simulated time of /clock with ``use_sim_time``). SIGINT and SIGTERM close the bag
-cleanly (summary, 'rosbag2' record, metadata.yaml); after SIGKILL,
-``walkassist bag recover`` completes it (at most the last ``flush_interval`` s lost).
+message. Each message's log time is the node clock at reception in integer
+nanoseconds (the simulated time of /clock with ``use_sim_time``), its publish time the
+DDS source timestamp of the message info (the publisher's system clock when it
+published), as ``ros2 bag record`` on Jazzy records them (recv and send timestamps).
+SIGINT and SIGTERM close the bag cleanly (summary, 'rosbag2' record, metadata.yaml);
+after SIGKILL, ``walkassist bag recover`` completes it (at most the last
+``flush_interval`` s lost).
 
 Parameters
 
@@ -27,7 +30,7 @@ enters the bag with its first message, with the QoS profiles its publishers offe
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -110,6 +113,13 @@ class Recorder(Node):
         if not names:
             msg = 'parameter topics: at least one topic is needed'
             raise ParameterError(msg)
+        resolved_names = []
+        for name in names:  # before the bag is created: a bad name leaves nothing behind
+            try:
+                resolved_names.append((name, self.resolve_topic_name(name)))
+            except Exception as err:  # noqa: BLE001 - rclpy raises RCLError (not exported) for an invalid name
+                msg = f'parameter topics: invalid topic name {name!r} ({err})'
+                raise ParameterError(msg) from None
         output = str(values['output']) or default_output()
         compression = str(values['compression'])
         self.writer = Writer(output, overwrite=bool(values['overwrite']),
@@ -129,8 +139,7 @@ class Recorder(Node):
         self._classes: dict[str, Any] = {}
         self._clock = self.get_clock()
         self._diagnostics = Diagnostics(self)
-        for name in names:
-            resolved = self.resolve_topic_name(name)
+        for name, resolved in resolved_names:
             msgtype = WALKER_TYPES.get(name) or WALKER_TYPES.get(resolved)
             if msgtype is None:
                 self._pending[resolved] = name
@@ -153,7 +162,7 @@ class Recorder(Node):
         self.received[name] = 0
         self._classes[name] = cls
         self._subs[name] = self.create_subscription(
-            cls, name, lambda data, topic=name: self._on_message(topic, data), qos, raw=True)
+            cls, name, lambda data, info, topic=name: self._on_message(topic, data, info), qos, raw=True)
 
     def _discover(self) -> None:
         if not self._pending:
@@ -165,7 +174,7 @@ class Recorder(Node):
                 del self._pending[name]
                 self._subscribe(name, types[0])
 
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_message(self, topic: str, data: bytes, info: Mapping[str, Any]) -> None:
         stamp = self._clock.now().nanoseconds
         writer = self.writer
         if topic not in writer.topics:
@@ -176,7 +185,7 @@ class Recorder(Node):
                 self._diagnostics.set('recording', WARN, str(err))
                 return
         try:
-            writer.write(topic, stamp, data)
+            writer.write(topic, stamp, data, info.get('source_timestamp') or stamp)
             self.received[topic] += 1
             self._drain(topic)
         except BagError as err:
@@ -194,7 +203,8 @@ class Recorder(Node):
                 taken = handle.take_message(cls, True)
                 if taken is None:
                     break
-                write(topic, clock.get_now().nanoseconds, taken[0])
+                now = clock.get_now().nanoseconds
+                write(topic, now, taken[0], taken[1].get('source_timestamp') or now)
                 n += 1
         self.received[topic] += n
 
