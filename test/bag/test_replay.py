@@ -267,3 +267,17 @@ def test_refused_parameter_is_one_line_and_leaves_no_bag(session: Path, tmp_path
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'guidance.v_bar' in err
     assert not (tmp_path / 'out').exists()
+
+
+def test_a_sqlite3_copy_replays_alike_after_convert(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
+    """The session stored as a sqlite3 bag (rosbags), converted to MCAP, replays to the same messages."""
+    from test_convert import to_sqlite
+
+    from walkassist_ros.bag.convert import convert
+    from walkassist_ros.bag.replay import replay
+
+    converted = convert(to_sqlite(session, tmp_path / 'db3'), tmp_path / 'converted')
+    assert messages(converted.out) == messages(session)
+    again = replay(converted.out, out=tmp_path / 'out')
+    assert messages(again.out) == messages(replayed.out)
+    assert again.identical

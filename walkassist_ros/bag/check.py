@@ -970,6 +970,11 @@ def check_bag(path: str | os.PathLike[str]) -> BagCheck:
     elif Path(path).is_dir():
         out.metadata_problems.append(Problem(-1, f'{bag / "metadata.yaml"}: missing'))
     out.scans = [scan_file(f) for f in files]
+    for scan in out.scans:
+        if scan.size < 8 or (scan.problems and scan.problems[0].offset == 0 and 'bad magic' in scan.problems[0].what):
+            what = scan.problems[0].what if scan.problems else 'not an MCAP file'
+            msg = f'{scan.path}: {what}: not a bag file'
+            raise ReaderError(msg)
     if meta is not None and meta_file is not None:
         if any(s.unfinished or any(not c.intact for c in s.chunks) for s in out.scans):
             readable = sum(len(s.messages) for s in out.scans)

@@ -134,6 +134,9 @@ class Reader:
         if path.is_file():
             if path.name == 'metadata.yaml':
                 self.path = path = path.parent
+            elif path.suffix == '.db3':
+                msg = f'{path}: a sqlite3 bag file; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             else:
                 self.files = [path]
                 return
@@ -148,6 +151,9 @@ class Reader:
                 msg = f'{meta_file}: the file is empty; run `{_RECOVER_HINT} {path}` to rebuild it'
                 raise ReaderError(msg)
             self.metadata = parse_metadata(text, str(meta_file))
+            if self.metadata.storage_identifier == 'sqlite3':
+                msg = f'{path}: a sqlite3 bag; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             if self.metadata.storage_identifier != 'mcap':
                 msg = f'{path}: storage {self.metadata.storage_identifier!r} is not supported (only mcap)'
                 raise ReaderError(msg)
@@ -165,6 +171,9 @@ class Reader:
             return
         mcaps = sorted(path.glob('*.mcap'))
         if not mcaps:
+            if any(path.glob('*.db3')):
+                msg = f'{path}: a sqlite3 bag; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             msg = f'{path}: not a bag (no metadata.yaml and no .mcap file)'
             raise ReaderError(msg)
         self.files = mcaps
@@ -263,7 +272,8 @@ class Reader:
         except BagError:
             raise
         except Exception as err:
-            msg = f'{f.path}: corrupt data ({type(err).__name__}: {err})'
+            msg = (f'{f.path}: corrupt data ({type(err).__name__}: {err}); `walkassist bag check` names the damage, '
+                   '`walkassist bag recover` keeps every intact chunk')
             raise ReaderError(msg) from None
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
