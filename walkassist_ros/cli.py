@@ -24,7 +24,16 @@ import numpy as np
 
 from walkassist_ros.control.errors import ControlError
 from walkassist_ros.control.params import Config, Mode
-from walkassist_ros.sim.walk import LOG_COLUMNS, PAPER, SCENARIOS, Scenario, SimOptions, SimResult, run_walk
+from walkassist_ros.sim.walk import (
+    LOG_COLUMNS,
+    PAPER,
+    SCENARIOS,
+    Scenario,
+    SimOptions,
+    SimResult,
+    at_goal,
+    run_walk,
+)
 
 __all__ = ['CliError', 'main']
 
@@ -305,6 +314,14 @@ def cmd_walk(args: argparse.Namespace) -> int:
         raise CliError(f'--record {args.record}: exists; pass --overwrite to replace it')
     config = _config(args)
     scenario = _scenario(args)
+    if at_goal(scenario.start, scenario.goal, config.guidance.waypoint_tolerance):
+        # nothing to walk: the planner would plan an empty route, which the controller waits past
+        message = 'goal reached at once: the start is the goal (the node graph was not started)'
+        if args.json:
+            print(json.dumps({'scenario': scenario.name, 'goal_reached': True, 'duration': 0.0, 'message': message}))
+        else:
+            print(f'walkassist walk: {scenario.name}: {message}')
+        return 0
     result = run_graph(scenario, config, real_time=args.real_time, executor=args.executor,
                        timeout=args.timeout, record=args.record, record_overwrite=args.overwrite,
                        hardware=args.hardware)
@@ -602,6 +619,15 @@ def _oserror(err: OSError) -> str:
     return f'{where}: {what}' if where else what
 
 
+def _internal(err: BaseException, verbose: bool) -> int:
+    """An unexpected error: the traceback if ``verbose``, one line, exit code 1."""
+    if verbose:
+        traceback.print_exc()
+    print(f'walkassist: internal error: {type(err).__name__}: {_one_line(str(err))}'
+          + ('' if verbose else ' (--verbose for the traceback)'), file=sys.stderr)
+    return 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``walkassist``: the error boundary of every command (see the module docstring)."""
     from walkassist_ros.bag.errors import BagError
@@ -624,18 +650,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = _name_bag(str(err), getattr(args, 'bag', None))
     except ControlError as err:
         text = str(err)
-    except OSError as err:
+    except OSError as err:  # a file the command was given: named; any other OSError is unexpected
+        if err.filename is None:
+            return _internal(err, verbose)
         text = _oserror(err)
     except KeyboardInterrupt:
         return 130
     except SystemExit as err:  # --help, --version
         return int(err.code or 0) if not isinstance(err.code, str) else 2
     except Exception as err:  # noqa: BLE001 - the boundary: one line, the traceback on request
-        if verbose:
-            traceback.print_exc()
-        print(f'walkassist: internal error: {type(err).__name__}: {_one_line(str(err))}'
-              + ('' if verbose else ' (--verbose for the traceback)'), file=sys.stderr)
-        return 1
+        return _internal(err, verbose)
     if verbose:
         traceback.print_exc()
     print(f'walkassist: error: {_one_line(text)}', file=sys.stderr)

@@ -5,7 +5,8 @@ slope; the plant then integrates eq. (12) over the period with the brake law
 (13) evaluated at each integrator stage from the gain schedule and the wheel
 speeds of that instant. The run ends at the planned arrival at the goal, when
 the walker has been held for two seconds because the user cannot push it on
-(brakes only, uphill), or at a time limit.
+(brakes only, uphill), or at a time limit. A start that is the goal (:func:`at_goal`) is
+reached at once (duration 0).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'run_walk']
+__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
+           'run_walk']
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +199,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
 
     t = 0.0
     message = ''
-    if _at_goal(sc.start, sc.goal, params.waypoint_tolerance):
+    if at_goal(sc.start, sc.goal, params.waypoint_tolerance):
         arrival = 0.0  # the start is the goal: reached at once
         t_max = 0.0
         record(0.0, plant.state)
@@ -278,7 +280,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
 AT_GOAL_HEADING = 1e-3
 
 
-def _at_goal(start: Pose2D, goal: Pose2D, tolerance: float) -> bool:
+def at_goal(start: Pose2D, goal: Pose2D, tolerance: float) -> bool:
     """Whether ``start`` is ``goal``: within ``tolerance`` [m] and AT_GOAL_HEADING [rad]."""
     return (math.hypot(goal.x - start.x, goal.y - start.y) <= tolerance
             and abs(_wrap(goal.theta - start.theta)) <= AT_GOAL_HEADING)
