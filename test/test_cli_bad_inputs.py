@@ -9,6 +9,7 @@ the bag), and no traceback or internal error.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -158,7 +159,12 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     damaged = _session_bag(root / 'damaged')
     mcap = damaged / 'damaged_0.mcap'
     raw = bytearray(mcap.read_bytes())
-    raw[len(raw) // 3] ^= 0xFF  # inside a chunk's compressed data
+    with mcap.open('rb') as fh:
+        from mcap.reader import make_reader
+
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    ci = chunks[len(chunks) // 2]
+    raw[ci.chunk_start_offset + 9 + 40 + len(ci.compression) + ci.compressed_size // 2] ^= 0xFF  # its records
     mcap.write_bytes(bytes(raw))
     out['damaged'] = damaged
     out['recovered_taken'] = root / 'taken'
@@ -307,6 +313,7 @@ def test_bad_input_is_one_line_and_exit_2(files: dict[str, Path], capsys: pytest
     assert code == 2, err
     assert len(lines) == 1, err
     assert 'Traceback' not in err and 'internal error' not in err
+    assert re.search(r'\b[A-Z]\w*(Error|Exception)\b', lines[0]) is None, lines[0]  # no Python error names
     assert needle.format(**{k: str(v) for k, v in files.items()}) in lines[0], lines[0]
 
 

@@ -630,7 +630,7 @@ def _internal(err: BaseException, verbose: bool) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``walkassist``: the error boundary of every command (see the module docstring)."""
-    from walkassist_ros.bag.errors import BagError
+    from walkassist_ros.bag.errors import BagError, ReaderError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     verbose = any(a in ('-v', '--verbose') for a in argv)
@@ -646,8 +646,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except CliError as err:
         text = str(err)
-    except BagError as err:
-        text = _name_bag(str(err), getattr(args, 'bag', None))
+    except BagError as err:  # a bag that cannot be read is named; an output that cannot be written names itself
+        text = _name_bag(str(err), getattr(args, 'bag', None)) if isinstance(err, ReaderError) else str(err)
     except ControlError as err:
         text = str(err)
     except OSError as err:  # a file the command was given: named; any other OSError is unexpected

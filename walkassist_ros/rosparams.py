@@ -283,11 +283,13 @@ def check_known(path: Path, values: Mapping[str, Any], known: frozenset[str], no
         msg = (f'{path}: {name} is a section of parameters ({", ".join(inside[:3])}, ...) in {node}, '
                f'not a value (got {values[name]!r})')
         raise ParameterError(msg)
-    sections = sorted({n.split('.')[0] for n in known if '.' in n})
-    plain = sorted(n for n in known if '.' not in n and n not in _ROS_NAMES)
+    import difflib
+
+    close = difflib.get_close_matches(name, sorted(known), n=3, cutoff=0.75)
+    hint = f'did you mean {" or ".join(repr(c) for c in close)}?' if close else \
+        'no walker node declares it (docs/nodes.md lists their parameters)'
     msg = (f'{path}: unknown parameter {name!r} for {node}'
-           + (f' (and {len(unknown) - 1} more)' if len(unknown) > 1 else '')
-           + f'; its parameters are {", ".join([*plain, *(f"{s}.*" for s in sections)])}')
+           + (f' (and {len(unknown) - 1} more)' if len(unknown) > 1 else '') + f'; {hint}')
     raise ParameterError(msg)
 
 

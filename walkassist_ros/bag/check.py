@@ -973,7 +973,7 @@ def check_bag(path: str | os.PathLike[str]) -> BagCheck:
     for scan in out.scans:
         if scan.size < 8 or (scan.problems and scan.problems[0].offset == 0 and 'bad magic' in scan.problems[0].what):
             what = scan.problems[0].what if scan.problems else 'not an MCAP file'
-            msg = f'{scan.path}: {what}: not a bag file'
+            msg = f'{scan.path}: {what}'
             raise ReaderError(msg)
     if meta is not None and meta_file is not None:
         if any(s.unfinished or any(not c.intact for c in s.chunks) for s in out.scans):

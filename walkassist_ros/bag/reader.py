@@ -144,8 +144,11 @@ class Reader:
         if meta_file.is_file():
             try:
                 text = meta_file.read_text(encoding='utf-8')
-            except (OSError, UnicodeDecodeError) as err:
-                msg = f'{meta_file}: cannot read ({err})'
+            except UnicodeDecodeError as err:
+                msg = f'{meta_file}: not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})'
+                raise ReaderError(msg) from None
+            except OSError as err:
+                msg = f'{meta_file}: cannot read ({err.strerror or err})'
                 raise ReaderError(msg) from None
             if not text.strip():
                 msg = f'{meta_file}: the file is empty; run `{_RECOVER_HINT} {path}` to rebuild it'
@@ -272,7 +275,9 @@ class Reader:
         except BagError:
             raise
         except Exception as err:
-            msg = (f'{f.path}: corrupt data ({type(err).__name__}: {err}); `walkassist bag check` names the damage, '
+            what = 'a chunk fails its CRC' if type(err).__name__ == 'CRCValidationError' else \
+                f'damaged chunk data: {err}'
+            msg = (f'{f.path}: corrupt data ({what}); `walkassist bag check` names the damage, '
                    '`walkassist bag recover` keeps every intact chunk')
             raise ReaderError(msg) from None
 

@@ -246,6 +246,40 @@ def yaml_parameters(path: str | os.PathLike[str]) -> dict[str, Any]:
     return values
 
 
+def _check_values(path: Path, values: Mapping[str, Any], specs: Mapping[str, Any]) -> None:
+    """The file's values against the controller's parameter types and ranges and the library's checks.
+
+    Raises ParameterError naming ``path`` (the controller would refuse the value without naming the file).
+    """
+    from walkassist_ros.control.errors import ParameterError
+    from walkassist_ros.rosparams import config_from_values, config_names
+
+    for name, value in values.items():
+        spec = specs[name]
+        default = spec.default
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = number
+        elif isinstance(default, str):
+            ok = isinstance(value, str)
+        else:
+            ok = isinstance(value, list)
+        if not ok:
+            msg = f'{path}: {name} must be of the type of its default {default!r}, got {value!r}'
+            raise ParameterError(msg)
+        low = -math.inf if spec.low is None else spec.low
+        high = math.inf if spec.high is None else spec.high
+        if number and not low <= value <= high:
+            unit = f' {spec.unit}' if spec.unit else ''
+            msg = f'{path}: {name} must lie in [{low:g}, {high:g}]{unit}, got {value!r}'
+            raise ParameterError(msg)
+    config_from_values(path, {k: v for k, v in values.items() if k in config_names()})
+
+
 def _python_value(value: Any) -> Any:
     from rclpy.parameter import parameter_value_to_python
 
@@ -307,6 +341,7 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
     if params is not None:
         given = yaml_parameters(params)
         known = {k: v for k, v in given.items() if k in specs}
+        _check_values(Path(params), known, specs)
         if not known:
             msg = f'{params}: none of its parameters is a parameter of mpc_controller'
             raise ReplayError(msg)
