@@ -3,34 +3,55 @@
 The walker's promise (the paper's premise) is that the brakes only take energy
 out and that active torque only cancels gravity. The governor enforces it per
 wheel on every torque command, with the freshest *measured* wheel speed w
-[rad/s] and the freshest *measured* slope, whatever the command says:
+[rad/s] and the freshest *measured* slope, whatever the command says.
 
-**The invariant** (docs/safety.md). Let G = [g_lo, g_hi] be the gravity-compensation
-envelope, g_lo <= 0 <= g_hi [N m] (passive mode: G = {0}). A torque tau [N m]
-sent to a drive satisfies
+**The invariant** (docs/safety_invariant.md, docs/safety.md). Let G = [g_lo, g_hi] be the
+gravity-compensation envelope, g_lo <= 0 <= g_hi [N m] (passive mode: G = {0}). A torque
+tau [N m] sent to a drive satisfies
 
-* |tau| <= torque_limit, always;
+* |tau| <= torque_limit, always, and tau is finite;
 * w >  w_s: tau <= g_hi (beyond the compensation, only braking: (tau - g) w <= 0 for a g in G);
 * w < -w_s: tau >= g_lo;
 * |w| <= w_s (standing, the sign of the speed unknown): tau in G;
-* the speed unknown (no sample, a stale one older than ``speed_max_age``, or NaN): tau = 0
-  and the holding brake.
+* the speed unknown: tau = 0 and the holding brake.
 
 w_s is ``standstill_speed`` [rad/s]. The holding brake itself is a brake: a hold
-request passes through. The compensation envelope comes from the accelerometer:
-on a slope it reads the specific force f_x = g sin(theta) sin(alpha) + v_dot along
-the heading (:mod:`walkassist_ros.control.slope`), so the gravity torque that
-law (13) adds per wheel, (1/2) m g r sin(theta) sin(alpha), is (1/2) m r (f_x - v_dot)
-with v_dot estimated from the measured wheel speeds. With s = (f_x - v_dot)/g
-low-pass filtered over ``slope_filter`` [s] and m the largest mass the walker may
-carry (``mass`` [kg]),
+request passes through, and the governor never releases one. A non-finite torque
+gives zero torque and the holding brake.
 
-    g_lo = (1/2) m g r min(0, s - slope_margin),   g_hi = (1/2) m g r max(0, s + slope_margin).
+**Which sample decides.** Every stamp is on one clock (the receiving node's), in
+seconds. A measurement is refused when its stamp is not finite or not newer than
+the freshest one recorded; with ``now=`` (the receiver's clock) it is also refused
+when stamped more than ``max_future`` [s] ahead, and a recorded sample stamped more
+than ``max_future`` ahead of ``now`` (the clock went back) is forgotten first. At a
+command's time t, the freshest speed sample (stamp t_w) decides only when
+-max_future <= t - t_w <= speed_max_age; otherwise the speed is unknown. A newer
+sample with a non-finite speed makes the speed unknown from its stamp on.
 
-When the slope reading goes stale (older than ``slope_max_age``) the envelope
-holds its last value for that age and then shrinks linearly to {0} over
-``slope_ramp`` [s]; without any slope reading it is {0}. What the governor
-clips is counted (:attr:`SafetyGovernor.counts`) and the largest clip kept.
+**The envelope.** On a slope the accelerometer reads the specific force
+f_x = g sin(theta) sin(alpha) + v_dot along the heading (:mod:`walkassist_ros.control.slope`),
+so the gravity torque that law (13) adds per wheel, (1/2) m g r sin(theta) sin(alpha),
+is (1/2) m r (f_x - v_dot). The governor estimates v_dot from the measured wheel
+speeds: finite differences over at least ``MIN_ACCEL_DT`` [s], each saturated at
++-``accel_max`` [m/s^2], low-pass filtered over ``accel_filter`` [s]; it is 0 at a
+slope reading when the speed is unknown there (the governor then holds the walker)
+and restarts from 0 after a gap longer than ``speed_max_age``. f_x, saturated at
++-(g + accel_max), passes through a filter of the same time constant plus h/2 (h the
+interval of the last finite difference, which lags by that much), so that on flat
+ground the two cancel also while the acceleration changes. With
+s = clamp((filtered f_x - v_dot)/g, -1, 1) low-pass filtered over ``slope_filter`` [s]
+(both filters restart at the first reading after a gap longer than ``slope_max_age``)
+and m the largest mass the walker may carry (``mass`` [kg]),
+
+    g_lo = (1/2) m g r k min(0, s - slope_margin),   g_hi = (1/2) m g r k max(0, s + slope_margin),
+
+with k = 1 while the freshest slope reading (stamp t_a) is at most ``slope_max_age``
+old, then falling linearly to 0 over ``slope_ramp`` [s]. Without a slope reading,
+when t is not finite, or when t_a > t + max_future, G = {0}. A non-finite f_x is
+ignored (the envelope ramps down from the last good reading).
+
+What the governor clips is counted (:attr:`SafetyGovernor.counts`, per command) and the
+largest clip kept; the first clip of each reason is logged once.
 
 The class is plain Python (no rclpy), not thread-safe: the owner serialises calls.
 """
@@ -39,14 +60,19 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+import numbers
+from dataclasses import dataclass
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Mode
 
-__all__ = ['Envelope', 'GovernorParams', 'Governed', 'SafetyGovernor', 'allowed_interval']
+__all__ = ['MIN_ACCEL_DT', 'Envelope', 'GovernorParams', 'Governed', 'SafetyGovernor', 'allowed_interval']
 
 _log = logging.getLogger(__name__)
+
+#: Shortest interval [s] of the finite differences behind the v_dot estimate (a division by a tiny dt
+#: would make any speed noise a huge acceleration).
+MIN_ACCEL_DT = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,20 +98,30 @@ class GovernorParams:
     slope_max_age: float = 0.1
     #: Time [s] over which the envelope shrinks to zero once the slope is stale.
     slope_ramp: float = 0.5
-    #: Time constant [s] of the v_dot estimate from the wheel speeds.
+    #: Time constant [s] of the v_dot estimate from the wheel speeds (and of the same filter on f_x).
     accel_filter: float = 0.05
     #: Time constant [s] of the low-pass filter on s = (f_x - v_dot) / g.
     slope_filter: float = 0.05
+    #: Largest |v_dot| [m/s^2] the estimate may take (a walker pushed on foot accelerates well below it;
+    #: it bounds what a glitch of the speeds can do to the envelope: at most accel_max / g on s).
+    accel_max: float = 2.0
+    #: How far [s] a stamp may lie ahead of the time it is used at (the nodes' FUTURE_TOLERANCE).
+    max_future: float = 0.02
 
     def __post_init__(self) -> None:
-        """Refuse values that would disable the envelope (non-finite, negative, zero ages)."""
+        """Refuse values that would disable the envelope (non-finite, negative, zero ages, overflowing)."""
         if not isinstance(self.mode, Mode):
-            object.__setattr__(self, 'mode', Mode(self.mode))
+            try:
+                object.__setattr__(self, 'mode', Mode(self.mode))
+            except ValueError:
+                msg = f'governor mode must be one of {[m.value for m in Mode]}, got {self.mode!r}'
+                raise ParameterError(msg) from None
         positive = ('torque_limit', 'wheel_radius', 'gravity', 'speed_max_age', 'slope_max_age')
-        nonnegative = ('mass', 'standstill_speed', 'slope_margin', 'slope_ramp', 'accel_filter', 'slope_filter')
+        nonnegative = ('mass', 'standstill_speed', 'slope_margin', 'slope_ramp', 'accel_filter', 'slope_filter',
+                       'accel_max', 'max_future')
         for name in positive + nonnegative:
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            if isinstance(value, bool) or not (isinstance(value, numbers.Real) and math.isfinite(value)):
                 msg = f'governor.{name} must be a finite number, got {value!r}'
                 raise ParameterError(msg)
             if value < 0 or (name in positive and value == 0):
@@ -93,6 +129,12 @@ class GovernorParams:
                 raise ParameterError(msg)
         if self.slope_margin > 1.0:
             msg = f'governor.slope_margin must be at most 1 (a sine), got {self.slope_margin!r}'
+            raise ParameterError(msg)
+        unit = 0.5 * self.mass * self.gravity * self.wheel_radius
+        if not (math.isfinite(unit * (1.0 + self.slope_margin)) and math.isfinite(self.gravity + self.accel_max)):
+            msg = (f'governor: the gravity torque (1/2) m g r = {unit!r} N m (mass {self.mass!r} kg, gravity '
+                   f'{self.gravity!r} m/s^2, wheel_radius {self.wheel_radius!r} m) or gravity + accel_max '
+                   'must be finite')
             raise ParameterError(msg)
 
 
@@ -134,17 +176,39 @@ def allowed_interval(w: float, envelope: Envelope, torque_limit: float,
     return max(lo, -torque_limit), min(hi, torque_limit)
 
 
+def _saturate(x: float, bound: float) -> float:
+    """x clamped to [-bound, bound]; NaN (which cannot arise from finite inputs here) gives 0."""
+    if x > bound:
+        return bound
+    if x < -bound:
+        return -bound
+    return x if x == x else 0.0
+
+
+def _blend(old: float, new: float, dt: float, time_constant: float) -> float:
+    """One step of the first-order low-pass filter, a convex combination (cannot overflow)."""
+    if time_constant <= 0.0:
+        return new
+    k = dt / (time_constant + dt)
+    return (1.0 - k) * old + k * new
+
+
 @dataclass(slots=True)
 class _Speeds:
-    t: float = -math.inf
+    t: float = -math.inf  # stamp of the freshest sample recorded (valid or not)
+    valid: bool = False  # whether that sample's speeds are finite
     w_r: float = 0.0
     w_l: float = 0.0
-    v_dot: float = 0.0
+    v_dot: float = 0.0  # [m/s^2]
+    t_ref: float = -math.inf  # the sample the next finite difference starts from
+    m_ref: float = 0.0  # its mean wheel speed [rad/s]
+    h: float = 0.0  # the interval [s] of the last finite difference
 
 
 @dataclass(slots=True)
 class _Slope:
     t: float = -math.inf
+    fx: float = 0.0  # f_x through the v_dot filter [m/s^2]
     s: float | None = None
 
 
@@ -157,7 +221,6 @@ class _Counts:
     unknown_speed: int = 0
     non_finite: int = 0
     max_clip: float = 0.0
-    by_reason: dict[str, int] = field(default_factory=dict)
 
 
 class SafetyGovernor:
@@ -169,34 +232,67 @@ class SafetyGovernor:
         self._speeds = _Speeds()
         self._slope = _Slope()
         self._counts = _Counts()
+        self._logged: set[str] = set()
 
     # -- measurements ------------------------------------------------------------------------
-    def update_speeds(self, t: float, w_r: float, w_l: float) -> bool:
-        """A measured wheel-speed pair [rad/s] at t [s]; False (ignored) if not finite or not newer."""
-        sp = self._speeds
-        if not (math.isfinite(t) and math.isfinite(w_r) and math.isfinite(w_l)) or t <= sp.t:
+    def _admit(self, t: float, last_t: float, now: float | None) -> tuple[bool, bool]:
+        """(admitted, forget): the time-order rules of the module docstring for a stamp t [s]."""
+        if not math.isfinite(t):
+            return False, False
+        if now is None:
+            return t > last_t, False
+        if not math.isfinite(now):
+            return False, False
+        horizon = now + self.params.max_future
+        forget = last_t > horizon
+        return t <= horizon and (forget or t > last_t), forget
+
+    def update_speeds(self, t: float, w_r: float, w_l: float, *, now: float | None = None) -> bool:
+        """A measured wheel-speed pair [rad/s] at t [s]; True if it is now the freshest speed.
+
+        False if refused (stamp not finite, not newer, or with ``now`` [s], the receiver's clock,
+        more than ``max_future`` ahead of it) or if a speed is not finite: such a sample, if its
+        stamp is admitted, makes the speed unknown from t on.
+        """
+        ok, forget = self._admit(t, self._speeds.t, now)
+        if forget:
+            self._speeds = _Speeds()
+        if not ok:
             return False
-        p = self.params
-        if math.isfinite(sp.t):
-            dt = t - sp.t
-            acc = 0.5 * p.wheel_radius * ((w_r + w_l) - (sp.w_r + sp.w_l)) / dt
-            k = dt / (p.accel_filter + dt) if p.accel_filter > 0 else 1.0
-            sp.v_dot += k * (acc - sp.v_dot)
-        sp.t, sp.w_r, sp.w_l = t, w_r, w_l
+        sp, p = self._speeds, self.params
+        if not (math.isfinite(w_r) and math.isfinite(w_l)):
+            self._speeds = _Speeds(t=t)
+            return False
+        mean = 0.5 * w_r + 0.5 * w_l
+        if sp.valid and t - sp.t <= p.speed_max_age:
+            dt = t - sp.t_ref
+            if dt >= MIN_ACCEL_DT:
+                acc = _saturate(p.wheel_radius * ((mean - sp.m_ref) / dt), p.accel_max)
+                sp.v_dot = _saturate(_blend(sp.v_dot, acc, dt, p.accel_filter), p.accel_max)
+                sp.t_ref, sp.m_ref, sp.h = t, mean, dt
+        else:  # no derivative across a gap, an invalid sample or a restart
+            sp.v_dot, sp.t_ref, sp.m_ref = 0.0, t, mean
+        sp.t, sp.valid, sp.w_r, sp.w_l = t, True, w_r, w_l
         return True
 
-    def update_slope(self, t: float, fx: float) -> bool:
-        """A measured forward specific force f_x [m/s^2] at t [s]; False (ignored) if not finite or not newer."""
-        sl = self._slope
-        if not (math.isfinite(t) and math.isfinite(fx)) or t <= sl.t:
+    def update_slope(self, t: float, fx: float, *, now: float | None = None) -> bool:
+        """A measured forward specific force f_x [m/s^2] at t [s]; True if accepted.
+
+        False (ignored) if f_x is not finite or the stamp is refused (as for :meth:`update_speeds`).
+        """
+        ok, forget = self._admit(t, self._slope.t, now)
+        if forget:
+            self._slope = _Slope()
+        if not (ok and math.isfinite(fx)):
             return False
-        p = self.params
-        raw = max(-1.0, min(1.0, (fx - self._speeds.v_dot) / p.gravity))
-        if sl.s is None or not math.isfinite(sl.t) or p.slope_filter == 0.0 or t - sl.t > p.slope_max_age:
-            sl.s = raw
-        else:
-            dt = t - sl.t
-            sl.s += dt / (p.slope_filter + dt) * (raw - sl.s)
+        sl, p = self._slope, self.params
+        fx = _saturate(fx, p.gravity + p.accel_max)
+        v_dot = self._speeds.v_dot if self._speed_known(t) else 0.0
+        restart = sl.s is None or t - sl.t > p.slope_max_age
+        lag = p.accel_filter + 0.5 * min(self._speeds.h, p.speed_max_age)
+        sl.fx = fx if restart else _blend(sl.fx, fx, t - sl.t, lag)
+        raw = _saturate((sl.fx - v_dot) / p.gravity, 1.0)
+        sl.s = raw if restart or sl.s is None else _blend(sl.s, raw, t - sl.t, p.slope_filter)
         sl.t = t
         return True
 
@@ -206,12 +302,18 @@ class SafetyGovernor:
         self._slope = _Slope()
 
     # -- what the invariant allows -------------------------------------------------------------
+    def _speed_known(self, t: float) -> bool:
+        sp, p = self._speeds, self.params
+        if not (sp.valid and math.isfinite(t)):
+            return False
+        age = t - sp.t
+        return age <= p.speed_max_age and -age <= p.max_future
+
     def speeds(self, t: float) -> tuple[float, float] | None:
-        """The freshest measured wheel speeds [rad/s] at t [s], or None if unknown (none, or stale)."""
-        sp = self._speeds
-        if not math.isfinite(t) or t - sp.t > self.params.speed_max_age:
+        """The freshest measured wheel speeds [rad/s] at t [s], or None if unknown (see the module docstring)."""
+        if not self._speed_known(t):
             return None
-        return sp.w_r, sp.w_l
+        return self._speeds.w_r, self._speeds.w_l
 
     def envelope(self, t: float) -> Envelope:
         """The compensation envelope [N m] at t [s] (see the module docstring)."""
@@ -220,6 +322,8 @@ class SafetyGovernor:
         if p.mode is Mode.PASSIVE or sl.s is None or not math.isfinite(t):
             return Envelope()
         age = t - sl.t
+        if -age > p.max_future:
+            return Envelope()
         scale = 1.0
         if age > p.slope_max_age:
             scale = 0.0 if p.slope_ramp <= 0 else max(0.0, 1.0 - (age - p.slope_max_age) / p.slope_ramp)
@@ -236,7 +340,7 @@ class SafetyGovernor:
         p = self.params
         if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
             c.non_finite += 1
-            return self._count(Governed(0.0, 0.0, True, ('non_finite',)), math.inf)
+            return self._count(Governed(0.0, 0.0, True, ('non_finite',)), 0.0)
         speeds = self.speeds(t)
         if speeds is None:
             c.unknown_speed += 1
@@ -252,12 +356,8 @@ class SafetyGovernor:
             gov = min(max(tau, lo), hi)
             if gov != tau:
                 worst = max(worst, abs(gov - tau))
-                if abs(tau) > p.torque_limit and (gov == p.torque_limit or gov == -p.torque_limit):
-                    reasons.append('limit')
-                    c.limit += 1
-                else:
-                    reasons.append('dissipative')
-                    c.dissipative += 1
+                limited = abs(tau) > p.torque_limit and abs(gov) == p.torque_limit
+                reasons.append('limit' if limited else 'dissipative')
             out.append(gov)
         return self._count(Governed(out[0], out[1], bool(hold), tuple(dict.fromkeys(reasons))), worst)
 
@@ -265,17 +365,24 @@ class SafetyGovernor:
         if g.clipped:
             c = self._counts
             c.clipped += 1
-            if math.isfinite(clip):
-                c.max_clip = max(c.max_clip, clip)
+            c.max_clip = max(c.max_clip, clip)
             for r in g.clipped:
-                c.by_reason[r] = c.by_reason.get(r, 0) + 1
-            if c.clipped == 1:
-                _log.warning('safety governor clipped a command (%s)', ', '.join(g.clipped))
+                setattr(c, r, getattr(c, r) + (r in ('limit', 'dissipative')))
+                if r not in self._logged:
+                    self._logged.add(r)
+                    _log.warning('safety governor clipped a command (%s); further clips are counted, not logged',
+                                 r)
         return g
 
     @property
     def counts(self) -> dict[str, float]:
-        """Commands governed and clipped (in all, by reason), and the largest clip [N m]."""
+        """Per command: governed, clipped (in all, and by reason), and the largest clip [N m].
+
+        ``limit``/``dissipative``: commands with a wheel clipped for that reason; ``unknown_speed``:
+        commands with finite torques governed while the speed was unknown (zero torque and hold,
+        clipped unless they asked for exactly that); ``non_finite``: commands with a non-finite torque
+        (always clipped). ``max_clip`` is the largest |governed - commanded| [N m] of a finite command.
+        """
         c = self._counts
         return {'governed': c.governed, 'clipped': c.clipped, 'limit': c.limit, 'dissipative': c.dissipative,
                 'unknown_speed': c.unknown_speed, 'non_finite': c.non_finite, 'max_clip': c.max_clip}
