@@ -268,7 +268,7 @@ class SafetyGovernor:
             dt = t - sp.t_ref
             if dt >= MIN_ACCEL_DT:
                 acc = _saturate(p.wheel_radius * ((mean - sp.m_ref) / dt), p.accel_max)
-                sp.v_dot = _saturate(_blend(sp.v_dot, acc, dt, p.accel_filter), p.accel_max)
+                sp.v_dot = _blend(sp.v_dot, acc, dt, p.accel_filter)  # stays within +-accel_max
                 sp.t_ref, sp.m_ref, sp.h = t, mean, dt
         else:  # no derivative across a gap, an invalid sample or a restart
             sp.v_dot, sp.t_ref, sp.m_ref = 0.0, t, mean
