@@ -106,6 +106,20 @@ def test_stale_v_dot_does_not_open_the_envelope() -> None:
     assert gov.govern(1.0, 1.0, 1.0).tau_r == pytest.approx(UNIT * P.slope_margin)
 
 
+def test_slope_reading_before_any_speed_is_provisional() -> None:
+    """Readings before v_dot is known (a walker pushed from rest, imu first) stop counting once it is known."""
+    a, r = 0.7, P.wheel_radius
+    gov = SafetyGovernor()
+    ratios = []
+    for k in range(40):
+        t = k * 0.01
+        gov.update_slope(t, a)  # flat ground: the accelerometer reads the push
+        gov.update_speeds(t, a * t / r, a * t / r)
+        ratios.append(gov.envelope(t).hi / (UNIT * P.slope_margin))
+    assert ratios[0] == pytest.approx(1.0 + a / P.gravity / P.slope_margin)  # provisional: v_dot = 0
+    assert all(x == pytest.approx(1.0) for x in ratios[2:])  # the first reading with a known v_dot restarts
+
+
 def _accelerate(a: float, rise: float, t_end: float = 3.0) -> tuple[float, float]:
     """Walk on flat ground, accelerating at a [m/s^2] from t = 0.5 s (reached over rise [s]): worst and last |G|."""
     r = P.wheel_radius
@@ -294,10 +308,11 @@ class Invariant:
         """Forget the measurements (what SafetyGovernor.reset does)."""
         self.speed: tuple[float, bool, float, float] | None = None  # freshest recorded (t, valid, w_r, w_l)
         self.segment: list[tuple[float, float]] = []  # (t, mean wheel speed) since v_dot last restarted
-        self.acc = (0.0, 0.0)  # hull of 0 and every saturated finite difference in the segment
+        self.acc: tuple[float, float] | None = None  # hull of the saturated finite differences in the segment
         self.slope_t = -math.inf
         self.fx = (0.0, 0.0)  # hull of the saturated f_x since the filters last restarted
         self.s: tuple[float, float] | None = None  # hull of the raw slopes since then
+        self.provisional = False  # whether a reading since then came without a known v_dot
 
     def _admit(self, t: float, last: float, now: float | None) -> tuple[bool, bool]:
         """(admitted, forget the stream) for a stamp t [s]: the time-order rules."""
@@ -322,21 +337,19 @@ class Invariant:
         p = self.p
         ok, forget = self._admit(t, self.speed[0] if self.speed else -math.inf, now)
         if forget:
-            self.speed, self.segment, self.acc = None, [], (0.0, 0.0)
+            self.speed, self.segment, self.acc = None, [], None
         if not ok:
             return False
         if not (math.isfinite(w_r) and math.isfinite(w_l)):
-            self.speed, self.segment, self.acc = (t, False, 0.0, 0.0), [], (0.0, 0.0)
+            self.speed, self.segment, self.acc = (t, False, 0.0, 0.0), [], None
             return False
         if self.speed is None or not self.speed[1] or t - self.speed[0] > p.speed_max_age:
-            self.segment, self.acc = [], (0.0, 0.0)
+            self.segment, self.acc = [], None
         mean = 0.5 * w_r + 0.5 * w_l
-        lo, hi = self.acc
         for t0, m0 in self.segment:
             if t - t0 >= MIN_ACCEL_DT:
                 a = _clamp(p.wheel_radius * ((mean - m0) / (t - t0)), p.accel_max)
-                lo, hi = min(lo, a), max(hi, a)
-        self.acc = (lo, hi)
+                self.acc = (a, a) if self.acc is None else (min(self.acc[0], a), max(self.acc[1], a))
         self.segment.append((t, mean))
         self.speed = (t, True, w_r, w_l)
         return True
@@ -350,11 +363,13 @@ class Invariant:
         if not (ok and math.isfinite(fx)):
             return False
         fx = _clamp(fx, p.gravity + p.accel_max)
-        v_lo, v_hi = self.acc if self.speed_known(t) is not None else (0.0, 0.0)
-        if self.s is None or t - self.slope_t > p.slope_max_age:
-            self.fx, s_lo, s_hi = (fx, fx), math.inf, -math.inf
+        known = self.speed_known(t) is not None and self.acc is not None
+        v_lo, v_hi = self.acc if known and self.acc is not None else (0.0, 0.0)  # unknown: provisional, 0
+        if self.s is None or t - self.slope_t > p.slope_max_age or (self.provisional and known):
+            self.fx, s_lo, s_hi, self.provisional = (fx, fx), math.inf, -math.inf, False
         else:
             self.fx, (s_lo, s_hi) = (min(self.fx[0], fx), max(self.fx[1], fx)), self.s
+        self.provisional = self.provisional or not known
         raw_lo = _clamp((self.fx[0] - v_hi) / p.gravity, 1.0)
         raw_hi = _clamp((self.fx[1] - v_lo) / p.gravity, 1.0)
         self.s = (min(s_lo, raw_lo), max(s_hi, raw_hi))

@@ -33,9 +33,12 @@ f_x = g sin(theta) sin(alpha) + v_dot along the heading (:mod:`walkassist_ros.co
 so the gravity torque that law (13) adds per wheel, (1/2) m g r sin(theta) sin(alpha),
 is (1/2) m r (f_x - v_dot). The governor estimates v_dot from the measured wheel
 speeds: finite differences over at least ``MIN_ACCEL_DT`` [s], each saturated at
-+-``accel_max`` [m/s^2], low-pass filtered over ``accel_filter`` [s]; it is 0 at a
-slope reading when the speed is unknown there (the governor then holds the walker)
-and restarts from 0 after a gap longer than ``speed_max_age``. f_x, saturated at
++-``accel_max`` [m/s^2], low-pass filtered over ``accel_filter`` [s], starting from the
+first difference after a gap longer than ``speed_max_age``, a non-finite sample or a
+restart (no derivative across those). A slope reading taken while v_dot is unknown
+(the speed unknown at its stamp, or no difference yet) is provisional: it counts with
+v_dot = 0 (the governor holds the walker while the speed is unknown), and the first
+reading with a known v_dot restarts the filters below. f_x, saturated at
 +-(g + accel_max), passes through a filter of the same time constant plus h/2 (h the
 interval of the last finite difference, which lags by that much), so that on flat
 ground the two cancel also while the acceleration changes. With
@@ -203,6 +206,7 @@ class _Speeds:
     t_ref: float = -math.inf  # the sample the next finite difference starts from
     m_ref: float = 0.0  # its mean wheel speed [rad/s]
     h: float = 0.0  # the interval [s] of the last finite difference
+    derived: bool = False  # whether v_dot rests on a finite difference of this segment
 
 
 @dataclass(slots=True)
@@ -210,6 +214,7 @@ class _Slope:
     t: float = -math.inf
     fx: float = 0.0  # f_x through the v_dot filter [m/s^2]
     s: float | None = None
+    provisional: bool = False  # whether the filters hold a reading taken without a known v_dot
 
 
 @dataclass(slots=True)
@@ -268,10 +273,11 @@ class SafetyGovernor:
             dt = t - sp.t_ref
             if dt >= MIN_ACCEL_DT:
                 acc = _saturate(p.wheel_radius * ((mean - sp.m_ref) / dt), p.accel_max)
-                sp.v_dot = _blend(sp.v_dot, acc, dt, p.accel_filter)  # stays within +-accel_max
-                sp.t_ref, sp.m_ref, sp.h = t, mean, dt
+                # the first difference starts the filter (no lag from 0); it stays within +-accel_max
+                sp.v_dot = _blend(sp.v_dot, acc, dt, p.accel_filter) if sp.derived else acc
+                sp.t_ref, sp.m_ref, sp.h, sp.derived = t, mean, dt, True
         else:  # no derivative across a gap, an invalid sample or a restart
-            sp.v_dot, sp.t_ref, sp.m_ref = 0.0, t, mean
+            sp.v_dot, sp.t_ref, sp.m_ref, sp.h, sp.derived = 0.0, t, mean, 0.0, False
         sp.t, sp.valid, sp.w_r, sp.w_l = t, True, w_r, w_l
         return True
 
@@ -287,13 +293,14 @@ class SafetyGovernor:
             return False
         sl, p = self._slope, self.params
         fx = _saturate(fx, p.gravity + p.accel_max)
-        v_dot = self._speeds.v_dot if self._speed_known(t) else 0.0
-        restart = sl.s is None or t - sl.t > p.slope_max_age
+        known = self._speed_known(t) and self._speeds.derived
+        v_dot = self._speeds.v_dot if known else 0.0
+        restart = sl.s is None or t - sl.t > p.slope_max_age or (sl.provisional and known)
         lag = p.accel_filter + 0.5 * min(self._speeds.h, p.speed_max_age)
         sl.fx = fx if restart else _blend(sl.fx, fx, t - sl.t, lag)
         raw = _saturate((sl.fx - v_dot) / p.gravity, 1.0)
         sl.s = raw if restart or sl.s is None else _blend(sl.s, raw, t - sl.t, p.slope_filter)
-        sl.t = t
+        sl.t, sl.provisional = t, not known or (sl.provisional and not restart)
         return True
 
     def reset(self) -> None:
