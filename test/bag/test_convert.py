@@ -20,13 +20,21 @@ def to_sqlite(src: Path, dst: Path, version: int = 9, custom: dict[str, str] | N
     from rosbags.rosbag2 import Writer as RosbagsWriter
     from rosbags.typesys import Stores, get_typestore
 
+    from walkassist_ros.bag.check import scan_file
+
     store = get_typestore(Stores.ROS2_JAZZY)
-    with Reader(src) as reader, RosbagsWriter(dst, version=version, storage_plugin=StoragePlugin.SQLITE3) as w:
+    with Reader(src) as reader:
+        topics = {name: t.type for name, t in reader.topics.items()}
+        files = list(reader.files)
+    with RosbagsWriter(dst, version=version, storage_plugin=StoragePlugin.SQLITE3) as w:
         for key, value in (custom or {}).items():
             w.set_custom_data(key, value)
-        conns = {name: w.add_connection(name, t.type, typestore=store) for name, t in reader.topics.items()}
-        for m in reader.messages():
-            w.write(conns[m.topic], m.log_time_ns, m.data)
+        conns = {name: w.add_connection(name, msgtype, typestore=store) for name, msgtype in topics.items()}
+        for file in files:  # in file order, so that messages of equal times keep their order
+            scan = scan_file(file)
+            by_channel = {cid: ch.topic for cid, ch in scan.channels.items()}
+            for cid, _, log_time, _, data in scan.messages:
+                w.write(conns[by_channel[cid]], log_time, data)
     return dst
 
 

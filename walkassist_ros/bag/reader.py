@@ -88,7 +88,7 @@ def _check_mcap(path: Path) -> None:
         raise ReaderError(msg)
     if len(tail) < _TAIL or tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
         msg = (f'{path}: unfinished or truncated (no footer: the recorder did not close it); '
-               f'run `{_RECOVER_HINT} {path.parent}` to complete it')
+               f'run `{_RECOVER_HINT} {path.parent}` to complete it (a new bag beside it; --in-place replaces it)')
         raise ReaderError(msg)
     _, length, summary_start, _, crc = _FOOTER.unpack(tail[:_FOOTER.size])
     if length != 20 or summary_start > size:

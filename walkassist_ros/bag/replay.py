@@ -356,6 +356,11 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
 # The replay
 # -------------------------------------------------------------------------------------------------
 
+def _still_clock() -> float:
+    """The guidance's step-budget clock in a replay: always 0 s (see ``_Session._freeze_step_budget``)."""
+    return 0.0
+
+
 def _msgtype(cls: Any) -> str:
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
@@ -526,6 +531,7 @@ class _Session:
                                       cli_args=['--ros-args', '-r', f'/clock:={self.ns}/clock'],
                                       parameter_overrides=overrides)
             self.nodes.append(self.node)
+            self._freeze_step_budget()
             self.clock: Any = self.node.get_clock()
             self._ros_time = ClockType.ROS_TIME
             self.now_ns = self.clock.now().nanoseconds
@@ -740,11 +746,23 @@ class _Session:
             msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
             raise ReaderError(msg) from None
 
+    def _freeze_step_budget(self) -> None:
+        """Give the controller's guidance a clock that stands still: no step is cut short by the machine's load.
+
+        The step budget (guidance.step_budget, on time.perf_counter) guards the live walker's
+        control period; in a replay it would make the output depend on how busy this machine
+        is, and a replay must give the same bytes for the same bag and parameters.
+        """
+        guidance = getattr(self.node, '_guidance', None)
+        if guidance is not None and hasattr(guidance, 'clock'):
+            guidance.clock = _still_clock
+
     def set_parameter(self, name: str, value: Any) -> None:
         """A recorded run-time parameter change."""
         from rclpy.parameter import Parameter
 
         result = self.node.set_parameters([Parameter(name, value=value)])
+        self._freeze_step_budget()  # a parameter change may have made a new Guidance
         self._timer_list = list(self.node.timers)  # a parameter callback may have made a timer
         if result and not result[0].successful:
             msg = f'recorded parameter change {name} = {value!r} refused by the controller: {result[0].reason}'

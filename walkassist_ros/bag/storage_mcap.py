@@ -11,7 +11,9 @@ chunk.
 
 Scanning (:func:`scan`): reads records from the start of a file for as long as they
 are whole, including the records inside chunks, and stops at the first truncated
-or damaged one; what it found is what :mod:`recover` rewrites into a complete file.
+or damaged one (a quick look at a file being written). Checking and repairing a
+damaged file, past the damage, is :mod:`walkassist_ros.bag.check` and
+:mod:`walkassist_ros.bag.recover`.
 """
 
 from __future__ import annotations
