@@ -103,7 +103,20 @@ def test_stale_v_dot_does_not_open_the_envelope() -> None:
         gov.update_slope(k * 0.01, 0.0)  # flat ground
     gov.update_speeds(1.0, 0.0, 0.0)  # standing
     assert gov.envelope(1.0).hi == pytest.approx(UNIT * P.slope_margin)
-    assert gov.govern(1.0, 1.0, 1.0).tau_r == pytest.approx(UNIT * P.slope_margin)
+    assert gov.envelope(1.0).stand_hi == pytest.approx(0.0, abs=1e-6)
+    assert gov.govern(1.0, 1.0, 1.0).tau_r == pytest.approx(0.0, abs=1e-6)  # standing: the need alone, none
+
+
+def test_a_standing_walker_is_never_set_moving() -> None:
+    """Standing on flat ground, any command gives at most the measured need (zero), never the margin."""
+    gov = SafetyGovernor()
+    for k in range(50):
+        gov.update_speeds(k * 0.01, 0.0, 0.0)
+        gov.update_slope(k * 0.01, 0.0)
+    assert gov.envelope(0.49).hi == pytest.approx(UNIT * P.slope_margin)
+    g = gov.govern(0.49, 10.0, -10.0)
+    assert g.tau_r == pytest.approx(0.0, abs=1e-9) and g.tau_l == pytest.approx(0.0, abs=1e-9)
+    assert g.clipped
 
 
 def test_slope_reading_before_any_speed_is_provisional() -> None:
@@ -376,8 +389,8 @@ class Invariant:
         self.slope_t = t
         return True
 
-    def envelopes(self, t: float) -> tuple[tuple[float, float], tuple[float, float]]:
-        """(outer, inner) bounds [N m] on the compensation envelope at t [s]."""
+    def envelopes(self, t: float, margin: bool = True) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(outer, inner) bounds [N m] on the compensation envelope at t [s] (standing: without the margin)."""
         p = self.p
         if p.mode is Mode.PASSIVE or self.s is None or not math.isfinite(t) or self.slope_t - t > p.max_future:
             return (0.0, 0.0), (0.0, 0.0)
@@ -386,6 +399,9 @@ class Invariant:
             0.0 if p.slope_ramp == 0.0 else max(0.0, 1.0 - (age - p.slope_max_age) / p.slope_ramp))
         k = 0.5 * p.mass * p.gravity * p.wheel_radius * scale
         s_lo, s_hi = self.s
+        if not margin:  # standing: the need alone, with the governor's allowance (5 %, 1e-9 N m)
+            return ((k * min(0.0, s_lo) * (1 + 0.05) - 1e-9, k * max(0.0, s_hi) * (1 + 0.05) + 1e-9),
+                    (k * min(0.0, s_hi), k * max(0.0, s_lo)))
         m = p.slope_margin
         return ((k * min(0.0, s_lo - m), k * max(0.0, s_hi + m)),
                 (k * min(0.0, s_hi - m), k * max(0.0, s_lo + m)))
@@ -398,10 +414,10 @@ class Invariant:
         p = self.p
         big = p.torque_limit
         out = []
-        outer_g, inner_g = self.envelopes(t)
+        moving, standing = self.envelopes(t), self.envelopes(t, margin=False)
         for w in speeds:
             bounds = []
-            for g_lo, g_hi in (outer_g, inner_g):
+            for g_lo, g_hi in (moving if abs(w) > p.standstill_speed else standing):
                 lo = -big if w > p.standstill_speed else max(-big, g_lo)  # beyond G only braking
                 hi = big if w < -p.standstill_speed else min(big, g_hi)
                 bounds.append((lo, hi))

@@ -409,9 +409,6 @@ def test_a_held_brake_torque_is_regoverned_when_the_speed_changes_sign() -> None
     assert min(r[5] for r in rows) > 0.5 * min(r[5] for r in ungoverned)
 
 
-@pytest.mark.xfail(strict=True, reason='control/safety.py: at standstill the envelope is [-m g r margin / 2, '
-                   '+m g r margin / 2] on flat ground (slope_margin 0.02: 0.18 N m per wheel), enough to start '
-                   'the walker (issue 9, for the lead)')
 def test_a_rogue_torque_does_not_start_a_standing_walker_nobody_pushes() -> None:
     """+10 N m on a walker standing on flat ground with the handles released: it must not move."""
     _, counts, state, _ = _governed_run(lambda t, msg: (10.0, 10.0, False), 2.0, terrain__kind='flat',

@@ -12,7 +12,9 @@ tau [N m] sent to a drive satisfies
 * |tau| <= torque_limit, always, and tau is finite;
 * w >  w_s: tau <= g_hi (beyond the compensation, only braking: (tau - g) w <= 0 for a g in G);
 * w < -w_s: tau >= g_lo;
-* |w| <= w_s (standing, the sign of the speed unknown): tau in G;
+* |w| <= w_s (standing, the sign of the speed unknown): tau in G_0, the measured need
+  alone without the margin (widened by ``STAND_ALLOWANCE`` = 5 % of the need for the guidance's
+  own estimate of it, nothing on flat ground): a standing walker is never set moving;
 * the speed unknown: tau = 0 and the holding brake.
 
 w_s is ``standstill_speed`` [rad/s]. The holding brake itself is a brake: a hold
@@ -143,10 +145,16 @@ class GovernorParams:
 
 @dataclass(frozen=True, slots=True)
 class Envelope:
-    """The gravity-compensation envelope [g_lo, g_hi] [N m] per wheel, g_lo <= 0 <= g_hi."""
+    """The gravity-compensation envelope [g_lo, g_hi] [N m] per wheel, g_lo <= 0 <= g_hi.
+
+    ``stand_lo``, ``stand_hi`` [N m]: the same without ``slope_margin`` (the measured need
+    alone), which is what a standing wheel may get.
+    """
 
     lo: float = 0.0
     hi: float = 0.0
+    stand_lo: float = 0.0
+    stand_hi: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,6 +172,13 @@ class Governed:
         return bool(self.clipped)
 
 
+#: Allowance of the standing envelope beyond the measured need: relative (the guidance estimates the
+#: same slope with filters of its own; 5 % of the need, nothing on flat ground), and absolute [N m]
+#: for rounding (physically nothing).
+STAND_ALLOWANCE = 0.05
+_ROUNDING_ABS = 1e-9
+
+
 def allowed_interval(w: float, envelope: Envelope, torque_limit: float,
                      standstill_speed: float) -> tuple[float, float]:
     """The interval [lo, hi] [N m] of torques the invariant allows a wheel turning at w [rad/s].
@@ -175,7 +190,7 @@ def allowed_interval(w: float, envelope: Envelope, torque_limit: float,
     elif w < -standstill_speed:
         lo, hi = envelope.lo, torque_limit
     else:
-        lo, hi = envelope.lo, envelope.hi
+        lo, hi = envelope.stand_lo, envelope.stand_hi
     return max(lo, -torque_limit), min(hi, torque_limit)
 
 
@@ -337,7 +352,11 @@ class SafetyGovernor:
         if scale <= 0.0:
             return Envelope()
         unit = 0.5 * p.mass * p.gravity * p.wheel_radius * scale
-        return Envelope(unit * min(0.0, sl.s - p.slope_margin), unit * max(0.0, sl.s + p.slope_margin))
+        # standing: the need alone, up to rounding (the guidance computes the same torque another way)
+        need_lo, need_hi = unit * min(0.0, sl.s), unit * max(0.0, sl.s)
+        return Envelope(unit * min(0.0, sl.s - p.slope_margin), unit * max(0.0, sl.s + p.slope_margin),
+                        need_lo * (1.0 + STAND_ALLOWANCE) - _ROUNDING_ABS,
+                        need_hi * (1.0 + STAND_ALLOWANCE) + _ROUNDING_ABS)
 
     # -- the command -------------------------------------------------------------------------
     def govern(self, t: float, tau_r: float, tau_l: float, hold: bool = False) -> Governed:

@@ -198,6 +198,9 @@ class MpcController(Node):
         self._force_reason = 'no user_force yet'
         self._alpha = self._map_slope(self._odom.y)
         self._imu_stamp: float | None = None
+        self._fx_lagged: float | None = None  # f_x through the v_dot estimate's filter [m/s^2]
+        self._fx_t = -math.inf
+        self._acc: float | None = None  # the latest finite difference of the speed [m/s^2] (None: none yet)
         self._imu_ok = False
         self._imu_reason = 'no imu yet'
         self._wheel_ok = False
@@ -533,17 +536,46 @@ class MpcController(Node):
             reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
         with self._lock:
             if reason is None:
-                o = self._odom
                 if not self._imu_ok:
                     self._slope.reset()
-                self._alpha = self._slope.update(to_sec(msg.header.stamp), a.x, a.y, a.z, o.theta, o.v_dot, o.v,
-                                                 o.omega)
+                    self._fx_lagged = None
+                self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
                 self._imu_stamp = to_sec(msg.header.stamp)
                 if not self._imu_ok:
                     self.diagnostics.set('imu', OK, 'fresh')
                 self._imu_ok, self._imu_reason = True, 'ok'
             else:
                 self._set_imu_bad(reason)
+
+    def _update_slope(self, t: float, fx: float, fy: float, fz: float, acc: float | None) -> None:
+        """An imu reading at t [s] (specific force [m/s^2]) into the slope estimate, with the freshest v_dot.
+
+        The accelerometer reads the walker's own acceleration at once, the v_dot estimate
+        (finite differences of the wheel speeds through a first-order filter of accel_filter)
+        with the filter's lag: f_x goes through the same filter, so that the two cancel in
+        f_x - v_dot (else the start of a push reads as a slope and gravity compensation pushes).
+        Until the wheel speeds give a finite difference ``acc`` [m/s^2] (None) the slope is the
+        terrain map's. The estimate (re)starts at the first reading with one: from the raw
+        reading and ``acc`` when the walker moves; from the map when it stands, the part of f_x that the map does not explain
+        seeding v_dot (a push that has just begun shows in the accelerometer before the wheel
+        speeds show it); the filters then converge on the measurement.
+        """
+        o = self._odom
+        if acc is None:
+            self._alpha = self._map_slope(o.y)
+            return
+        if self._fx_lagged is None or not t > self._fx_t:
+            self._fx_lagged, self._fx_t = fx, t
+            self._slope.reset()
+            standing = abs(o.v) < self._config.guidance.standstill_speed
+            o.v_dot = fx - self._config.robot.gravity * math.sin(o.theta) * math.sin(self._map_slope(o.y)) \
+                if standing else acc
+            self._alpha = self._slope.update(t, fx, fy, fz, o.theta, o.v_dot, o.v, o.omega)
+            return
+        dt = t - self._fx_t
+        self._fx_lagged += (dt / (self._accel_tau + dt) if self._accel_tau > 0 else 1.0) * (fx - self._fx_lagged)
+        self._fx_t = t
+        self._alpha = self._slope.update(t, self._fx_lagged, fy, fz, o.theta, o.v_dot, o.v, o.omega)
 
     def _set_imu_bad(self, reason: str) -> None:
         self._imu_ok, self._imu_reason = False, reason
@@ -596,7 +628,11 @@ class MpcController(Node):
             positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else self._odom.positions
             if self._resume is not None and len(msg.position) >= 2:
                 self._try_resume(positions)
+            v_prev, t_prev = self._odom.v, self._odom.stamp
             self._integrate(stamp, w_r, w_l, positions)
+            dt = stamp - t_prev
+            known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
+            self._acc = (self._odom.v - v_prev) / dt if known else None
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')
