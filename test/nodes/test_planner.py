@@ -14,6 +14,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from walkassist_ros.control.guidance import Guidance  # noqa: E402
 from walkassist_ros.control.params import Config  # noqa: E402
@@ -87,7 +88,7 @@ def test_goal_pose_with_odom_start_replans(ctx: rclpy.context.Context) -> None:
     try:
         ex.add_node(planner)
         ex.add_node(n)
-        _spin_until(ex, lambda: odom_pub.get_subscription_count() > 0)
+        _spin_until(ex, lambda: odom_pub.get_subscription_count() > 0 and goal_pub.get_subscription_count() > 0)
 
         def goal(x: float, y: float, th: float, frame: str = 'odom') -> None:
             g = PoseStamped()
@@ -113,8 +114,38 @@ def test_goal_pose_with_odom_start_replans(ctx: rclpy.context.Context) -> None:
         assert _spin_until(ex, lambda: len(got) == 2)
         assert _poses(got[-1])[-1] == pytest.approx((5.0, 1.0, 0.0), abs=1e-9)
         goal(9.0, 9.0, 0.0, frame='map')  # refused: not the odom frame
-        ex.spin_once(timeout_sec=0.05)
+        assert _spin_until(ex, lambda: "frame 'map' refused" in (planner.diagnostics.message('goal') or ''))
         assert len(got) == 2
+    finally:
+        ex.shutdown()
+        planner.destroy_node()
+        n.destroy_node()
+
+
+@pytest.mark.parametrize('durability', [DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL],
+                         ids=['volatile', 'transient_local'])
+def test_goal_pose_matches_volatile_and_transient_local_publishers(ctx: rclpy.context.Context,
+                                                                   durability: DurabilityPolicy) -> None:
+    """A goal from a volatile publisher (``ros2 topic pub``, RViz's 2D Goal Pose) or a transient-local one plans."""
+    planner = Planner(context=ctx, parameter_overrides=[Parameter('start.from_odom', value=False)])
+    n = rclpy.create_node('rviz_like', context=ctx)
+    got: list[Path] = []
+    n.create_subscription(Path, topics.WAYPOINTS, got.append, topics.LATCHED_QOS)
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=durability)
+    pub = n.create_publisher(PoseStamped, topics.GOAL_POSE, qos)
+    ex = SingleThreadedExecutor(context=ctx)
+    try:
+        ex.add_node(planner)
+        ex.add_node(n)
+        assert _spin_until(ex, lambda: pub.get_subscription_count() == 1), 'goal_pose QoS does not match'
+        g = PoseStamped()
+        g.header.frame_id = 'odom'
+        g.pose.position.x, g.pose.position.y = 3.0, 4.0
+        g.pose.orientation.z, g.pose.orientation.w = yaw_quaternion(math.pi / 2)[2:]
+        pub.publish(g)
+        assert _spin_until(ex, lambda: bool(got))
+        assert _poses(got[-1])[-1] == pytest.approx((3.0, 4.0, math.pi / 2), abs=1e-9)
     finally:
         ex.shutdown()
         planner.destroy_node()
@@ -167,6 +198,8 @@ class _Rig:
         self.ex.add_node(self.node)
 
     def goal(self, x: float, y: float, th: float = 0.0) -> None:
+        # the subscription is volatile: a goal sent before it matched would not arrive
+        assert self.spin_until(lambda: self.goal_pub.get_subscription_count() > 0)
         g = PoseStamped()
         g.header.frame_id = 'odom'
         g.pose.position.x, g.pose.position.y = x, y

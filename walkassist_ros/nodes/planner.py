@@ -4,14 +4,17 @@ A thin shell over :meth:`walkassist_ros.control.guidance.Guidance.plan_route`
 (Section IV-A: tangent circles of ``guidance.turn_radius``, arcs split at
 ``guidance.max_arc_angle``, headings on the terrain map's slope).
 
-- Goal: a ``goal_pose`` message (frame odom, or empty), or the parameters
+- Goal: a ``goal_pose`` message (frame odom, or empty; ``frame_prefix`` + odom with a prefix), or the parameters
   ``goal.x``, ``goal.y``, ``goal.theta`` with ``goal.enabled: true`` for a plain
-  ``ros2 run``. Setting the goal parameters at run time replans too.
+  ``ros2 run``. Setting the goal parameters at run time replans too. The subscription is reliable
+  and volatile (``topics.GOAL_QOS``), so that ``ros2 topic pub --once goal_pose ...`` and RViz's
+  "2D Goal Pose" (both volatile) reach it as well as transient-local publishers; a goal in any
+  other frame is refused naming the frame (``planner: goal`` ERROR).
 - Start: the latest ``odom`` pose (it must be at most ``max_age.odom`` s old by its stamp).
   A goal that arrives before any odometry is planned on the first odom message. With
   ``start.from_odom: false`` the plan starts from ``start.x``, ``start.y``, ``start.theta``
   instead (a fixed start, e.g. before the walker moves; graph.py uses it).
-- Output: ``waypoints`` (nav_msgs/Path, frame odom, transient local so that a late
+- Output: ``waypoints`` (nav_msgs/Path, frame ``frame_prefix`` + odom, transient local so that a late
   mpc_controller still gets it): one pose per waypoint, z from the terrain map, the walker
   heading as yaw. Each new goal replans and republishes.
 - Bounded goals: a goal that is not finite, lies farther than ``route.max_length`` from the
@@ -76,6 +79,9 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('start.theta', math.pi / 2, 'fixed start heading when start.from_odom is false', 'rad',
               -2 * math.pi, 2 * math.pi),
     ParamSpec('max_age.odom', 1.0, 'largest age of the odom stamp a plan may start from', 's', 1e-3, 3600.0),
+    ParamSpec('frame_prefix', '', "put in front of the odom frame id (e.g. 'walker1/'), as "
+              "robot_state_publisher's frame_prefix, so that two walkers share one TF tree", read_only=True,
+              check=topics.check_frame_prefix),
     ParamSpec('route.max_length', 100.0, 'longest route planned: a goal farther from the start, or whose route '
               'is longer, is refused (at most guidance.max_route_length)', 'm', 1.0, 10000.0),
 )
@@ -99,11 +105,11 @@ def _route_length_reason(values: dict[str, Any]) -> str | None:
     return None
 
 
-def route_message(path: StaticPath, stamp: Any, height: Any) -> Path:
-    """nav_msgs/Path of the waypoints (frame odom); ``height(y)`` [m] gives z."""
+def route_message(path: StaticPath, stamp: Any, height: Any, frame_id: str = topics.FRAME_ODOM) -> Path:
+    """nav_msgs/Path of the waypoints (frame ``frame_id``, odom); ``height(y)`` [m] gives z."""
     msg = Path()
     msg.header.stamp = stamp
-    msg.header.frame_id = topics.FRAME_ODOM
+    msg.header.frame_id = frame_id
     for w in path.waypoints:
         ps = PoseStamped()
         ps.header = msg.header
@@ -128,6 +134,7 @@ class Planner(Node):
         reason = _route_length_reason(self._values)
         if reason is not None:
             raise ParameterError(reason)
+        self._frame_odom = topics.prefixed(str(self._values['frame_prefix']), topics.FRAME_ODOM)
         self._start: Pose2D | None = None
         self._start_stamp: Any = None
         self._goal: Pose2D | None = None
@@ -140,7 +147,7 @@ class Planner(Node):
                           on_change=self._guarded('parameters', self._on_parameters))
         self._pub = self.create_publisher(Path, topics.WAYPOINTS, topics.LATCHED_QOS)
         self.create_subscription(PoseStamped, topics.GOAL_POSE, self._guarded('goal_pose', self._on_goal),
-                                 topics.LATCHED_QOS)
+                                 topics.GOAL_QOS)
         self._odom_sub: Any = None
         self._subscribe_odom()
         self._fixed_start()
@@ -198,8 +205,8 @@ class Planner(Node):
             self._set_goal(self._goal_from_values(self._values))
 
     def _on_goal(self, msg: PoseStamped) -> None:
-        if msg.header.frame_id not in ('', topics.FRAME_ODOM):
-            self._refuse(f'goal in frame {msg.header.frame_id!r} refused: expected {topics.FRAME_ODOM!r}')
+        if msg.header.frame_id not in ('', self._frame_odom):
+            self._refuse(f'goal in frame {msg.header.frame_id!r} refused: expected {self._frame_odom!r}')
             return
         p, q = msg.pose.position, msg.pose.orientation
         reason = check_finite('goal_pose', (p.x, p.y, q.x, q.y, q.z, q.w))
@@ -264,7 +271,8 @@ class Planner(Node):
                          f'route.max_length = {limit:g} m')
             self._restore_route()
             return
-        msg = route_message(path, self.get_clock().now().to_msg(), lambda y: self._guidance.terrain.eval_scalar(y)[0])
+        msg = route_message(path, self.get_clock().now().to_msg(), lambda y: self._guidance.terrain.eval_scalar(y)[0],
+                            self._frame_odom)
         if not _finite_message(msg):
             self._refuse(f'{goal_text} refused: its route is not finite')
             self._restore_route()
