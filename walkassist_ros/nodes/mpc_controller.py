@@ -17,6 +17,10 @@ publishes the diagnostics and runs the step itself when no wheel state came for 
 than a period. A new route is stepped on the next sample. The torque callback is cheap:
 odometry, one ``GainSchedule.gains(t)`` lookup and ``torque_law``.
 
+Frames: ``odom`` and ``base_link`` with ``frame_prefix`` in front (so that two walkers share a TF
+tree); with ``odom.publish_tf`` each odom message goes out as odom -> base_link on /tf too
+(:mod:`walkassist_ros.nodes.odom_tf`).
+
 Safety (every input is checked: finite, in range, fresh by the age of its stamp on the
 node clock):
 
@@ -84,6 +88,7 @@ from walkassist_ros.nodes.common import (
     to_time_msg,
     yaw_quaternion,
 )
+from walkassist_ros.nodes.odom_tf import OdomTfBroadcaster, make_odom_tf
 
 __all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
 
@@ -131,6 +136,10 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('async_step', True, 'run the guidance step in its own callback after the torque of the slot '
               'sample is out (that sample keeps the previous gains); false: inline before it, as walkassist sim'),
     ParamSpec('plan.samples', 20, 'poses of the predicted plan (nav_msgs/Path)', '', 2, 1000),
+    ParamSpec('odom.publish_tf', True, 'publish odom -> base_link on /tf with each odom message (as '
+              "diff_drive_controller's enable_odom_tf)", read_only=True),
+    ParamSpec('frame_prefix', '', "put in front of the odom and base_link frame ids (e.g. 'walker1/'), as "
+              "robot_state_publisher's frame_prefix", read_only=True, check=topics.check_frame_prefix),
 )
 
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
@@ -228,15 +237,21 @@ class MpcController(Node):
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, topics.CONTROL_QOS)
         # the 200 Hz outputs are filled in place and published (publish serializes at once): building
         # a JointState or Odometry with its nested defaults costs more than the torque law
+        self._frame_odom = topics.prefixed(str(values['frame_prefix']), topics.FRAME_ODOM)
+        self._frame_base = topics.prefixed(str(values['frame_prefix']), topics.FRAME_BASE)
         self._cmd_msg = JointState()
-        self._cmd_msg.header.frame_id = topics.FRAME_BASE
+        self._cmd_msg.header.frame_id = self._frame_base
         self._cmd_msg.name = list(topics.WHEEL_NAMES)
         self._plan_msg = Path()
-        self._plan_msg.header.frame_id = topics.FRAME_ODOM
+        self._plan_msg.header.frame_id = self._frame_odom
         self._plan_poses: list[PoseStamped] = []
         self._odom_msg = Odometry()
-        self._odom_msg.header.frame_id = topics.FRAME_ODOM
-        self._odom_msg.child_frame_id = topics.FRAME_BASE
+        self._odom_msg.header.frame_id = self._frame_odom
+        self._odom_msg.child_frame_id = self._frame_base
+        self._odom_tf: OdomTfBroadcaster | None = None
+        if values['odom.publish_tf']:
+            self._odom_tf, why = make_odom_tf(self, self._frame_odom, self._frame_base)
+            self.diagnostics.set('tf', OK if self._odom_tf is not None else WARN, why)
         self._plan_pub = self.create_publisher(Path, topics.PLAN, topics.CONTROL_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
         # force and imu first: an executor that finds all three ready takes them in this order, so a
@@ -465,8 +480,8 @@ class MpcController(Node):
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         frame = msg.header.frame_id.lstrip('/')
         reason = None
-        if frame not in ('', topics.FRAME_ODOM):
-            reason = f'initialpose in frame {frame!r}: only {topics.FRAME_ODOM!r} (or empty) is accepted'
+        if frame not in ('', self._frame_odom):
+            reason = f'initialpose in frame {frame!r}: only {self._frame_odom!r} (or empty) is accepted'
         elif check_finite('initialpose', (p.x, p.y, q.x, q.y, q.z, q.w)) is not None:
             reason = 'initialpose not finite'
         elif max(abs(p.x), abs(p.y)) > 1e4 or abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-3:
@@ -855,7 +870,7 @@ class MpcController(Node):
         n = len(pred['t'])
         while len(poses) < n:
             ps = PoseStamped()
-            ps.header.frame_id = topics.FRAME_ODOM
+            ps.header.frame_id = self._frame_odom
             poses.append(ps)
         rows = [row for row in zip(pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
                                    pred['theta'].tolist()) if all(map(math.isfinite, row))]
@@ -893,6 +908,8 @@ class MpcController(Node):
         tcov[35] = self._w_std ** 2
         msg.twist.covariance = tcov
         self._odom_pub.publish(msg)
+        if self._odom_tf is not None:
+            self._odom_tf.publish(msg)
 
 
 def main(args: Sequence[str] | None = None) -> int:
