@@ -16,14 +16,25 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosidl_parser</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>robot_state_publisher</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- python-can 4.1 or newer; docs/ros.md says which Ubuntu 24.04's python3-can is and how to get another -->
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- cantools, mcap and python-can-remote have no rosdep keys: pip install cantools mcap python-can-remote -->
+  <!-- pip-only packages with rosdep keys: cantools, and mcap with its zstandard and lz4 -->
+  <exec_depend>python3-cantools-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- python-can-remote (bus.interface remote only) has no rosdep key: pip install python-can-remote -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -267,7 +267,7 @@ class CanDriver(Node):
             raise ParameterError(msg)
         install_validator(self, self._specs, cross_check=check, on_change=self._on_params)
         self._time: Callable[[], float] = clock or (lambda: now_sec(self))
-        self._diag = Diagnostics(self, hardware_id='wheel_drives')
+        self._diag = Diagnostics(self, hardware_id='wheel_drives', period=None)  # _timer_tick: 1 Hz
         self._governor: SafetyGovernor = governor_from_values(self._p, self._p['torque_limit'])
         self._gov_report = GovernorReport(self._diag, self._governor)
         self._can_drive: CanWheelDrive | None = None

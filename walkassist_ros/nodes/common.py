@@ -27,11 +27,13 @@ Parameters
         returns the library's ParameterError text as the reason.
 
 Diagnostics
-    ``Diagnostics(node, hardware_id='')``  a DiagnosticArray publisher on /diagnostics.
+    ``Diagnostics(node, hardware_id='', *, period=1.0)``  a DiagnosticArray publisher on /diagnostics,
+        as diagnostic_updater publishes: every status carries ``hardware_id`` (default: the node's
+        name), and all statuses go out at least once per ``period`` [s, node clock] besides on change.
         ``set(what, level, message, values=None) -> bool`` keeps the status
         ``'<node>: <what>'`` and publishes at once when its level or message changed
-        (returns True then; cheap otherwise); ``publish()`` publishes all statuses (call it
-        periodically); ``level(what)``, ``message(what)``, ``statuses()``.
+        (returns True then; cheap otherwise); ``publish()`` publishes all statuses;
+        ``level(what)``, ``message(what)``, ``statuses()``.
         Levels: ``OK, WARN, ERROR, STALE`` (module constants, bytes as in DiagnosticStatus).
     ``make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus``.
 
@@ -449,7 +451,14 @@ def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any]
 
 
 class Diagnostics:
-    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand.
+    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and each period.
+
+    As diagnostic_updater does: each status has a ``hardware_id`` (the one given, else the node's
+    name), and a timer on the node's clock publishes all statuses every ``period`` s (1 s,
+    diagnostic_updater's default), besides the publications on change, so that a late listener or
+    diagnostic_aggregator sees every status within a period and never marks a quiet node stale.
+    On simulated time the period is simulated too (deterministic under replay). ``period=None``:
+    no timer, for a node whose own timer calls ``publish()`` once a second.
 
     ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
     may call it at its sample rate. Messages are meant to be stable (a reason, not a
@@ -461,10 +470,10 @@ class Diagnostics:
     """
 
     def __init__(self, node: Node, hardware_id: str = '', *, min_interval: float = 0.1,
-                 log_interval: float = 5.0) -> None:
-        """Create the /diagnostics publisher of ``node``."""
+                 log_interval: float = 5.0, period: float | None = 1.0) -> None:
+        """Create the /diagnostics publisher of ``node`` and its ``period`` [s] timer."""
         self._node = node
-        self._hardware_id = hardware_id
+        self._hardware_id = hardware_id or node.get_name()
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._state: dict[str, tuple[bytes, str, Mapping[str, Any] | None]] = {}
         self._min_interval = min_interval
@@ -475,6 +484,16 @@ class Diagnostics:
         #: Publications made and changes that waited for the rate limit.
         self.published = 0
         self.deferred = 0
+        if period is not None:
+            if not (math.isfinite(period) and period > 0.0):
+                msg = f'diagnostics period must be > 0 s, got {period!r}'
+                raise ValueError(msg)
+            node.create_timer(period, self.publish)
+
+    @property
+    def hardware_id(self) -> str:
+        """The hardware_id of every status."""
+        return self._hardware_id
 
     def name(self, what: str) -> str:
         """The status name for ``what``."""

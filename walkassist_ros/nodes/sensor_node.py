@@ -108,7 +108,7 @@ class SensorNode(Node):
         self._specs = specs
         self._p = declare_parameters(self, self._specs)
         install_validator(self, self._specs, on_change=self._p.update)
-        self._diag = Diagnostics(self, hardware_id=self.HARDWARE_ID)
+        self._diag = Diagnostics(self, hardware_id=self.HARDWARE_ID, period=None)  # _timer_tick: 1 Hz
         self._can_source: Any | None = None
         self._can: CanAttachment | None = None
         if self._p['source'] == 'can':
