@@ -169,8 +169,8 @@ def test_every_executable_exists(launch: _Launch, setup_kwargs: dict[str, Any]) 
     depends = {e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('exec_depend')}
     if launch.path.name == 'walker.launch.py':
         assert {n['executable'] for n in launch.nodes} >= {'can_driver', 'force_sensor', 'slope_sensor', 'planner',
-                                                          'mpc_controller', 'mock_hardware', 'recorder',
-                                                          'robot_state_publisher'}
+                                                           'mpc_controller', 'mock_hardware', 'recorder',
+                                                           'robot_state_publisher'}
     for node in launch.nodes:
         if node['package'] == PACKAGE:
             assert node['executable'] in scripts, f'{launch.path.name}:{node["line"]}: no console script ' \

@@ -8,8 +8,9 @@ to torque command through the controller node, in one process), ``graph``
 a virtual bus), ``can_latency`` (feedback frame to torque frame through the CAN
 and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
 (the recorder's writer), ``recorder`` (the recorder node against a publisher
-process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and percentiles come from this one run; the machine's load
-is what it is, so compare ratios measured together.
+process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and
+percentiles come from this one run; the machine's load is what it is, so compare ratios measured
+together.
 """
 
 from __future__ import annotations

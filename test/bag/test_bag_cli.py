@@ -11,7 +11,7 @@ from walkassist_ros.cli import main
 
 
 def test_bag_info_prints_topics(walker_bag: Callable[..., Path], capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist bag info lists the topics with types and counts."""
+    """``walkassist bag info`` lists the topics with types and counts."""
     path = walker_bag(n=3)
     assert main(['bag', 'info', str(path)]) == 0
     out = capsys.readouterr().out
@@ -19,7 +19,7 @@ def test_bag_info_prints_topics(walker_bag: Callable[..., Path], capsys: pytest.
 
 
 def test_bag_recover_completes(walker_bag: Callable[..., Path], capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist bag recover rewrites a truncated bag and says so."""
+    """``walkassist bag recover`` rewrites a truncated bag and says so."""
     path = walker_bag(n=200, chunk_size=1000)
     file = path / 'session_0.mcap'
     file.write_bytes(file.read_bytes()[:-5000])

@@ -1,4 +1,4 @@
-"""Tests of walkassist_ros.bag.decode and .encode: equal to rclpy's (de)serialization, field by field and byte by byte."""
+"""Tests of walkassist_ros.bag.decode and .encode: equal to rclpy's (de)serialization, field by field, byte by byte."""
 
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ from walkassist_ros.bag import BagError, message_definition, normalize_type, typ
 
 
 def test_definition_parses_in_rosbags() -> None:
-    """rosbags' msg parser accepts the full text and finds every dependency."""
+    """The msg parser of ``rosbags`` accepts the full text and finds every dependency."""
     from rosbags.typesys import get_types_from_msg
 
     types = get_types_from_msg(message_definition('nav_msgs/msg/Odometry'), 'nav_msgs/msg/Odometry')

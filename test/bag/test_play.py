@@ -11,7 +11,7 @@ import pytest
 
 
 def _short_bag(path: Path, n: int = 40, period_ns: int = 10_000_000) -> Path:
-    """n wheel_states and n user_force messages, period_ns apart (0.39 s of bag at the default)."""
+    """``n`` wheel_states and ``n`` user_force messages, period_ns apart (0.39 s of bag at the default)."""
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
@@ -86,7 +86,7 @@ def test_play_unknown_topic_is_named(tmp_path: Path) -> None:
 
 
 def test_cli_play_refuses_a_bad_rate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist play --rate 0 is one clear line and exit code 2."""
+    """``walkassist play --rate 0`` is one clear line and exit code 2."""
     from walkassist_ros.cli import main
 
     assert main(['play', str(_short_bag(tmp_path / 'short')), '--rate', '0']) == 2

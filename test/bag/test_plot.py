@@ -11,7 +11,7 @@ from replay_session import SESSION_S, copy_bag, record
 
 @pytest.fixture(scope='module')
 def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A recorded graph session (S-shaped scenario, 1.5 s of walk time)."""
+    """A recorded graph session: the S-shaped scenario, 1.5 s of walk time."""
     return record(tmp_path_factory.mktemp('session') / 'session')
 
 
@@ -37,7 +37,7 @@ def test_session_log_has_the_sim_columns(session: Path) -> None:
 
 def test_plot_writes_three_pngs_with_the_replay_beside(session: Path, tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist plot BAG --out DIR --compare REPLAY writes path, states and torques PNGs."""
+    """``walkassist plot BAG --out DIR --compare REPLAY`` writes path, states and torques PNGs."""
     from walkassist_ros.bag.replay import replay
     from walkassist_ros.cli import main
 

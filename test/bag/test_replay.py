@@ -10,7 +10,7 @@ from replay_session import copy_bag, messages, record
 
 @pytest.fixture(scope='module')
 def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A recorded graph session (S-shaped scenario, 1.5 s of walk time)."""
+    """A recorded graph session: the S-shaped scenario, 1.5 s of walk time."""
     return record(tmp_path_factory.mktemp('session') / 'session')
 
 
@@ -141,7 +141,8 @@ def test_corrupt_message_is_named_and_leaves_no_bag(session: Path, tmp_path: Pat
         return data
 
     bad = copy_bag(session, tmp_path / 'bad', damage=damage)
-    with pytest.raises(ReaderError, match=r'/wheel_states at log time \d+ ns: sensor_msgs/msg/JointState: (corrupt )?CDR'):
+    expected = r'/wheel_states at log time \d+ ns: sensor_msgs/msg/JointState: (corrupt )?CDR'
+    with pytest.raises(ReaderError, match=expected):
         replay(bad, out=tmp_path / 'out')
     assert not (tmp_path / 'out').exists()
     # a recorded command cut short: named, as there is nothing to compare it with
@@ -169,7 +170,7 @@ def test_existing_output_needs_overwrite(session: Path, replayed) -> None:  # no
 
 
 def test_cli_replay_prints_the_comparison(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist replay prints the comparison per topic and shows progress on stderr."""
+    """``walkassist replay`` prints the comparison per topic and shows progress on stderr."""
     from walkassist_ros.cli import main
 
     assert main(['replay', str(session), '--out', str(tmp_path / 'out')]) == 0

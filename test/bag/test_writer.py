@@ -20,7 +20,7 @@ def _rclpy_equal(a: object, b: object) -> bool:
 
 
 def test_every_message_decodes_in_rosbags(walker_bag: Callable[..., Path]) -> None:
-    """rosbags' AnyReader reads every message with the definitions stored in the bag."""
+    """The AnyReader of ``rosbags`` reads every message with the definitions stored in the bag."""
     from rosbags.highlevel import AnyReader
 
     path = walker_bag(n=6)
@@ -130,7 +130,8 @@ def test_qos_profiles_are_stored(tmp_path: Path) -> None:
     from rosbags.interfaces import QosDurability
 
     with Writer(tmp_path / 'q') as writer:
-        writer.add_topic('/waypoints', 'nav_msgs/Path', [QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)])
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        writer.add_topic('/waypoints', 'nav_msgs/Path', [latched])
         writer.write_message('/waypoints', make_message('nav_msgs/msg/Path', 3), 5)
     meta = yaml.safe_load((tmp_path / 'q' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     qos = meta['topics_with_message_count'][0]['topic_metadata']['offered_qos_profiles']
@@ -141,7 +142,7 @@ def test_qos_profiles_are_stored(tmp_path: Path) -> None:
 
 
 def test_padded_serialization_is_trimmed(tmp_path: Path) -> None:
-    """rclpy's padded serialize_message output is cut to the exact CDR length that rosbags accepts."""
+    """The padded output of ``rclpy``'s serialize_message is cut to the exact CDR length that rosbags accepts."""
     from rclpy.serialization import serialize_message
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import JointState

@@ -57,7 +57,8 @@ def test_bad_bus_parameters(params: dict, pattern: str) -> None:
 
 def test_socketcan_failure_is_an_initialization_error() -> None:
     """A SocketCAN channel that does not exist (or a kernel without SocketCAN) gives the reason and a hint."""
-    with pytest.raises(CanLayerInitializationError, match=r'cannot open CAN bus socketcan:walkertest9.*virtual or remote'):
+    expected = r'cannot open CAN bus socketcan:walkertest9.*virtual or remote'
+    with pytest.raises(CanLayerInitializationError, match=expected):
         open_bus('socketcan', 'walkertest9')
 
 
@@ -93,7 +94,7 @@ def remote_server(channel: str) -> Iterator[RemoteServerProcess]:
 
 
 #: The mock walker's bus side in a process of its own: answers at DBC rates, counts the commands it got.
-EMULATOR_CHILD = textwrap.dedent('''
+EMULATOR_CHILD = textwrap.dedent("""
     import json, sys, time
     from walkassist_ros.can.bus import open_bus
     from walkassist_ros.can.emulator import WalkerEmulator
@@ -108,7 +109,7 @@ EMULATOR_CHILD = textwrap.dedent('''
     print(json.dumps({'commands': len(commands), 'torques': sorted({round(c.torque, 3) for c in commands}),
                       'tx': emu.stats['tx']}), flush=True)
     bus.shutdown()
-''')
+""")
 
 
 def test_across_processes_through_python_can_remote(remote_server: RemoteServerProcess) -> None:

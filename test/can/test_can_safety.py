@@ -140,7 +140,7 @@ def test_drive_status_bits_raise_a_condition_naming_the_drive(bench: Bench, bits
 
 
 def test_brake_engaged_is_a_fault_only_when_no_hold_was_asked(bench: Bench) -> None:
-    """BrakeEngaged after a hold request is expected; after a release it is an ERROR once the grace has passed."""
+    """``BrakeEngaged`` after a hold request is expected; after a release it is an ERROR once the grace has passed."""
     assert bench.drv.send_torque(0.0, 0.0, hold=True)
     bench.run(0.05, right={'BrakeEngaged': 1}, left={'BrakeEngaged': 1})
     assert bench.reports == []
@@ -212,8 +212,10 @@ def test_a_lasting_position_offset_is_rebased_without_a_jump(bench: Bench) -> No
 
 
 def test_after_a_rejected_burst_the_first_good_frame_is_used(bench: Bench) -> None:
-    """Three frames with a bad CRC, then a good one: no counter warning, the good frame is handed on at once,
-    and the checksum condition's back-off counts from it."""
+    """Three frames with a bad CRC, then a good one: no counter warning, the good frame is handed on at once.
+
+    The checksum condition's back-off counts from the good frame.
+    """
     for _ in range(3):
         bench.clock.advance(0.01)
         bench.send(bench.frames.feedback('right', 1.0, corrupt=True), bench.frames.feedback('left', 1.0))
@@ -256,7 +258,7 @@ def _canopen_frames() -> list[can.Message]:
 
 
 def test_canopen_nodes_1_and_2_on_the_same_bus_do_not_disturb_the_driver(bench: Bench) -> None:
-    """CANopen heartbeats (1 byte at 0x701/0x702) and TPDOs of nodes 1 and 2: at most an unknown-id WARN."""
+    """Heartbeats of CANopen nodes (1 byte at 0x701/0x702) and TPDOs of nodes 1 and 2: at most an unknown-id WARN."""
     for _ in range(20):
         bench.step(extra=tuple(_canopen_frames()))
     assert {(s, k, lv) for s, k, lv in bench.raised()} == {('bus', 'unknown_id', Level.WARN)}

@@ -49,7 +49,7 @@ def test_derivatives_match_finite_differences() -> None:
 
 
 def test_speed_is_the_slope_arc_length_rate() -> None:
-    """v = sqrt(x'^2 + s'^2) with s the arc length up the slope (eq. 18-19), against the 3-D path."""
+    """``v = sqrt(x'^2 + s'^2) with s the arc length up the slope (eq. 18-19), against the 3-D path."""
     t = np.linspace(0.0, 12.0, 2001)
     out = _trajectory().eval(t)
     z = SLOPE.height(out.y2)

@@ -23,7 +23,7 @@ def _guidance(mode: Mode = Mode.ACTIVE) -> Guidance:
 
 
 def _m(**kw: float) -> Measurement:
-    base = dict(t=0.0, x=0.0, y=0.0, theta=math.pi / 2, v=0.25, omega=0.0, force=10.0, slope=0.0)
+    base = {'t': 0.0, 'x': 0.0, 'y': 0.0, 'theta': math.pi / 2, 'v': 0.25, 'omega': 0.0, 'force': 10.0, 'slope': 0.0}
     base.update(kw)
     return Measurement(**base)  # type: ignore[arg-type]
 
@@ -135,7 +135,7 @@ def test_goal_commit_and_arrival() -> None:
 
 
 def test_schedule_interpolates_and_holds() -> None:
-    """GainSchedule interpolates within a piece and holds the last value after it."""
+    """``GainSchedule`` interpolates within a piece and holds the last value after it."""
     s = GainSchedule((PlanPiece(1.0, 2.0, (0.0, 1.0, 2.0), (2.0, 1.0, 0.0)),))
     assert s.gains(1.25) == pytest.approx((0.5, 1.5))
     assert s.gains(5.0) == (2.0, 0.0)

@@ -30,7 +30,7 @@ GOAL = Pose2D(6.0, 6.0, math.pi / 2)
 
 
 def _m(**kw: float) -> Measurement:
-    base = dict(t=0.0, x=0.0, y=0.0, theta=math.pi / 2, v=0.25, omega=0.0, force=10.0, slope=0.0)
+    base = {'t': 0.0, 'x': 0.0, 'y': 0.0, 'theta': math.pi / 2, 'v': 0.25, 'omega': 0.0, 'force': 10.0, 'slope': 0.0}
     base.update(kw)
     return Measurement(**base)  # type: ignore[arg-type]
 

@@ -62,7 +62,7 @@ def test_is_terrain(name: str) -> None:
 
 @pytest.mark.parametrize('name', TERRAIN_IDS)
 def test_derivatives_match_finite_differences(name: str) -> None:
-    """z' [1], z'' [1/m], z''' [1/m^2] match central differences of z, z', z''."""
+    """The derivatives z' [1], z'' [1/m], z''' [1/m^2] match central differences of z, z', z''."""
     terrain = TERRAINS[name]
     y = np.linspace(-0.8, 6.8, 97)  # inside the table's surveyed range, across its knots
     z, dz, d2z, d3z = terrain.eval(y)
@@ -88,7 +88,7 @@ def test_eval_scalar_equals_eval(name: str) -> None:
 
 @pytest.mark.parametrize('name', TERRAIN_IDS)
 def test_eval_keeps_shape_and_dtype(name: str) -> None:
-    """eval returns four float64 ndarrays of y's shape (0-d, 1-d list, 2-d) and height is z [m]."""
+    """``eval`` returns four float64 ndarrays of y's shape (0-d, 1-d list, 2-d) and height is z [m]."""
     terrain = TERRAINS[name]
     for y in (2.5, [0.0, 1.0, 3.0], np.arange(6).reshape(2, 3), np.array(1, dtype=np.int64)):
         expected_shape = np.shape(y)
@@ -106,7 +106,7 @@ def test_eval_keeps_shape_and_dtype(name: str) -> None:
 
 @pytest.mark.parametrize('name', TERRAIN_IDS)
 def test_repr_and_describe(name: str) -> None:
-    """repr names the class and describe is a non-empty one-liner mentioning metres."""
+    """``repr`` names the class and describe is a non-empty one-liner mentioning metres."""
     terrain = TERRAINS[name]
     assert repr(terrain).startswith(type(terrain).__name__ + '(')
     text = terrain.describe()  # type: ignore[attr-defined]
@@ -116,7 +116,7 @@ def test_repr_and_describe(name: str) -> None:
 
 
 def test_repr_round_trips() -> None:
-    """repr of the analytic profiles rebuilds an equal profile (same z [m] everywhere)."""
+    """``repr`` of the analytic profiles rebuilds an equal profile (same z [m] everywhere)."""
     y = np.linspace(-2.0, 8.0, 11)
     namespace = {'SigmoidSlope': SigmoidSlope, 'CubicSlope': CubicSlope, 'FlatGround': FlatGround}
     for name in ('sigmoid-paper', 'sigmoid-steep-down', 'cubic', 'cubic-fit', 'flat'):
@@ -230,7 +230,7 @@ def test_cubic_fit_meets_boundary_conditions(y1: float, z1: float, a1: float, y2
 
 
 def test_cubic_eval_is_eq30() -> None:
-    """eval matches z = d0 + d1 t + d2 t^2 + d3 t^3 [m], t = y - y_ref [m], and its derivatives."""
+    """``eval`` matches z = d0 + d1 t + d2 t^2 + d3 t^3 [m], t = y - y_ref [m], and its derivatives."""
     d0, d1, d2, d3, y_ref = 0.1, 0.2, -0.05, 0.01, 1.5
     cubic = CubicSlope(d0, d1, d2, d3, y_ref)
     y = np.linspace(-3.0, 5.0, 17)
@@ -295,7 +295,7 @@ def test_cubic_rejects_bad_min_span_and_coefficients() -> None:
 
 
 def test_flat_ground_is_zero() -> None:
-    """FlatGround returns z = 0 m and zero derivatives everywhere, as independent arrays."""
+    """``FlatGround`` returns z = 0 m and zero derivatives everywhere, as independent arrays."""
     flat = FlatGround()
     out = flat.eval(np.linspace(-1e6, 1e6, 5))
     for arr in out:
@@ -322,7 +322,7 @@ def test_table_reproduces_points_in_any_order() -> None:
 
 
 def test_table_matches_its_splines() -> None:
-    """eval equals the precomputed spline and derivative splines inside [y_min, y_max] (m)."""
+    """``eval`` equals the precomputed spline and derivative splines inside [y_min, y_max] (m)."""
     table = TableSlope(_survey_points())
     y = np.linspace(-1.0, 7.0, 161)
     for nu, (arr, spline) in enumerate(zip(table.eval(y), table.splines, strict=True)):
@@ -330,7 +330,7 @@ def test_table_matches_its_splines() -> None:
 
 
 def test_table_derivatives_continuous_at_knots() -> None:
-    """z [m], z' [1], z'' [1/m], z''' [1/m^2] agree just left and right of every point and knot."""
+    """The height z [m] and z' [1], z'' [1/m], z''' [1/m^2] agree just left and right of every point and knot."""
     table = TableSlope(_survey_points())
     knots = np.unique(np.concatenate([table.splines[0].t, table.points[:, 0]]))
     knots = knots[(knots > -1.0) & (knots < 7.0)]
@@ -451,7 +451,7 @@ def test_from_csv_missing_file(tmp_path: Path) -> None:
 
 
 def test_config_sigmoid() -> None:
-    """kind 'sigmoid' passes height [m], steepness [1/m], center [m]; missing keys take defaults."""
+    """``kind: sigmoid`` passes height [m], steepness [1/m], center [m]; missing keys take defaults."""
     terrain = terrain_from_config({'kind': 'sigmoid', 'height': 0.5, 'steepness': 3, 'center': 1.0})
     assert isinstance(terrain, SigmoidSlope)
     assert (terrain.height_m, terrain.steepness, terrain.center) == (0.5, 3.0, 1.0)
@@ -460,12 +460,12 @@ def test_config_sigmoid() -> None:
 
 
 def test_config_flat() -> None:
-    """kind 'flat' gives FlatGround (z = 0 m)."""
+    """``kind: flat`` gives FlatGround (z = 0 m)."""
     assert isinstance(terrain_from_config({'kind': 'flat'}), FlatGround)
 
 
 def test_config_table_points() -> None:
-    """kind 'table' with 'points' [[y, z], ...] in m builds a TableSlope through them."""
+    """``kind: table`` with 'points' [[y, z], ...] in m builds a TableSlope through them."""
     pts = _survey_points().tolist()
     terrain = terrain_from_config({'kind': 'table', 'points': pts})
     assert isinstance(terrain, TableSlope)
@@ -473,7 +473,7 @@ def test_config_table_points() -> None:
 
 
 def test_config_table_file_relative_and_absolute(tmp_path: Path) -> None:
-    """kind 'table' with 'file' resolves relative paths against base_dir; absolute paths as given."""
+    """``kind: table`` with 'file' resolves relative paths against base_dir; absolute paths as given."""
     sub = tmp_path / 'terrain'
     sub.mkdir()
     path = _write_csv(sub / 'hill.csv', 'y,z\n' + _csv_rows())
@@ -514,7 +514,7 @@ def test_config_errors(cfg: dict[str, object], match: str) -> None:
 
 
 def test_parameter_error_is_value_error() -> None:
-    """ParameterError from this module can be caught as ValueError."""
+    """``ParameterError`` from this module can be caught as ValueError."""
     with pytest.raises(ValueError, match='steepness'):
         SigmoidSlope(steepness=-1.0)
 

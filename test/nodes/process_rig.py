@@ -176,7 +176,7 @@ class ProcessGraph:
                 self.start('mpc_controller')
             if routed:
                 self.wait_for(lambda: self._diag_sub.get_publisher_count() >= 2, 30.0,
-                              'the controller\'s and the mock\'s /diagnostics to reach the rig')
+                              "the controller's and the mock's /diagnostics to reach the rig")
                 self.spin(0.2)
             if 'planner' in self.nodes:
                 self.start('planner')

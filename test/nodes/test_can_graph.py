@@ -63,7 +63,7 @@ def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
     assert r.mean_speed == pytest.approx(sim.mean_speed, rel=0.03)
     assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
     assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
-    levels = dict((name, (lvl, msg)) for name, lvl, msg in r.diagnostics)
+    levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
     # every CAN node ended healthy: the drivers got frames, the drives commands, nothing timed out
     for name in ('can_driver: drive', 'can_driver: command', 'force_sensor: device', 'slope_sensor: device'):
         assert levels[name][0] == 0, (name, levels[name])

@@ -137,7 +137,6 @@ class SimRig:
             self.bus.send(m)
         self._wait(lambda: self._handled >= n, 'the driver did not handle the feedback')
 
-
     def tick(self) -> None:
         """One step of simulated time (see the module docstring)."""
         self.k += 1
@@ -328,7 +327,7 @@ def test_command_timeout_parameters_keep_a_margin_below_the_drive_watchdog(make_
 
 
 def test_a_non_finite_command_gives_zero_torque_and_hold_at_once(make_rig: Callable[..., SimRig]) -> None:
-    """NaN effort: the frames of that very instant are zero torque + hold, with an ERROR; a valid command releases."""
+    """A NaN effort: the frames of that very instant are zero torque + hold, with an ERROR; a valid command releases."""
     rig = make_rig()
     rig.schedule = every(0.01, -0.5, -0.5, stop=0.2)
     rig.run(0.21)
@@ -379,8 +378,11 @@ def test_passive_mode_gives_no_positive_torque_at_positive_speed(make_rig: Calla
 
 
 def test_each_repeat_is_re_governed_with_the_freshest_speeds(make_rig: Callable[..., SimRig]) -> None:
-    """A 20 Hz brake command (-1 N m) held while the wheels start to roll backwards: the repeats stop braking
-    them into reverse (|tau| within the envelope) before the controller speaks again."""
+    """A 20 Hz brake command (-1 N m) held while the wheels start to roll backwards is governed per repeat.
+
+    The repeats stop braking the wheels into reverse (|tau| within the envelope) before the controller
+    speaks again.
+    """
     rig = make_rig()
     rig.schedule = every(0.05, -1.0, -1.0)
     rig.run(0.2)
@@ -481,7 +483,7 @@ class ScriptedDrive:
 
 
 def test_an_external_drive_gets_governed_commands_and_repeats() -> None:
-    """source external: +10 N m at a positive speed reaches the drive within the envelope; held repeats follow."""
+    """With ``source: external``, +10 N m at a positive speed reaches the drive in the envelope; repeats follow."""
     drive = ScriptedDrive(2.0)
     with ros() as (ctx, ex, nodes):
         driver = CanDriver(drive, context=ctx)

@@ -114,8 +114,11 @@ def bus_params(channel: str, **extra: Any) -> list[Parameter]:
 # ------------------------------------------------------------------------------------------- parameters
 
 def test_default_source_is_can_on_can0_and_a_missing_bus_is_a_fault_not_a_crash() -> None:
-    """Without a source object the nodes use the bus (socketcan can0 by default); no SocketCAN here:
-    each reports can/bus ERROR 'cannot open', the driver holds the safe state, nothing is published."""
+    """Without a source object the nodes use the bus (socketcan can0 by default), a fault when it is missing.
+
+    No SocketCAN here: each reports can/bus ERROR 'cannot open', the driver holds the safe state,
+    nothing is published.
+    """
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         driver = CanDriver(context=ctx)
@@ -151,7 +154,8 @@ def test_an_external_source_keeps_source_external_and_bad_bus_parameters_are_ref
         with pytest.raises(ParameterError, match='loopback'):
             ForceSensor(context=ctx, parameter_overrides=can_bus_parameters('remote', 'ws://10.1.2.3:5000/'))
         with pytest.raises(ParameterError, match='object was handed'):
-            SlopeSensor(object(), context=ctx, parameter_overrides=[Parameter('source', value='can')])  # type: ignore[arg-type]
+            SlopeSensor(object(), context=ctx,  # type: ignore[arg-type]
+                        parameter_overrides=[Parameter('source', value='can')])
         with pytest.raises(ParameterError, match='bus.dbc'):
             ForceSensor(context=ctx, parameter_overrides=bus_params(channel, bus__dbc='/nonexistent.dbc'))
 
@@ -160,7 +164,7 @@ def test_an_external_source_keeps_source_external_and_bad_bus_parameters_are_ref
 
 @pytest.mark.parametrize('publish_from', ['receive', 'executor'])
 def test_sensor_nodes_publish_the_frames_and_survive_silence_and_bad_checksums(channel: str, devices: Devices,
-                                                                                publish_from: str) -> None:
+                                                                               publish_from: str) -> None:
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         # a back-off of 0.5 s: long enough to see that a recovering device publishes nothing during it
@@ -315,9 +319,12 @@ def test_driver_send_failure_enobufs(driver_rig: DriverRig) -> None:
 
 
 def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors(driver_rig: DriverRig,
-                                                                                   channel: str) -> None:
-    """CANopen nodes 1 and 2 (heartbeats of 1 byte at 0x701/0x702, TPDO1 at 0x181/0x182, NMT, SYNC) on the
-    walker's bus: an unknown-id WARN at most; no length or checksum error, no safe state, torques go on."""
+                                                                                 channel: str) -> None:
+    """Two CANopen nodes on the walker's bus: an unknown-id WARN at most, the torques go on.
+
+    Nodes 1 and 2 (heartbeats of 1 byte at 0x701/0x702, TPDO1 at 0x181/0x182, NMT, SYNC): no length or
+    checksum error, no safe state.
+    """
     rig, p = driver_rig, driver_rig.probe
     other = can.Bus(interface='virtual', channel=channel, ignore_config=True)
     n_diag = len(p.diag)
@@ -345,8 +352,11 @@ def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors
 # ------------------------------------------------------------------------------------------- fuzz
 
 def _fuzz_frames(protocol: Protocol, n: int, seed: int) -> Iterator[can.Message]:
-    """Random frames (ids of the DBC and others, any length, error/remote/extended flags) and
-    valid frames mutated (bit flips, truncation, padding, id changes)."""
+    """Random frames and mutated valid frames.
+
+    Random: ids of the DBC and others, any length, error/remote/extended flags; mutated: bit flips,
+    truncation, padding, id changes.
+    """
     rng = random.Random(seed)
     ids = [s.frame_id for s in protocol.frames]
     valid = []

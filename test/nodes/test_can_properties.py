@@ -112,7 +112,7 @@ def _make(ctx: Any, mode: Mode, clock: FakeClock) -> Rig:
 
 finite_torque = st.floats(-30.0, 30.0, allow_nan=False)
 any_torque = st.one_of(finite_torque, finite_torque, st.sampled_from([math.nan, math.inf, -math.inf, 1e6, -1e6,
-                                                                        1e300, 10.0, -10.0, 0.0]))
+                                                                      1e300, 10.0, -10.0, 0.0]))
 stamp_kind = st.sampled_from(['fresh', 'fresh', 'fresh', 'stale', 'future', 'zero'])
 speed = st.one_of(st.floats(-25.0, 25.0, allow_nan=False), st.sampled_from([0.0, 0.005, -0.005, 0.011, -0.011]))
 bits = st.sampled_from([{}, {}, {}, {}, {'Enabled': 0}, {'BrakeEngaged': 1}, {'WatchdogTripped': 1},

@@ -186,7 +186,8 @@ def test_good_parameter_is_taken_and_rebuilds_the_guidance(harness: Harness) -> 
 def test_descriptors_carry_units_and_ranges(harness: Harness) -> None:
     d = harness.ctl.describe_parameter('guidance.period')
     assert '[s]' in d.description
-    assert d.floating_point_range and (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == (0.01, 10.0)
+    assert d.floating_point_range
+    assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == (0.01, 10.0)
     assert '[N m s/rad]' in harness.ctl.describe_parameter('fault.brake_gain').description
 
 

@@ -194,7 +194,7 @@ def test_untrusted_initial_pose_waits_for_initialpose() -> None:
 
 
 def _crash_and_restart(tmp_path: FsPath, moved: float) -> tuple[tuple[float, float, float], SafetyHarness,
-                                                                 Iterator[SafetyHarness]]:
+                                                                Iterator[SafetyHarness]]:
     """Walk, 'SIGKILL' the controller (no clean stop), start a new one; the wheels turned by ``moved`` rad."""
     pose_file = tmp_path / 'pose.json'
     params = [Parameter('pose_file', value=str(pose_file))]

@@ -143,7 +143,7 @@ def _analyzers() -> dict:
 
 
 def _matches(analyzer: dict, name: str) -> bool:
-    """GenericAnalyzer's matching (diagnostic_aggregator): startswith, contains, name, expected, regex."""
+    """The matching of ``GenericAnalyzer`` (diagnostic_aggregator): startswith, contains, name, expected, regex."""
     import re
     rules = {k: analyzer.get(k, []) for k in ('startswith', 'contains', 'name', 'expected', 'regex',
                                               'find_and_remove_prefix')}

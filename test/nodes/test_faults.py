@@ -80,7 +80,7 @@ def test_nan_values_in_the_window_and_finite_outside() -> None:
 
 def test_nan_wheel_states_reach_the_controller_and_it_can_recover() -> None:
     _, ans, counts = run(0.4, faults__nan__topic='wheel_states', faults__nan__start=0.1,
-                             faults__nan__duration=0.1)
+                         faults__nan__duration=0.1)
     bad = [w for w in ans.received if any(math.isnan(v) for v in (*w.position, *w.velocity, *w.effort))]
     assert len(bad) == 20 and all(0.1 - 1e-9 <= walk(w) < 0.2 - 1e-9 for w in bad)
     assert counts['lock_step_timeouts'] == 0  # NaN samples are still answered (by a zero command here)
@@ -105,7 +105,7 @@ def test_stuck_encoder_freezes_one_wheel_then_recovers() -> None:
 
 def test_delay_holds_messages_back_by_the_delay_and_loses_none() -> None:
     _, ans, counts = run(0.6, faults__delay__topic='wheel_states', faults__delay__delay=0.02,
-                             faults__delay__start=0.2, faults__delay__duration=0.2)
+                         faults__delay__start=0.2, faults__delay__duration=0.2)
     times = [walk(w) for w in ans.received]
     n = round(0.6 / DT) + 1
     assert len(times) == n and all(abs(t - k * DT) < 1e-9 for k, t in enumerate(times))  # in order, none lost

@@ -73,7 +73,7 @@ def test_the_mock_governor_clips_nothing_on_the_nominal_run(s_shape: GraphResult
     assert statuses
     counts = {kv.key: kv.value for kv in statuses[-1].values}
     print(f'governor on the S-shaped run: {counts}')
-    assert int(counts["governed"]) > 150 * s_shape.duration and counts['clipped'] == '0'
+    assert int(counts['governed']) > 150 * s_shape.duration and counts['clipped'] == '0'
     assert all(st.level == statuses[0].level == b'\x00' for st in statuses)
 
 

@@ -319,7 +319,7 @@ def test_lock_step_timeouts_are_reported_and_recovered_from() -> None:
 # -- the safety governor at the mock (interface topics) ------------------------------------------------
 
 def _governed_run(law: Any, walk_time: float = 2.0, **params: Any) -> tuple[list[tuple[float, ...]], Any, Any,
-                                                                          dict[float, float]]:
+                                                                            dict[float, float]]:
     """Lock-step run with a scripted controller.
 
     Returns the history, the governor's counts, the final true state and the upper end [N m] of the

@@ -57,7 +57,7 @@ def _numeric_specs() -> Iterator[object]:
 
 @pytest.mark.parametrize('spec', list(_numeric_specs()))
 def test_numeric_parameter_has_finite_bounds_around_its_default(spec: ParamSpec) -> None:
-    """low and high are set and finite, the default lies within, and the descriptor carries them."""
+    """``low`` and ``high`` are set and finite, the default lies within, and the descriptor carries them."""
     assert spec.low is not None and spec.high is not None, f'{spec.name} has no bounds'
     assert math.isfinite(spec.low) and math.isfinite(spec.high) and spec.low < spec.high
     assert spec.low <= spec.default <= spec.high

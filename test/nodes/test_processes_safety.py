@@ -37,7 +37,7 @@ def test_s_shape_as_separate_processes_reaches_the_goal(tmp_path: Path) -> None:
         g.wait_for(lambda: g.goal_reached, timeout=150.0, what='guidance_status goal_reached')
         arrival = g.arrival()
         g.wait_for(lambda: g.truth and g.truth[-1].t >= arrival, timeout=10.0, what='ground truth at the arrival')
-        g.wait_for(lambda: _clipped(g) >= 0, timeout=10.0, what='the mock governor\'s status')
+        g.wait_for(lambda: _clipped(g) >= 0, timeout=10.0, what="the mock governor's status")
         goal = g.scenario.goal
         at = g.truth_at(arrival)
         error = math.hypot(at.x - goal.x, at.y - goal.y)
@@ -138,7 +138,7 @@ def test_controller_killed_and_restarted_never_guides_from_a_wrong_pose(tmp_path
         seen = len(g.diagnostics)
         g.start('mpc_controller')
         g.wait_for(lambda: any(d[0] == 'mpc_controller: pose' for d in g.diagnostics[seen:]), timeout=60.0,
-                   what='the restarted controller\'s pose status')
+                   what="the restarted controller's pose status")
         g.wait_for(lambda: g.diag('mpc_controller: pose')[0] == 0 or 'initialpose' in g.diag(
             'mpc_controller: pose')[1], timeout=30.0, what='a resumed pose or the wait for initialpose')
         level, message, _ = g.diag('mpc_controller: pose')

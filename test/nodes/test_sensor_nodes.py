@@ -56,7 +56,7 @@ def saw(probe: Probe, name: str, level: int, text: str) -> bool:
 
 def _sensor_cycle(ex: Any, probe: Probe, source: Scripted, name: str, received: list[Any],
                   bad_modes: tuple[str, ...]) -> None:
-    """valid -> each bad mode (refused, nothing published) -> silent (reported) -> valid (recovered)."""
+    """Valid -> each bad mode (refused, nothing published) -> silent (reported) -> valid (recovered)."""
     assert spin_until(ex, lambda: len(received) >= 5)
     for mode in bad_modes:
         source.mode = mode

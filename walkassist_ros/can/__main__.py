@@ -1,4 +1,4 @@
-"""``python -m walkassist_ros.can serve|frames|load|bench``: remote server on 127.0.0.1, frame and load tables, benchmark."""
+"""``python -m walkassist_ros.can serve|frames|load|bench``: remote server (127.0.0.1), tables, benchmark."""
 
 from __future__ import annotations
 

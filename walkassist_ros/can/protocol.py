@@ -495,7 +495,7 @@ class Protocol:
         return self._roles.get(name)
 
     def frames_of(self, device: str) -> dict[str, FrameSpec]:
-        """role -> frame of one device."""
+        """The frames of one device by role (role -> frame)."""
         return {role: self._by_name[name] for name, (dev, role) in self._roles.items() if dev == device}
 
     # ----------------------------------------------------------------- checksum

@@ -208,7 +208,7 @@ def brake_gains(
         b1 = b1 - robot.gravity * st * fs.sin_alpha
     # -B2 = alpha_dot (alpha_dot cos sin (I11 - I22) + sin omega I13) / I33
     minus_b2 = fs.alpha_dot * st * (fs.alpha_dot * ct * ((robot.inertia_11 - robot.inertia_22) / i33)
-                                     + fs.omega * (robot.inertia_13 / i33))
+                                    + fs.omega * (robot.inertia_13 / i33))
     total = (b1 - fs.v_dot) * (m * r)
     diff = (fs.omega_dot + minus_b2) * (-i33 * r / b)
     p_r = 0.5 * (total + diff)

@@ -78,7 +78,7 @@ def evaluate_candidates(
     base: QuinticTrajectory, a: NDArray, times: NDArray, force: float,
     terrain: Terrain, robot: RobotParams, mode: Mode, gamma: float, v_from: int = 0,
 ) -> Evaluation:
-    """p (29), v and omega (19) and K (20) of the N time-transformed plans y^c(u(t)) of eq. (25) at once.
+    """The index p (29), v and omega (19) and K (20) of the N time-transformed plans y^c(u(t)) of eq. (25) at once.
 
     ``a`` (N,) are speed scalings (the array ``_ONE`` is the constant-speed plan itself),
     ``times`` (S,) [s] where the plans are evaluated, ``force`` F [N] > 0.

@@ -336,7 +336,7 @@ class Guidance:
     # -- the step ------------------------------------------------------------
 
     def step(self, m: Measurement) -> GuidanceOutput:
-        """One MPC step (steps 4-6): gains for the period starting at m.t [s].
+        """One MPC step, steps 4-6 of the algorithm: gains for the period starting at m.t [s].
 
         It never raises for a Measurement of numbers: a plan that fails (PlanningError, or a
         floating-point error on extreme input) and a step past ``step_budget`` [s] give braking
@@ -542,7 +542,8 @@ def _check_finite(out: GuidanceOutput) -> None:
     for piece in out.schedule.pieces:
         k = np.asarray((piece.K_r, piece.K_l), dtype=float)
         if not (np.isfinite(k).all() and np.abs(k).max() <= MAX_GAIN):
-            msg = f'the plan from t = {piece.start:.3f} s has gains that are not finite or beyond {MAX_GAIN:g} N m s/rad'
+            msg = (f'the plan from t = {piece.start:.3f} s has gains that are not finite or beyond {MAX_GAIN:g} '
+                   f'N m s/rad')
             raise PlanningError(msg)
     numbers = (out.p, out.a, out.t_f, 0.0 if out.arrival_time is None else out.arrival_time)
     if not all(math.isfinite(v) for v in numbers):

@@ -273,8 +273,8 @@ class GuidanceParams:
     #: far beyond a walk between two rooms, and keeps every plan's numbers finite.
     max_route_length: float = 100.0
     #: Longest time a guidance step may compute, s (time.perf_counter; the step takes the smaller of
-    #: this and the period): past it the step is cut short and brakes (GuidanceOutput.overrun). Not in the paper; a step takes
-    #: about 1 ms, the default leaves the rest of the 0.25 s period to the torque law.
+    #: this and the period): past it the step is cut short and brakes (GuidanceOutput.overrun). Not in the
+    #: paper; a step takes about 1 ms, the default leaves the rest of the 0.25 s period to the torque law.
     step_budget: float = 0.1
 
     def __post_init__(self) -> None:

@@ -133,7 +133,7 @@ class SigmoidSlope:
 
     @property
     def center(self) -> float:
-        """y of the inflection point [m]."""
+        """The y of the inflection point [m]."""
         return self._c
 
     @property
@@ -192,8 +192,6 @@ class SigmoidSlope:
     def __repr__(self) -> str:
         """Return the constructor call (height [m], steepness [1/m], center [m])."""
         return f'SigmoidSlope(height={self._h!r}, steepness={self._k!r}, center={self._c!r})'
-
-
 
 
 class CubicSlope:
@@ -267,7 +265,7 @@ class CubicSlope:
 
     @property
     def coefficients(self) -> tuple[float, float, float, float]:
-        """Eq. (30) coefficients (d0 [m], d1 [1], d2 [1/m], d3 [1/m^2])."""
+        """The coefficients of eq. (30): d0 [m], d1 [1], d2 [1/m], d3 [1/m^2]."""
         return (self._d0, self._d1, self._d2, self._d3)
 
     @property
@@ -489,7 +487,7 @@ class TableSlope:
 
     @property
     def points(self) -> FloatArray:
-        """The (n, 2) surveyed points (y [m], z [m]) sorted by y (read-only)."""
+        """The surveyed points, an (n, 2) array of y [m], z [m] sorted by y (read-only)."""
         return self._points
 
     @property

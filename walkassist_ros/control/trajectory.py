@@ -69,6 +69,7 @@ class StepBudget:
         if now > self.deadline:
             raise StepOverrun(where, now - self.start)
 
+
 #: Gauss-Legendre nodes and weights on [0, 1] for the integral of eq. (24), by count.
 _GAUSS: dict[int, tuple[NDArray, NDArray]] = {}
 
@@ -188,7 +189,7 @@ class TimeTransform:
     gamma: float
 
     def eval(self, t: NDArray | float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """u [s], u' [1], u'' [1/s], u''' [1/s^2] at times t [s]."""
+        """The time transform u [s] and u' [1], u'' [1/s], u''' [1/s^2] at times t [s]."""
         e = np.exp(-np.asarray(t, dtype=float) / self.gamma)
         one_a = 1.0 - np.asarray(self.a, dtype=float)
         u = self.gamma * one_a * (1.0 - e) + self.a * t

@@ -33,7 +33,7 @@ GOVERNOR_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('governor.speed_max_age', _D.speed_max_age, 'a measured wheel speed older than this is unknown: '
               'zero torque and the holding brake', 's', 1e-3, 1.0),
     ParamSpec('governor.slope_max_age', _D.slope_max_age, 'a slope reading older than this starts the '
-              'envelope\'s ramp to zero', 's', 1e-3, 10.0),
+              "envelope's ramp to zero", 's', 1e-3, 10.0),
     ParamSpec('governor.slope_ramp', _D.slope_ramp, 'time over which the envelope shrinks to zero once the '
               'slope is stale', 's', 0.0, 60.0),
     ParamSpec('governor.accel_filter', _D.accel_filter, 'time constant of the v_dot estimate from the wheel '

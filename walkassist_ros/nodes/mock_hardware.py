@@ -119,8 +119,8 @@ from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['CAN_FAULTS', 'CLOCK_QOS', 'HISTORY_COLUMNS', 'INTERFACES', 'STREAMS', 'MockHardware', 'SimulatedWalker', 'main',
-           'mock_param_specs']
+__all__ = ['CAN_FAULTS', 'CLOCK_QOS', 'HISTORY_COLUMNS', 'INTERFACES', 'STREAMS', 'MockHardware', 'SimulatedWalker',
+           'main', 'mock_param_specs']
 
 #: /clock: reliable, keep last 1, volatile; matches rclpy's best-effort clock subscription too.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -478,12 +478,12 @@ def mock_param_specs() -> list[ParamSpec]:
                   choices=('', *_WHEELS)),
         *_window_specs('stuck_encoder'),
         _topic_choice('delay'),
-        ParamSpec('faults.delay.delay', 0.0, 'delay of the stream\'s messages', 's', 0.0, 10.0),
+        ParamSpec('faults.delay.delay', 0.0, "delay of the stream's messages", 's', 0.0, 10.0),
         ParamSpec('faults.delay.reorder_probability', 0.0, 'chance that a message swaps with the next one', '',
                   0.0, 1.0),
         *_window_specs('delay'),
         ParamSpec('faults.can.kind', '', 'bus-level fault of the bus interface ("": off): silent, bad_checksum, '
-                  'counter_jump, wrong_dlc (the device\'s frames), fault_bits (its Fault* bits set), bus_off '
+                  "counter_jump, wrong_dlc (the device's frames), fault_bits (its Fault* bits set), bus_off "
                   '(error frames, no frames get through)', '', choices=('', *CAN_FAULTS)),
         ParamSpec('faults.can.device', 'drives', 'device of the bus fault', '', choices=(*DEVICES, 'drives', 'all')),
         *_window_specs('can'),

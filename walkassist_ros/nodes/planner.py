@@ -151,7 +151,6 @@ class Planner(Node):
         self._odom_sub: Any = None
         self._subscribe_odom()
         self._fixed_start()
-        self.diagnostics.set('odom', STALE, 'no odom yet')
         self.diagnostics.set('route', WARN, 'no goal yet')
         if self._values['goal.enabled']:
             self._guarded('parameters', self._set_goal)(self._goal_from_values(self._values))
@@ -179,10 +178,13 @@ class Planner(Node):
         return self._guidance
 
     def _subscribe_odom(self) -> None:
-        """odom only when the plan starts from it (it is a 200 Hz stream)."""
-        if self._values['start.from_odom'] and self._odom_sub is None:
+        """Subscribe odom only when the plan starts from it (it is a 200 Hz stream); its status says which."""
+        if not self._values['start.from_odom']:
+            self.diagnostics.set('odom', OK, 'not used: start.from_odom is false')
+        elif self._odom_sub is None:
             self._odom_sub = self.create_subscription(Odometry, topics.ODOM, self._guarded('odom', self._on_odom),
                                                       topics.CONTROL_QOS)
+            self.diagnostics.set('odom', STALE, 'no odom yet')
 
     def _fixed_start(self) -> None:
         v = self._values
