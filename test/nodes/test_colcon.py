@@ -37,9 +37,9 @@ def test_colcon_build_installs_the_node_executables(tmp_path: Path) -> None:
     src = tmp_path / 'src' / 'walkassist_ros'
     src.mkdir(parents=True)
     ignore = shutil.ignore_patterns('__pycache__', '*.pyc', '*.egg-info', '.pytest_cache')
-    for name in ('package.xml', 'setup.py', 'setup.cfg'):
+    for name in ('package.xml', 'setup.py', 'setup.cfg', 'LICENSE', 'CHANGELOG.rst', 'README.md'):
         shutil.copy2(ROOT / name, src / name)
-    for name in ('resource', 'walkassist_ros', 'config'):
+    for name in ('resource', 'walkassist_ros', 'config', 'launch', 'urdf', 'rviz', 'foxglove'):
         shutil.copytree(ROOT / name, src / name, ignore=ignore)
     env = {k: v for k, v in os.environ.items() if not k.startswith(('AMENT_', 'COLCON_'))}
     env['PATH'] = f'{Path(sys.executable).parent}{os.pathsep}{env.get("PATH", "")}'
@@ -60,6 +60,13 @@ def test_colcon_build_installs_the_node_executables(tmp_path: Path) -> None:
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'walkassist_ros').is_file()
     assert (share / 'walkassist_ros' / 'config' / 'walkassist.yaml').is_file()
     assert (share / 'walkassist_ros' / 'package.xml').is_file()
+    # what `ros2 launch walkassist_ros walker.launch.py` and the viewers read from share/
+    for rel in ('launch/walker.launch.py', 'launch/mock.launch.py', 'urdf/walker.urdf', 'rviz/walker.rviz',
+                'foxglove/walker.json', 'config/diagnostic_analyzers.yaml'):
+        installed = share / 'walkassist_ros' / rel
+        assert installed.is_file(), f'{rel} not installed'
+        assert installed.read_bytes() == (ROOT / rel).read_bytes()
+    assert (share / 'doc' / 'walkassist_ros' / 'LICENSE').is_file()
     # the installed executable runs (argument parsing happens before rclpy.init), with the
     # install's site-packages first on the path as install/setup.bash puts it
     site = next((tmp_path / 'install' / 'walkassist_ros' / 'lib').glob('python3*/site-packages'))
