@@ -17,8 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: What is linted (relative to the package root).
 PACKAGE_PATHS = ('walkassist_ros', 'launch', 'setup.py')
 TEST_PATHS = ('test',)
-#: Files that other engineers were rewriting when the lint tests came (issue 10); their violations are
-#: listed for the lead, who lints them after merging and then empties this tuple.
+#: Files that other engineers (and the lead) were rewriting when the lint tests came (issue 10); their
+#: violations are listed for the lead, who lints them after merging and then empties this tuple.
 PENDING = (
     'walkassist_ros/nodes/mpc_controller.py',
     'walkassist_ros/nodes/can_sources.py',
@@ -38,6 +38,8 @@ PENDING = (
     'test/bag/test_recorder.py',
     'test/bag/test_recover.py',
     'test/can/test_driver.py',
+    'walkassist_ros/control/safety.py',
+    'test/control/test_safety.py',
 )
 #: ament's pep257 convention leaves out the missing-docstring checks; kept for the package, off for test/.
 _MISSING_DOCSTRINGS = ('D100', 'D101', 'D102', 'D103', 'D104', 'D105', 'D106', 'D107')
