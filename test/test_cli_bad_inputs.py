@@ -199,15 +199,16 @@ def _cases() -> list[Any]:
     # option values
     for argv, needle, name in [
         (['sim', '--seed', '-1'], '--seed', 'seed-negative'), (['sim', '--seed', '1.5'], '--seed', 'seed-float'),
-        (['sim', '--seed', 'abc'], '--seed', 'seed-text'), (['sim', '--encoder-counts', '-5'], '--encoder-counts',
-                                                             'counts-negative'),
+        (['sim', '--seed', 'abc'], '--seed', 'seed-text'),
+        (['sim', '--encoder-counts', '-5'], '--encoder-counts', 'counts-negative'),
         (['sim', '--accel-noise', 'nan'], '--accel-noise', 'accel-nan'),
         (['sim', '--accel-noise', '-1'], '--accel-noise', 'accel-negative'),
         (['sim', '--force-noise', '1'], '--force-noise', 'force-one'),
         (['sim', '--force-noise', 'nan'], '--force-noise', 'force-nan'),
         (['sim', '--force-noise', '-0.1'], '--force-noise', 'force-negative'),
         (['sim', '--start', '1,2'], '--start', 'start-two'), (['sim', '--start', 'a,b,c'], '--start', 'start-text'),
-        (['sim', '--start', 'nan,0,0'], '--start', 'start-nan'), (['sim', '--start', '1e9,0,0'], '--start', 'start-far'),
+        (['sim', '--start', 'nan,0,0'], '--start', 'start-nan'),
+        (['sim', '--start', '1e9,0,0'], '--start', 'start-far'),
         (['sim', '--start', '0,0,7'], '--start', 'start-theta'), (['sim', '--goal', ''], '--goal', 'goal-empty'),
         (['sim', '--goal', '1,2,3,4'], '--goal', 'goal-four'), (['sim', '--goal', 'inf,0,0'], '--goal', 'goal-inf'),
         (['sim', '--mode', 'sideways'], '--mode', 'mode-choice'), (['sim', '--scenario', 'nowhere'], '--scenario',
@@ -225,13 +226,13 @@ def _cases() -> list[Any]:
         (['record', '--duration', 'nan'], '--duration', 'duration-nan'),
         (['record', '--duration', '0'], '--duration', 'duration-zero'),
         (['record', 'bad topic!!'], 'bad topic!!', 'record-bad-topic'), (['record', '1abc'], '1abc', 'record-digit'),
-        (['record', ''], "''", 'record-empty-topic'), (['record', '--compression', 'gzip'], '--compression',
-                                                        'record-compression'),
+        (['record', ''], "''", 'record-empty-topic'),
+        (['record', '--compression', 'gzip'], '--compression', 'record-compression'),
         (['replay', '{bag}', '--tolerance', 'nan'], '--tolerance', 'tolerance-nan'),
         (['replay', '{bag}', '--tolerance', '-1'], '--tolerance', 'tolerance-negative'),
         (['replay', '{bag}', '--transport', 'x'], '--transport', 'replay-transport'),
-        (['play', '{bag}', '--rate', '0'], '--rate', 'rate-zero'), (['play', '{bag}', '--rate', 'nan'], '--rate',
-                                                                  'rate-nan'),
+        (['play', '{bag}', '--rate', '0'], '--rate', 'rate-zero'),
+        (['play', '{bag}', '--rate', 'nan'], '--rate', 'rate-nan'),
         (['play', '{bag}', '--rate', '-1'], '--rate', 'rate-negative'),
         (['play', '{bag}', '--clock-rate', '0'], '--clock-rate', 'clock-rate-zero'),
         (['play', '{bag}', '--clock-rate', '-5'], '--clock-rate', 'clock-rate-negative'),
@@ -265,7 +266,9 @@ def _cases() -> list[Any]:
         case(argv, needle, f'output-{name}')
     # bags
     for command in (['bag', 'info'], ['bag', 'check'], ['bag', 'recover'], ['replay'], ['play'], ['plot']):
-        extra = ['--out', '{root}/plot_out', '--quiet'] if command == ['plot'] else ['--quiet'] if command[0] in ('replay', 'play') else []
+        extra = ['--quiet'] if command[0] in ('replay', 'play', 'plot') else []
+        if command == ['plot']:
+            extra += ['--out', '{root}/plot_out']
         label = '-'.join(command)
         for bag, needle in (('missing', 'nosuch'), ('empty_bag', 'empty_bag'), ('text_mcap', 'text.mcap'),
                             ('empty_mcap', 'empty.mcap'), ('file', 'plain.txt')):

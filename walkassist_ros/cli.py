@@ -269,7 +269,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         from walkassist_ros.sim.plots import write_figures
 
         terrain = terrain_from_config(config.terrain, config.base_dir)
-        files = write_figures(result.log, Path(args.plot), waypoints=[(w.x, w.y, w.theta) for w in result.path.waypoints],
+        waypoints = [(w.x, w.y, w.theta) for w in result.path.waypoints]
+        files = write_figures(result.log, Path(args.plot), waypoints=waypoints,
                               height=terrain.height, path_xy=result.path.sample(0.05),
                               title=f'{result.scenario}, {result.mode} mode')
         if not args.json:
@@ -478,8 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name: str, **kwargs: Any) -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
-    params_help = 'ROS 2 parameter file (default: config/walkassist.yaml); read with ROS\'s own parser'
-    sim = add('sim', help='simulate a guided walk (the paper\'s Section VII)')
+    params_help = "ROS 2 parameter file (default: config/walkassist.yaml); read with ROS's own parser"
+    sim = add('sim', help="simulate a guided walk (the paper's Section VII)")
     sim.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
     _route_options(sim)
     sim.add_argument('--mode', choices=[m.value for m in Mode], default=None,

@@ -351,8 +351,10 @@ def load_config(path: str | os.PathLike[str] | None = None, node: str = 'mpc_con
     return config_from_values(path, node_parameters(sections, node))
 
 
-def route_from_file(path: str | os.PathLike[str] | None) -> tuple[tuple[float, float, float] | None,
-                                                                   tuple[float, float, float] | None]:
+Pose = tuple[float, float, float]
+
+
+def route_from_file(path: str | os.PathLike[str] | None) -> tuple[Pose | None, Pose | None]:
     """(start, goal) [m, m, rad] the planner's parameters in the file give (None where they give none).
 
     The goal when ``goal.enabled`` is true (``goal.x``, ``goal.y``, ``goal.theta``), the start

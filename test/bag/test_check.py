@@ -35,7 +35,7 @@ def test_a_healthy_bag_checks_out(walker_bag: Callable[..., Path], capsys: pytes
 
 def test_damaged_chunks_are_named_and_info_check_fails(walker_bag: Callable[..., Path],
                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    """bag info alone reads the summary (exit 0); bag check and info --check name each damaged chunk, exit 1."""
+    """Bag info alone reads the summary (exit 0); bag check and info --check name each damaged chunk, exit 1."""
     bag = walker_bag(n=50, chunk_size=2000)
     file = bag / 'session_0.mcap'
     chunks = _chunk_indexes(file)

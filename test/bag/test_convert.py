@@ -66,7 +66,7 @@ def test_convert_keeps_every_message_byte_for_byte(walker_bag: Callable[..., Pat
 
 def test_other_commands_point_to_convert(walker_bag: Callable[..., Path], tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
-    """bag info, replay and plot on a sqlite3 bag: one line saying to convert it; bag convert then works."""
+    """Bag info, replay and plot on a sqlite3 bag: one line saying to convert it; bag convert then works."""
     db3 = to_sqlite(walker_bag(n=3), tmp_path / 'db')
     for argv in (['bag', 'info', str(db3)], ['bag', 'info', str(next(db3.glob('*.db3')))],
                  ['replay', str(db3), '--quiet'], ['plot', str(db3), '--out', str(tmp_path / 'f'), '--quiet']):

@@ -76,11 +76,11 @@ def test_records_every_message_unchanged_on_sim_time(tmp_path: Path) -> None:
         assert sum(1 for _ in reader.messages()) == 501
 
 
-_RUN = '''
+_RUN = """
 import sys
 from walkassist_ros.nodes.recorder import main
 sys.exit(main(sys.argv[1:]))
-'''
+"""
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

@@ -107,7 +107,7 @@ def test_recover_rejects_non_bags(tmp_path: Path) -> None:
         recover(tmp_path / 't.mcap')
 
 
-_CHILD = '''
+_CHILD = """
 import sys, time
 from walkassist_ros.bag import Writer
 from rosgraph_msgs.msg import Clock
@@ -121,7 +121,7 @@ while True:
     w.write_message('/clock', m, now)
     i += 1
     time.sleep(0.001)
-'''
+"""
 
 
 def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:

@@ -201,7 +201,8 @@ def test_unfinished_rosbags_v8_bag_keeps_its_metadata(tmp_path: Path) -> None:
     new = yaml.safe_load((result.out / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert new['version'] == 8 and new['ros_distro'] == 'rosbags'
     assert new['custom_data'] == {'operator': 'anna'}
-    assert new['topics_with_message_count'][0]['topic_metadata'] == old['topics_with_message_count'][0]['topic_metadata']
+    (entry,) = new['topics_with_message_count']
+    assert entry['topic_metadata'] == old['topics_with_message_count'][0]['topic_metadata']
     assert new['message_count'] == 100 and new['relative_file_paths'] == [result.out_file.name]
     with AnyReader([result.out]) as reader:
         assert sum(1 for _ in reader.messages()) == 100

@@ -25,7 +25,7 @@ def test_a_start_at_the_goal_is_reached_at_once() -> None:
 
 
 def test_sim_reaches_a_goal_off_the_paper_routes(capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist sim --goal 8,3,0: the goal is reached (exit 0) within a centimetre, heading within 0.01 rad."""
+    """Sim --goal 8,3,0: the goal is reached (exit 0) within a centimetre, heading within 0.01 rad."""
     assert main(['sim', '--goal', '8,3,0', '--json']) == 0
     out = json.loads(capsys.readouterr().out)
     assert out['goal_reached'] is True and out['scenario'] == 'route'
@@ -56,7 +56,7 @@ def test_the_params_files_planner_route_is_the_sim_route(tmp_path: Path, capsys:
 
 
 def test_walk_reaches_a_goal_off_the_paper_routes() -> None:
-    """walkassist walk --goal 8,3,0 (the node graph, topic-level mock; its own process): reached, exit 0."""
+    """Walk --goal 8,3,0 (the node graph, topic-level mock; its own process): reached, exit 0."""
     proc = subprocess.run([sys.executable, '-m', 'walkassist_ros.cli', 'walk', '--goal', '8,3,0', '--hardware',
                            'topics', '--no-compare', '--json'], capture_output=True, text=True, timeout=600,
                           env=dict(os.environ), check=False)
@@ -67,7 +67,7 @@ def test_walk_reaches_a_goal_off_the_paper_routes() -> None:
 
 
 def test_walk_from_the_goal_is_reached_at_once(capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist walk with the start at the goal: reached at once, exit 0, without a time-out."""
+    """Walk with the start at the goal: reached at once, exit 0, without a time-out."""
     assert main(['walk', '--start', '1,1,0', '--goal', '1,1,0', '--json']) == 0
     out = json.loads(capsys.readouterr().out)
     assert out['goal_reached'] is True and out['duration'] == 0.0

@@ -1,4 +1,4 @@
-"""rosbag2-compatible MCAP bags: write as ``ros2 bag record -s mcap`` does on Jazzy, read, inspect, check, recover, convert.
+"""rosbag2-compatible MCAP bags: write as ``ros2 bag record -s mcap`` does on Jazzy; read, check, recover, convert.
 
 The format and the commands are described in docs/bags.md.
 """
@@ -16,7 +16,8 @@ from .recover import RecoverResult, recover
 from .writer import Topic, Writer
 
 __all__ = [
-    'BagCheck', 'BagError', 'BagInfo', 'ConvertResult', 'check_bag', 'convert', 'format_ns', 'BagMessage', 'BagMetadata', 'ReaderError', 'Reader', 'RecoverResult', 'Topic',
-    'TopicInfo', 'TopicSummary', 'Writer', 'WriterError', 'cdr_length', 'format_info', 'info', 'message_class',
-    'message_definition', 'normalize_type', 'parse_metadata', 'recover', 'trim', 'type_hash',
+    'BagCheck', 'BagError', 'BagInfo', 'BagMessage', 'BagMetadata', 'ConvertResult', 'ReaderError', 'Reader',
+    'RecoverResult', 'Topic', 'TopicInfo', 'TopicSummary', 'Writer', 'WriterError', 'cdr_length', 'check_bag',
+    'convert', 'format_info', 'format_ns', 'info', 'message_class', 'message_definition', 'normalize_type',
+    'parse_metadata', 'recover', 'trim', 'type_hash',
 ]

@@ -72,7 +72,7 @@ def bench_writer(messages: int = 200_000, compression: str = 'zstd', directory: 
             'bag_bytes': size, 'bytes_per_message': size / messages, 'topics': len(samples)}
 
 
-_PUBLISHER = r'''
+_PUBLISHER = r"""
 import sys, time
 import rclpy
 from rclpy.serialization import deserialize_message
@@ -99,7 +99,7 @@ while i < count:
     time.sleep(0.0005)
 print(count / (time.perf_counter() - t0), flush=True)
 time.sleep(2.0)
-'''
+"""
 
 
 def bench_recorder(rate: float = 20_000.0, seconds: float = 3.0, timeout: float = 60.0) -> dict[str, Any]:

@@ -111,7 +111,7 @@ def _connect(file: Path) -> sqlite3.Connection:
 
 
 def _definitions(db: sqlite3.Connection) -> dict[str, tuple[str, str]]:
-    """type -> (encoding, definition text) of the bag's message_definitions table (empty before Iron)."""
+    """Map each type to (encoding, definition text) of the bag's message_definitions table (empty before Iron)."""
     tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     if 'message_definitions' not in tables:
         return {}
@@ -196,7 +196,8 @@ def convert(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
                         start = ts
                     end = max(end, ts)
                     count += 1
-                merged_meta = _merged(_sqlite_meta(meta), list(topics.values()), count, start, end, target.name, out_dir)
+                merged_meta = _merged(_sqlite_meta(meta), list(topics.values()), count, start, end, target.name,
+                                      out_dir)
                 writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(merged_meta)})
                 writer.finish()
                 fh.flush()

@@ -244,6 +244,7 @@ class _Gen(CodeGen):
             msg = f'sequence of {t!r}'
             raise _Unsupported(msg)
 
+
 @cache
 def fast_decoder(cls: type) -> MessageDecoder | None:
     """The generated decoder of message class ``cls`` (little-endian CDR only), or None if it has none."""

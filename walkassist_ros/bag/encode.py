@@ -28,7 +28,10 @@ _ZEROS = bytes(8)
 
 
 class _Gen(CodeGen):
-    """Generates ``f(m, o, p) -> p``: append the CDR of ``m`` to list ``o`` from offset ``p`` (the payload starts at 4)."""
+    """Generates ``f(m, o, p) -> p``: append the CDR of ``m`` to list ``o`` from offset ``p``.
+
+    The payload starts at offset 4 (after the encapsulation header).
+    """
 
     def __init__(self) -> None:
         super().__init__({'Z': _ZEROS, 'PU': struct.Struct('<I').pack})

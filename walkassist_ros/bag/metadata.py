@@ -51,7 +51,7 @@ def _policy(value: Any) -> str:
 
 
 def qos_dicts(profiles: Iterable[Any]) -> list[QosDict]:
-    """QoS profiles (rclpy QoSProfile or dicts) as version-9 dicts (policy names in lower case)."""
+    """Convert QoS profiles (rclpy QoSProfile or dicts) to version-9 dicts (policy names in lower case)."""
     out: list[QosDict] = []
     for qos in profiles:
         get = qos.get if isinstance(qos, Mapping) else (lambda key, default=None, q=qos: getattr(q, key, default))

@@ -259,7 +259,7 @@ class Reader:
 
     @property
     def compression(self) -> str:
-        """The chunk compression(s) used ('' for none)."""
+        """The chunk compressions used, comma-separated ('' for none)."""
         names = sorted({ci.compression for f in self._files for ci in f.summary.chunk_indexes})
         return ','.join(names)
 

@@ -336,7 +336,8 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
             o = reader.deserialize(first)
             p, q = o.pose.pose.position, o.pose.pose.orientation
             values['initial_pose.x'], values['initial_pose.y'] = float(p.x), float(p.y)
-            values['initial_pose.theta'] = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+            values['initial_pose.theta'] = math.atan2(2.0 * (q.w * q.z + q.x * q.y),
+                                                      1.0 - 2.0 * (q.y * q.y + q.z * q.z))
             sources.append('initial pose from the first recorded odom')
     if params is not None:
         given = yaml_parameters(params)
@@ -686,7 +687,7 @@ class _Session:
                 if tm.handle.is_timer_ready():
                     tm.handle.call_timer()
                     tm.callback()
-        msg = 'the controller\'s timers stay ready: a timer of period 0 that is never cancelled?'
+        msg = "the controller's timers stay ready: a timer of period 0 that is never cancelled?"
         raise ReplayError(msg)
 
     def _next_due(self) -> int | None:
@@ -1012,7 +1013,8 @@ def _clock_ns(data: bytes) -> int:
 
 
 def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str], recorded_out: Mapping[str, str],
-         p: _Params, progress: ProgressFn | None, contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
+         p: _Params, progress: ProgressFn | None,
+         contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
     """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
     total = sum(reader.topics[t].message_count for t in (*feed, *recorded_out))
     step = max(1, total // 200)

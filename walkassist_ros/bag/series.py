@@ -11,7 +11,7 @@ wheel_states stamps), in walk time (s since the first wheel_states stamp):
 
 | key | from |
 |---|---|
-| x, y, z, theta, v, omega | odom (pose, yaw, twist); without odom, wheel_states integrated (eq. 14 inverted, on the slope of the parameters' terrain) |
+| x, y, z, theta, v, omega | odom (pose, yaw, twist); else wheel_states integrated (eq. 14 inverted, terrain's slope) |
 | tau_r, tau_l | wheel_torque_cmd effort (zero-order hold) |
 | K_r, K_l | guidance_status key-values (zero-order hold from each status's log time) |
 | F | user_force force.x (linear interpolation) |

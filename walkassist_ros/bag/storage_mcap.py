@@ -164,7 +164,8 @@ class McapWriter:
         """Write a schema record (closing the open chunk first); return its id (from 1)."""
         self.flush()
         self.schema_count += 1
-        rec = _record(OP_SCHEMA, _U16.pack(self.schema_count) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data)
+        rec = _record(OP_SCHEMA, _U16.pack(self.schema_count) + _str(name) + _str(encoding) + _U32.pack(len(data))
+                      + data)
         self._schemas.append(rec)
         self._write(rec)
         self._flush_os()

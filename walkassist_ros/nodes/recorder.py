@@ -11,11 +11,11 @@ SIGINT and SIGTERM close the bag cleanly (summary, 'rosbag2' record, metadata.ya
 after SIGKILL, ``walkassist bag recover`` completes it (at most the last
 ``flush_interval`` s lost).
 
-Parameters
+The parameters:
 
 | name | default | meaning |
 |---|---|---|
-| topics | every walker topic of topics.py, /diagnostics, /clock and /parameter_events | topics to record (relative names resolve in the node's namespace) |
+| topics | walker topics, /diagnostics, /clock, /parameter_events | topics to record (relative: node's namespace) |
 | output | '' | bag directory; '' gives ``walkassist_YYYY_MM_DD-HH_MM_SS`` in the working directory |
 | overwrite | false | replace an existing bag at ``output`` |
 | compression | zstd | chunk compression: zstd, lz4 or none |
@@ -270,7 +270,8 @@ def record(output: str | Path | None = None, topic_names: Sequence[str] | None =
     if node is None:
         msg = 'the recorder did not start'
         raise BagError(msg)
-    return RecordResult(node.path, node.writer.message_count, {t.name: t.message_count for t in node.writer.topics.values()})
+    counts = {t.name: t.message_count for t in node.writer.topics.values()}
+    return RecordResult(node.path, node.writer.message_count, counts)
 
 
 def main(args: list[str] | None = None) -> int:
