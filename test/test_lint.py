@@ -22,24 +22,8 @@ TEST_PATHS = ('test',)
 PENDING = (
     'walkassist_ros/nodes/mpc_controller.py',
     'walkassist_ros/nodes/can_sources.py',
-    'walkassist_ros/nodes/recorder.py',
     'walkassist_ros/can/driver.py',
     'walkassist_ros/can/emulator.py',
-    'walkassist_ros/cli.py',
-    'walkassist_ros/bag/bench.py',
-    'walkassist_ros/bag/decode.py',
-    'walkassist_ros/bag/encode.py',
-    'walkassist_ros/bag/metadata.py',
-    'walkassist_ros/bag/reader.py',
-    'walkassist_ros/bag/recover.py',
-    'walkassist_ros/bag/replay.py',
-    'walkassist_ros/bag/series.py',
-    'walkassist_ros/bag/storage_mcap.py',
-    'test/bag/test_recorder.py',
-    'test/bag/test_recover.py',
-    'test/can/test_driver.py',
-    'walkassist_ros/control/safety.py',
-    'test/control/test_safety.py',
 )
 #: ament's pep257 convention leaves out the missing-docstring checks; kept for the package, off for test/.
 _MISSING_DOCSTRINGS = ('D100', 'D101', 'D102', 'D103', 'D104', 'D105', 'D106', 'D107')

@@ -157,7 +157,7 @@ def test_error_warning_is_a_warning(rig: Rig) -> None:
 
 
 def test_classify_socketcan_error_frames() -> None:
-    """SocketCAN error classes and controller bits map to bus_off, error_passive, bus_error, restarted."""
+    """Error classes and controller bits of SocketCAN map to bus_off, error_passive, bus_error, restarted."""
     kinds = [k for k, _, _ in classify_error_frame(error_frame(bus_off=True, restarted=True))]
     assert kinds == ['bus_off', 'restarted']
     ack = classify_error_frame(can.Message(arbitration_id=0x20, is_error_frame=True, data=bytes(8)))

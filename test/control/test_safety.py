@@ -526,7 +526,7 @@ class Sequence:
         assert counts['max_clip'] == self.max_clip
 
     def command(self, t: float, tau_r: float, tau_l: float, hold: object) -> None:
-        """govern once and check the output against the invariant; then govern the output again."""
+        """Govern once and check the output against the invariant; then govern the output again."""
         p, tol = self.p, self.tol
         allowed = self.inv.allowed(t)
         assert self.gov.speeds(t) == (None if allowed is None else (allowed[0][0], allowed[1][0]))
@@ -601,7 +601,8 @@ _TORQUE = st.one_of(st.floats(-15.0, 15.0), st.sampled_from(
     + [('edge', which, end, eps) for which in ('outer', 'inner') for end in (0, 1)
        for eps in (-1e-6, 0.0, 0.0, 1e-6, -0.5, 0.5)]))
 _HOLD = st.sampled_from([False, True, 0, 1])
-_ADVANCE = st.one_of(st.floats(0.0, 0.06), st.sampled_from([0.0, 1e-3, 0.01, 0.1, 1.0, 30.0, -0.01, -0.05, -1.0, -100.0]))
+_ADVANCE = st.one_of(st.floats(0.0, 0.06),
+                     st.sampled_from([0.0, 1e-3, 0.01, 0.1, 1.0, 30.0, -0.01, -0.05, -1.0, -100.0]))
 _SPEEDS_OP = st.tuples(st.just('speeds'), _STAMP, _SPEED, _SPEED, _NOW)
 _SLOPE_OP = st.tuples(st.just('slope'), _STAMP, _FX, _NOW)
 _GOVERN_OP = st.tuples(st.just('govern'), _GOVERN_STAMP, _TORQUE, _TORQUE, _HOLD)
@@ -616,7 +617,7 @@ _STEP = st.sampled_from(['ok'] * 10 + ['skip', 'push', 'pull', 'hostile', 'hold'
 
 @st.composite
 def walks(draw: st.DrawFn) -> list[tuple]:
-    """Plausible walks (speeds, accelerometer and law (13) at 50-200 Hz), with occasional faults mixed in."""
+    """Draw a plausible walk: speeds, accelerometer and law 13 at 50-200 Hz, with occasional faults mixed in."""
     dt = draw(st.sampled_from([0.005, 0.01, 0.02]))
     v, dv, a = draw(st.floats(-0.5, 1.5)), draw(st.floats(-0.1, 0.1)), draw(st.floats(-1.0, 1.0))
     s = draw(st.floats(-0.15, 0.15))  # sin(heading) sin(slope)

@@ -195,7 +195,7 @@ def allowed_interval(w: float, envelope: Envelope, torque_limit: float,
 
 
 def _saturate(x: float, bound: float) -> float:
-    """x clamped to [-bound, bound]; NaN (which cannot arise from finite inputs here) gives 0."""
+    """Clamp x to [-bound, bound]; NaN (which cannot arise from finite inputs here) gives 0."""
     if x > bound:
         return bound
     if x < -bound:
