@@ -527,6 +527,7 @@ class _Session:
             overrides.append(Parameter('use_sim_time', value=True))
             overrides.append(Parameter('start_type_description_service', value=False))
             overrides.append(Parameter('pose_file', value=''))  # a replay starts where the session did
+            overrides.append(Parameter('odom.publish_tf', value=False))  # no /tf onto the domain
             self.node = MpcController(context=self.context, namespace=self.ns, enable_rosout=False,
                                       start_parameter_services=False, use_global_arguments=False,
                                       cli_args=['--ros-args', '-r', f'/clock:={self.ns}/clock'],
