@@ -23,3 +23,13 @@ def test_safety_doc_names_only_existing_tests() -> None:
     assert len(cited) >= 10, 'docs/safety.md cites too few tests'
     missing = [f'{f}::{t}' for f, t in cited if not (ROOT / f).is_file() or t not in _tests_of(ROOT / f)]
     assert not missing, missing
+
+
+def test_nodes_doc_lists_every_controller_and_governor_parameter() -> None:
+    """docs/nodes.md names every parameter of mpc_controller and of the safety governor."""
+    from walkassist_ros.nodes.governor import GOVERNOR_SPECS
+    from walkassist_ros.nodes.mpc_controller import NODE_SPECS
+
+    text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')
+    missing = [s.name for s in (*NODE_SPECS, *GOVERNOR_SPECS) if f'`{s.name}`' not in text]
+    assert not missing, missing
