@@ -26,7 +26,7 @@ from .metadata import BagMetadata, TopicInfo, parse_metadata, qos_from_string
 from .msgdefs import normalize_type
 from .storage_mcap import MAGIC, OP_FOOTER
 
-__all__ = ['BagInfo', 'BagMessage', 'Reader', 'TopicSummary', 'format_info', 'info', 'message_class']
+__all__ = ['BagInfo', 'BagMessage', 'Reader', 'TopicSummary', 'format_info', 'format_ns', 'info', 'message_class']
 
 _FOOTER = struct.Struct('<BQQQI')
 _TAIL = _FOOTER.size + len(MAGIC)
@@ -88,7 +88,7 @@ def _check_mcap(path: Path) -> None:
         raise ReaderError(msg)
     if len(tail) < _TAIL or tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
         msg = (f'{path}: unfinished or truncated (no footer: the recorder did not close it); '
-               f'run `{_RECOVER_HINT} {path.parent}` to complete it')
+               f'run `{_RECOVER_HINT} {path.parent}` to complete it (a new bag beside it; --in-place replaces it)')
         raise ReaderError(msg)
     _, length, summary_start, _, crc = _FOOTER.unpack(tail[:_FOOTER.size])
     if length != 20 or summary_start > size:
@@ -134,6 +134,9 @@ class Reader:
         if path.is_file():
             if path.name == 'metadata.yaml':
                 self.path = path = path.parent
+            elif path.suffix == '.db3':
+                msg = f'{path}: a sqlite3 bag file; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             else:
                 self.files = [path]
                 return
@@ -141,13 +144,19 @@ class Reader:
         if meta_file.is_file():
             try:
                 text = meta_file.read_text(encoding='utf-8')
-            except (OSError, UnicodeDecodeError) as err:
-                msg = f'{meta_file}: cannot read ({err})'
+            except UnicodeDecodeError as err:
+                msg = f'{meta_file}: not UTF-8 text (byte {err.object[err.start]:#04x} at offset {err.start})'
+                raise ReaderError(msg) from None
+            except OSError as err:
+                msg = f'{meta_file}: cannot read ({err.strerror or err})'
                 raise ReaderError(msg) from None
             if not text.strip():
                 msg = f'{meta_file}: the file is empty; run `{_RECOVER_HINT} {path}` to rebuild it'
                 raise ReaderError(msg)
             self.metadata = parse_metadata(text, str(meta_file))
+            if self.metadata.storage_identifier == 'sqlite3':
+                msg = f'{path}: a sqlite3 bag; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             if self.metadata.storage_identifier != 'mcap':
                 msg = f'{path}: storage {self.metadata.storage_identifier!r} is not supported (only mcap)'
                 raise ReaderError(msg)
@@ -165,6 +174,9 @@ class Reader:
             return
         mcaps = sorted(path.glob('*.mcap'))
         if not mcaps:
+            if any(path.glob('*.db3')):
+                msg = f'{path}: a sqlite3 bag; convert it to MCAP first: `walkassist bag convert {path}`'
+                raise ReaderError(msg)
             msg = f'{path}: not a bag (no metadata.yaml and no .mcap file)'
             raise ReaderError(msg)
         self.files = mcaps
@@ -247,7 +259,7 @@ class Reader:
 
     @property
     def compression(self) -> str:
-        """The chunk compression(s) used ('' for none)."""
+        """The chunk compressions used, comma-separated ('' for none)."""
         names = sorted({ci.compression for f in self._files for ci in f.summary.chunk_indexes})
         return ','.join(names)
 
@@ -263,7 +275,10 @@ class Reader:
         except BagError:
             raise
         except Exception as err:
-            msg = f'{f.path}: corrupt data ({type(err).__name__}: {err})'
+            what = 'a chunk fails its CRC' if type(err).__name__ == 'CRCValidationError' else \
+                f'damaged chunk data: {err}'
+            msg = (f'{f.path}: corrupt data ({what}); `walkassist bag check` names the damage, '
+                   '`walkassist bag recover` keeps every intact chunk')
             raise ReaderError(msg) from None
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
@@ -344,6 +359,13 @@ def info(path: str | os.PathLike[str]) -> BagInfo:
                        topics=topics)
 
 
+def format_ns(ns: int) -> str:
+    """Integer nanoseconds as seconds with all nine decimals, digit for digit (no float rounding)."""
+    sign = '-' if ns < 0 else ''
+    ns = abs(int(ns))
+    return f'{sign}{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}'
+
+
 def _size(n: int) -> str:
     value = float(n)
     for unit in ('B', 'KiB', 'MiB', 'GiB'):
@@ -362,9 +384,9 @@ def format_info(bag: BagInfo) -> str:
         f'Bag size:          {_size(sum(size for _, size in bag.files))}',
         f'Storage id:        {bag.storage}' + (f' (chunks: {bag.compression})' if bag.compression else ''),
         f'ROS Distro:        {bag.ros_distro or "-"}',
-        f'Duration:          {bag.duration_s:.3f} s',
-        f'Start:             {bag.start_ns * 1e-9:.9f} s ({bag.start_ns} ns)',
-        f'End:               {bag.end_ns * 1e-9:.9f} s ({bag.end_ns} ns)',
+        f'Duration:          {format_ns(bag.end_ns - bag.start_ns)} s',
+        f'Start:             {format_ns(bag.start_ns)} s ({bag.start_ns} ns)',
+        f'End:               {format_ns(bag.end_ns)} s ({bag.end_ns} ns)',
         f'Messages:          {bag.message_count}',
         'Topic information:',
     ]

@@ -226,45 +226,58 @@ def _coerce(spec: Any, value: Any) -> Any:
     return value
 
 
-def _flatten(prefix: str, data: Mapping[str, Any], out: dict[str, Any]) -> None:
-    for key, value in data.items():
-        name = f'{prefix}{key}'
-        if isinstance(value, Mapping):
-            _flatten(f'{name}.', value, out)
-        else:
-            out[name] = value
-
-
 def yaml_parameters(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parameters of mpc_controller in a ROS 2 parameter file (sections ``/**`` then ``[/]mpc_controller``)."""
-    import yaml
+    """Parameters of mpc_controller in a ROS 2 parameter file, read by ROS's own parser and applied as ROS does.
+
+    Every section that matches ``/mpc_controller`` (``/**``, ``mpc_controller``, ...) in file
+    order, a later one overriding an earlier one (walkassist_ros.rosparams). A parameter no
+    walker node declares is refused by name (ParameterError); a file without parameters for
+    mpc_controller is a ReplayError.
+    """
+    from walkassist_ros.rosparams import check_sections, node_parameters, parse_file
 
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except OSError as err:
-        msg = f'{path}: cannot read the parameter file ({err.strerror})'
-        raise ReplayError(msg) from None
-    except yaml.YAMLError as err:
-        msg = f'{path}: not YAML ({str(err).splitlines()[0]})'
-        raise ReplayError(msg) from None
-    if not isinstance(data, Mapping):
-        msg = f'{path}: not a ROS 2 parameter file (no mapping of node names)'
+    sections = parse_file(path)
+    check_sections(path, sections)
+    values = node_parameters(sections, 'mpc_controller')
+    if not values:
+        msg = f'{path}: no parameters for mpc_controller (no section /**, mpc_controller or a wildcard matching it)'
         raise ReplayError(msg)
-    out: dict[str, Any] = {}
-    sections = [k for k in data if k in ('/**', '**')] + \
-        [k for k in data if isinstance(k, str) and k.split('/')[-1] == 'mpc_controller']
-    if not sections:
-        msg = f'{path}: no section /** or mpc_controller with ros__parameters'
-        raise ReplayError(msg)
-    for key in sections:
-        body = data[key]
-        params = body.get('ros__parameters') if isinstance(body, Mapping) else None
-        if not isinstance(params, Mapping):
-            msg = f'{path}: section {key} has no ros__parameters mapping'
-            raise ReplayError(msg)
-        _flatten('', params, out)
-    return out
+    return values
+
+
+def _check_values(path: Path, values: Mapping[str, Any], specs: Mapping[str, Any]) -> None:
+    """The file's values against the controller's parameter types and ranges and the library's checks.
+
+    Raises ParameterError naming ``path`` (the controller would refuse the value without naming the file).
+    """
+    from walkassist_ros.control.errors import ParameterError
+    from walkassist_ros.rosparams import config_from_values, config_names
+
+    for name, value in values.items():
+        spec = specs[name]
+        default = spec.default
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = number
+        elif isinstance(default, str):
+            ok = isinstance(value, str)
+        else:
+            ok = isinstance(value, list)
+        if not ok:
+            msg = f'{path}: {name} must be of the type of its default {default!r}, got {value!r}'
+            raise ParameterError(msg)
+        low = -math.inf if spec.low is None else spec.low
+        high = math.inf if spec.high is None else spec.high
+        if number and not low <= value <= high:
+            unit = f' {spec.unit}' if spec.unit else ''
+            msg = f'{path}: {name} must lie in [{low:g}, {high:g}]{unit}, got {value!r}'
+            raise ParameterError(msg)
+    config_from_values(path, {k: v for k, v in values.items() if k in config_names()})
 
 
 def _python_value(value: Any) -> Any:
@@ -323,11 +336,13 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
             o = reader.deserialize(first)
             p, q = o.pose.pose.position, o.pose.pose.orientation
             values['initial_pose.x'], values['initial_pose.y'] = float(p.x), float(p.y)
-            values['initial_pose.theta'] = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+            values['initial_pose.theta'] = math.atan2(2.0 * (q.w * q.z + q.x * q.y),
+                                                      1.0 - 2.0 * (q.y * q.y + q.z * q.z))
             sources.append('initial pose from the first recorded odom')
     if params is not None:
         given = yaml_parameters(params)
         known = {k: v for k, v in given.items() if k in specs}
+        _check_values(Path(params), known, specs)
         if not known:
             msg = f'{params}: none of its parameters is a parameter of mpc_controller'
             raise ReplayError(msg)
@@ -341,6 +356,11 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
 # -------------------------------------------------------------------------------------------------
 # The replay
 # -------------------------------------------------------------------------------------------------
+
+def _still_clock() -> float:
+    """The guidance's step-budget clock in a replay: always 0 s (see ``_Session._freeze_step_budget``)."""
+    return 0.0
+
 
 def _msgtype(cls: Any) -> str:
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
@@ -507,11 +527,13 @@ class _Session:
             overrides.append(Parameter('use_sim_time', value=True))
             overrides.append(Parameter('start_type_description_service', value=False))
             overrides.append(Parameter('pose_file', value=''))  # a replay starts where the session did
+            overrides.append(Parameter('odom.publish_tf', value=False))  # no /tf onto the domain
             self.node = MpcController(context=self.context, namespace=self.ns, enable_rosout=False,
                                       start_parameter_services=False, use_global_arguments=False,
                                       cli_args=['--ros-args', '-r', f'/clock:={self.ns}/clock'],
                                       parameter_overrides=overrides)
             self.nodes.append(self.node)
+            self._freeze_step_budget()
             self.clock: Any = self.node.get_clock()
             self._ros_time = ClockType.ROS_TIME
             self.now_ns = self.clock.now().nanoseconds
@@ -666,7 +688,7 @@ class _Session:
                 if tm.handle.is_timer_ready():
                     tm.handle.call_timer()
                     tm.callback()
-        msg = 'the controller\'s timers stay ready: a timer of period 0 that is never cancelled?'
+        msg = "the controller's timers stay ready: a timer of period 0 that is never cancelled?"
         raise ReplayError(msg)
 
     def _next_due(self) -> int | None:
@@ -726,11 +748,23 @@ class _Session:
             msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
             raise ReaderError(msg) from None
 
+    def _freeze_step_budget(self) -> None:
+        """Give the controller's guidance a clock that stands still: no step is cut short by the machine's load.
+
+        The step budget (guidance.step_budget, on time.perf_counter) guards the live walker's
+        control period; in a replay it would make the output depend on how busy this machine
+        is, and a replay must give the same bytes for the same bag and parameters.
+        """
+        guidance = getattr(self.node, '_guidance', None)
+        if guidance is not None and hasattr(guidance, 'clock'):
+            guidance.clock = _still_clock
+
     def set_parameter(self, name: str, value: Any) -> None:
         """A recorded run-time parameter change."""
         from rclpy.parameter import Parameter
 
         result = self.node.set_parameters([Parameter(name, value=value)])
+        self._freeze_step_budget()  # a parameter change may have made a new Guidance
         self._timer_list = list(self.node.timers)  # a parameter callback may have made a timer
         if result and not result[0].successful:
             msg = f'recorded parameter change {name} = {value!r} refused by the controller: {result[0].reason}'
@@ -929,7 +963,11 @@ def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: A
             except (struct.error, UnicodeDecodeError):
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset}'
                 raise ReaderError(msg) from None
-            data = decompress(name, body, size)
+            try:
+                data = decompress(name, body, size)
+            except ReaderError as err:
+                msg = f'{path}: chunk at offset {ci.chunk_start_offset}: {err}'
+                raise ReaderError(msg) from None
             if crc and zlib.crc32(data) != crc:
                 msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (CRC mismatch)'
                 raise ReaderError(msg)
@@ -976,7 +1014,8 @@ def _clock_ns(data: bytes) -> int:
 
 
 def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str], recorded_out: Mapping[str, str],
-         p: _Params, progress: ProgressFn | None, contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
+         p: _Params, progress: ProgressFn | None,
+         contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
     """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
     total = sum(reader.topics[t].message_count for t in (*feed, *recorded_out))
     step = max(1, total // 200)

@@ -11,7 +11,9 @@ chunk.
 
 Scanning (:func:`scan`): reads records from the start of a file for as long as they
 are whole, including the records inside chunks, and stops at the first truncated
-or damaged one; what it found is what :mod:`recover` rewrites into a complete file.
+or damaged one (a quick look at a file being written). Checking and repairing a
+damaged file, past the damage, is :mod:`walkassist_ros.bag.check` and
+:mod:`walkassist_ros.bag.recover`.
 """
 
 from __future__ import annotations
@@ -162,7 +164,8 @@ class McapWriter:
         """Write a schema record (closing the open chunk first); return its id (from 1)."""
         self.flush()
         self.schema_count += 1
-        rec = _record(OP_SCHEMA, _U16.pack(self.schema_count) + _str(name) + _str(encoding) + _U32.pack(len(data)) + data)
+        rec = _record(OP_SCHEMA, _U16.pack(self.schema_count) + _str(name) + _str(encoding) + _U32.pack(len(data))
+                      + data)
         self._schemas.append(rec)
         self._write(rec)
         self._flush_os()

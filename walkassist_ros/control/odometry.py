@@ -21,8 +21,10 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
      clamp(phi_hat_i + dphibar_i, u_i - delta, u_i + delta) (delta [rad] one count) follows the
      speeds but never leaves the counts' cell, and its increments drive the pose: with exact
      speeds the counts' rounding never shows, with poor ones the error stays within a count.
-(O2) plausibility: |dphi_i - dphibar_i| <= max(|w_i,k|, |w_i,k-1|) dt / 2 + tol, else (an encoder
-     that jumped or was re-based) dphi_i = dphibar_i for that interval; positions missing: the same.
+(O2) plausibility: |dphi_i - dphibar_i| <= max(|w_i,k|, |w_i,k-1|) (dt / 2 + t_s) + tol, else (an
+     encoder that jumped or was re-based) dphi_i = dphibar_i for that interval; positions missing:
+     the same. t_s [s]: how far a stamp may lie from its measurement (a receive stamp of a frame
+     that waited: the positions are right, the interval the speeds are integrated over is not).
      After a gap dt > max_gap the speeds say nothing: the positions are used if |dphi_i| <=
      max_wheel_speed dt, else the interval is skipped.
 (O3) with dphi_i now the increments of phi_hat_i: ds = r (dphi_r + dphi_l) / 2 [m],
@@ -130,6 +132,9 @@ class OdometryParams:
     position_tolerance: float = 0.05
     #: Longest interval [s] over which the speeds are integrated (O2).
     max_gap: float = 1.0
+    #: How far [s] a sample's stamp may lie from the instant its positions were measured (O2): a
+    #: receive stamp of a frame that waited in a queue.
+    stamp_slack: float = 0.1
     #: Fastest possible wheel [rad/s] (positions after a long gap, O2).
     max_wheel_speed: float = 50.0
     #: Fuse the gyro's yaw rate when it is there.
@@ -157,7 +162,7 @@ class OdometryParams:
         """Validate: every value finite, lengths and times positive, noises >= 0."""
         positive = ('wheel_radius', 'half_track', 'max_gap', 'max_wheel_speed', 'gyro_max_age',
                     'disagreement_window')
-        nonneg = ('position_noise', 'heading_noise', 'track_stddev', 'resolution', 'position_tolerance',
+        nonneg = ('position_noise', 'heading_noise', 'track_stddev', 'resolution', 'position_tolerance', 'stamp_slack',
                   'gyro_noise', 'gyro_bias_stddev', 'gyro_bias_walk', 'standstill_speed', 'standstill_time',
                   'accel_filter',
                   'turn_rate_stddev')
@@ -380,9 +385,10 @@ class WheelGyroOdometry:
             if inc is not None:
                 self._step(t, dt, inc[0], inc[1], (w_r, w_l), still=inc[2])
                 moved = True
-            v = 0.5 * p.wheel_radius * (w_r + w_l)
-            k = dt / (p.accel_filter + dt) if p.accel_filter > 0 else 1.0
-            self.v_dot += k * ((v - self.v) / dt - self.v_dot)
+            if dt <= p.max_gap:  # no derivative across a gap
+                v = 0.5 * p.wheel_radius * (w_r + w_l)
+                k = dt / (p.accel_filter + dt) if p.accel_filter > 0 else 1.0
+                self.v_dot += k * ((v - self.v) / dt - self.v_dot)
         elif math.isfinite(dt):
             return False  # not newer: nothing changes
         elif phi is not None:  # the first sample: the sub-count estimate starts at the positions
@@ -428,7 +434,7 @@ class WheelGyroOdometry:
             d = phi[i] - prev[i]
             d -= _TWO_PI * round((d - pred[i]) / _TWO_PI)
             still = still and abs(d) <= 0.5 * p.resolution
-            allowed = 0.5 * max(abs(w[i]), abs(w0[i])) * dt + p.position_tolerance
+            allowed = max(abs(w[i]), abs(w0[i])) * (0.5 * dt + p.stamp_slack) + p.position_tolerance
             if abs(d - pred[i]) > allowed:
                 self.jumps += 1
                 self.speed_intervals += 1

@@ -27,11 +27,13 @@ Parameters
         returns the library's ParameterError text as the reason.
 
 Diagnostics
-    ``Diagnostics(node, hardware_id='')``  a DiagnosticArray publisher on /diagnostics.
+    ``Diagnostics(node, hardware_id='', *, period=1.0)``  a DiagnosticArray publisher on /diagnostics,
+        as diagnostic_updater publishes: every status carries ``hardware_id`` (default: the node's
+        name), and all statuses go out at least once per ``period`` [s, node clock] besides on change.
         ``set(what, level, message, values=None) -> bool`` keeps the status
         ``'<node>: <what>'`` and publishes at once when its level or message changed
-        (returns True then; cheap otherwise); ``publish()`` publishes all statuses (call it
-        periodically); ``level(what)``, ``message(what)``, ``statuses()``.
+        (returns True then; cheap otherwise); ``publish()`` publishes all statuses;
+        ``level(what)``, ``message(what)``, ``statuses()``.
         Levels: ``OK, WARN, ERROR, STALE`` (module constants, bytes as in DiagnosticStatus).
     ``make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus``.
 
@@ -449,7 +451,14 @@ def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any]
 
 
 class Diagnostics:
-    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and on demand.
+    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and each period.
+
+    As diagnostic_updater does: each status has a ``hardware_id`` (the one given, else the node's
+    name), and a timer on the node's clock publishes all statuses every ``period`` s (1 s,
+    diagnostic_updater's default), besides the publications on change, so that a late listener or
+    diagnostic_aggregator sees every status within a period and never marks a quiet node stale.
+    On simulated time the period is simulated too (deterministic under replay). ``period=None``:
+    no timer, for a node whose own timer calls ``publish()`` once a second.
 
     ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
     may call it at its sample rate. Messages are meant to be stable (a reason, not a
@@ -461,10 +470,10 @@ class Diagnostics:
     """
 
     def __init__(self, node: Node, hardware_id: str = '', *, min_interval: float = 0.1,
-                 log_interval: float = 5.0) -> None:
-        """Create the /diagnostics publisher of ``node``."""
+                 log_interval: float = 5.0, period: float | None = 1.0) -> None:
+        """Create the /diagnostics publisher of ``node`` and its ``period`` [s] timer."""
         self._node = node
-        self._hardware_id = hardware_id
+        self._hardware_id = hardware_id or node.get_name()
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
         self._state: dict[str, tuple[bytes, str, Mapping[str, Any] | None]] = {}
         self._min_interval = min_interval
@@ -475,6 +484,16 @@ class Diagnostics:
         #: Publications made and changes that waited for the rate limit.
         self.published = 0
         self.deferred = 0
+        if period is not None:
+            if not (math.isfinite(period) and period > 0.0):
+                msg = f'diagnostics period must be > 0 s, got {period!r}'
+                raise ValueError(msg)
+            node.create_timer(period, self.publish)
+
+    @property
+    def hardware_id(self) -> str:
+        """The hardware_id of every status."""
+        return self._hardware_id
 
     def name(self, what: str) -> str:
         """The status name for ``what``."""
@@ -664,14 +683,54 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
              executor_cls: Callable[..., rclpy.executors.Executor] = SingleThreadedExecutor) -> int:
     """``main()`` of a node: rclpy.init(args), spin ``node_cls()``, clean shutdown; exit code.
 
-    A ParameterError raised by the node's constructor (bad parameter file) is
-    logged and gives exit code 2.
+    The node script's error boundary: a bad input (a parameter file rcl cannot parse, a
+    parameter the node refuses, an invalid name) is one line on stderr and exit code 2;
+    an unexpected error is one line with the hint ``--verbose for the traceback`` (the
+    traceback follows when ``--verbose`` is among the arguments before ``--ros-args``),
+    exit code 1.
     """
-    rclpy.init(args=None if args is None else list(args))
+    import re
+    import sys
+    import traceback
+
+    import rclpy.exceptions
+    from rclpy._rclpy_pybind11 import RCLError
+
+    argv = list(sys.argv[1:] if args is None else args)
+    verbose = '--verbose' in (argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv)
+    name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(node_cls, '__name__', 'node')).lower()
+
+    def fail(text: str, code: int) -> int:
+        if verbose and code == 1:
+            traceback.print_exc()
+        text = ' '.join(re.sub(r', at \S+:\d+', '', text).split())
+        hint = ' (--verbose for the traceback)' if code == 1 and not verbose else ''
+        print(f'{name}: {"error" if code == 2 else "internal error"}: {text}{hint}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return code
+
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    for i, arg in enumerate(ros_args[:-1]):
+        if arg == '--params-file':  # parsed here first: rcl would log a second line about it
+            from walkassist_ros.rosparams import parse_file
+
+            try:
+                parse_file(ros_args[i + 1])
+            except ParameterError as err:
+                return fail(f'cannot start: {err}', 2)
+    try:
+        rclpy.init(args=None if args is None else list(args))
+    except RCLError as err:
+        return fail(f'cannot start: {err}', 2)
     try:
         node = node_cls()
-    except ParameterError as err:
-        rclpy.logging.get_logger('walkassist_ros').error(f'cannot start: {err}')
-        rclpy.try_shutdown()
-        return 2
-    return spin_nodes([node], executor_cls())
+    except (ParameterError, rclpy.exceptions.ParameterException, rclpy.exceptions.InvalidParameterException,
+            rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException,
+            rclpy.exceptions.NameValidationException) as err:
+        return fail(f'cannot start: {err}', 2)
+    except Exception as err:  # noqa: BLE001 - the boundary
+        return fail(f'cannot start: {type(err).__name__}: {err}', 1)
+    try:
+        return spin_nodes([node], executor_cls())
+    except Exception as err:  # noqa: BLE001 - the boundary
+        return fail(f'{type(err).__name__}: {err}', 1)

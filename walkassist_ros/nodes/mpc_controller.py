@@ -17,6 +17,10 @@ publishes the diagnostics and runs the step itself when no wheel state came for 
 than a period. A new route is stepped on the next sample. The torque callback is cheap:
 odometry, one ``GainSchedule.gains(t)`` lookup and ``torque_law``.
 
+Frames: ``odom`` and ``base_link`` with ``frame_prefix`` in front (so that two walkers share a TF
+tree); with ``odom.publish_tf`` each odom message goes out as odom -> base_link on /tf too
+(:mod:`walkassist_ros.nodes.odom_tf`).
+
 Safety (every input is checked: finite, in range, fresh by the age of its stamp on the
 node clock):
 
@@ -84,6 +88,7 @@ from walkassist_ros.nodes.common import (
     to_time_msg,
     yaw_quaternion,
 )
+from walkassist_ros.nodes.odom_tf import OdomTfBroadcaster, make_odom_tf
 
 __all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
 
@@ -146,6 +151,10 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('async_step', True, 'run the guidance step in its own callback after the torque of the slot '
               'sample is out (that sample keeps the previous gains); false: inline before it, as walkassist sim'),
     ParamSpec('plan.samples', 20, 'poses of the predicted plan (nav_msgs/Path)', '', 2, 1000),
+    ParamSpec('odom.publish_tf', True, 'publish odom -> base_link on /tf with each odom message (as '
+              "diff_drive_controller's enable_odom_tf)", read_only=True),
+    ParamSpec('frame_prefix', '', "put in front of the odom and base_link frame ids (e.g. 'walker1/'), as "
+              "robot_state_publisher's frame_prefix", read_only=True, check=topics.check_frame_prefix),
 )
 
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
@@ -198,6 +207,9 @@ class MpcController(Node):
         self._force_reason = 'no user_force yet'
         self._alpha = self._map_slope(self._odom.y)
         self._imu_stamp: float | None = None
+        self._fx_lagged: float | None = None  # f_x through the v_dot estimate's filter [m/s^2]
+        self._fx_t = -math.inf
+        self._acc: float | None = None  # the latest finite difference of the speed [m/s^2] (None: none yet)
         self._imu_ok = False
         self._imu_reason = 'no imu yet'
         self._wheel_ok = False
@@ -229,15 +241,21 @@ class MpcController(Node):
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, topics.CONTROL_QOS)
         # the 200 Hz outputs are filled in place and published (publish serializes at once): building
         # a JointState or Odometry with its nested defaults costs more than the torque law
+        self._frame_odom = topics.prefixed(str(values['frame_prefix']), topics.FRAME_ODOM)
+        self._frame_base = topics.prefixed(str(values['frame_prefix']), topics.FRAME_BASE)
         self._cmd_msg = JointState()
-        self._cmd_msg.header.frame_id = topics.FRAME_BASE
+        self._cmd_msg.header.frame_id = self._frame_base
         self._cmd_msg.name = list(topics.WHEEL_NAMES)
         self._plan_msg = Path()
-        self._plan_msg.header.frame_id = topics.FRAME_ODOM
+        self._plan_msg.header.frame_id = self._frame_odom
         self._plan_poses: list[PoseStamped] = []
         self._odom_msg = Odometry()
-        self._odom_msg.header.frame_id = topics.FRAME_ODOM
-        self._odom_msg.child_frame_id = topics.FRAME_BASE
+        self._odom_msg.header.frame_id = self._frame_odom
+        self._odom_msg.child_frame_id = self._frame_base
+        self._odom_tf: OdomTfBroadcaster | None = None
+        if values['odom.publish_tf']:
+            self._odom_tf, why = make_odom_tf(self, self._frame_odom, self._frame_base)
+            self.diagnostics.set('tf', OK if self._odom_tf is not None else WARN, why)
         self._plan_pub = self.create_publisher(Path, topics.PLAN, topics.CONTROL_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
         # force and imu first: an executor that finds all three ready takes them in this order, so a
@@ -321,6 +339,7 @@ class MpcController(Node):
             heading_noise=float(v['odom.heading_noise']), track_stddev=float(v['odom.track_stddev']),
             resolution=counts_resolution(int(v['odom.encoder_counts'])),
             position_tolerance=float(v['odom.position_tolerance']), max_gap=10.0 * self._max_age_wheel,
+            stamp_slack=self._max_age_wheel,
             max_wheel_speed=self._max_wheel_speed, use_gyro=bool(v['odom.gyro']),
             gyro_noise=float(v['odom.gyro_noise']), gyro_bias_stddev=float(v['odom.gyro_bias_stddev']),
             gyro_bias_walk=float(v['odom.gyro_bias_walk']), gyro_max_age=self._max_age_imu,
@@ -477,8 +496,8 @@ class MpcController(Node):
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         frame = msg.header.frame_id.lstrip('/')
         reason = None
-        if frame not in ('', topics.FRAME_ODOM):
-            reason = f'initialpose in frame {frame!r}: only {topics.FRAME_ODOM!r} (or empty) is accepted'
+        if frame not in ('', self._frame_odom):
+            reason = f'initialpose in frame {frame!r}: only {self._frame_odom!r} (or empty) is accepted'
         elif check_finite('initialpose', (p.x, p.y, q.x, q.y, q.z, q.w)) is not None:
             reason = 'initialpose not finite'
         elif max(abs(p.x), abs(p.y)) > 1e4 or abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-3:
@@ -545,11 +564,10 @@ class MpcController(Node):
             reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
         with self._lock:
             if reason is None:
-                o = self._odom
                 if not self._imu_ok:
                     self._slope.reset()
-                self._alpha = self._slope.update(to_sec(msg.header.stamp), a.x, a.y, a.z, o.theta, o.v_dot, o.v,
-                                                 o.omega)
+                    self._fx_lagged = None
+                self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
                 self._imu_stamp = to_sec(msg.header.stamp)
                 if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
                     self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
@@ -558,6 +576,36 @@ class MpcController(Node):
                 self._imu_ok, self._imu_reason = True, 'ok'
             else:
                 self._set_imu_bad(reason)
+
+    def _update_slope(self, t: float, fx: float, fy: float, fz: float, acc: float | None) -> None:
+        """An imu reading at t [s] (specific force [m/s^2]) into the slope estimate, with the freshest v_dot.
+
+        The accelerometer reads the walker's own acceleration at once, the v_dot estimate
+        (finite differences of the wheel speeds through a first-order filter of accel_filter)
+        with the filter's lag: f_x goes through the same filter, so that the two cancel in
+        f_x - v_dot (else the start of a push reads as a slope and gravity compensation pushes).
+        Until the wheel speeds give a finite difference ``acc`` [m/s^2] (None) the slope is the
+        terrain map's. The estimate (re)starts at the first reading with one: from the raw
+        reading and ``acc`` when the walker moves; from the map when it stands, the part of f_x that the map does not explain
+        seeding v_dot (a push that has just begun shows in the accelerometer before the wheel
+        speeds show it); the filters then converge on the measurement.
+        """
+        o = self._odom
+        if acc is None:
+            self._alpha = self._map_slope(o.y)
+            return
+        if self._fx_lagged is None or not t > self._fx_t:
+            self._fx_lagged, self._fx_t = fx, t
+            self._slope.reset()
+            standing = abs(o.v) < self._config.guidance.standstill_speed
+            o.v_dot = fx - self._config.robot.gravity * math.sin(o.theta) * math.sin(self._map_slope(o.y)) \
+                if standing else acc
+            self._alpha = self._slope.update(t, fx, fy, fz, o.theta, o.v_dot, o.v, o.omega)
+            return
+        dt = t - self._fx_t
+        self._fx_lagged += (dt / (self._accel_tau + dt) if self._accel_tau > 0 else 1.0) * (fx - self._fx_lagged)
+        self._fx_t = t
+        self._alpha = self._slope.update(t, self._fx_lagged, fy, fz, o.theta, o.v_dot, o.v, o.omega)
 
     def _set_imu_bad(self, reason: str) -> None:
         self._imu_ok, self._imu_reason = False, reason
@@ -610,7 +658,11 @@ class MpcController(Node):
             positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else None
             if self._resume is not None and positions is not None:
                 self._try_resume(positions)
+            v_prev, t_prev = self._odom.v, self._odom.stamp
             self._odom.update(stamp, positions, (w_r, w_l))
+            dt = stamp - t_prev
+            known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
+            self._acc = (self._odom.v - v_prev) / dt if known else None
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')
@@ -863,7 +915,7 @@ class MpcController(Node):
         n = len(pred['t'])
         while len(poses) < n:
             ps = PoseStamped()
-            ps.header.frame_id = topics.FRAME_ODOM
+            ps.header.frame_id = self._frame_odom
             poses.append(ps)
         rows = [row for row in zip(pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
                                    pred['theta'].tolist()) if all(map(math.isfinite, row))]
@@ -903,6 +955,8 @@ class MpcController(Node):
         tcov[35] = var_w
         msg.twist.covariance = tcov
         self._odom_pub.publish(msg)
+        if self._odom_tf is not None:
+            self._odom_tf.publish(msg)
 
 
 def main(args: Sequence[str] | None = None) -> int:
