@@ -332,7 +332,7 @@ def test_a_moment_of_stillness_is_no_standstill() -> None:
 
 
 def test_twist_from_the_drives_and_the_gyro() -> None:
-    """v from the wheel speeds; omega leans on a good gyro when it is there, and its variance shrinks."""
+    """The speed from the wheels; omega leans on a good gyro when it is there, and its variance shrinks."""
     odo = WheelGyroOdometry(replace(PARAMS, gyro_noise=1e-5, gyro_bias_stddev=1e-4), FlatGround())
     odo.update(0.0, (0.0, 0.0), (5.0, 5.0))
     assert odo.v == pytest.approx(5.0 * R) and odo.omega == 0.0

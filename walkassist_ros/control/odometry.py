@@ -58,9 +58,10 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
 (O9) zero-velocity update at a standstill: the gyro then measures its bias, z = dth_g / dt with
      variance R = sigma_g^2 / dt; S = P_bb + R, k = P[:, b] / S, s += k (z - b_g),
      P <- P - k P[b, :], refused beyond a 3-sigma gate (z - b_g)^2 > 9 S; the heading (and
-     position) errors that the bias caused are corrected through their correlation with it. In motion the bias is left alone: a wrong track or a
-     slipping wheel gives a wheel/gyro disagreement proportional to the turn rate, which a bias
-     estimated from moving data would absorb (and so turn the gyro's heading wrong).
+     position) errors that the bias caused are corrected through their correlation with it. In
+     motion the bias is left alone: a wrong track or a slipping wheel gives a wheel/gyro
+     disagreement proportional to the turn rate, which a bias estimated from moving data would
+     absorb (and so turn the gyro's heading wrong).
 (O10) disagreement: d = dth_w - g, windowed with the time constant tau [s]: W <- e^{-dt/tau} W +
      dth_w, Gs <- e^{-dt/tau} Gs + g; rate delta_f = (W - Gs) / tau [rad/s] (the rounding of the
      counts telescopes out of the sums); turn ratio W / Gs (the factor by which the wheels

@@ -141,7 +141,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('odom.gyro_noise', 5e-4, "the gyro's angle random walk", 'rad/s/sqrt(Hz)', 0.0, 1.0),
     ParamSpec('odom.gyro_bias_stddev', 1e-3, 'standard deviation of the gyro bias before the first standstill',
               'rad/s', 0.0, 1.0),
-    ParamSpec('odom.gyro_bias_walk', 1e-5, "random walk of the gyro bias", 'rad/s/sqrt(s)', 0.0, 1.0),
+    ParamSpec('odom.gyro_bias_walk', 1e-5, 'random walk of the gyro bias', 'rad/s/sqrt(s)', 0.0, 1.0),
     ParamSpec('odom.disagreement_window', 1.0, 'time constant of the wheel/gyro disagreement window', 's',
               0.01, 600.0),
     ParamSpec('odom.disagreement_warn', 0.005, 'wheel/gyro disagreement rate beyond which /diagnostics warns '
@@ -728,8 +728,9 @@ class MpcController(Node):
     def _report_odometry(self) -> None:
         """The wheel/gyro agreement on /diagnostics (``odometry``): WARN beyond odom.disagreement_warn."""
         d = self._odom.disagreement()
-        values = {'disagreement': d.rate, 'disagreement_expected': d.expected, 'turn_ratio': d.ratio, 'gyro': d.gyro, 'gyro_bias': d.bias,
-                  'gyro_bias_stddev': d.bias_stddev, 'position_jumps': d.jumps, 'speed_intervals': d.speed_intervals,
+        values = {'disagreement': d.rate, 'disagreement_expected': d.expected, 'turn_ratio': d.ratio,
+                  'gyro': d.gyro, 'gyro_bias': d.bias, 'gyro_bias_stddev': d.bias_stddev, 'position_jumps': d.jumps,
+                  'speed_intervals': d.speed_intervals,
                   'heading_stddev': math.sqrt(max(float(self._odom.P[2, 2]), 0.0))}
         # hysteresis: WARN beyond odom.disagreement_warn, OK again below half of it
         limit = self._disagreement_warn * (0.5 if self._odom_warned else 1.0)
