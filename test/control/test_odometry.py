@@ -209,6 +209,28 @@ def test_a_position_jump_is_bridged_by_the_speeds() -> None:
     assert pos < 1e-4 and abs(head) < 1e-4
 
 
+def test_late_stamps_do_not_make_positions_jumps() -> None:
+    """Frames that waited in a queue and came in a burst (receive stamps 0.5 ms apart): the positions still count.
+
+    Found on wall-clock runs through the CAN nodes (a loaded machine): refused as jumps, the
+    positions were replaced by the speeds over the stamps' interval, and each such sample lost
+    most of a frame's motion for good (odometry errors of 5-130 mm).
+    """
+    walk = true_walk(walking, s_path, 12.0)
+    stamps = walk.t.copy()
+    for k in range(100, len(stamps) - 20, 100):  # every 0.5 s, five 10 ms frames delivered at once
+        stamps[k:k + 10:2] = walk.t[k + 8] + 0.0005 * np.arange(5)
+    late = WheelGyroOdometry(EXACT, FlatGround(), *walk.pose[0])
+    strict = WheelGyroOdometry(replace(EXACT, stamp_slack=0.0), FlatGround(), *walk.pose[0])
+    for k in range(0, len(walk.t), 2):
+        for odo in (late, strict):
+            odo.update(stamps[k], tuple(walk.phi[k]), tuple(walk.w[k]))
+    pos, head = end_error(late, walk)
+    pos_strict, _ = end_error(strict, walk)
+    assert late.jumps == 0 and pos < 1e-5 and abs(head) < 1e-9
+    assert strict.jumps > 0 and pos_strict > 0.01
+
+
 def test_missing_or_non_finite_positions_use_the_speeds() -> None:
     """No positions (or NaN ones): the speeds' trapezoid, exact for speeds that hold."""
     walk = true_walk(walking, lambda t: 0.2, 5.0)
