@@ -167,6 +167,9 @@ def _act(rig: Rig, action: tuple[Any, ...]) -> None:
     d._on_timer()
 
 
+#: Slack [s] between the driver's clock and a frame's log time at the speed-age bound.
+CLOCK_SLACK = 1e-3
+
 def _check(rig: Rig, oracle: SafetyGovernor, start: int) -> None:
     """Replay the log from ``start``: measurements feed the reference, frames are checked against it."""
     latest: tuple[float, float, float] | None = None
@@ -190,9 +193,13 @@ def _check(rig: Rig, oracle: SafetyGovernor, start: int) -> None:
             for frame in (r, l):
                 assert abs(frame.torque) <= LIMIT + TOL, (t, frame)
                 assert not frame.hold or frame.torque == 0.0, ('hold with torque', t, frame)
-            if latest is None or t - latest[0] > SPEED_MAX_AGE:
-                assert r.torque == 0.0 and l.torque == 0.0 and r.hold and l.hold, ('unknown speed', t, latest, r, l)
+            age = math.inf if latest is None else t - latest[0]
+            unknown = r.torque == 0.0 and l.torque == 0.0 and r.hold and l.hold
+            if age > SPEED_MAX_AGE + CLOCK_SLACK:
+                assert unknown, ('unknown speed', t, latest, r, l)
                 continue
+            if unknown and age > SPEED_MAX_AGE - CLOCK_SLACK:
+                continue  # at the bound: the driver's clock and the frame's log time differ by microseconds
             env = oracle.envelope(t)
             if rig.mode is Mode.PASSIVE:
                 assert (env.lo, env.hi) == (0.0, 0.0)
@@ -202,7 +209,7 @@ def _check(rig: Rig, oracle: SafetyGovernor, start: int) -> None:
                 elif w < -STANDSTILL:
                     assert frame.torque >= env.lo - TOL, ('drives backward', t, w, env, frame)
                 else:
-                    assert env.lo - TOL <= frame.torque <= env.hi + TOL, ('standing', t, w, env, frame)
+                    assert env.stand_lo - TOL <= frame.torque <= env.stand_hi + TOL, ('standing', t, w, env, frame)
     assert not pending, pending
 
 

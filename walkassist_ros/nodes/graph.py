@@ -199,7 +199,8 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
 
             recorder = Recorder(context=ctx, parameter_overrides=[
                 Parameter('output', value=str(record)), Parameter('overwrite', value=bool(record_overwrite)),
-                Parameter('topics', value=list(DEFAULT_TOPICS)), sim_time])
+                Parameter('topics', value=list(DEFAULT_TOPICS)), sim_time,
+                Parameter('publish_time', value='receive' if executor == 'events' else 'source')])
             nodes.append(recorder)
             ex.add_node(recorder)
             deadline = time.perf_counter() + 10.0

@@ -84,6 +84,9 @@ def _specs() -> list[ParamSpec]:
                   read_only=True),
         ParamSpec('discovery_period', 0.5, 'how often topics of unknown type are looked up', 's', low=0.01,
                   high=60.0),
+        ParamSpec('publish_time', 'source', "a message's publish_time in the bag: source = the DDS source "
+                  'timestamp (as rosbag2 Jazzy records), receive = the log time (for rclpy\'s EventsExecutor, '
+                  'which cannot hand a callback the message info)', choices=('source', 'receive'), read_only=True),
     ]
 
 
@@ -110,6 +113,7 @@ class Recorder(Node):
         super().__init__(node_name, **kwargs)
         values = declare_parameters(self, _specs())
         names = [str(t) for t in values['topics'] if str(t)]
+        self._source_times = values['publish_time'] == 'source'
         if not names:
             msg = 'parameter topics: at least one topic is needed'
             raise ParameterError(msg)
@@ -161,8 +165,13 @@ class Recorder(Node):
         self._types[name] = msgtype
         self.received[name] = 0
         self._classes[name] = cls
-        self._subs[name] = self.create_subscription(
-            cls, name, lambda data, info, topic=name: self._on_message(topic, data, info), qos, raw=True)
+        if self._source_times:
+            def callback(data: bytes, info: Mapping[str, Any], topic: str = name) -> None:
+                self._on_message(topic, data, info)
+        else:
+            def callback(data: bytes, topic: str = name) -> None:  # type: ignore[misc]
+                self._on_message(topic, data, {})
+        self._subs[name] = self.create_subscription(cls, name, callback, qos, raw=True)
 
     def _discover(self) -> None:
         if not self._pending:
@@ -204,7 +213,7 @@ class Recorder(Node):
                 if taken is None:
                     break
                 now = clock.get_now().nanoseconds
-                write(topic, now, taken[0], taken[1].get('source_timestamp') or now)
+                write(topic, now, taken[0], (taken[1].get('source_timestamp') if self._source_times else None) or now)
                 n += 1
         self.received[topic] += n
 
