@@ -65,8 +65,7 @@ def test_odometry_through_the_can_nodes_is_within_2_mm_with_4096_counts(tmp_path
     from walkassist_ros.bag import Reader
     from walkassist_ros.nodes.graph import run_graph
 
-    # the single-threaded executor: recording on the EventsExecutor fails on main at 832d944 (SystemError)
-    r = run_graph('s_shape', executor='single', timeout=240.0, channel=unique_channel('test-odom'), hardware='can',
+    r = run_graph('s_shape', executor='events', timeout=180.0, channel=unique_channel('test-odom'), hardware='can',
                   record=tmp_path / 'session',
                   mock_overrides=[Parameter('sensors.encoder_counts', value=COUNTS)])
     assert r.goal_reached, r.message

@@ -27,8 +27,7 @@ COUNTS = 4096
 
 def _track_off(gyro: bool, record: Path | None = None) -> GraphResult:
     """The turn-around route with the plant's half track 3 % off, 4096 counts, a noisy gyro; gyro fused or not."""
-    # the single-threaded executor: recording on the EventsExecutor fails on main at 832d944 (SystemError)
-    return run_graph('turn_around', executor='single', timeout=240.0, record=record, mock_overrides=[
+    return run_graph('turn_around', executor='events', timeout=180.0, record=record, mock_overrides=[
         Parameter('plant.half_track_scale', value=1.03), Parameter('sensors.encoder_counts', value=COUNTS),
         Parameter('sensors.gyro_noise', value=0.005)], controller_overrides=[Parameter('odom.gyro', value=gyro)])
 
