@@ -19,12 +19,7 @@ PACKAGE_PATHS = ('walkassist_ros', 'launch', 'setup.py')
 TEST_PATHS = ('test',)
 #: Files that other engineers (and the lead) were rewriting when the lint tests came (issue 10); their
 #: violations are listed for the lead, who lints them after merging and then empties this tuple.
-PENDING = (
-    'walkassist_ros/nodes/mpc_controller.py',
-    'walkassist_ros/nodes/can_sources.py',
-    'walkassist_ros/can/driver.py',
-    'walkassist_ros/can/emulator.py',
-)
+PENDING: tuple[str, ...] = ()
 #: ament's pep257 convention leaves out the missing-docstring checks; kept for the package, off for test/.
 _MISSING_DOCSTRINGS = ('D100', 'D101', 'D102', 'D103', 'D104', 'D105', 'D106', 'D107')
 

@@ -170,6 +170,7 @@ def _act(rig: Rig, action: tuple[Any, ...]) -> None:
 #: Slack [s] between the driver's clock and a frame's log time at the speed-age bound.
 CLOCK_SLACK = 1e-3
 
+
 def _check(rig: Rig, oracle: SafetyGovernor, start: int) -> None:
     """Replay the log from ``start``: measurements feed the reference, frames are checked against it."""
     latest: tuple[float, float, float] | None = None

@@ -838,7 +838,8 @@ class WalkerBus:
     def _slope_reading(self, now: float) -> SlopeReading:
         st = self._primary(SLOPE)
         if st is None:
-            return SlopeReading(math.nan, math.nan, math.nan, math.nan, False, 'slope sensor not watched by this driver')
+            return SlopeReading(math.nan, math.nan, math.nan, math.nan, False,
+                                'slope sensor not watched by this driver')
         reason = self._invalid_reason(SLOPE, st, now)
         if st.values is None or st.last_rx is None:
             return SlopeReading(math.nan, math.nan, math.nan, math.nan, False, reason)

@@ -283,8 +283,8 @@ class WalkerEmulator:
                 vals[d.torque_limited] = 0
             elif tx.role == 'heartbeat':
                 name = 'Fault' if fault_state else ('SafeStop' if trip else 'Operational')
-                vals[d.state] = self._state_values.get(tx.device, {}).get(name, {'Operational': 1, 'SafeStop': 2,
-                                                                                   'Fault': 3}[name])
+                default = {'Operational': 1, 'SafeStop': 2, 'Fault': 3}[name]
+                vals[d.state] = self._state_values.get(tx.device, {}).get(name, default)
         elif tx.device == FORCE:
             f = lay.force
             try:

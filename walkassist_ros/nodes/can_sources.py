@@ -227,7 +227,7 @@ class CanLink:
                 pass
 
     def _updated(self, device: str, reading: Any) -> None:
-        """WalkerBus on_update (Notifier thread): hand the reading on (valid or not), wake the node if valid."""
+        """Take a WalkerBus reading (on_update, Notifier thread) on, valid or not; wake the node if valid."""
         if self._on_update is not None:
             self._on_update(device, reading)
         if getattr(reading, 'valid', False):

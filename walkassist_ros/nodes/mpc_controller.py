@@ -124,7 +124,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('accel_filter', 0.05, 'time constant of the v_dot estimate used to compensate the imu', 's',
               0.0, 10.0),
     ParamSpec('slope_filter', 0.05, 'time constant of the low-pass filter on the imu slope estimate (breaks the '
-              'loop through gravity compensation and the walker\'s own acceleration)', 's', 0.0, 10.0),
+              "loop through gravity compensation and the walker's own acceleration)", 's', 0.0, 10.0),
     ParamSpec('odom.decimation', 5, 'publish odom on every n-th wheel-state sample (5: 40 Hz at 200 Hz samples)', '',
               1, 1000),
     ParamSpec('odom.position_noise', 0.01, 'distance drift of the wheels (slip, radius): standard deviation per '
@@ -586,9 +586,9 @@ class MpcController(Node):
         f_x - v_dot (else the start of a push reads as a slope and gravity compensation pushes).
         Until the wheel speeds give a finite difference ``acc`` [m/s^2] (None) the slope is the
         terrain map's. The estimate (re)starts at the first reading with one: from the raw
-        reading and ``acc`` when the walker moves; from the map when it stands, the part of f_x that the map does not explain
-        seeding v_dot (a push that has just begun shows in the accelerometer before the wheel
-        speeds show it); the filters then converge on the measurement.
+        reading and ``acc`` when the walker moves; from the map when it stands, the part of f_x
+        that the map does not explain seeding v_dot (a push that has just begun shows in the
+        accelerometer before the wheel speeds show it); the filters then converge on the measurement.
         """
         o = self._odom
         if acc is None:

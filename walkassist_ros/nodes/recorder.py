@@ -85,7 +85,7 @@ def _specs() -> list[ParamSpec]:
         ParamSpec('discovery_period', 0.5, 'how often topics of unknown type are looked up', 's', low=0.01,
                   high=60.0),
         ParamSpec('publish_time', 'source', "a message's publish_time in the bag: source = the DDS source "
-                  'timestamp (as rosbag2 Jazzy records), receive = the log time (for rclpy\'s EventsExecutor, '
+                  "timestamp (as rosbag2 Jazzy records), receive = the log time (for rclpy's EventsExecutor, "
                   'which cannot hand a callback the message info)', choices=('source', 'receive'), read_only=True),
     ]
 
