@@ -73,6 +73,8 @@ class _Rig:
             self.ex.spin_once(timeout_sec=0.01)
         return bool(cond())  # type: ignore[operator]
 
+    positions = (0.0, 0.0)
+
     def walk(self, samples: int, w_r: float, w_l: float) -> None:
         """Publish ``samples`` wheel states at 200 Hz with wheel speeds w_r, w_l [rad/s]; wait for each answer."""
         for _ in range(samples):
@@ -83,7 +85,8 @@ class _Rig:
             js.header.stamp = stamp
             js.name = list(topics.WHEEL_NAMES)
             js.velocity = [w_r, w_l]
-            js.position = [0.0, 0.0]
+            self.positions = [self.positions[0] + w_r * DT, self.positions[1] + w_l * DT]
+            js.position = list(self.positions)  # the encoders turn with the wheels (odometry from positions)
             self.wheels.publish(js)
             assert self.spin_until(lambda s=stamp: any(c.header.stamp == s for c in self.cmds[-3:]))
         # the odom and /tf messages of the last samples
