@@ -137,13 +137,13 @@ class Harness:
         return kv['action']
 
 
-@pytest.fixture
-def harness() -> Iterator[Harness]:
+def run_harness(cls: type[Harness] = Harness, overrides: list[Parameter] | None = None) -> Iterator[Harness]:
+    """A harness of ``cls`` on a private Context, torn down after the ``yield``."""
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     h: Harness | None = None
     try:
-        h = Harness(ctx)
+        h = cls(ctx, overrides)
         yield h
     finally:
         if h is not None:
@@ -151,6 +151,11 @@ def harness() -> Iterator[Harness]:
             h.ctl.destroy_node()
             h.node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def harness() -> Iterator[Harness]:
+    yield from run_harness()
 
 
 def _level(code: bytes) -> int:

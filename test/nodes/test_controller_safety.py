@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStam
 from nav_msgs.msg import Path  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from test_controller import CFG, DT, START, Harness, R, _level  # noqa: E402
+from test_controller import CFG, DT, START, Harness, R, _level, run_harness  # noqa: E402
 
 from walkassist_ros.control.law import gravity_torque  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
@@ -71,18 +71,7 @@ class SafetyHarness(Harness):
 
 
 def _harness(overrides: list[Parameter] | None = None) -> Iterator[SafetyHarness]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    h: SafetyHarness | None = None
-    try:
-        h = SafetyHarness(ctx, overrides)
-        yield h
-    finally:
-        if h is not None:
-            h.ex.shutdown()
-            h.ctl.destroy_node()
-            h.node.destroy_node()
-        rclpy.shutdown(context=ctx)
+    yield from run_harness(SafetyHarness, overrides)  # type: ignore[misc]
 
 
 @pytest.fixture
