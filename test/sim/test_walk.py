@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -123,3 +124,22 @@ def test_realistic_sensors_still_reach_the_goal() -> None:
     r = run_walk('s_shape', options=SimOptions(encoder_counts=4096, accel_noise=0.05, seed=3))
     assert r.goal_reached, r.message
     assert math.hypot(r.final_error['x'], r.final_error['y']) < 0.01
+
+
+def test_plant_equal_to_the_model_changes_nothing() -> None:
+    """A plant robot equal to the model's gives the nominal run, number for number."""
+    config = Config()
+    same = run_walk('s_shape', config, plant_robot=dataclasses.replace(config.robot))
+    nominal = run_walk('s_shape', config)
+    assert same.summary() | {'mpc_step_ms': None} == nominal.summary() | {'mpc_step_ms': None}
+
+
+def test_plant_mass_is_the_plant_s_not_the_model_s() -> None:
+    """A heavier plant than the model walks differently: the plant integrates its own mass (eq. 12)."""
+    config = Config()
+    heavy = run_walk('s_shape', config, SimOptions(t_max=20.0),
+                     plant_robot=dataclasses.replace(config.robot, mass=39.0))
+    nominal = run_walk('s_shape', config, SimOptions(t_max=20.0))
+    rise = heavy.log['z'][-1] - heavy.log['z'][0]
+    assert heavy.gravity_energy == pytest.approx(39.0 * config.robot.gravity * rise, rel=1e-3)
+    assert heavy.log['z'][-1] < nominal.log['z'][-1] - 0.05  # the model's gravity compensation is short

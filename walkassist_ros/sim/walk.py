@@ -21,7 +21,7 @@ import numpy as np
 
 from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import needs_hold, net_push, torque_law
-from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
@@ -139,17 +139,26 @@ def _stats_ms(samples_ns: list[int]) -> dict[str, float]:
 
 
 def run_walk(scenario: Scenario | str, config: Config | None = None, options: SimOptions | None = None,
-             *, terrain: Terrain | None = None) -> SimResult:
-    """Simulate a guided walk of ``scenario`` with ``config`` (default: the paper's parameters)."""
+             *, terrain: Terrain | None = None, plant_robot: RobotParams | None = None,
+             plant_terrain: Terrain | None = None) -> SimResult:
+    """Simulate a guided walk of ``scenario`` with ``config`` (default: the paper's parameters).
+
+    ``config`` (and ``terrain``, default from ``config.terrain``) is the controller's model.
+    The simulated walker (the plant) is a different robot where ``plant_robot`` is given (a
+    load the model does not know, worn wheels: mass [kg], wheel radius and half track [m], ...)
+    and walks on ``plant_terrain`` where given; by default plant and model are the same.
+    """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     config = config or Config()
     opts = options or SimOptions()
     robot, params, mode = config.robot, config.guidance, config.mode
     terrain = terrain or terrain_from_config(config.terrain, config.base_dir)
+    true_robot = plant_robot or robot
+    true_terrain = plant_terrain or terrain
     guidance = Guidance(config, terrain)
     path = guidance.plan_route(sc.start, sc.goal)
-    z0 = terrain.eval_scalar(sc.start.y)[0]
-    plant = Plant(robot, terrain, opts.user, PlantState(sc.start.x, sc.start.y, z0, sc.start.theta),
+    z0 = true_terrain.eval_scalar(sc.start.y)[0]
+    plant = Plant(true_robot, true_terrain, opts.user, PlantState(sc.start.x, sc.start.y, z0, sc.start.theta),
                   step=opts.step)
     force_sensor = ForceSensor(opts.force_noise, opts.seed)
     accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 1)
@@ -175,7 +184,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         out = schedule_out[0]
         k_r, k_l = out.schedule.gains(t)
         alpha = plant.slope(s.y)
-        w_r, w_l = (s.v + b * s.omega) / r, (s.v - b * s.omega) / r
+        w_r, w_l = plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
         cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, robot, mode, hold=out.schedule.hold,
                          hold_gain=params.hold_gain, torque_limit=params.torque_limit)
         last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
@@ -211,7 +220,8 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         alpha_true = plant.slope(s.y)
         f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
         alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
-        m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas, s.z)
+        m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas,
+                        terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z)
         measurements.append(m)
         t0 = time.perf_counter_ns()
         out = guidance.step(m)
@@ -251,8 +261,8 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     series = {name: cols[:, k] for k, name in enumerate(LOG_COLUMNS)}
     path_length = float(_trapz(np.abs(series['v']), series['t']))
     duration = float(t)
-    z_end = terrain.eval_scalar(s.y)[0]
-    gravity_energy = robot.mass * robot.gravity * (z_end - z0)
+    z_end = true_terrain.eval_scalar(s.y)[0]
+    gravity_energy = true_robot.mass * true_robot.gravity * (z_end - z0)
     stalled = hold_since is not None and not goal_reached
     if stalled and not message:
         message = 'held: the user force cannot move the walker'
@@ -269,7 +279,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         user_energy=s.user_work,
         user_energy_brakes_only=(s.user_work + s.gravity_work) if mode is Mode.ACTIVE else s.user_work,
         gravity_energy=gravity_energy, min_gain=float(ks.min()),
-        torque_sign_ok=_torque_signs_ok(series, robot, mode),
+        torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
         step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
     )
