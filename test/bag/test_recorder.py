@@ -83,10 +83,22 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+def _recorded(msg: object) -> int | None:
+    """The recorder's message count in a /diagnostics array (None if it has no recording status)."""
+    for status in msg.status:  # type: ignore[attr-defined]
+        if status.name == 'recorder: recording':
+            values = {kv.key: kv.value for kv in status.values}
+            return int(values['messages']) if 'messages' in values else None
+    return None
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_closes_the_bag(tmp_path: Path, sig: signal.Signals) -> None:
     """SIGINT and SIGTERM leave a complete bag (summary and metadata.yaml)."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     bag = tmp_path / 'sig'
@@ -94,19 +106,26 @@ def test_signal_closes_the_bag(tmp_path: Path, sig: signal.Signals) -> None:
                              '-p', 'topics:=[/clock]'], env=dict(os.environ), stderr=subprocess.PIPE, text=True)
     context = rclpy.context.Context()
     rclpy.init(context=context)
+    counts: list[int] = []
     try:
         node = rclpy.create_node('clock_source', context=context)
-        pub = node.create_publisher(Clock, '/clock', 10)
-        deadline = time.monotonic() + 20
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(1.0)  # the recorder's side of discovery may lag the publisher's
+        # reliable with a history deeper than the burst: a reader that matches this writer late
+        # (after the writer saw it) still gets every sample repaired, no discovery sleep needed
+        pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(DiagnosticArray, '/diagnostics',
+                                 lambda m: counts.append(c) if (c := _recorded(m)) is not None else None, 10)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        _spin_until(executor, lambda: pub.get_subscription_count() > 0 or proc.poll() is not None)
+        assert pub.get_subscription_count() > 0, 'the recorder never subscribed to /clock'
         for i in range(50):
             pub.publish(make_message('rosgraph_msgs/msg/Clock', i))
-            time.sleep(0.01)
-        time.sleep(0.5)
+        # the recorder's own report (1 Hz on /diagnostics) says when all 50 are written
+        _spin_until(executor, lambda: bool(counts) and counts[-1] >= 50 or proc.poll() is not None, timeout=30.0)
+        assert counts and counts[-1] == 50, f'the recorder reported {counts[-1:] or "nothing"}'
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=20)
+        executor.shutdown()
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
