@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -46,46 +47,77 @@ def _last_governor_report(bag: str | None) -> dict[str, str]:
     return found
 
 
-def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
+@pytest.fixture(scope='module')
+def can_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The S-shaped session through the CAN nodes, recorded, once for the module's tests."""
     from walkassist_ros.nodes.graph import run_graph
 
-    r = run_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'),
-                  hardware='can', record=tmp_path / 'session')
+    return run_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'),
+                     hardware='can', record=tmp_path_factory.mktemp('can_graph') / 'session')
+
+
+@pytest.fixture(scope='module')
+def replayed(can_run: Any, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The recorded session replayed through the controller in the recorded order."""
+    from walkassist_ros.bag.replay import replay
+
+    return replay(can_run.bag, out=tmp_path_factory.mktemp('can_replay') / 'replay')
+
+
+def test_s_shape_through_the_can_nodes_reaches_the_goal(can_run: Any) -> None:
+    """The goal within 1 mm and 1 mrad on the true pose, the odometry within 5 mm of it."""
+    r = can_run
     assert r.goal_reached, r.message
     assert abs(r.final_error['x']) <= 1e-3
     assert abs(r.final_error['y']) <= 1e-3
     assert abs(r.final_error['theta']) <= 1e-3
     assert r.path is not None and len(r.path.waypoints) == 3
     assert math.hypot(r.odom_error['x'], r.odom_error['y']) <= 5e-3
-    config = load_config()
-    sim = run_walk('s_shape', config)
+
+
+def test_the_can_run_has_the_library_s_figures(can_run: Any) -> None:
+    """Duration, mean speed and energy within 3 %, turn rate within 5 % of walkassist sim's."""
+    r = can_run
+    sim = run_walk('s_shape', load_config())
     assert r.duration == pytest.approx(sim.duration, rel=0.03)
     assert r.mean_speed == pytest.approx(sim.mean_speed, rel=0.03)
     assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
     assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
+
+
+def test_every_can_node_ends_healthy(can_run: Any) -> None:
+    """The drivers got frames, the drives commands, nothing timed out, nothing above OK at the end."""
+    r = can_run
     levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
-    # every CAN node ended healthy: the drivers got frames, the drives commands, nothing timed out
     for name in ('can_driver: drive', 'can_driver: command', 'force_sensor: device', 'slope_sensor: device'):
         assert levels[name][0] == 0, (name, levels[name])
     assert levels['can_driver: safe_state'][0] == 0
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 2]
     assert not bad, bad
-    # the safety governor sat in front of the drives and left the nominal commands alone
-    gov = _last_governor_report(r.bag)
+
+
+def test_the_governor_leaves_nominal_commands_alone(can_run: Any) -> None:
+    """The safety governor sat in front of the drives and clipped (almost) none of the nominal commands."""
+    gov = _last_governor_report(can_run.bag)
     assert int(gov['governed']) > 2500  # the last report, up to 1 s before the end
     assert int(gov['clipped']) <= 0.001 * int(gov['governed']), gov  # measured: 0 of ~3,200
-    # the recorded session replays through the controller: in the recorded order (the three receive
-    # threads race, the recorder saw nearly the controller's order) the commands agree closely
-    from walkassist_ros.bag.replay import replay
 
-    rep = replay(r.bag, out=tmp_path / 'replay')
-    assert rep.order == 'recorded'
-    cmd = rep.comparison('wheel_torque_cmd')
+
+def test_the_session_replays_in_the_recorded_order(replayed: Any) -> None:
+    """In the recorded order (the receive threads race; the recorder saw nearly the controller's) commands agree."""
+    assert replayed.order == 'recorded'
+    cmd = replayed.comparison('wheel_torque_cmd')
     assert cmd is not None and cmd.matched == cmd.recorded > 3000
     assert cmd.diverged <= 0.05 * cmd.recorded  # measured: 14-19 of ~3,160, by at most 5e-4 N m
-    odom = rep.comparison('odom')
+    odom = replayed.comparison('odom')
     assert odom is not None and odom.max_diff == 0.0  # odometry depends on the wheel states alone
-    # the contract's order (the topic-level mock's) is the wrong evidence here: nearly every command differs
-    contract = replay(r.bag, out=tmp_path / 'contract', order='contract').comparison('wheel_torque_cmd')
+
+
+def test_the_contract_order_is_the_wrong_evidence_here(can_run: Any, replayed: Any, tmp_path: Path) -> None:
+    """Replayed in the topic-level mock's order, nearly every command differs."""
+    from walkassist_ros.bag.replay import replay
+
+    cmd = replayed.comparison('wheel_torque_cmd')
+    contract = replay(can_run.bag, out=tmp_path / 'contract', order='contract').comparison('wheel_torque_cmd')
     assert contract is not None and contract.diverged > 10 * max(cmd.diverged, 1)

@@ -31,10 +31,8 @@ EXPERIMENT_FORCE = 7.0
 
 #: Every hold-out route by name: s_shape, turn_around, random_0..4, downhill, experiment.
 TRIAL_ROUTES: dict[str, Scenario] = {
-    name: sc for name, sc in (
-        ('s_shape', SCENARIOS['s_shape']), ('turn_around', SCENARIOS['turn_around']),
-        *((sc.name, sc) for sc in RANDOM_ROUTES),
-        ('downhill', Scenario('downhill', Pose2D(0.0, 6.0, -math.pi / 2), Pose2D(0.0, 0.5, -math.pi / 2))),
-        ('experiment', EXPERIMENT),
+    sc.name: sc for sc in (
+        SCENARIOS['s_shape'], SCENARIOS['turn_around'], *RANDOM_ROUTES,
+        Scenario('downhill', Pose2D(0.0, 6.0, -math.pi / 2), Pose2D(0.0, 0.5, -math.pi / 2)), EXPERIMENT,
     )
 }
