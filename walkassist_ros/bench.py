@@ -20,6 +20,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -125,6 +126,21 @@ def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
     return run(20_000.0, 3.0)
 
 
+def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Reading a freshly recorded S-shaped session: our Reader beside the mcap library's and rosbags' [s]."""
+    import shutil
+    import tempfile
+
+    from walkassist_ros.bag.bench import bench_reader as run
+    from walkassist_ros.bag.replay import record_session
+
+    tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_reader_'))
+    try:
+        return run(record_session(tmp / 's_shape'), repeat=max(repeat, 5))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Replay of a freshly recorded S-shaped session through the real controller: real-time factor."""
     from walkassist_ros.bag.replay import bench_replay as run
@@ -141,6 +157,7 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'graph_can': bench_graph_can,
     'bag': bench_bag,
     'recorder': bench_recorder,
+    'reader': bench_reader,
     'replay': bench_replay,
 }
 

@@ -157,3 +157,66 @@ def test_storage_file_missing(walker_bag: Callable[..., Path]) -> None:
     (path / 'session_0.mcap').unlink()
     with pytest.raises(ReaderError, match='storage file session_0.mcap named in metadata.yaml is missing'):
         info(path)
+
+
+@pytest.mark.parametrize('layout', ['chunked', 'unchunked', 'no_message_index'])
+def test_files_of_the_mcap_library_read_as_it_reads_them(tmp_path: Path, layout: str) -> None:
+    """MCAP files of another writer (chunked, unchunked, without message indexes) give the mcap reader's stream."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    path = tmp_path / f'{layout}.mcap'
+    with path.open('wb') as fh:
+        w = Writer(fh, chunk_size=300, compression=CompressionType.NONE,
+                   use_chunking=layout != 'unchunked',
+                   index_types=IndexType.NONE if layout == 'no_message_index' else IndexType.ALL)
+        w.start(profile='ros2', library='test')
+        schema = w.register_schema('rosgraph_msgs/msg/Clock', 'ros2msg', b'builtin_interfaces/Time clock')
+        ids = [w.register_channel(topic, 'cdr', schema) for topic in ('/clock', '/other')]
+        for k in range(120):
+            t = 1_000_000_000 + 1_000_000 * (k if k % 7 else k - 3)  # a few out of order
+            w.add_message(ids[k % 2], log_time=t, data=bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'),
+                          publish_time=t + 1)
+        w.finish()
+    with path.open('rb') as fh:
+        expected = [(c.topic, s.name, m.log_time, m.data, m.publish_time)
+                    for s, c, m in make_reader(fh).iter_messages(log_time_order=True)]
+    with Reader(path) as reader:
+        assert [tuple(m) for m in reader.messages()] == expected
+        assert [m.data for m in reader.messages(['/other'])] == [e[3] for e in expected if e[0] == '/other']
+        window = [tuple(m) for m in reader.messages(start_ns=1_030_000_000, end_ns=1_060_000_000)]
+        assert window == [e for e in expected if 1_030_000_000 <= e[2] < 1_060_000_000]
+    assert len(expected) == 120
+
+
+def test_a_damaged_record_without_a_chunk_crc_is_corrupt_data(tmp_path: Path) -> None:
+    """A record length running past its chunk (no CRC to catch it) is a ReaderError naming the damage."""
+    from mcap.writer import CompressionType, Writer
+
+    path = tmp_path / 'nocrc.mcap'
+    with path.open('wb') as fh:
+        w = Writer(fh, compression=CompressionType.NONE, enable_crcs=False)
+        w.start(profile='ros2', library='test')
+        schema = w.register_schema('rosgraph_msgs/msg/Clock', 'ros2msg', b'builtin_interfaces/Time clock')
+        cid = w.register_channel('/clock', 'cdr', schema)
+        for k in range(10):
+            w.add_message(cid, log_time=k + 1, data=b'\x00\x01\x00\x00MARK' + bytes([k]) * 4, publish_time=k + 1)
+        w.finish()
+    data = bytearray(path.read_bytes())
+    at = data.index(b'MARK' + bytes([5]) * 4) - 4 - 30  # the length field of the sixth message record
+    data[at:at + 8] = (10**6).to_bytes(8, 'little')
+    path.write_bytes(bytes(data))
+    with pytest.raises(ReaderError, match='corrupt data .*runs past the end of the chunk'), Reader(path) as reader:
+        list(reader.messages())
+
+
+def test_the_reader_bench_reads_the_same_bytes_with_all_three(walker_bag: Callable[..., Path]) -> None:
+    """The reader benchmark's three readers read every message, the same bytes (it refuses to time a disagreement)."""
+    from walkassist_ros.bag.bench import bench_reader
+
+    path = walker_bag(n=40)
+    out = bench_reader(path, repeat=1)
+    with Reader(path) as reader:
+        assert out['messages'] == reader.message_count
+        assert out['bytes'] == sum(len(m.data) for m in reader.messages())
+    assert out['ours_s_median'] > 0 and out['mcap_over_ours'] > 0

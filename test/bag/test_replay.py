@@ -215,23 +215,32 @@ def test_canonical_cdr_zeroes_padding() -> None:
     assert deserialize_message(data, DiagnosticArray) == msg
 
 
+def _mcap_stream(bag: Path, topics: list[str]) -> list[tuple[str, str, int, bytes, int]]:
+    """The messages of ``topics`` as the mcap library's own reader gives them in log-time order."""
+    from mcap.reader import make_reader
+
+    files = [bag] if bag.suffix == '.mcap' else sorted(bag.glob('*.mcap'))
+    assert len(files) == 1
+    with files[0].open('rb') as fh:
+        return [(c.topic, s.name, m.log_time, m.data, m.publish_time)
+                for s, c, m in make_reader(fh).iter_messages(topics=topics, log_time_order=True)]
+
+
 def test_chunk_reader_gives_the_readers_stream(session: Path, replayed) -> None:  # noqa: ANN001
-    """Replay's chunk parser yields exactly Reader.messages(): topics, types, times, bytes, order."""
+    """Reader.messages() (bag/chunks.py) yields the mcap library's stream: topics, types, times, bytes, order."""
     from walkassist_ros.bag import Reader
-    from walkassist_ros.bag.replay import _chunk_messages
 
     for bag in (session, replayed.out):
         with Reader(bag) as r:
             for topics in (list(r.topics), ['/imu', '/clock']):
-                assert list(_chunk_messages(r, topics)) == list(r.messages(topics))
+                assert [tuple(m) for m in r.messages(topics)] == _mcap_stream(Path(bag), topics)
 
 
 def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
-    """Chunks whose times overlap and messages out of order in a chunk come out as Reader.messages() gives them."""
+    """Chunks whose times overlap and messages out of order in a chunk come out as the mcap library gives them."""
     import random
 
     from walkassist_ros.bag import Reader, Writer
-    from walkassist_ros.bag.replay import _chunk_messages
 
     rng = random.Random(3)
     with Writer(tmp_path / 'bag', chunk_size=700) as writer:
@@ -241,8 +250,8 @@ def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
             t = 1_000_000 * (k + rng.randint(-30, 30)) + 5_000_000_000
             writer.write('/clock' if k % 3 else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
     with Reader(tmp_path / 'bag') as r:
-        got = list(_chunk_messages(r, ['/clock', '/imu']))
-        assert got == list(r.messages(['/clock', '/imu']))
+        got = list(r.messages(['/clock', '/imu']))
+        assert [tuple(m) for m in got] == _mcap_stream(tmp_path / 'bag', ['/clock', '/imu'])
     assert len(got) == 400 and [m.log_time_ns for m in got] == sorted(m.log_time_ns for m in got)
 
 

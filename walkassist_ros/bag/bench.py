@@ -154,3 +154,54 @@ def bench_recorder(rate: float = 20_000.0, seconds: float = 3.0, timeout: float 
         got = sum(node.received.get(n, 0) for n in names)
     return {'offered_rate': rate, 'published_rate': published_rate, 'published': count, 'recorded': got,
             'lost': count - got, 'recorded_rate': got / (last - first) if last > first else 0.0}
+
+
+def bench_reader(bag: str | Path, repeat: int = 5) -> dict[str, Any]:
+    """Read every message of ``bag`` in log-time order with our Reader, the mcap library and rosbags, side by side.
+
+    Each reader opens the bag and yields every message's bytes; medians of ``repeat`` runs [s]
+    and the ratios to ours (above 1: ours is faster).
+    """
+    import statistics
+
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    from .reader import Reader
+
+    path = Path(bag)
+    files = sorted(path.glob('*.mcap')) if path.is_dir() else [path]
+
+    def ours() -> int:
+        with Reader(path) as reader:
+            return sum(len(m.data) for m in reader.messages())
+
+    def mcap() -> int:
+        total = 0
+        for file in files:
+            with file.open('rb') as fh:
+                total += sum(len(m.data) for _, _, m in make_reader(fh).iter_messages(log_time_order=True))
+        return total
+
+    def rosbags() -> int:
+        with AnyReader([path]) as reader:
+            return sum(len(raw) for _, _, raw in reader.messages())
+
+    times: dict[str, list[float]] = {'ours': [], 'mcap': [], 'rosbags': []}
+    sizes: dict[str, int] = {}
+    for _ in range(repeat):
+        for name, fn in (('ours', ours), ('mcap', mcap), ('rosbags', rosbags)):
+            t = time.perf_counter()
+            sizes[name] = fn()
+            times[name].append(time.perf_counter() - t)
+    if len(set(sizes.values())) != 1:
+        msg = f'the readers disagree on the bytes read: {sizes}'
+        raise AssertionError(msg)
+    with Reader(path) as reader:
+        count = reader.message_count
+    med = {name: statistics.median(v) for name, v in times.items()}
+    return {
+        'messages': count, 'bytes': sizes['ours'], 'repeat': repeat,
+        'ours_s_median': med['ours'], 'mcap_s_median': med['mcap'], 'rosbags_s_median': med['rosbags'],
+        'mcap_over_ours': med['mcap'] / med['ours'], 'rosbags_over_ours': med['rosbags'] / med['ours'],
+    }

@@ -19,8 +19,9 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO, NamedTuple
+from typing import Any, BinaryIO
 
+from .chunks import BagMessage, chunk_messages
 from .errors import BagError, ReaderError
 from .metadata import BagMetadata, TopicInfo, parse_metadata, qos_from_string
 from .msgdefs import normalize_type
@@ -31,16 +32,6 @@ __all__ = ['BagInfo', 'BagMessage', 'Reader', 'TopicSummary', 'format_info', 'fo
 _FOOTER = struct.Struct('<BQQQI')
 _TAIL = _FOOTER.size + len(MAGIC)
 _RECOVER_HINT = 'walkassist bag recover'
-
-
-class BagMessage(NamedTuple):
-    """One recorded message: topic, type (pkg/msg/Type), log time (ns), serialized CDR data (a named tuple)."""
-
-    topic: str
-    type: str
-    log_time_ns: int
-    data: bytes
-    publish_time_ns: int = 0
 
 
 @dataclass
@@ -267,7 +258,17 @@ class Reader:
 
     def _iter_file(self, f: _File, topics: list[str] | None, start_ns: int | None,
                    end_ns: int | None) -> Iterator[BagMessage]:
-        try:
+        summary = f.summary
+        channels = {cid: (ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else '')
+                    for cid, ch in summary.channels.items() if topics is None or ch.topic in topics}
+        stats = summary.statistics
+        counted = {cid for cid, n in (stats.channel_message_counts.items() if stats is not None else ()) if n}
+        indexed = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
+        if counted & set(channels) <= indexed:
+            # every wanted channel's messages are in indexed chunks: the fast path (bag/chunks.py)
+            yield from chunk_messages(f.fh, f.path, summary, channels, start_ns, end_ns)
+            return
+        try:  # a file written without chunks or message indexes (another tool's): the mcap library
             for schema, channel, message in f.reader.iter_messages(
                     topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True):
                 yield BagMessage(channel.topic, schema.name if schema is not None else '', message.log_time,

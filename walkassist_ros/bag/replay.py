@@ -44,9 +44,9 @@ Lock-step (what makes it deterministic):
    written in that order; the output bag is chunked by size only (no wall-clock flushes),
    so the same inputs and parameters give a byte-identical bag.
 
-The bag is read by a chunk parser of its own (:func:`_chunk_messages`, the same stream as
-``Reader.messages()``, about 4 x faster); the recorded commands are compared by reading
-their CDR directly. :func:`bench_replay` measures the real-time factor.
+The bag is read with ``Reader.messages()`` (straight from the chunks,
+:mod:`walkassist_ros.bag.chunks`); the recorded commands are compared by reading their CDR
+directly. :func:`bench_replay` measures the real-time factor.
 
 Parameters of the replayed node, later entries overriding earlier ones: the library
 Config of ``config/walkassist.yaml`` and the node's defaults; the parameters the recorded
@@ -59,10 +59,8 @@ names the YAML sets.
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import gc
-import heapq
 import inspect
 import itertools
 import math
@@ -73,8 +71,7 @@ import statistics
 import struct
 import tempfile
 import time
-import zlib
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -313,7 +310,7 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
     topic = found.get('/parameter_events')
     node_name = f'{ns}/mpc_controller'
     if topic is not None:
-        for m in _chunk_messages(reader, [topic]):
+        for m in reader.messages([topic]):
             ev = reader.deserialize(m)
             if ev.node == f'{ns}/mock_hardware':
                 for p in ev.new_parameters:
@@ -331,7 +328,7 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
         if recorded:
             sources.append(f'{recorded} recorded ({topic} of {node_name})')
     if not recorded and 'odom' in found:
-        first = next(iter(_chunk_messages(reader, [found['odom']])), None)
+        first = next(iter(reader.messages([found['odom']])), None)
         if first is not None:
             o = reader.deserialize(first)
             p, q = o.pose.pose.position, o.pose.pose.orientation
@@ -897,109 +894,6 @@ def _status_time(t0_ns: int) -> Callable[[Any], float | None]:
     return when
 
 
-_CHUNK_HEAD = struct.Struct('<QQQII')  # message start, end, uncompressed size, crc, compression name length
-_MSG_HEAD = struct.Struct('<BQHIQQ')  # op, record length, channel, sequence, log time, publish time
-_OP_MESSAGE = 0x05
-_OP_LEN = struct.Struct('<BQ')  # op, record length
-_LOG_TIME = operator.attrgetter('log_time_ns')
-
-
-def _chunk_messages(reader: Reader, topics: Iterable[str]) -> Iterator[BagMessage]:
-    """Messages of ``topics`` in log-time order (file order among equal times), parsed chunk by chunk.
-
-    The same stream as ``Reader.messages(topics)`` at a fraction of the cost (the mcap
-    library parses every record in Python and orders them with a Python heap); every
-    chunk's CRC is checked. Chunks are taken in order of their first log time, so
-    overlapping chunks are merged correctly.
-    """
-    from mcap.reader import make_reader
-
-    from .storage_mcap import decompress
-
-    wanted = set(topics)
-    streams = []
-    for path in reader.files:
-        streams.append(_file_messages(path, wanted, make_reader, decompress))
-    if len(streams) == 1:
-        return streams[0]
-    return heapq.merge(*streams, key=lambda m: m.log_time_ns)
-
-
-def _file_messages(path: Path, wanted: set[str], make_reader: Any, decompress: Any) -> Iterator[BagMessage]:
-    with path.open('rb') as fh:
-        try:
-            summary = make_reader(fh).get_summary()
-        except Exception as err:  # noqa: BLE001 - the mcap library raises several types
-            msg = f'{path}: corrupt MCAP file ({type(err).__name__}: {err})'
-            raise ReaderError(msg) from None
-        if summary is None:
-            msg = f'{path}: the MCAP file has no summary'
-            raise ReaderError(msg)
-        channels = {cid: (ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else '')
-                    for cid, ch in summary.channels.items() if ch.topic in wanted}
-        expected = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in channels) \
-            if summary.statistics is not None else None
-        # messages read but not yet given, in (log time, file order): a stable sort on the log time;
-        # chunks are taken in order of their first log time, so what is older than the next chunk's
-        # first message is final
-        pending: list[BagMessage] = []
-        counter = 0
-        head = _MSG_HEAD.unpack_from
-        oplen = _OP_LEN.unpack_from
-        for ci in sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
-            if not any(cid in ci.message_index_offsets for cid in channels):
-                continue
-            if pending and pending[0].log_time_ns < ci.message_start_time:
-                k = bisect.bisect_left(pending, ci.message_start_time, key=_LOG_TIME)
-                yield from pending[:k]
-                del pending[:k]
-            fh.seek(ci.chunk_start_offset + 9)
-            raw = fh.read(ci.chunk_length - 9)
-            try:
-                _, _, size, crc, nlen = _CHUNK_HEAD.unpack_from(raw, 0)
-                name = raw[32:32 + nlen].decode()
-                (rlen,) = struct.unpack_from('<Q', raw, 32 + nlen)
-                body = raw[40 + nlen:40 + nlen + rlen]
-            except (struct.error, UnicodeDecodeError):
-                msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset}'
-                raise ReaderError(msg) from None
-            try:
-                data = decompress(name, body, size)
-            except ReaderError as err:
-                msg = f'{path}: chunk at offset {ci.chunk_start_offset}: {err}'
-                raise ReaderError(msg) from None
-            if crc and zlib.crc32(data) != crc:
-                msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (CRC mismatch)'
-                raise ReaderError(msg)
-            ordered = not pending or pending[-1].log_time_ns <= ci.message_start_time
-            last = -1
-            append = pending.append
-            p, end = 0, len(data)
-            try:
-                while p < end:
-                    op, length = oplen(data, p)
-                    if op == _OP_MESSAGE:
-                        _, _, cid, _, log_time, pub = head(data, p)
-                        topic = channels.get(cid)
-                        if topic is not None:
-                            if log_time < last:
-                                ordered = False
-                            last = log_time
-                            counter += 1
-                            append(BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub))
-                    p += 9 + length
-            except struct.error:
-                msg = f'{path}: corrupt chunk at offset {ci.chunk_start_offset} (a record runs past its end)'
-                raise ReaderError(msg) from None
-            if not ordered:
-                pending.sort(key=_LOG_TIME)
-        seen = counter
-        yield from pending
-        if expected is not None and seen != expected:
-            msg = f'{path}: {expected - seen} messages outside chunks or unindexed (not supported by replay)'
-            raise ReaderError(msg)
-
-
 _CLOCK_LE = struct.Struct('<iI').unpack_from
 _CLOCK_BE = struct.Struct('>iI').unpack_from
 
@@ -1075,7 +969,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
         inputs += len(messages)
         started = True
 
-    for m in _chunk_messages(reader, [*feed, *recorded_out]):
+    for m in reader.messages([*feed, *recorded_out]):
         done += 1
         r = route.get(m.topic)
         if r is None:
