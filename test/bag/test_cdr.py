@@ -28,3 +28,19 @@ def test_truncated_data_is_an_error() -> None:
         cdr_length(b'\x00\x01\x00\x00\x05\x00', 'nav_msgs/msg/Odometry')
     with pytest.raises(BagError, match='unsupported CDR encapsulation'):
         cdr_length(b'\x07\x07\x00\x00', 'rosgraph_msgs/msg/Clock')
+
+
+@pytest.mark.parametrize('msgtype', sorted({t for _, t in WALKER_TYPES}))
+def test_canonical_is_rosbags_serialization_byte_for_byte(msgtype: str) -> None:
+    """Canonical CDR (zero padding, exact end) is what rosbags' serializer writes (it zeroes padding too)."""
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    from walkassist_ros.bag.cdr import canonical
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for i in range(4):
+        data = bytes(serialize_message(make_message(msgtype, i)))
+        canon = canonical(data, msgtype)
+        assert len(canon) == cdr_length(data, msgtype)
+        assert canon == bytes(store.serialize_cdr(store.deserialize_cdr(canon, msgtype), msgtype))

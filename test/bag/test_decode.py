@@ -11,7 +11,7 @@ import pytest
 from bag_samples import WALKER_TYPES, make_message
 
 from walkassist_ros.bag import ReaderError, WriterError
-from walkassist_ros.bag.canonical import canonical
+from walkassist_ros.bag.cdr import canonical
 from walkassist_ros.bag.decode import fast_decoder, message_decoder
 from walkassist_ros.bag.encode import canonical_encoder, fast_encoder
 from walkassist_ros.bag.reader import message_class

@@ -205,7 +205,7 @@ def test_canonical_cdr_zeroes_padding() -> None:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from walkassist_ros.bag.canonical import canonical
+    from walkassist_ros.bag.cdr import canonical
 
     msg = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name='a', message='bc',
                                                    values=[KeyValue(key='k', value='v')])])
@@ -258,12 +258,13 @@ def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
 def test_row_extractors_match_rclpy(session: Path) -> None:
     """The recorded commands and odometry read straight from CDR equal their rclpy deserialization."""
     from walkassist_ros.bag import Reader
-    from walkassist_ros.bag.replay import _effort_key, _odom_key, _odom_row, _torque_row
+    from walkassist_ros.bag.replay import _effort_key, _odom_key, _row_extractors
 
+    extract = _row_extractors()
     with Reader(session) as r:
         for m in r.messages(['/wheel_torque_cmd', '/odom']):
-            row, key = (_torque_row, _effort_key) if m.topic == '/wheel_torque_cmd' else (_odom_row, _odom_key)
-            assert row(m.data) == key(r.deserialize(m))
+            key = _effort_key if m.topic == '/wheel_torque_cmd' else _odom_key
+            assert extract[m.topic.lstrip('/')](m.data) == key(r.deserialize(m))
 
 
 def test_refused_parameter_is_one_line_and_leaves_no_bag(session: Path, tmp_path: Path,

@@ -1,7 +1,7 @@
 """Serialize rclpy message objects straight to canonical CDR (the replay's output path).
 
 A replay writes what the controller publishes as canonical CDR (little-endian, zero
-padding, cut at the exact end: :mod:`walkassist_ros.bag.canonical`). Through rclpy that is
+padding, cut at the exact end: :func:`walkassist_ros.bag.cdr.canonical`). Through rclpy that is
 ``serialize_message`` followed by the zeroing walk, 9-140 us a walker message.
 :func:`canonical_encoder` generates, per message class, one Python function that packs the
 fields with ``struct`` and writes zero padding as it goes: the same bytes (tests hold it to
@@ -188,7 +188,7 @@ def canonical_encoder(cls: type) -> MessageEncoder:
     """
     from rclpy.serialization import serialize_message
 
-    from .canonical import canonical_function
+    from .cdr import canonical_function
 
     name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
     canon = canonical_function(name)

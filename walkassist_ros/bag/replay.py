@@ -40,7 +40,7 @@ Lock-step (what makes it deterministic):
    executor for its timers. Both give the same bytes (a test holds them to it).
 4. The outputs are taken at the node's publishers as it publishes them (stamped with the
    node clock), serialized to canonical CDR (:mod:`walkassist_ros.bag.encode`, the bytes of
-   :mod:`walkassist_ros.bag.canonical`: rclpy leaves the CDR padding uninitialised) and
+   :func:`walkassist_ros.bag.cdr.canonical`: rclpy leaves the CDR padding uninitialised) and
    written in that order; the output bag is chunked by size only (no wall-clock flushes),
    so the same inputs and parameters give a byte-identical bag.
 
@@ -380,64 +380,15 @@ def _status_key(msg: Any) -> tuple[str, tuple[float, ...], bool]:
         return kv.get('t', ''), (), False
 
 
-class _Cdr:
-    """A cursor over CDR data (alignment relative to the end of the 4-byte encapsulation header)."""
+def _row_extractors() -> dict[str, Callable[[bytes], tuple[Any, tuple[float, ...], bool]]]:
+    """Per compared output topic: serialized CDR -> its comparison key (the generated decoders, bag/decode.py)."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
 
-    __slots__ = ('data', 'p', 'pre')
-
-    def __init__(self, data: bytes) -> None:
-        if len(data) < 4 or data[1] not in (0, 1):
-            msg = f'not CDR data ({bytes(data[:4]).hex()})'
-            raise ReaderError(msg)
-        self.data, self.p = data, 4
-        self.pre = '<' if data[1] else '>'
-
-    def align(self, n: int) -> None:
-        self.p += (-(self.p - 4)) % n
-
-    def uint(self) -> int:
-        self.align(4)
-        (v,) = struct.unpack_from(self.pre + 'I', self.data, self.p)
-        self.p += 4
-        return int(v)
-
-    def string(self) -> None:
-        n = self.uint()
-        self.p += n
-
-    def doubles(self, n: int) -> tuple[float, ...]:
-        if not n:
-            return ()
-        self.align(8)
-        v = struct.unpack_from(f'{self.pre}{n}d', self.data, self.p)
-        self.p += 8 * n
-        return tuple(v)
-
-    def stamp(self) -> int:
-        sec, nanosec = struct.unpack_from(self.pre + 'iI', self.data, self.p)
-        self.p += 8
-        return int(sec) * 1_000_000_000 + int(nanosec)
-
-
-def _torque_row(data: bytes) -> tuple[int, tuple[float, ...], bool]:
-    """(stamp ns, effort, holding brake requested) of a serialized sensor_msgs/JointState."""
-    c = _Cdr(data)
-    stamp = c.stamp()
-    c.string()
-    for _ in range(c.uint()):
-        c.string()
-    position = c.doubles(c.uint())
-    c.doubles(c.uint())
-    return stamp, c.doubles(c.uint()), len(position) > 0
-
-
-def _odom_row(data: bytes) -> tuple[int, tuple[float, ...], bool]:
-    """(stamp ns, (x, y), False) of a serialized nav_msgs/Odometry."""
-    c = _Cdr(data)
-    stamp = c.stamp()
-    c.string()
-    c.string()
-    return stamp, c.doubles(3)[:2], False
+    joint, odom, status = message_decoder(JointState), message_decoder(Odometry), message_decoder(DiagnosticStatus)
+    return {'wheel_torque_cmd': lambda d: _effort_key(joint(d)), 'odom': lambda d: _odom_key(odom(d)),
+            'guidance_status': lambda d: _status_key(status(d))}
 
 
 #: What is compared per output topic: (key function, quantity, unit, distance of two value tuples).
@@ -894,17 +845,12 @@ def _status_time(t0_ns: int) -> Callable[[Any], float | None]:
     return when
 
 
-_CLOCK_LE = struct.Struct('<iI').unpack_from
-_CLOCK_BE = struct.Struct('>iI').unpack_from
+def _clock_decoder() -> Callable[[bytes], int]:
+    """Serialized rosgraph_msgs/Clock -> its time [ns] (the generated decoder, bag/decode.py)."""
+    from rosgraph_msgs.msg import Clock
 
-
-def _clock_ns(data: bytes) -> int:
-    """The time [ns] of a serialized rosgraph_msgs/Clock (its CDR: header, int32 sec, uint32 nanosec)."""
-    if len(data) < 12:
-        msg = f'/clock: {len(data)} bytes is too short for a rosgraph_msgs/msg/Clock'
-        raise ReaderError(msg)
-    sec, nanosec = (_CLOCK_LE if data[1] else _CLOCK_BE)(data, 4)
-    return sec * 1_000_000_000 + nanosec
+    clock = message_decoder(Clock)
+    return lambda data: stamp_ns(clock(data).clock)
 
 
 def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str], recorded_out: Mapping[str, str],
@@ -916,6 +862,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
     recorded_raw: dict[str, list[bytes]] = {rel: [] for rel in recorded_out.values()}
     changes = sorted(p.changes, key=lambda c: c[0])
     has_clock = '/clock' in feed.values()
+    clock_ns = _clock_decoder()
     # topic -> (relative name, priority within an instant, writer append)
     route = {topic: (rel, _PRIORITY[rel], writer.appender(topic)) for topic, rel in feed.items()}
     recorded = {topic: recorded_raw[rel].append for topic, rel in recorded_out.items()}
@@ -951,7 +898,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
         if has_clock:
             for _, m, rel, _ in items:
                 if rel == '/clock':
-                    t = max(t, _clock_ns(m.data))
+                    t = max(t, clock_ns(m.data))
         while change < len(changes) and changes[change][0] <= t:
             _, name, value = changes[change]
             session.set_parameter(name, value)
@@ -989,11 +936,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(total, total)
-    from diagnostic_msgs.msg import DiagnosticStatus
-
-    status = message_decoder(DiagnosticStatus)
-    extract: dict[str, Callable[[bytes], Any]] = {
-        'wheel_torque_cmd': _torque_row, 'odom': _odom_row, 'guidance_status': lambda d: _status_key(status(d))}
+    extract = _row_extractors()
     rows: dict[str, list[Any]] = {}
     names = {rel: topic for topic, rel in recorded_out.items()}
     for rel, raw in recorded_raw.items():
