@@ -216,7 +216,7 @@ def test_chunks_reach_the_disk_without_close(tmp_path: Path) -> None:
     """The periodic flush puts a chunk on disk within the flush interval while the bag stays open."""
     import time
 
-    from walkassist_ros.bag.storage_mcap import scan
+    from walkassist_ros.bag.check import scan_file
 
     writer = Writer(tmp_path / 'f', flush_interval=0.2).open()
     writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
@@ -226,8 +226,7 @@ def test_chunks_reach_the_disk_without_close(tmp_path: Path) -> None:
     found = 0
     while time.monotonic() < deadline and found < 10:
         time.sleep(0.05)
-        with (tmp_path / 'f' / 'f_0.mcap').open('rb') as fh:
-            found = len(scan(fh).messages)
+        found = len(scan_file(tmp_path / 'f' / 'f_0.mcap').messages)
     assert found == 10
     writer.close()
 

@@ -1,4 +1,4 @@
-"""A small MCAP writer for rosbag2 bags, and a tolerant scanner for recovering unfinished files.
+"""A small MCAP writer for rosbag2 bags, with the record layout and chunk (de)compression.
 
 Writing: Header (profile ``ros2``), Schema and Channel records in the data section,
 messages in chunks (zstd, lz4 or uncompressed) followed by their MessageIndex
@@ -9,11 +9,9 @@ CRCs of every chunk and of the summary. A chunk is closed when it reaches
 flushed to the operating system then, so a killed process loses at most the open
 chunk.
 
-Scanning (:func:`scan`): reads records from the start of a file for as long as they
-are whole, including the records inside chunks, and stops at the first truncated
-or damaged one (a quick look at a file being written). Checking and repairing a
-damaged file, past the damage, is :mod:`walkassist_ros.bag.check` and
-:mod:`walkassist_ros.bag.recover`.
+Reading is :mod:`walkassist_ros.bag.chunks` (the messages of a finished file);
+scanning a damaged or unfinished file record by record, past the damage, is
+:mod:`walkassist_ros.bag.check`, and repairing it :mod:`walkassist_ros.bag.recover`.
 """
 
 from __future__ import annotations
@@ -24,13 +22,13 @@ import struct
 import time
 import zlib
 from collections import defaultdict
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
 from .errors import ReaderError, WriterError
 
-__all__ = ['MAGIC', 'Channel', 'McapWriter', 'Scan', 'Schema', 'compressor', 'decompress', 'scan']
+__all__ = ['MAGIC', 'Channel', 'McapWriter', 'Schema', 'compressor', 'decompress']
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -40,7 +38,6 @@ OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
 
 _REC = struct.Struct('<BQ')
 _MSG = struct.Struct('<BQHIQQ')
-_MSG_BODY = struct.Struct('<HIQQ')
 _PAIR = struct.Struct('<QQ')
 _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 
@@ -297,134 +294,3 @@ class McapWriter:
         self._write(bytes(summary) + footer_head + _U32.pack(crc) + MAGIC)
         self._finished = True
         self._flush_os()
-
-
-@dataclass
-class Scan:
-    """What :func:`scan` found in a (possibly unfinished) MCAP file."""
-
-    profile: str = ''
-    library: str = ''
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    #: (channel id, sequence, log time, publish time, data), in file order.
-    messages: list[tuple[int, int, int, int, bytes]] = field(default_factory=list)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    #: True if the data section ended properly (DataEnd or Footer found).
-    complete: bool = False
-    #: Offset where reading stopped, and why (empty if complete).
-    stopped_at: int = 0
-    problem: str = ''
-    size: int = 0
-
-
-class _Buf:
-    """A cursor over bytes that raises IndexError when a field runs past the end."""
-
-    def __init__(self, data: bytes | memoryview) -> None:
-        self.data = memoryview(data)
-        self.pos = 0
-
-    def take(self, n: int) -> memoryview:
-        if self.pos + n > len(self.data):
-            raise IndexError(n)
-        out = self.data[self.pos:self.pos + n]
-        self.pos += n
-        return out
-
-    def u16(self) -> int:
-        return int(_U16.unpack(self.take(2))[0])
-
-    def u32(self) -> int:
-        return int(_U32.unpack(self.take(4))[0])
-
-    def u64(self) -> int:
-        return int(_U64.unpack(self.take(8))[0])
-
-    def string(self) -> str:
-        return bytes(self.take(self.u32())).decode('utf-8')
-
-    def mapping(self) -> dict[str, str]:
-        end = self.u32() + self.pos
-        out: dict[str, str] = {}
-        while self.pos < end:
-            key = self.string()
-            out[key] = self.string()
-        return out
-
-
-def _records(data: memoryview, base: int) -> Iterator[tuple[int, int, memoryview]]:
-    """(offset, opcode, body) of the whole records in ``data``; stops before a truncated one."""
-    pos = 0
-    n = len(data)
-    while pos + 9 <= n:
-        op, length = _REC.unpack_from(data, pos)
-        if pos + 9 + length > n:
-            return
-        yield base + pos, op, data[pos + 9:pos + 9 + length]
-        pos += 9 + length
-
-
-def _inner(scan_: Scan, op: int, body: memoryview) -> None:
-    buf = _Buf(body)
-    if op == OP_SCHEMA:
-        sid = buf.u16()
-        name, enc = buf.string(), buf.string()
-        scan_.schemas[sid] = Schema(sid, name, enc, bytes(buf.take(buf.u32())))
-    elif op == OP_CHANNEL:
-        cid, sid = buf.u16(), buf.u16()
-        topic, enc = buf.string(), buf.string()
-        scan_.channels[cid] = Channel(cid, topic, enc, sid, buf.mapping())
-    elif op == OP_MESSAGE:
-        cid, seq, log_time, pub_time = _MSG_BODY.unpack_from(body, 0)
-        scan_.messages.append((cid, seq, log_time, pub_time, bytes(body[22:])))
-
-
-def scan(fh: BinaryIO) -> Scan:
-    """Read every whole record of an MCAP file from its start; stop at the first damaged one."""
-    fh.seek(0)
-    data = fh.read()
-    out = Scan(size=len(data))
-    if len(data) == 0:
-        out.problem = 'the file is empty'
-        return out
-    if data[:8] != MAGIC:
-        out.problem = 'not an MCAP file (bad magic)'
-        return out
-    view = memoryview(data)
-    pos = 8
-    for offset, op, body in _records(view[8:], 8):
-        pos = offset + 9 + len(body)
-        try:
-            if op == OP_HEADER:
-                buf = _Buf(body)
-                out.profile, out.library = buf.string(), buf.string()
-            elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
-                _inner(out, op, body)
-            elif op == OP_CHUNK:
-                buf = _Buf(body)
-                buf.u64(), buf.u64()
-                size, crc = buf.u64(), buf.u32()
-                comp = buf.string()
-                raw = decompress(comp, bytes(buf.take(buf.u64())), size)
-                if len(raw) != size or (crc and zlib.crc32(raw) != crc):
-                    out.stopped_at, out.problem = offset, f'chunk at byte {offset} fails its CRC'
-                    return out
-                for _, iop, ibody in _records(memoryview(raw), 0):
-                    _inner(out, iop, ibody)
-            elif op == OP_METADATA:
-                buf = _Buf(body)
-                name = buf.string()
-                out.metadata[name] = buf.mapping()
-            elif op in (OP_DATA_END, OP_FOOTER):
-                out.complete = True
-                return out
-        except (IndexError, UnicodeDecodeError, struct.error, ReaderError) as err:
-            out.stopped_at, out.problem = offset, f'damaged record (opcode {op:#04x}) at byte {offset}: {err}'
-            return out
-    out.stopped_at = pos
-    if pos == len(data):
-        out.problem = 'the file ends without DataEnd and summary (the writer did not finish)'
-    else:
-        out.problem = f'the file ends inside a record at byte {pos} (unfinished or truncated)'
-    return out
