@@ -25,7 +25,7 @@ import time
 
 from rclpy.parameter import Parameter
 
-from walkassist_ros.nodes.graph import run_graph
+from walkassist_ros.session.graph import run_graph
 
 
 def run_seed(seed: int, args: argparse.Namespace) -> dict[str, float | bool | int]:

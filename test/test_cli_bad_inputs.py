@@ -326,7 +326,7 @@ def test_a_valid_ros_file_with_wildcard_and_node_sections_is_accepted(tmp_path: 
     p = _write(tmp_path / 'p.yaml', _HEAD + '    guidance:\n      torque_limit: 1.0e1\n      v_bar: 0.2\n'
                'mpc_controller:\n  ros__parameters:\n    guidance:\n      v_bar: 0.3\n'
                'planner:\n  ros__parameters:\n    route:\n      max_length: 50.0\n')
-    from walkassist_ros.rosparams import load_config
+    from walkassist_ros.session.paramfiles import load_config
 
     config = load_config(p)
     assert config.guidance.torque_limit == 10.0 and config.guidance.v_bar == 0.3

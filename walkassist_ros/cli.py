@@ -167,7 +167,7 @@ def _check_parent(path: Path, option: str) -> None:
 
 def _params(path: Path | None) -> Config:
     """The library Config from a ROS 2 parameter file (ROS's parser and rules; default config/walkassist.yaml)."""
-    from walkassist_ros.rosparams import load_config
+    from walkassist_ros.session.paramfiles import load_config
 
     return load_config(path)
 
@@ -182,7 +182,7 @@ def _config(args: argparse.Namespace) -> Config:
 def _scenario(args: argparse.Namespace) -> Scenario:
     """The named scenario with the route of the parameter file's planner section, then --start and --goal."""
     from walkassist_ros.control.path import Pose2D
-    from walkassist_ros.rosparams import route_from_file
+    from walkassist_ros.session.paramfiles import route_from_file
 
     base = SCENARIOS[args.scenario]
     start, goal = route_from_file(args.params)
@@ -294,7 +294,7 @@ def _json_default(o: object) -> Any:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """Run the benchmarks (walkassist_ros/bench.py) and print JSON."""
+    """Run the benchmarks (walkassist_ros/bench/) and print JSON."""
     from walkassist_ros.bench import SECTIONS, run_bench
 
     sections = args.only.split(',') if args.only else list(SECTIONS)
@@ -308,8 +308,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_walk(args: argparse.Namespace) -> int:
     """Run the node graph (planner, mpc_controller, mock_hardware) in one process; exit 1 if the goal is not reached."""
-    from walkassist_ros.nodes.graph import result_table as graph_table
-    from walkassist_ros.nodes.graph import run_graph
+    from walkassist_ros.session.graph import result_table as graph_table
+    from walkassist_ros.session.graph import run_graph
 
     if args.record and Path(args.record).exists() and not args.overwrite:
         raise CliError(f'--record {args.record}: exists; pass --overwrite to replace it')
@@ -416,7 +416,7 @@ def _progress(what: str) -> Any:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recorded session through the mpc_controller node; write a bag; compare the commands."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
                     tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
@@ -435,7 +435,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Publish a bag's topics at their recorded pace (x --rate), optionally with /clock."""
-    from walkassist_ros.bag.play import play
+    from walkassist_ros.session.play import play
 
     result = play(args.bag, rate=args.rate, topics=args.topics or None, clock=args.clock,
                   clock_rate=args.clock_rate, progress=None if args.quiet else _progress('play'))
@@ -445,7 +445,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Draw the figures of walkassist sim --plot from a recorded session (and a second one over it)."""
-    from walkassist_ros.bag.plot import plot_bag
+    from walkassist_ros.session.plot import plot_bag
 
     _figure_dir(args.out, args.overwrite, '--out')
     config = _params(args.params)

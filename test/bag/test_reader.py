@@ -212,7 +212,7 @@ def test_a_damaged_record_without_a_chunk_crc_is_corrupt_data(tmp_path: Path) ->
 
 def test_the_reader_bench_reads_the_same_bytes_with_all_three(walker_bag: Callable[..., Path]) -> None:
     """The reader benchmark's three readers read every message, the same bytes (it refuses to time a disagreement)."""
-    from walkassist_ros.bag.bench import bench_reader
+    from walkassist_ros.bench.bag import bench_reader
 
     path = walker_bag(n=40)
     out = bench_reader(path, repeat=1)

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from walkassist_ros.bench.can import bench_can
 from walkassist_ros.can.load import (
     LOAD_LIMIT,
-    bench_can,
     bus_load,
     frame_bits,
     load_table,

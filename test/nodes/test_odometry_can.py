@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from walkassist_ros.can.emulator import WalkerEmulator, encoder_counts  # noqa: E402
 from walkassist_ros.can.protocol import DRIVES, Protocol  # noqa: E402
-from walkassist_ros.nodes.can_graph import unique_channel  # noqa: E402
+from walkassist_ros.session.can_graph import unique_channel  # noqa: E402
 
 COUNTS = 4096
 
@@ -63,7 +63,7 @@ def test_the_emulated_drive_sends_the_count_of_a_whole_count_angle() -> None:
 def test_odometry_through_the_can_nodes_is_within_2_mm_with_4096_counts(tmp_path: Path) -> None:
     """S-shaped route, 4096-count encoders, the real CAN nodes: the odometry within 2 mm, honestly covaried."""
     from walkassist_ros.bag import Reader
-    from walkassist_ros.nodes.graph import run_graph
+    from walkassist_ros.session.graph import run_graph
 
     r = run_graph('s_shape', executor='events', timeout=180.0, channel=unique_channel('test-odom'), hardware='can',
                   record=tmp_path / 'session',

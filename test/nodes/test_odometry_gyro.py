@@ -20,7 +20,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from rclpy.parameter import Parameter  # noqa: E402
 
-from walkassist_ros.nodes.graph import GraphResult, run_graph  # noqa: E402
+from walkassist_ros.session.graph import GraphResult, run_graph  # noqa: E402
 
 COUNTS = 4096
 

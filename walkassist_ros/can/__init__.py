@@ -48,7 +48,7 @@ from walkassist_ros.can.errors import (
     SignalRangeError,
     UnknownFrameError,
 )
-from walkassist_ros.can.load import bench_can, bus_load, frame_bits
+from walkassist_ros.can.load import bus_load, frame_bits
 from walkassist_ros.can.protocol import (
     DEFAULT_DBC,
     DEVICES,
@@ -76,5 +76,5 @@ __all__ = [
     'ForceReading', 'FrameError', 'FrameFormatError', 'FrameLengthError', 'FrameSpec', 'Layout', 'Level', 'Protocol',
     'RemoteServerProcess', 'RemoteServerThread', 'RollingCounter', 'SendError', 'SignalRangeError', 'SlopeLayout',
     'SlopeReading', 'UnknownFrameError', 'WalkerBus', 'WalkerEmulator', 'WheelFeedback', 'WheelReading',
-    'bench_can', 'bus_load', 'classify_error_frame', 'error_frame', 'frame_bits', 'open_bus', 'remote_available',
+    'bus_load', 'classify_error_frame', 'error_frame', 'frame_bits', 'open_bus', 'remote_available',
 ]

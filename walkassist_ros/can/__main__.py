@@ -1,16 +1,15 @@
-"""``python -m walkassist_ros.can serve|frames|load|bench``: remote server (127.0.0.1), tables, benchmark."""
+"""``python -m walkassist_ros.can serve|frames|load``: remote server (127.0.0.1) and tables."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from collections.abc import Sequence
 
 from walkassist_ros.can.bus import serve
 from walkassist_ros.can.errors import CanLayerError
-from walkassist_ros.can.load import bench_can, bus_load, load_table
+from walkassist_ros.can.load import bus_load, load_table
 from walkassist_ros.can.protocol import Protocol
 
 
@@ -48,10 +47,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ld = sub.add_parser('load', help='bus load at the DBC frame rates (Markdown table)')
     ld.add_argument('--dbc', default=None)
     ld.add_argument('--bitrate', type=int, default=None)
-    b = sub.add_parser('bench', help='bus load, encode/decode cost per frame, feedback-to-torque latency (JSON)')
-    b.add_argument('--dbc', default=None)
-    b.add_argument('--repeat', type=int, default=2000)
-    b.add_argument('--latency-samples', type=int, default=300)
     args = ap.parse_args(argv)
     try:
         if args.cmd == 'serve':
@@ -60,11 +55,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   ready=lambda url: print(f'serving {url}', flush=True))
         elif args.cmd == 'frames':
             print(frames_table(Protocol.load(args.dbc)))
-        elif args.cmd == 'load':
-            print(load_table(bus_load(Protocol.load(args.dbc), args.bitrate)))
         else:
-            json.dump(bench_can(args.repeat, args.latency_samples, Protocol.load(args.dbc)), sys.stdout, indent=2)
-            sys.stdout.write('\n')
+            print(load_table(bus_load(Protocol.load(args.dbc), args.bitrate)))
     except CanLayerError as exc:
         print(f'error: {exc}', file=sys.stderr if args.cmd != 'serve' else sys.stdout, flush=True)
         return 2

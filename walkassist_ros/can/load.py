@@ -1,4 +1,4 @@
-"""Bus load at the DBC's frame rates, and the cost of encoding and decoding a frame.
+"""Bus load at the DBC's frame rates.
 
 Frame length (classical CAN, worst-case bit stuffing, Tindell and Burns):
 
@@ -9,30 +9,18 @@ Frame length (classical CAN, worst-case bit stuffing, Tindell and Burns):
 * extended 29-bit id: ``67 + 8 n + floor((54 + 8 n - 1) / 4)`` bits.
 
 The load is the sum over frames of bits x rate (rate = 1 / GenMsgCycleTime),
-as a share of the bitrate. :func:`bench_can` returns JSON-able numbers; the
-lead wires it into ``walkassist bench``; ``python -m walkassist_ros.can bench``
-prints them, ``python -m walkassist_ros.can load`` the load table.
+as a share of the bitrate; ``python -m walkassist_ros.can load`` prints the load table. The
+cost of encoding and decoding a frame is measured by ``walkassist bench --only can``
+(walkassist_ros/bench/can.py).
 """
 
 from __future__ import annotations
 
-import math
-import statistics
-import sys
-import time
 from typing import Any
 
-import can
+from walkassist_ros.can.protocol import Protocol
 
-from walkassist_ros.can.protocol import (
-    DRIVE_LEFT,
-    DRIVE_RIGHT,
-    CounterCheck,
-    FrameSpec,
-    Protocol,
-)
-
-__all__ = ['LOAD_LIMIT', 'bench_can', 'bus_load', 'frame_bits', 'load_table']
+__all__ = ['LOAD_LIMIT', 'bus_load', 'frame_bits', 'load_table']
 
 #: The budget: at most this share of the bitrate at the default frame rates.
 LOAD_LIMIT = 0.30
@@ -66,115 +54,6 @@ def bus_load(protocol: Protocol | None = None, bitrate: int | None = None) -> di
         total += bits * hz
     return {'bitrate': rate_bps, 'frames': frames, 'bit_per_s': total, 'load': total / rate_bps,
             'limit': LOAD_LIMIT, 'within_limit': total / rate_bps <= LOAD_LIMIT}
-
-
-def _sample_values(p: Protocol, spec: FrameSpec) -> dict[str, float]:
-    """Mid-range values for every signal except counter and checksum."""
-    out = {}
-    for s in spec.signals:
-        if s in (spec.counter, spec.checksum):
-            continue
-        lo, hi = spec.ranges.get(s, (0.0, 0.0))
-        sig = spec.message.get_signal_by_name(s)
-        v = lo + 0.37 * (hi - lo)
-        out[s] = round(v) if sig.scale == 1 and not sig.is_float else v
-    return out
-
-
-def _stats_us(samples: list[float]) -> dict[str, float]:
-    xs = sorted(samples)
-    return {'median_us': statistics.median(xs) * 1e6, 'p99_us': xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e6,
-            'mean_us': statistics.fmean(xs) * 1e6}
-
-
-def _latency(p: Protocol, n: int) -> dict[str, Any]:
-    """Feedback frame sent -> driver update callback -> torque command -> the drive receives it (virtual bus)."""
-    import threading
-
-    from walkassist_ros.can.driver import DriverConfig, WalkerBus
-    from walkassist_ros.can.emulator import WalkerEmulator
-
-    channel = f'bench-{time.monotonic_ns()}'
-    a = can.Bus(interface='virtual', channel=channel, ignore_config=True)
-    b = can.Bus(interface='virtual', channel=channel, ignore_config=True)
-    got = threading.Event()
-    sent_at: list[float] = [0.0]
-    lat: list[float] = []
-
-    def on_update(device: str, reading: Any) -> None:
-        if device == DRIVE_RIGHT:
-            drv.send_torque(-0.1 * reading.velocity, 0.0)
-
-    def on_command(cmd: Any) -> None:
-        if cmd.device == DRIVE_RIGHT:
-            lat.append(time.perf_counter() - sent_at[0])
-            got.set()
-
-    emu = WalkerEmulator(b, p, wheels=lambda: ((0.0, 1.0), (0.0, 1.0)), force=lambda: 0.0,
-                         specific_force=lambda: (0.0, 0.0, 9.81), on_command=on_command,
-                         devices=(DRIVE_RIGHT, DRIVE_LEFT))
-    drv = WalkerBus(a, p, DriverConfig(monitor_period=None, devices=(DRIVE_RIGHT, DRIVE_LEFT)),
-                    on_update=on_update)
-    fb = next(tx for tx in emu._tx if tx.device == DRIVE_RIGHT and tx.role == 'feedback')
-    try:
-        for _ in range(n):
-            got.clear()
-            msg = emu._frame(fb, time.monotonic(), ((0.0, 1.0), (0.0, 1.0)))
-            sent_at[0] = time.perf_counter()
-            b.send(msg)
-            got.wait(0.5)
-    finally:
-        drv.stop()
-        emu.stop()
-        a.shutdown()
-        b.shutdown()
-    out: dict[str, Any] = {'samples': len(lat), 'lost': n - len(lat)}
-    if lat:
-        xs = sorted(lat)
-        out.update({'median_ms': statistics.median(xs) * 1e3, 'p99_ms': xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e3,
-                    'max_ms': xs[-1] * 1e3})
-    return out
-
-
-def bench_can(repeat: int = 2000, latency_samples: int = 300, protocol: Protocol | None = None) -> dict[str, Any]:
-    """Bus load, encode/decode cost per frame (counter and checksum included) and the feedback-to-torque latency.
-
-    JSON-able. ``repeat`` encodes and decodes per frame; ``latency_samples``
-    round trips (0: skip) on a virtual bus in this process.
-    """
-    p = protocol or Protocol.load()
-    per_frame = {}
-    enc_all: list[float] = []
-    dec_all: list[float] = []
-    for spec in p.frames:
-        values = _sample_values(p, spec)
-        enc: list[float] = []
-        dec: list[float] = []
-        check = CounterCheck()
-        for i in range(repeat):
-            t0 = time.perf_counter()
-            msg = p.encode(spec, values, i)
-            t1 = time.perf_counter()
-            check.check(p.decode(msg))
-            t2 = time.perf_counter()
-            enc.append(t1 - t0)
-            dec.append(t2 - t1)
-        enc_all += enc
-        dec_all += dec
-        per_frame[spec.name] = {'encode': _stats_us(enc), 'decode': _stats_us(dec)}
-    load = bus_load(p)
-    out: dict[str, Any] = {
-        'bus_load': {'bitrate': load['bitrate'], 'bit_per_s': load['bit_per_s'], 'load': load['load'],
-                     'limit': load['limit'], 'within_limit': load['within_limit']},
-        'encode_us': _stats_us(enc_all), 'decode_us': _stats_us(dec_all),
-        'per_frame': per_frame, 'repeat': repeat,
-        'python': sys.version.split()[0],
-    }
-    if latency_samples > 0:
-        out['feedback_to_torque'] = _latency(p, latency_samples)
-    for v in out['encode_us'].values():
-        assert math.isfinite(v)
-    return out
 
 
 def load_table(load: dict[str, Any] | None = None) -> str:

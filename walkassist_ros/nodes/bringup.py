@@ -94,7 +94,7 @@ def main(args: Sequence[str] | None = None) -> int:
     """Entry point: start the chosen nodes on one executor until Ctrl-C."""
     import sys
 
-    from walkassist_ros.nodes.graph import make_executor
+    from walkassist_ros.nodes.spin import make_executor
 
     argv = list(sys.argv if args is None else args)
     ours = parse_args(remove_ros_args(argv)[1:])

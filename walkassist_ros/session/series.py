@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ReaderError
-from .metadata import TopicInfo
-from .msgdefs import normalize_type
-from .reader import Reader
+from walkassist_ros.bag.errors import ReaderError
+from walkassist_ros.bag.metadata import TopicInfo
+from walkassist_ros.bag.msgdefs import normalize_type
+from walkassist_ros.bag.reader import Reader
 
 __all__ = ['CONTRACT_TYPES', 'SessionLog', 'find_topics', 'session_log', 'stamp_ns']
 

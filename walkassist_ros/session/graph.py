@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import os
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,42 +31,19 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.control.params import Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import config_param_specs, quaternion_yaw, to_sec
+from walkassist_ros.nodes.common import quaternion_yaw, to_sec
+from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.sim.walk import SCENARIOS, Scenario
 
-__all__ = ['GraphResult', 'bench_graph', 'bench_latency', 'make_executor', 'parameters_of', 'run_graph']
-
-EXECUTORS = ('single', 'multi', 'events')
-
-
-def make_executor(kind: str, context: rclpy.context.Context) -> Executor:
-    """An executor on ``context``: 'single' (SingleThreaded), 'multi' (MultiThreaded), 'events' (experimental)."""
-    if kind == 'single':
-        return SingleThreadedExecutor(context=context)
-    if kind == 'multi':
-        return MultiThreadedExecutor(context=context)
-    if kind == 'events':
-        from rclpy.experimental.events_executor import EventsExecutor
-        return EventsExecutor(context=context)
-    msg = f'executor must be one of {", ".join(EXECUTORS)}, got {kind!r}'
-    raise ValueError(msg)
-
-
-def parameters_of(config: Config, **extra: Any) -> list[Parameter]:
-    """Parameter overrides that give a node the library ``config`` (+ ``extra`` name=value, dots as '__')."""
-    params = [Parameter(s.name, value=s.default) for s in config_param_specs(config)]
-    params += [Parameter(k.replace('__', '.'), value=v) for k, v in extra.items()]
-    return params
+__all__ = ['GraphResult', 'run_graph', 'wait_for_route']
 
 
 @dataclass
@@ -208,7 +184,7 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
                 ex.spin_once(timeout_sec=0.05)
         hw = None
         if hardware == 'can':
-            from walkassist_ros.nodes.can_graph import build_can_hardware
+            from walkassist_ros.session.can_graph import build_can_hardware
 
             hw = build_can_hardware(ctx, config, sc.start, channel=channel, rate=rate, real_time=real_time,
                                     mock_overrides=mock_overrides)
@@ -236,7 +212,7 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             ex.add_node(node)
         wall0 = time.perf_counter()
         # the route first (the planner plans from the fixed start pose), then the walk starts at t = 0
-        _wait_for_route(controller, ex)
+        wait_for_route(controller, ex)
         if hw is not None:
             settle = time.perf_counter() + 0.05  # /clock = start_time reaches every node before t_0
             while time.perf_counter() < settle:
@@ -269,7 +245,7 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         rclpy.try_shutdown(context=ctx)
 
 
-def _wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None:
+def wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None:
     """Spin until the controller has the planner's route (before the mock starts at t = 0)."""
     deadline = time.perf_counter() + timeout
     while not controller.guidance.route and time.perf_counter() < deadline:
@@ -339,125 +315,6 @@ def _trapz(y: np.ndarray, x: np.ndarray) -> float:
     if len(x) < 2:
         return 0.0
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
-
-
-# -------------------------------------------------------------------------------------------------
-# Benchmarks (called by `walkassist bench`; no timing assertions in tests)
-# -------------------------------------------------------------------------------------------------
-
-def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
-    """All latencies [ms], and those of the samples that started a guidance step."""
-    return np.asarray([x for x, _ in lat]), np.asarray([x for x, step in lat if step])
-
-
-def latency_stats(v: np.ndarray) -> dict[str, float]:
-    """count, p50, p99, max of latencies [ms]."""
-    if not len(v):
-        return {'count': 0}
-    return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
-            'max': float(v.max())}
-
-
-def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',
-                  config: Config | None = None) -> dict[str, Any]:
-    """Latency [ms] from a wheel_states message to the wheel_torque_cmd it causes, in one process.
-
-    A driver node publishes wheel_states (with force and imu) from its own thread at ``rate``
-    Hz of wall time on the system clock, a 0.3 m/s walk along the S-shaped route; the
-    controller, on ``executor`` in the main thread, answers each with a torque command.
-    Returns p50/p99/max over all samples and over the samples that ran a guidance step.
-    """
-    from walkassist_ros.control.guidance import Guidance
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import route_message
-
-    config = config or load_config()
-    sc = SCENARIOS['s_shape']
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
-    ex: Executor | None = None
-    nodes: list[Node] = []
-    try:
-        controller = MpcController(context=ctx, parameter_overrides=parameters_of(
-            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
-            pose_file=''))
-        driver = Node('bench_driver', context=ctx)
-        nodes = [controller, driver]
-        sent: dict[int, float] = {}
-        lat: list[tuple[float, bool]] = []
-        steps_before = [0]
-        pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
-        pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
-        pub_i = driver.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
-
-        def on_cmd(msg: JointState) -> None:
-            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            t0 = sent.pop(key, None)
-            if t0 is not None:
-                stepped = controller._step_count != steps_before[0]  # noqa: SLF001
-                steps_before[0] = controller._step_count  # noqa: SLF001
-                lat.append(((time.perf_counter() - t0) * 1e3, stepped))
-
-        driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_cmd, topics.CONTROL_QOS)
-        g = Guidance(config)
-        path = g.plan_route(sc.start, sc.goal)
-        controller._on_waypoints(route_message(path, driver.get_clock().now().to_msg(),  # noqa: SLF001
-                                               lambda y: g.terrain.eval_scalar(y)[0]))
-        w = 0.3 / config.robot.wheel_radius
-        period = 1.0 / rate
-        ex = make_executor(executor, ctx)
-        for node in nodes:
-            ex.add_node(node)
-        done = threading.Event()
-
-        def drive() -> None:
-            """The driver's own thread publishes at ``rate`` Hz of wall time, like a drive would."""
-            t_next = time.perf_counter() + 0.2
-            for k in range(samples):
-                while (d := t_next - time.perf_counter()) > 0:
-                    time.sleep(min(d, 0.001))
-                t_next += period
-                stamp = driver.get_clock().now().to_msg()
-                f = WrenchStamped()
-                f.header.stamp = stamp
-                f.wrench.force.x = 10.0
-                pub_f.publish(f)
-                i = Imu()
-                i.header.stamp = stamp
-                i.linear_acceleration.z = config.robot.gravity
-                i.orientation_covariance[0] = -1.0
-                pub_i.publish(i)
-                m = JointState()
-                m.header.stamp = stamp
-                m.name = list(topics.WHEEL_NAMES)
-                m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
-                m.position = [0.0, 0.0]
-                sent[stamp.sec * 1_000_000_000 + stamp.nanosec] = time.perf_counter()
-                pub_w.publish(m)
-            time.sleep(0.3)
-            done.set()
-
-        thread = threading.Thread(target=drive, daemon=True)
-        thread.start()
-        while not done.is_set():
-            ex.spin_once(timeout_sec=0.05)
-        thread.join()
-        a, s = split_latencies(lat)
-        return {'executor': executor, 'rate_hz': rate, 'all_ms': latency_stats(a),
-                'with_guidance_step_ms': latency_stats(s), 'answered': int(len(a)), 'sent': samples}
-    finally:
-        if ex is not None:
-            ex.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-
-
-def bench_graph(scenario: str = 's_shape', executor: str = 'events', config: Config | None = None) -> dict[str, Any]:
-    """Wall time and real-time factor of a whole graph run on simulated time."""
-    res = run_graph(scenario, config, executor=executor)
-    return {'scenario': scenario, 'executor': executor, 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
-            'real_time_factor': res.real_time_factor, 'goal_reached': res.goal_reached}
 
 
 def default_config_path() -> Path:

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import BagError
-from .reader import Reader, message_class
+from walkassist_ros.bag.errors import BagError
+from walkassist_ros.bag.reader import Reader, message_class
 
 __all__ = ['PlayResult', 'play']
 

@@ -27,7 +27,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.parameter import Parameter  # noqa: E402
 
 from walkassist_ros.control.params import load_config  # noqa: E402
-from walkassist_ros.nodes.graph import GraphResult, run_graph  # noqa: E402
+from walkassist_ros.session.graph import GraphResult, run_graph  # noqa: E402
 from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 

@@ -77,21 +77,21 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Wheel state to torque command through the mpc_controller node [ms], also while guidance steps run."""
-    from walkassist_ros.nodes.graph import bench_latency as run
+    from walkassist_ros.bench.graph import bench_latency as run
 
     return run(executor='events', config=config)
 
 
 def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run of the node graph on simulated time: wall time and real-time factor."""
-    from walkassist_ros.nodes.graph import bench_graph as run
+    from walkassist_ros.bench.graph import bench_graph as run
 
     return run('s_shape', executor='events', config=config)
 
 
 def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run through the CAN nodes and the mock on a virtual bus: wall time and real-time factor."""
-    from walkassist_ros.nodes.graph import run_graph
+    from walkassist_ros.session.graph import run_graph
 
     res = run_graph('s_shape', config, executor='events', hardware='can')
     return {'scenario': 's_shape', 'hardware': 'can', 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
@@ -100,28 +100,28 @@ def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_can_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Feedback frame to the torque frame it causes, through the CAN and ROS nodes in one process [ms]."""
-    from walkassist_ros.nodes.can_graph import bench_can_latency as run
+    from walkassist_ros.bench.can import bench_can_latency as run
 
     return run(2000, executor='events', config=config)
 
 
 def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """CAN bus load at the DBC rates, encode/decode cost per frame and feedback-to-torque latency."""
-    from walkassist_ros.can.load import bench_can as run
+    from walkassist_ros.bench.can import bench_can as run
 
     return run()
 
 
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Messages per second the bag writer takes, for the walker's message types."""
-    from walkassist_ros.bag.bench import bench_writer
+    from walkassist_ros.bench.bag import bench_writer
 
     return bench_writer()
 
 
 def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The recorder node against a publisher process sending the walker's types at 20,000 msg/s for 3 s."""
-    from walkassist_ros.bag.bench import bench_recorder as run
+    from walkassist_ros.bench.bag import bench_recorder as run
 
     return run(20_000.0, 3.0)
 
@@ -131,8 +131,8 @@ def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
     import shutil
     import tempfile
 
-    from walkassist_ros.bag.bench import bench_reader as run
-    from walkassist_ros.bag.replay import record_session
+    from walkassist_ros.bench.bag import bench_reader as run
+    from walkassist_ros.session.replay import record_session
 
     tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_reader_'))
     try:
@@ -143,7 +143,7 @@ def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Replay of a freshly recorded S-shaped session through the real controller: real-time factor."""
-    from walkassist_ros.bag.replay import bench_replay as run
+    from walkassist_ros.bench.replay import bench_replay as run
 
     return run(repeat=repeat)
 

@@ -41,7 +41,7 @@ def test_play_publishes_every_message_at_the_rate(tmp_path: Path, rate: float) -
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from walkassist_ros.bag.play import play
+    from walkassist_ros.session.play import play
     from walkassist_ros.nodes import topics
 
     bag = _short_bag(tmp_path / 'short')
@@ -79,7 +79,7 @@ def test_play_publishes_every_message_at_the_rate(tmp_path: Path, rate: float) -
 def test_play_unknown_topic_is_named(tmp_path: Path) -> None:
     """Asking for a topic the bag does not have names it."""
     from walkassist_ros.bag import BagError
-    from walkassist_ros.bag.play import play
+    from walkassist_ros.session.play import play
 
     with pytest.raises(BagError, match='no topic /odom'):
         play(_short_bag(tmp_path / 'short'), topics=['/odom'])

@@ -28,7 +28,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 from walkassist_ros.control.params import load_config  # noqa: E402
-from walkassist_ros.nodes.can_graph import unique_channel  # noqa: E402
+from walkassist_ros.session.can_graph import unique_channel  # noqa: E402
 from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 
@@ -50,7 +50,7 @@ def _last_governor_report(bag: str | None) -> dict[str, str]:
 @pytest.fixture(scope='module')
 def can_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
     """The S-shaped session through the CAN nodes, recorded, once for the module's tests."""
-    from walkassist_ros.nodes.graph import run_graph
+    from walkassist_ros.session.graph import run_graph
 
     return run_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-graph'),
                      hardware='can', record=tmp_path_factory.mktemp('can_graph') / 'session')
@@ -59,7 +59,7 @@ def can_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
 @pytest.fixture(scope='module')
 def replayed(can_run: Any, tmp_path_factory: pytest.TempPathFactory) -> Any:
     """The recorded session replayed through the controller in the recorded order."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     return replay(can_run.bag, out=tmp_path_factory.mktemp('can_replay') / 'replay')
 
@@ -116,7 +116,7 @@ def test_the_session_replays_in_the_recorded_order(replayed: Any) -> None:
 
 def test_the_contract_order_is_the_wrong_evidence_here(can_run: Any, replayed: Any, tmp_path: Path) -> None:
     """Replayed in the topic-level mock's order, nearly every command differs."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     cmd = replayed.comparison('wheel_torque_cmd')
     contract = replay(can_run.bag, out=tmp_path / 'contract', order='contract').comparison('wheel_torque_cmd')

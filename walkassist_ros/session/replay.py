@@ -69,21 +69,21 @@ import os
 import shutil
 import statistics
 import struct
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .decode import message_decoder
-from .encode import canonical_encoder
-from .errors import BagError, ReaderError
-from .reader import BagMessage, Reader
+from walkassist_ros.bag.decode import message_decoder
+from walkassist_ros.bag.encode import canonical_encoder
+from walkassist_ros.bag.errors import BagError, ReaderError
+from walkassist_ros.bag.reader import BagMessage, Reader
+
 from .series import find_topics, stamp_ns
 
-__all__ = ['INPUTS', 'OUTPUTS', 'Comparison', 'ReplayError', 'ReplayResult', 'bench_replay', 'default_output',
-           'record_session', 'replay']
+__all__ = ['INPUTS', 'OUTPUTS', 'Comparison', 'ReplayError', 'ReplayResult', 'default_output', 'record_session',
+           'replay']
 
 #: Inputs of the controller, in the order they are handed over within one instant (after /clock).
 INPUTS: tuple[str, ...] = ('waypoints', 'user_force', 'imu', 'wheel_states')
@@ -231,7 +231,8 @@ def yaml_parameters(path: str | os.PathLike[str]) -> dict[str, Any]:
     walker node declares is refused by name (ParameterError); a file without parameters for
     mpc_controller is a ReplayError.
     """
-    from walkassist_ros.rosparams import check_sections, node_parameters, parse_file
+    from walkassist_ros.rosparams import node_parameters, parse_file
+    from walkassist_ros.session.paramfiles import check_sections
 
     path = Path(path)
     sections = parse_file(path)
@@ -748,7 +749,7 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
     Raises ReaderError (bag missing, corrupt, ...), ReplayError (missing topic or type, ...),
     WriterError (``out`` exists), ParameterError (a parameter the controller refuses).
     """
-    from .writer import Writer
+    from walkassist_ros.bag.writer import Writer
 
     if transport not in _TRANSPORTS:
         msg = f'transport must be one of {", ".join(_TRANSPORTS)}, got {transport!r}'
@@ -951,7 +952,7 @@ def _run(reader: Reader, session: _Session, writer: Any, feed: Mapping[str, str]
 
 
 # -------------------------------------------------------------------------------------------------
-# A recorded session (tests, benchmarks) and the benchmark
+# A recorded session (tests, benchmarks)
 # -------------------------------------------------------------------------------------------------
 
 def record_session(path: str | os.PathLike[str], scenario: str = 's_shape', *, until: float | None = None,
@@ -959,7 +960,7 @@ def record_session(path: str | os.PathLike[str], scenario: str = 's_shape', *, u
                    timeout: float = 300.0) -> Path:
     """Record a run of the node graph (mock_hardware, mpc_controller, planner) with the recorder; return the bag.
 
-    :func:`walkassist_ros.nodes.graph.run_graph` with ``record``: one process, one executor,
+    :func:`walkassist_ros.session.graph.run_graph` with ``record``: one process, one executor,
     simulated time in lock-step (the mock's /clock), the recorder started first and recording
     /parameter_events too, so the bag carries the controller's parameters. The run ends at the
     planned arrival at the goal or at walk time ``until`` [s]. ``controller``: extra
@@ -967,7 +968,7 @@ def record_session(path: str | os.PathLike[str], scenario: str = 's_shape', *, u
     """
     from rclpy.parameter import Parameter
 
-    from walkassist_ros.nodes.graph import run_graph
+    from walkassist_ros.session.graph import run_graph
 
     extra = [Parameter(k, value=v) for k, v in (controller or {}).items()]
     result = run_graph(scenario, config, timeout=timeout, until=until, record=path, record_overwrite=overwrite,
@@ -979,39 +980,3 @@ def record_session(path: str | os.PathLike[str], scenario: str = 's_shape', *, u
         msg = f'record_session: {result.message}'
         raise ReplayError(msg)
     return Path(result.bag)
-
-
-def bench_replay(bag: str | os.PathLike[str] | None = None, repeat: int = 3, transport: str = 'direct'
-                 ) -> dict[str, Any]:
-    """Real-time factor of :func:`replay` on ``bag`` (default: a freshly recorded S-shaped session).
-
-    Returns the session length [s], the median wall time [s] of the lock-step loop and of the
-    whole call (with reading the parameters, the comparison, closing the bag) and their
-    real-time factors, over ``repeat`` runs.
-    """
-    tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_replay_'))
-    try:
-        if bag is None:
-            t = time.perf_counter()
-            bag = record_session(tmp / 's_shape')
-            record_wall = time.perf_counter() - t
-        else:
-            record_wall = None
-        loops, totals = [], []
-        result = None
-        for k in range(repeat):
-            t = time.perf_counter()
-            result = replay(bag, out=tmp / f'replay_{k}', transport=transport)
-            totals.append(time.perf_counter() - t)
-            loops.append(result.wall_time)
-        assert result is not None
-        loop, total = statistics.median(loops), statistics.median(totals)
-        return {
-            'bag': str(bag), 'transport': transport, 'session_s': result.sim_duration,
-            'input_messages': result.inputs, 'outputs': result.outputs,
-            'loop_wall_s_median': loop, 'real_time_factor': result.sim_duration / loop,
-            'call_wall_s_median': total, 'real_time_factor_call': result.sim_duration / total,
-            'identical_to_recording': result.identical, 'repeat': repeat, 'record_wall_s': record_wall,
-        }
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)

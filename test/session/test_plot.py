@@ -21,7 +21,7 @@ def _is_png(path: Path) -> bool:
 
 def test_session_log_has_the_sim_columns(session: Path) -> None:
     """The bag becomes the log of walkassist sim: every column on the odom time grid, in walk time."""
-    from walkassist_ros.bag.series import session_log
+    from walkassist_ros.session.series import session_log
     from walkassist_ros.sim.walk import LOG_COLUMNS
 
     s = session_log(session)
@@ -38,7 +38,7 @@ def test_session_log_has_the_sim_columns(session: Path) -> None:
 def test_plot_writes_three_pngs_with_the_replay_beside(session: Path, tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     """``walkassist plot BAG --out DIR --compare REPLAY`` writes path, states and torques PNGs."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
     from walkassist_ros.cli import main
 
     rep = replay(session, out=tmp_path / 'replayed')
@@ -51,8 +51,8 @@ def test_plot_writes_three_pngs_with_the_replay_beside(session: Path, tmp_path: 
 
 def test_plot_integrates_wheel_states_without_odom(session: Path, tmp_path: Path) -> None:
     """Without odom the pose comes from integrating wheel_states, close to the recorded odometry."""
-    from walkassist_ros.bag.plot import plot_bag
-    from walkassist_ros.bag.series import session_log
+    from walkassist_ros.session.plot import plot_bag
+    from walkassist_ros.session.series import session_log
 
     bag = copy_bag(session, tmp_path / 'no_odom', drop=['/odom'])
     files, log, _ = plot_bag(bag, tmp_path / 'fig')

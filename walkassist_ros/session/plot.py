@@ -1,7 +1,7 @@
 """``walkassist plot``: the figures of ``walkassist sim --plot`` drawn from recorded sessions.
 
 :func:`plot_bag` turns a bag into the arrays of the simulated run
-(:func:`walkassist_ros.bag.series.session_log`) and draws them with
+(:func:`walkassist_ros.session.series.session_log`) and draws them with
 :func:`walkassist_ros.sim.plots.write_figures`: ``path.png``, ``states.png``,
 ``torques.png``. With ``compare`` (e.g. the bag ``walkassist replay`` wrote) the second
 session is drawn dashed over the first, on the same walk time axis.

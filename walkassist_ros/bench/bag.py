@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .writer import Writer
+from walkassist_ros.bag.writer import Writer
 
 __all__ = ['bench_recorder', 'bench_writer', 'walker_samples']
 
@@ -76,7 +76,7 @@ _PUBLISHER = r"""
 import sys, time
 import rclpy
 from rclpy.serialization import deserialize_message
-from walkassist_ros.bag.bench import walker_samples
+from walkassist_ros.bench.bag import walker_samples
 from walkassist_ros.bag.reader import message_class
 from walkassist_ros.nodes.topics import CONTROL_QOS
 count, rate = int(sys.argv[1]), float(sys.argv[2])
@@ -167,7 +167,7 @@ def bench_reader(bag: str | Path, repeat: int = 5) -> dict[str, Any]:
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
-    from .reader import Reader
+    from walkassist_ros.bag.reader import Reader
 
     path = Path(bag)
     files = sorted(path.glob('*.mcap')) if path.is_dir() else [path]

@@ -17,14 +17,14 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope='module')
 def replayed(session: Path, tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
     """The session replayed once with unchanged parameters."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     return replay(session, out=tmp_path_factory.mktemp('first') / 'out')
 
 
 def test_two_replays_are_byte_identical(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
     """Two replays of the same bag with the same parameters write the same raw CDR bytes and the same files."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     again = replay(session, out=tmp_path / 'out')
     assert messages(again.out) == messages(replayed.out)
@@ -34,7 +34,7 @@ def test_two_replays_are_byte_identical(session: Path, replayed, tmp_path: Path)
 
 def test_topics_transport_gives_the_same_bytes(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
     """Feeding the controller over DDS in lock-step gives the bag the direct transport gives."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     over_dds = replay(session, out=tmp_path / 'out', transport='topics')
     assert (over_dds.out / 'out_0.mcap').read_bytes() == (replayed.out / 'out_0.mcap').read_bytes()
@@ -52,7 +52,7 @@ def test_replay_reproduces_the_recorded_commands(replayed) -> None:  # noqa: ANN
 
 def test_input_order_within_an_instant(session: Path, replayed, tmp_path: Path) -> None:  # noqa: ANN001
     """A session of the topic-level mock is replayed in the contract's order; the recorded order differs there."""
-    from walkassist_ros.bag.replay import ReplayError, replay
+    from walkassist_ros.session.replay import ReplayError, replay
 
     assert replayed.order == 'contract'
     as_recorded = replay(session, out=tmp_path / 'rec', order='recorded')
@@ -78,7 +78,7 @@ def test_replay_bag_holds_inputs_and_new_outputs(session: Path, replayed) -> Non
 
 def test_changed_parameter_changes_the_commands(session: Path, tmp_path: Path) -> None:
     """A lower guidance.v_bar changes the commands, and the comparison names the first divergence."""
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     params = tmp_path / 'slow.yaml'
     params.write_text('/**:\n  ros__parameters:\n    guidance:\n      v_bar: 0.1\n', encoding='utf-8')
@@ -92,7 +92,7 @@ def test_changed_parameter_changes_the_commands(session: Path, tmp_path: Path) -
 
 def test_missing_topic_is_named(session: Path, tmp_path: Path) -> None:
     """A bag without imu is refused with an error naming the topic and its type."""
-    from walkassist_ros.bag.replay import ReplayError, replay
+    from walkassist_ros.session.replay import ReplayError, replay
 
     bag = copy_bag(session, tmp_path / 'no_imu', drop=['/imu'])
     with pytest.raises(ReplayError, match=r'no topic imu \(sensor_msgs/msg/Imu\)'):
@@ -102,7 +102,7 @@ def test_missing_topic_is_named(session: Path, tmp_path: Path) -> None:
 
 def test_wrong_type_is_named(session: Path, tmp_path: Path) -> None:
     """A topic of another type is refused with its name and both types."""
-    from walkassist_ros.bag.replay import ReplayError, replay
+    from walkassist_ros.session.replay import ReplayError, replay
 
     bag = copy_bag(session, tmp_path / 'bad_type', retype={'/user_force': 'geometry_msgs/msg/PoseStamped'})
     with pytest.raises(ReplayError, match='/user_force has type geometry_msgs/msg/PoseStamped.*WrenchStamped'):
@@ -112,7 +112,7 @@ def test_wrong_type_is_named(session: Path, tmp_path: Path) -> None:
 def test_namespaced_bag_from_another_tool_is_accepted(session: Path, tmp_path: Path) -> None:
     """Topics under a namespace (/walker1/...) are found; the outputs go into the same namespace."""
     from walkassist_ros.bag import Reader, Writer
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     bag = tmp_path / 'ns'
     with Reader(session) as r, Writer(bag) as w:
@@ -130,7 +130,7 @@ def test_namespaced_bag_from_another_tool_is_accepted(session: Path, tmp_path: P
 def test_corrupt_message_is_named_and_leaves_no_bag(session: Path, tmp_path: Path) -> None:
     """A wheel_states message cut short in an intact bag: ReaderError naming the topic and time, no output."""
     from walkassist_ros.bag import ReaderError
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     cut = []
 
@@ -163,7 +163,7 @@ def test_corrupt_message_is_named_and_leaves_no_bag(session: Path, tmp_path: Pat
 def test_existing_output_needs_overwrite(session: Path, replayed) -> None:  # noqa: ANN001
     """An existing output bag is not replaced without overwrite."""
     from walkassist_ros.bag import WriterError
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     with pytest.raises(WriterError, match='exists'):
         replay(session, out=replayed.out)
@@ -258,7 +258,7 @@ def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
 def test_row_extractors_match_rclpy(session: Path) -> None:
     """The recorded commands and odometry read straight from CDR equal their rclpy deserialization."""
     from walkassist_ros.bag import Reader
-    from walkassist_ros.bag.replay import _effort_key, _odom_key, _row_extractors
+    from walkassist_ros.session.replay import _effort_key, _odom_key, _row_extractors
 
     extract = _row_extractors()
     with Reader(session) as r:
@@ -285,7 +285,7 @@ def test_a_sqlite3_copy_replays_alike_after_convert(session: Path, replayed, tmp
     from test_convert import to_sqlite
 
     from walkassist_ros.bag.convert import convert
-    from walkassist_ros.bag.replay import replay
+    from walkassist_ros.session.replay import replay
 
     converted = convert(to_sqlite(session, tmp_path / 'db3'), tmp_path / 'converted')
     assert messages(converted.out) == messages(session)

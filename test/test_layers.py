@@ -1,0 +1,126 @@
+"""The package's layers: every import (module-level or inside a function) goes down the stack, never up.
+
+control/ (the method) <- rosparams, sim/, can/ <- bag/ (storage) <- nodes/ <- session/ (graphs,
+record, replay, play, series, plot) <- bench/ <- cli. A module may import its own layer or the
+ones below; the modules' import graph has no cycle.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / 'walkassist_ros'
+
+#: Layer of each top-level part of the package (lower: more basic).
+LAYERS = {
+    '': 0, 'control': 0,
+    'rosparams': 1, 'sim': 1, 'can': 1,
+    'bag': 2,
+    'nodes': 3,
+    'session': 4,
+    'bench': 5,
+    'cli': 6, '__main__': 6,
+}
+
+
+def _module(path: Path) -> str:
+    parts = list(path.relative_to(ROOT.parent).with_suffix('').parts)
+    if parts[-1] == '__init__':
+        parts.pop()
+    return '.'.join(parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every walkassist_ros module that ``path`` imports, anywhere in the file."""
+    mod = _module(path)
+    package = mod if path.name == '__init__.py' else mod.rpartition('.')[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split('.')[0] == 'walkassist_ros')
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split('.')[:len(package.split('.')) - node.level + 1]
+                name = '.'.join([*base, node.module] if node.module else base)
+            else:
+                name = node.module or ''
+            if name.split('.')[0] == 'walkassist_ros':
+                found.add(name)
+                # `from pkg import module` imports pkg.module
+                found.update(f'{name}.{a.name}' for a in node.names
+                             if (ROOT.parent / Path(*name.split('.')) / f'{a.name}.py').is_file()
+                             or (ROOT.parent / Path(*name.split('.')) / a.name / '__init__.py').is_file())
+    return found
+
+
+def _part(module: str) -> str:
+    parts = module.split('.')
+    return parts[1] if len(parts) > 1 else ''
+
+
+def _graph() -> dict[str, set[str]]:
+    return {_module(p): _imports(p) for p in sorted(ROOT.rglob('*.py'))}
+
+
+def test_every_part_has_a_layer() -> None:
+    """Each top-level module and subpackage is placed in LAYERS."""
+    parts = {_part(m) for m in _graph()}
+    assert parts <= set(LAYERS), sorted(parts - set(LAYERS))
+
+
+def test_no_import_goes_up_the_stack() -> None:
+    """No module imports one of a higher layer (function-local imports included)."""
+    up = [f'{m} ({_part(m) or "walkassist_ros"}, layer {LAYERS[_part(m)]}) imports {o} (layer {LAYERS[_part(o)]})'
+          for m, targets in _graph().items() for o in sorted(targets)
+          if _part(o) in LAYERS and LAYERS[_part(o)] > LAYERS[_part(m)]]
+    assert not up, '\n'.join(up)
+
+
+def test_the_module_graph_has_no_cycle() -> None:
+    """No two modules import each other, directly or through others (a package's __init__ aside)."""
+    graph = _graph()
+    known = set(graph)
+    # an __init__ that re-exports its package's modules is not an edge back into them
+    edges = {m: {o for o in targets if o in known and not m.startswith(o + '.') and o != m}
+             for m, targets in graph.items()}
+    cycles: list[list[str]] = []
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> None:
+        state[m] = 1
+        stack.append(m)
+        for o in sorted(edges[m]):
+            if _is_init_of(o, m):
+                continue
+            if state.get(o) == 1:
+                cycles.append([*stack[stack.index(o):], o])
+            elif o not in state:
+                visit(o)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(edges):
+        if m not in state:
+            visit(m)
+    assert not cycles, '\n'.join(' -> '.join(c) for c in cycles)
+
+
+def _is_init_of(package: str, module: str) -> bool:
+    """Whether ``package`` is a package (its __init__) that ``module`` belongs to."""
+    return module.startswith(package + '.') and (ROOT.parent / Path(*package.split('.')) / '__init__.py').is_file()
+
+
+@pytest.mark.parametrize('bad', ['bag', 'control'])
+def test_the_checker_finds_an_upward_import(tmp_path: Path, bad: str) -> None:
+    """A planted import of nodes/ in a lower layer is found (the checker can fail)."""
+    planted = ROOT / bad / '_planted_for_test.py'
+    planted.write_text('from walkassist_ros.nodes import common\n', encoding='utf-8')
+    try:
+        with pytest.raises(AssertionError, match='_planted_for_test'):
+            test_no_import_goes_up_the_stack()
+    finally:
+        planted.unlink()
