@@ -30,7 +30,7 @@ def test_the_c_parser_reads_numbers_and_sections_as_the_node_does(tmp_path: Path
 
 
 def test_rclpys_python_reader_reads_the_same_file_differently(tmp_path: Path) -> None:
-    """rclpy's parameter_dict_from_yaml_file (PyYAML) reads 1e300 as a string and merges sections shallowly.
+    """The reader of rclpy (parameter_dict_from_yaml_file, PyYAML) reads 1e300 as a string, merges shallowly.
 
     This is why the walker's commands read parameter files with rcl's own parser: the file a
     node accepts with --params-file must mean the same to `walkassist sim` and `replay`.

@@ -11,7 +11,7 @@ SESSION_S = 1.5
 
 def record(path: Path) -> Path:
     """Record the S-shaped scenario for SESSION_S s of walk time into ``path``."""
-    from walkassist_ros.session.replay import record_session
+    from walkassist_ros.session.record import record_session
 
     return record_session(path, until=SESSION_S)
 

@@ -258,12 +258,12 @@ def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
 def test_row_extractors_match_rclpy(session: Path) -> None:
     """The recorded commands and odometry read straight from CDR equal their rclpy deserialization."""
     from walkassist_ros.bag import Reader
-    from walkassist_ros.session.replay import _effort_key, _odom_key, _row_extractors
+    from walkassist_ros.session.replay.compare import effort_key, odom_key, row_extractors
 
-    extract = _row_extractors()
+    extract = row_extractors()
     with Reader(session) as r:
         for m in r.messages(['/wheel_torque_cmd', '/odom']):
-            key = _effort_key if m.topic == '/wheel_torque_cmd' else _odom_key
+            key = effort_key if m.topic == '/wheel_torque_cmd' else odom_key
             assert extract[m.topic.lstrip('/')](m.data) == key(r.deserialize(m))
 
 

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from walkassist_ros.session.replay import record_session, replay
+from walkassist_ros.session.record import record_session
+from walkassist_ros.session.replay import replay
 
 
 def bench_replay(bag: str | os.PathLike[str] | None = None, repeat: int = 3, transport: str = 'direct'

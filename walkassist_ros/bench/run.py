@@ -132,7 +132,7 @@ def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
     import tempfile
 
     from walkassist_ros.bench.bag import bench_reader as run
-    from walkassist_ros.session.replay import record_session
+    from walkassist_ros.session.record import record_session
 
     tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_reader_'))
     try:
