@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import statistics
 import sys
 import threading
 import time
@@ -30,6 +29,7 @@ from walkassist_ros.can.protocol import (
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.session.can_graph import can_bus_parameters, unique_channel
 from walkassist_ros.sim.walk import SCENARIOS
+from walkassist_ros.stats import summary
 
 
 def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Config | None = None,
@@ -184,9 +184,8 @@ def _sample_values(p: Protocol, spec: FrameSpec) -> dict[str, float]:
 
 
 def _stats_us(samples: list[float]) -> dict[str, float]:
-    xs = sorted(samples)
-    return {'median_us': statistics.median(xs) * 1e6, 'p99_us': xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e6,
-            'mean_us': statistics.fmean(xs) * 1e6}
+    s = summary(samples, 1e6)
+    return {'median_us': s['p50'], 'p99_us': s['p99'], 'mean_us': s['mean']}
 
 
 def _latency(p: Protocol, n: int) -> dict[str, Any]:
@@ -232,9 +231,8 @@ def _latency(p: Protocol, n: int) -> dict[str, Any]:
         b.shutdown()
     out: dict[str, Any] = {'samples': len(lat), 'lost': n - len(lat)}
     if lat:
-        xs = sorted(lat)
-        out.update({'median_ms': statistics.median(xs) * 1e3, 'p99_ms': xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e3,
-                    'max_ms': xs[-1] * 1e3})
+        s = summary(lat, 1e3)
+        out.update({'median_ms': s['p50'], 'p99_ms': s['p99'], 'max_ms': s['max']})
     return out
 
 

@@ -21,6 +21,7 @@ from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS
+from walkassist_ros.stats import summary
 
 
 def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
@@ -32,8 +33,8 @@ def latency_stats(v: np.ndarray) -> dict[str, float]:
     """count, p50, p99, max of latencies [ms]."""
     if not len(v):
         return {'count': 0}
-    return {'count': int(len(v)), 'p50': float(np.percentile(v, 50)), 'p99': float(np.percentile(v, 99)),
-            'max': float(v.max())}
+    s = summary(v)
+    return {'count': s['count'], 'p50': s['p50'], 'p99': s['p99'], 'max': s['max']}
 
 
 def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',

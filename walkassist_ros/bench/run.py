@@ -27,6 +27,7 @@ import numpy as np
 
 from walkassist_ros.control.params import Config
 from walkassist_ros.sim.walk import SCENARIOS, run_walk
+from walkassist_ros.stats import summary
 
 __all__ = ['SECTIONS', 'run_bench']
 
@@ -34,9 +35,8 @@ log = logging.getLogger(__name__)
 
 
 def _stats(values_ms: list[float]) -> dict[str, float]:
-    a = np.asarray(values_ms, dtype=float)
-    return {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
-            'count': int(a.size)}
+    s = summary(values_ms)
+    return {'mean': s['mean'], 'p50': s['p50'], 'p99': s['p99'], 'count': s['count']}
 
 
 def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
+from walkassist_ros.stats import summary
 
 __all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
            'run_walk']
@@ -132,10 +133,8 @@ class SimResult:
 
 
 def _stats_ms(samples_ns: list[int]) -> dict[str, float]:
-    if not samples_ns:
-        return {'mean': math.nan, 'p50': math.nan, 'p99': math.nan}
-    a = np.asarray(samples_ns, dtype=float) / 1e6
-    return {'mean': float(a.mean()), 'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99))}
+    s = summary(samples_ns, 1e-6)
+    return {'mean': s['mean'], 'p50': s['p50'], 'p99': s['p99']}
 
 
 def run_walk(scenario: Scenario | str, config: Config | None = None, options: SimOptions | None = None,
