@@ -71,6 +71,17 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
 (O11) twist: v = r (w_r + w_l) / 2 [m/s] (the drives' speeds); omega [rad/s] the inverse-variance
      mean of omega_w = r (w_r - w_l) / (2 b) (variance sigma_tw^2) and the bias-corrected gyro rate
      (variance sigma_g^2 / dt + P_bb); v_dot [m/s^2] the first-order-filtered difference of v.
+(O12) the model's remaining uncertainty (a calibration's, ``walkassist calibrate``): the true
+     radius and half track are r + e_r, b + e_b with e_r, e_b [m] constant and unknown, of
+     standard deviations sigma_r, sigma_b. They are not random walks: a radius off by e_r makes
+     every metre e_r / r too long, so the error grows with the distance, not its square root.
+     With sigma_r or sigma_b > 0 the covariance of (O8) is that of the state (x, y, theta, b_g,
+     e_r, e_b) (Schmidt's consider states: e_r, e_b are never estimated, only their variance
+     and correlations are carried), P_ee = diag(sigma_r^2, sigma_b^2) at the start, and
+     F gains the columns d(new state)/d(e_r) = G[:, 0] ds / r + G[:, 1] K dth_w / r and
+     d(new state)/d(e_b) = -G[:, 1] K dth_w / b (from (O3): ds and dth_w scale with r, dth_w
+     with 1 / b; (O6): dth follows dth_w with the weight K). On a straight run of length s the
+     along-track standard deviation is then sqrt(sigma_p^2 s + (sigma_r s / r)^2).
 
 No rclpy here; the node (mpc_controller) feeds the wheel states and the gyro and publishes
 ``odom`` with :meth:`WheelGyroOdometry.pose_covariance` and :meth:`WheelGyroOdometry.twist_variances`.
@@ -158,6 +169,10 @@ class OdometryParams:
     accel_filter: float = 0.05
     #: sigma_tw: standard deviation of the wheels' turn rate [rad/s] (O11).
     turn_rate_stddev: float = 0.01
+    #: sigma_r: standard deviation of the wheel radius r [m] (O12; 0: r is exact).
+    wheel_radius_stddev: float = 0.0
+    #: sigma_b: standard deviation of the half track b [m] (O12; 0: b is exact).
+    half_track_stddev: float = 0.0
 
     def __post_init__(self) -> None:
         """Validate: every value finite, lengths and times positive, noises >= 0."""
@@ -166,7 +181,7 @@ class OdometryParams:
         nonneg = ('position_noise', 'heading_noise', 'track_stddev', 'resolution', 'position_tolerance', 'stamp_slack',
                   'gyro_noise', 'gyro_bias_stddev', 'gyro_bias_walk', 'standstill_speed', 'standstill_time',
                   'accel_filter',
-                  'turn_rate_stddev')
+                  'turn_rate_stddev', 'wheel_radius_stddev', 'half_track_stddev')
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
@@ -295,7 +310,8 @@ class WheelGyroOdometry:
     ``distance`` [m] travelled since the last reset, ``stamp`` [s] of the last sample (-inf
     before), ``positions`` (phi_r, phi_l) [rad] and ``wheel_speeds`` (w_r, w_l) [rad/s] as last
     received, ``bias`` the gyro bias estimate [rad/s], ``P`` the 4x4 covariance of (x, y, theta,
-    bias) [m^2, rad^2, (rad/s)^2 and products].
+    bias) [m^2, rad^2, (rad/s)^2 and products], 6x6 with (e_r, e_b) [m] appended where the
+    parameters' uncertainty (O12) is set.
     """
 
     def __init__(self, params: OdometryParams, terrain: Terrain, x: float = 0.0, y: float = 0.0,
@@ -315,6 +331,7 @@ class WheelGyroOdometry:
         self.bias = 0.0
         self.P = np.zeros((4, 4))
         self.P[3, 3] = params.gyro_bias_stddev ** 2
+        self._set_parameter_uncertainty(params)
         self._check_pose()
         #: The last positions used (None: unknown, the next interval uses the speeds).
         self._phi: tuple[float, float] | None = None
@@ -341,10 +358,29 @@ class WheelGyroOdometry:
     # -- set-up -------------------------------------------------------------------------------------
 
     def configure(self, params: OdometryParams, terrain: Terrain | None = None) -> None:
-        """New parameters (and terrain) from now on; the pose, its covariance and the bias stay."""
+        """New parameters (and terrain) from now on; the pose, its covariance and the bias stay.
+
+        A new sigma_r or sigma_b (O12) restarts the parameters' block of the covariance: their
+        variances as given, their correlations with the pose dropped.
+        """
+        old = self.params
         self.params = params
         if terrain is not None:
             self.terrain = terrain
+        if (old.wheel_radius_stddev, old.half_track_stddev) != (params.wheel_radius_stddev,
+                                                                params.half_track_stddev):
+            self._set_parameter_uncertainty(params)
+
+    def _set_parameter_uncertainty(self, params: OdometryParams) -> None:
+        """P to 4x4 (r and b exact) or 6x6 with P_ee = diag(sigma_r^2, sigma_b^2) (O12); the 4x4 block stays."""
+        core = self.P[:4, :4].copy()
+        if params.wheel_radius_stddev > 0.0 or params.half_track_stddev > 0.0:
+            self.P = np.zeros((6, 6))
+            self.P[4, 4] = params.wheel_radius_stddev ** 2
+            self.P[5, 5] = params.half_track_stddev ** 2
+        else:
+            self.P = np.zeros((4, 4))
+        self.P[:4, :4] = core
 
     def reset_pose(self, x: float, y: float, theta: float) -> None:
         """Put the walker at (x [m], y [m], theta [rad]): known exactly, distance 0; the bias estimate stays."""
@@ -352,9 +388,9 @@ class WheelGyroOdometry:
         self._check_pose()
         self.z = self.terrain.eval_scalar(self.y)[0]
         self.distance = 0.0
-        p_bb = self.P[3, 3]
-        self.P = np.zeros((4, 4))
-        self.P[3, 3] = p_bb
+        kept = self.P[3:, 3:].copy()  # the bias and the parameters' uncertainty (O12) stay
+        self.P = np.zeros_like(self.P)
+        self.P[3:, 3:] = kept
 
     def _check_pose(self) -> None:
         if not all(map(math.isfinite, (self.x, self.y, self.theta))):
@@ -505,6 +541,14 @@ class WheelGyroOdometry:
         v_th = ((1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q)
                 + (self._excess() * p.disagreement_window * dt if g_inc is not None else 0.0))
         noise = np.array([p.position_noise ** 2 * abs(ds), v_th])
+        if self.P.shape[0] == 6:  # (O12): the consider states e_r, e_b
+            f6 = np.eye(6)
+            f6[:4, :4] = f
+            f6[:4, 4] = gm[:, 0] * (ds / r) + gm[:, 1] * (k_gain * dth_w / r)
+            f6[:4, 5] = gm[:, 1] * (-k_gain * dth_w / b)
+            g6 = np.zeros((6, 2))
+            g6[:4] = gm
+            f, gm = f6, g6
         pm = f @ self.P @ f.T + (gm * noise) @ gm.T
         pm[3, 3] += p.gyro_bias_walk ** 2 * dt
         self.P = pm

@@ -148,6 +148,12 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               '(wheel slip, a wrong half track or wheel radius)', 'rad/s', 0.0, 10.0),
     ParamSpec('odom.speed_stddev', 0.005, 'standard deviation of the speed v', 'm/s', 0.0, 10.0),
     ParamSpec('odom.turn_rate_stddev', 0.01, "standard deviation of the wheels' turn rate omega", 'rad/s', 0.0, 10.0),
+    ParamSpec('odom.wheel_radius_std', 0.0, 'remaining uncertainty (standard deviation) of robot.wheel_radius, as '
+              'walkassist calibrate writes it: the pose covariance grows with it along the distance travelled '
+              '(control/odometry.py O12); 0: exact', 'm', 0.0, 0.5),
+    ParamSpec('odom.half_track_std', 0.0, 'remaining uncertainty (standard deviation) of robot.half_track, as '
+              'walkassist calibrate writes it: the heading covariance grows with it as the wheels turn (O12); '
+              '0: exact', 'm', 0.0, 1.0),
     ParamSpec('async_step', True, 'run the guidance step in its own callback after the torque of the slot '
               'sample is out (that sample keeps the previous gains); false: inline before it, as walkassist sim'),
     ParamSpec('plan.samples', 20, 'poses of the predicted plan (nav_msgs/Path)', '', 2, 1000),
@@ -345,7 +351,8 @@ class MpcController(Node):
             gyro_bias_walk=float(v['odom.gyro_bias_walk']), gyro_max_age=self._max_age_imu,
             standstill_speed=self._config.guidance.standstill_speed / robot.wheel_radius,
             disagreement_window=float(v['odom.disagreement_window']), accel_filter=self._accel_tau,
-            turn_rate_stddev=float(v['odom.turn_rate_stddev']))
+            turn_rate_stddev=float(v['odom.turn_rate_stddev']),
+            wheel_radius_stddev=float(v['odom.wheel_radius_std']), half_track_stddev=float(v['odom.half_track_std']))
 
     def _watchdog_period(self) -> float:
         return max(1e-3, min(self._max_age_wheel, self._max_age_imu, self._max_age_force) / 2.0)

@@ -19,17 +19,19 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import needs_hold, net_push, torque_law
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
+from walkassist_ros.sim.odometry import OdometrySensors, SimOdometry, node_odometry_params
 from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
+__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'POSE_SOURCES', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
            'run_walk']
 
 log = logging.getLogger(__name__)
@@ -60,6 +62,10 @@ PAPER: dict[str, dict[str, Any]] = {
 }
 
 
+#: Where the guidance's pose comes from (SimOptions.pose).
+POSE_SOURCES = ('ideal', 'odometry')
+
+
 @dataclass(frozen=True, slots=True)
 class SimOptions:
     """Options of a simulated walk.
@@ -68,6 +74,9 @@ class SimOptions:
     reading (the paper's 25 % test); seed; encoder_counts per wheel
     revolution (0: ideal); accel_noise [m/s^2]; step [s] of the integrator;
     log_rate [Hz] of the time series; t_max [s] (None: from the path length).
+    pose: what the guidance is given as the walker's pose, 'ideal' (the
+    plant's true pose) or 'odometry' (the node's odometry on the plant's
+    encoders and a gyro, ``odometry`` its sensors: sim/odometry.py).
     """
 
     force_noise: float = 0.0
@@ -78,6 +87,14 @@ class SimOptions:
     log_rate: float = 200.0
     t_max: float | None = None
     user: UserForce = field(default_factory=UserForce)
+    pose: str = 'ideal'
+    odometry: OdometrySensors = field(default_factory=OdometrySensors)
+
+    def __post_init__(self) -> None:
+        """Validate the pose source."""
+        if self.pose not in POSE_SOURCES:
+            msg = f'pose must be one of {", ".join(POSE_SOURCES)}, got {self.pose!r}'
+            raise ParameterError(msg)
 
 
 @dataclass
@@ -106,6 +123,10 @@ class SimResult:
     step_times_ms: list[float] = field(repr=False, default_factory=list)
     #: What the guidance was given at each step (for benchmarks and tests).
     measurements: list[Measurement] = field(repr=False, default_factory=list)
+    #: With pose 'odometry': where the controller believed the walker ended, odometry minus goal [m, m, rad].
+    believed_error: dict[str, float] | None = None
+    #: With pose 'odometry': the odometry's final 1-sigma (sigma_x, sigma_y [m], sigma_theta [rad]), distance [m].
+    odometry: dict[str, float] | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready figures of the run (no time series)."""
@@ -128,6 +149,8 @@ class SimResult:
             'mpc_steps': len(self.outputs),
             'mpc_step_ms': self.mpc_step_ms,
             'message': self.message,
+            **({'pose': 'odometry', 'believed_error': self.believed_error, 'odometry': self.odometry}
+               if self.believed_error is not None else {}),
         }
 
 
@@ -179,13 +202,18 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     wheel_meas = [0.0, 0.0]
     last_cmd = [0.0, 0.0, 0.0, 0.0]
     v_dot_est = 0.0
+    odo = None
+    if opts.pose == 'odometry':
+        odo = SimOdometry(plant, node_odometry_params(config, opts.odometry), terrain, opts.odometry,
+                          sc.start.x, sc.start.y, sc.start.theta)
 
     def torques(t: float, s: PlantState) -> tuple[float, float]:
         out = schedule_out[0]
         k_r, k_l = out.schedule.gains(t)
         alpha = plant.slope(s.y)
         w_r, w_l = plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
-        cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, robot, mode, hold=out.schedule.hold,
+        heading = s.theta if odo is None else odo.odometry.theta  # the node's law: the odometry's heading
+        cmd = torque_law(k_r, k_l, w_r, w_l, heading, alpha, robot, mode, hold=out.schedule.hold,
                          hold_gain=params.hold_gain, torque_limit=params.torque_limit)
         last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
         return cmd.tau_r, cmd.tau_l
@@ -205,6 +233,8 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
             true_r, true_l = plant.wheel_speeds()
             wheel_meas[:] = (enc_r.read(phi_r, true_r, t)[1], enc_l.read(phi_l, true_l, t)[1])
             next_encoder[0] += 0.01
+        if odo is not None:
+            odo.sample(t)
 
     t = 0.0
     message = ''
@@ -219,9 +249,15 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         v_meas, w_meas = r * (w_r + w_l) / 2.0, r * (w_r - w_l) / (2.0 * b)
         alpha_true = plant.slope(s.y)
         f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
-        alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
-        m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas,
-                        terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z)
+        if odo is None:
+            alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
+            m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas,
+                            terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z)
+        else:  # the node's measurement: the odometry's pose and twist
+            odo.read(t)
+            o = odo.odometry
+            alpha_meas = slope_from_specific_force(*f, o.theta, v_dot_est, o.v, o.omega)
+            m = Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force_sensor.read(opts.user(t)), alpha_meas, o.z)
         measurements.append(m)
         t0 = time.perf_counter_ns()
         out = guidance.step(m)
@@ -257,6 +293,11 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     goal = sc.goal
     goal_reached = arrival is not None and t >= arrival - 1e-9
     err = {'x': s.x - goal.x, 'y': s.y - goal.y, 'theta': _wrap(s.theta - goal.theta)}
+    believed = None
+    if odo is not None:
+        odo.read(t)
+        bx, by, bth = odo.pose()
+        believed = {'x': bx - goal.x, 'y': by - goal.y, 'theta': _wrap(bth - goal.theta)}
     cols = np.asarray(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
     series = {name: cols[:, k] for k, name in enumerate(LOG_COLUMNS)}
     path_length = float(_trapz(np.abs(series['v']), series['t']))
@@ -282,6 +323,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
         step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
+        believed_error=believed, odometry=odo.summary() if odo is not None else None,
     )
 
 
