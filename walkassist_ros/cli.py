@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -27,6 +28,7 @@ from walkassist_ros.control.params import Config, Mode
 from walkassist_ros.sim.walk import (
     LOG_COLUMNS,
     PAPER,
+    POSE_SOURCES,
     SCENARIOS,
     Scenario,
     SimOptions,
@@ -224,6 +226,10 @@ def result_table(result: SimResult) -> str:
         ('user energy, brakes only', result.user_energy_brakes_only, paper.get('user_energy_brakes_only'), ' J'),
         ('m g (z_end - z_start)', result.gravity_energy,
          (paper['user_energy_brakes_only'] - paper['user_energy']) if paper.get('user_energy') else None, ' J'),
+        *((('believed error x (odometry)', abs(result.believed_error['x']), None, ' m'),
+           ('believed error y (odometry)', abs(result.believed_error['y']), None, ' m'),
+           ('believed error theta (odometry)', abs(result.believed_error['theta']), None, ' rad'))
+          if result.believed_error is not None else ()),
         ('min brake gain K', result.min_gain, None, ' N m s/rad'),
         ('MPC step p50', result.mpc_step_ms['p50'], 0.2, ' ms'),
     ]
@@ -261,6 +267,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
                       accel_noise=args.accel_noise)
+    if args.pose == 'odometry':
+        from walkassist_ros.calibrate import odometry_sensors
+
+        opts = dataclasses.replace(opts, pose='odometry',
+                                   odometry=odometry_sensors(args.params, gyro_noise=args.gyro_noise))
     result = run_walk(scenario, config, opts)
     if args.log:
         write_log(result, Path(args.log))
@@ -492,6 +503,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--encoder-counts', type=_COUNTS, default=0,
                      help='encoder counts per wheel revolution (0: ideal)')
     sim.add_argument('--accel-noise', type=_ACCEL_NOISE, default=0.0, help='accelerometer noise, m/s^2 per axis')
+    sim.add_argument('--pose', choices=POSE_SOURCES, default='ideal',
+                     help="the guidance's pose: ideal (the true pose) or odometry (as the node: the plant's encoders "
+                          "and a gyro, the model's r and b, odom.* of --params)")
+    sim.add_argument('--gyro-noise', type=_number('a gyro noise', 0.0, 1.0, unit='rad/s'), default=0.0,
+                     help='--pose odometry: the gyro noise per reading at 200 Hz, rad/s')
     sim.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     sim.add_argument('--plot', type=Path, default=None, metavar='DIR', help='write PNG figures like Figs. 5-10')
     sim.add_argument('--log', type=Path, default=None, metavar='FILE', help='write the time series as CSV')
@@ -515,6 +531,10 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--record', default=None, metavar='BAG', help='record the session to this bag directory')
     walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)
+
+    from walkassist_ros.calibrate_cli import add_parser as add_calibrate
+
+    add_calibrate(add)
 
     bench = add('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
     bench.add_argument('--params', type=Path, default=None, help=params_help)

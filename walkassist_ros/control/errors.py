@@ -23,3 +23,7 @@ class StepOverrun(PlanningError):
         super().__init__(f'step budget exceeded in the {where} after {elapsed:.6f} s')
         self.where = where
         self.elapsed = elapsed
+
+
+class CalibrationError(ControlError):
+    """Sessions from which the wheel radius or half track cannot be estimated (too short, no turns, mismatched)."""
