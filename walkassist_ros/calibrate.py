@@ -187,7 +187,8 @@ def write_session(session: Any, path: str | os.PathLike[str], *, overwrite: bool
     wheels, truth = f'/{topics.WHEEL_STATES}', f'/{topics.GROUND_TRUTH}'
     with Writer(path, overwrite=overwrite) as writer:
         writer.add_topic(wheels, 'sensor_msgs/msg/JointState', [topics.CONTROL_QOS])
-        writer.add_topic(truth, 'nav_msgs/msg/Odometry', [topics.CONTROL_QOS])
+        if len(session.truth_ns):
+            writer.add_topic(truth, 'nav_msgs/msg/Odometry', [topics.CONTROL_QOS])
         js = JointState()
         js.name = list(topics.WHEEL_NAMES)
         odom = Odometry()
@@ -326,7 +327,7 @@ def odometry_sensors(path: str | os.PathLike[str] | None, *, gyro_noise: float =
 
 
 def check_routes(model: Any, plant: Any, sensors: Any, names: Sequence[str] = CHECK_ROUTES) -> list[dict[str, Any]]:
-    """Walk ``names`` (sim/trials.py) in the simulator with odometry: the controller's ``model`` (a Config), the ``plant``.
+    """Walk ``names`` (sim/trials.py) in the simulator with odometry, the controller's ``model`` (a Config).
 
     ``plant`` (RobotParams) is the true walker, ``sensors`` (OdometrySensors) the odometry's.
     Returns per route: name, goal_reached, the true and the believed end errors [m] (position)

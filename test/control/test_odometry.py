@@ -480,3 +480,73 @@ def test_reset_pose_keeps_the_wheels_and_the_bias() -> None:
     assert not odo.pose_covariance().any() and odo.P[3, 3] == bias_var
     odo.update(walk.t[-1] + DT, tuple(walk.phi[-1] + 0.01), tuple(walk.w[-1]))
     assert odo.x == pytest.approx(5.0 + 0.01 * R, abs=1e-4)
+
+
+# -- O12: the uncertainty of r and b ------------------------------------------------------------------------
+
+def _straight(odo: WheelGyroOdometry, speed: float, duration: float, *, gyro: bool = False) -> None:
+    w = speed / R
+    for k in range(round(duration / DT) + 1):
+        t = k * DT
+        if gyro:
+            odo.add_gyro(t, 0.0)
+        odo.update(t, (w * t, w * t), (w, w))
+
+
+@pytest.mark.parametrize('gyro', [False, True])
+def test_radius_uncertainty_grows_with_the_distance(gyro: bool) -> None:
+    """(O12): along a straight run of s metres the 1-sigma is sqrt(sigma_p^2 s + (sigma_r s / r)^2)."""
+    sigma_r = 0.002
+    params = replace(EXACT, wheel_radius_stddev=sigma_r, use_gyro=gyro)
+    odo = WheelGyroOdometry(params, FlatGround(), 0.0, 0.0, 0.0)
+    _straight(odo, 0.3, 10.0, gyro=gyro)
+    s = odo.distance
+    assert s == pytest.approx(3.0)
+    predicted = math.sqrt(params.position_noise ** 2 * s + (sigma_r * s / R) ** 2)
+    assert math.sqrt(odo.P[0, 0]) == pytest.approx(predicted, rel=1e-9)
+    plain = WheelGyroOdometry(replace(params, wheel_radius_stddev=0.0), FlatGround(), 0.0, 0.0, 0.0)
+    _straight(plain, 0.3, 10.0, gyro=gyro)
+    assert plain.P.shape == (4, 4) and odo.P.shape == (6, 6)
+    assert math.sqrt(plain.P[0, 0]) == pytest.approx(params.position_noise * math.sqrt(s), rel=1e-9)
+
+
+def test_track_uncertainty_grows_with_the_turn() -> None:
+    """(O12): wheels alone, a turn on the spot of dtheta has heading 1-sigma |dtheta| sigma_b / b."""
+    sigma_b = 0.01
+    params = replace(EXACT, half_track_stddev=sigma_b, use_gyro=False, heading_noise=0.0, track_stddev=0.0)
+    odo = WheelGyroOdometry(params, FlatGround(), 0.0, 0.0, 0.0)
+    rate = 0.5  # rad/s
+    w = rate * B / R
+    for k in range(round(2.0 * math.pi / rate / DT) + 1):
+        t = k * DT
+        odo.update(t, (w * t, -w * t), (w, -w))
+    turned = rate * round(2.0 * math.pi / rate / DT) * DT
+    assert math.sqrt(odo.P[2, 2]) == pytest.approx(turned * sigma_b / B, rel=1e-9)
+
+
+def test_parameter_uncertainty_survives_a_pose_reset_and_follows_configure() -> None:
+    """reset_pose keeps the variances of r and b; configure with new ones restarts their block."""
+    params = replace(EXACT, wheel_radius_stddev=0.001, half_track_stddev=0.002)
+    odo = WheelGyroOdometry(params, FlatGround(), 0.0, 0.0, 0.0)
+    _straight(odo, 0.3, 2.0)
+    odo.reset_pose(0.0, 0.0, 0.0)
+    assert not odo.pose_covariance().any()
+    assert odo.P[4, 4] == pytest.approx(1e-6) and odo.P[5, 5] == pytest.approx(4e-6)
+    odo.configure(replace(params, wheel_radius_stddev=0.0, half_track_stddev=0.0))
+    assert odo.P.shape == (4, 4)
+    odo.configure(replace(params, wheel_radius_stddev=0.003))
+    assert odo.P.shape == (6, 6) and odo.P[4, 4] == pytest.approx(9e-6)
+
+
+def test_a_wrong_radius_lies_within_three_sigma_of_its_uncertainty() -> None:
+    """A radius 5 % off, told as sigma_r = 2 % of r: the true error is within 3 sigma; told nothing: far beyond."""
+    true_r = 1.05 * R
+    for sigma_r, inside in ((0.02 * R, True), (0.0, False)):
+        odo = WheelGyroOdometry(replace(EXACT, wheel_radius_stddev=sigma_r), FlatGround(), 0.0, 0.0, 0.0)
+        w = 0.3 / true_r
+        for k in range(round(30.0 / DT) + 1):
+            t = k * DT
+            odo.update(t, (w * t, w * t), (w, w))
+        error = 0.3 * 30.0 - odo.x  # the wheels under-read a larger wheel's distance
+        assert error > 0.4
+        assert (error <= 3.0 * math.sqrt(odo.P[0, 0])) is inside

@@ -229,6 +229,22 @@ def test_torques_follow_the_wheel_states(harness: Harness) -> None:
     assert harness.odom[-1].header.frame_id == 'odom' and harness.odom[-1].child_frame_id == 'base_link'
 
 
+def test_odom_covariance_grows_with_the_calibrations_radius_uncertainty() -> None:
+    """odom.wheel_radius_std (O12): the published along-track variance is sigma_p^2 s + (sigma_r s / r)^2 + floor."""
+    sigma_r = 0.002
+    for h in run_harness(overrides=[Parameter('odom.wheel_radius_std', value=sigma_r)]):
+        h.v = 0.3
+        for _ in range(200):
+            h.tick()
+        last = h.odom[-1]
+        s = last.pose.pose.position.y - START.y  # straight along the heading pi/2
+        assert s == pytest.approx(0.3 * 200 * DT, rel=0.05)
+        sigma_p = h.ctl.get_parameter('odom.position_noise').value
+        predicted = sigma_p ** 2 * s + (sigma_r * s / R) ** 2 + 1e-6
+        assert last.pose.covariance[7] == pytest.approx(predicted, rel=1e-3)
+        assert h.ctl.describe_parameter('odom.wheel_radius_std').floating_point_range[0].to_value == 0.5
+
+
 def test_no_route_brakes_with_the_release_gain(harness: Harness) -> None:
     harness.v = 0.2
     for _ in range(5):

@@ -61,7 +61,7 @@ def _empty() -> FloatArray:
 
 @dataclass(frozen=True)
 class Equations:
-    """The equations (C2) of one or more sessions: distance rows (u [rad], ds [m]) and turn rows (w [rad], dtheta [rad]).
+    """The equations (C2) of sessions: distance rows (u [rad], ds [m]) and turn rows (w [rad], dtheta [rad]).
 
     ``distance_std`` [m] and ``turn_std`` [rad]: sigma_d, sigma_t of (C5), the measurement's own
     standard deviation per row (0: unknown, the residuals alone).
@@ -257,7 +257,7 @@ def _fit(a: FloatArray, y: FloatArray, floor: float, what: str) -> tuple[float, 
     elif floor > 0.0:
         s2 = floor * floor
     else:
-        msg = (f'one {what} measurement and no uncertainty for it: give the measurement\'s standard deviation '
+        msg = (f"one {what} measurement and no uncertainty for it: give the measurement's standard deviation "
                '(walkassist calibrate --pose-std), or more sessions')
         raise CalibrationError(msg)
     return k, math.sqrt(s2 / saa), rms
@@ -307,7 +307,7 @@ def calibrate(eqs: Equations, model_radius: float, model_half_track: float, *, m
                    'clocks, a ground truth of another session) or the sessions are too short')
             raise CalibrationError(msg)
         if abs(value / model - 1.0) > max_deviation:
-            msg = (f'the {name} estimate {value:.4g} m is {100 * (value / model - 1.0):+.3g} % from the model\'s '
+            msg = (f"the {name} estimate {value:.4g} m is {100 * (value / model - 1.0):+.3g} % from the model's "
                    f'{model:.4g} m (more than {100 * max_deviation:g} %): the wheel positions and the ground truth '
                    'do not belong together (units, joint order, another session), or the model is wrong')
             raise CalibrationError(msg)

@@ -131,4 +131,3 @@ class SimOdometry:
         p = self.odometry.pose_covariance()
         return {'sigma_x': math.sqrt(max(p[0, 0], 0.0)), 'sigma_y': math.sqrt(max(p[1, 1], 0.0)),
                 'sigma_theta': math.sqrt(max(p[2, 2], 0.0)), 'distance': self.odometry.distance}
-

@@ -31,8 +31,8 @@ from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'POSE_SOURCES', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
-           'run_walk']
+__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'POSE_SOURCES', 'SCENARIOS', 'Scenario', 'SimOptions',
+           'SimResult', 'at_goal', 'run_walk']
 
 log = logging.getLogger(__name__)
 
