@@ -5,12 +5,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
 from walkassist_ros.sim.odometry import OdometrySensors
-from walkassist_ros.sim.walk import SimOptions, run_walk
+from walkassist_ros.sim.walk import SimOptions, SimResult, run_walk
 
 CFG = Config()
 R, B = CFG.robot.wheel_radius, CFG.robot.half_track
@@ -44,14 +45,23 @@ def test_a_wrong_wheel_radius_walks_the_walker_off_while_the_controller_believes
     assert _dist(result.final_error) > 0.3 and _dist(result.believed_error) < 0.01
 
 
-def test_the_radius_uncertainty_covers_the_true_error() -> None:
-    """Uncalibrated (5 % off) but told sigma_r = 2 % of r: the true end error within 3 sigma; told nothing: not."""
+def _mahalanobis(result: SimResult) -> float:
+    """sqrt(e^T P^-1 e) of the odometry's position error e (true minus believed) and its covariance P [1]."""
+    o, t, b = result.odometry, result.final_error, result.believed_error
+    e = np.array([t['x'] - b['x'], t['y'] - b['y']])
+    c = o['rho_xy'] * o['sigma_x'] * o['sigma_y']
+    p = np.array([[o['sigma_x'] ** 2, c], [c, o['sigma_y'] ** 2]])
+    return float(math.sqrt(e @ np.linalg.solve(p, e)))
+
+
+@pytest.mark.parametrize('route', ['s_shape', 'turn_around'])
+def test_the_radius_uncertainty_covers_the_true_error(route: str) -> None:
+    """Uncalibrated (5 % off) but told sigma_r = 2 % of r (O12): the error within 3 sigma; told nothing: beyond 4."""
     plant = dataclasses.replace(CFG.robot, wheel_radius=1.05 * R)
-    for sigma_r, inside in ((0.02 * R, True), (0.0, False)):
-        opts = SimOptions(pose='odometry', odometry=OdometrySensors(wheel_radius_std=sigma_r))
-        result = run_walk('s_shape', CFG, opts, plant_robot=plant)
-        sigma = math.hypot(result.odometry['sigma_x'], result.odometry['sigma_y'])
-        assert (_dist(result.final_error) <= 3.0 * sigma) is inside, (sigma_r, sigma)
+    told, untold = (run_walk(route, CFG, SimOptions(pose='odometry', odometry=OdometrySensors(wheel_radius_std=s)),
+                             plant_robot=plant) for s in (0.02 * R, 0.0))
+    assert _dist(told.final_error) > 0.1
+    assert _mahalanobis(told) <= 3.0 < 4.0 < _mahalanobis(untold)
 
 
 def test_bad_pose_source_and_sensors_are_refused() -> None:

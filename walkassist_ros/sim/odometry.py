@@ -127,7 +127,9 @@ class SimOdometry:
         return o.x, o.y, o.theta
 
     def summary(self) -> dict[str, float]:
-        """The odometry's pose standard deviations [m, m, rad] and distance [m] at the end, for the result."""
+        """The odometry's pose standard deviations [m, m, rad], x-y correlation [1] and distance [m] at the end."""
         p = self.odometry.pose_covariance()
-        return {'sigma_x': math.sqrt(max(p[0, 0], 0.0)), 'sigma_y': math.sqrt(max(p[1, 1], 0.0)),
-                'sigma_theta': math.sqrt(max(p[2, 2], 0.0)), 'distance': self.odometry.distance}
+        sx, sy = math.sqrt(max(p[0, 0], 0.0)), math.sqrt(max(p[1, 1], 0.0))
+        return {'sigma_x': sx, 'sigma_y': sy, 'sigma_theta': math.sqrt(max(p[2, 2], 0.0)),
+                'rho_xy': float(p[0, 1] / (sx * sy)) if sx > 0.0 and sy > 0.0 else 0.0,
+                'distance': self.odometry.distance}
