@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from walkassist_ros.calibrate import CHECK_ROUTES, check_routes
+from walkassist_ros.session.calibrate import CHECK_ROUTES, check_routes
 from walkassist_ros.control.calibration import calibrate, track_equations
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config

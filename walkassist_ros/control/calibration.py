@@ -32,7 +32,7 @@ min_turn: straight runs say nothing about b, and a session without turns is refu
 than answered with a wild b); an estimate whose relative uncertainty exceeds
 max_relative_std, that lies more than max_deviation from the model's value, or whose sign
 is wrong (the wheels turn against the measured motion: swapped wheels, another session's
-ground truth) is refused with the reason. No rclpy here: walkassist_ros/calibrate.py reads the
+ground truth) is refused with the reason. No rclpy here: walkassist_ros/session/calibrate.py reads the
 sessions from bags, the CLI (``walkassist calibrate``) writes the parameter file.
 """
 

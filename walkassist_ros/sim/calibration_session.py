@@ -16,7 +16,7 @@ r_true [rad] as :meth:`~walkassist_ros.sim.plant.Plant.wheel_angles` has them, r
 and the true pose is sampled every ``truth_every``-th wheel sample (mock_hardware's
 ``ground_truth``: 40 Hz) with optional white noise of ``truth_noise`` [m] per coordinate and
 ``truth_heading_noise`` [rad] (a motion-capture system's). Times are integer nanoseconds
-from ``start_ns``. :func:`walkassist_ros.calibrate.write_session` records it as a bag of
+from ``start_ns``. :func:`walkassist_ros.session.calibrate.write_session` records it as a bag of
 ``wheel_states`` and ``ground_truth``, as ``walkassist record`` would.
 """
 

@@ -91,7 +91,7 @@ def read_session(path: str | os.PathLike[str], truth_topic: str | None = 'ground
     wheel_states without positions, non-finite values, or a truth topic of another type.
     """
     from walkassist_ros.bag.reader import Reader
-    from walkassist_ros.bag.series import find_topics
+    from walkassist_ros.session.series import find_topics
 
     with Reader(path) as reader:
         where = str(reader.path)

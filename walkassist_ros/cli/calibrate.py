@@ -1,4 +1,4 @@
-"""The ``walkassist calibrate`` command: its options and its three uses (walkassist_ros/calibrate.py does the work).
+"""The ``walkassist calibrate`` command: its options and its three uses (session/calibrate.py does the work).
 
 - ``walkassist calibrate BAG... -o FILE``: estimate the wheel radius and half track from
   sessions with a ground-truth track (``--truth-topic``, default ground_truth) or, with one
@@ -39,9 +39,9 @@ def _pair(text: str) -> tuple[float, float]:
 
 def add_parser(add: Any) -> argparse.ArgumentParser:
     """Add the ``calibrate`` sub-command through the CLI's ``add(name, **kwargs)``."""
-    from walkassist_ros.cli import _SEED, _number, _pose, _topic
+    from walkassist_ros.cli.args import SEED, number_type, pose_type, topic_type
 
-    scale = _number('a scale factor', 0.5, 2.0)
+    scale = number_type('a scale factor', 0.5, 2.0)
     cal = add('calibrate', help='wheel radius and half track from sessions with known ground truth -> parameter file')
     cal.add_argument('bags', nargs='*', type=Path, metavar='BAG',
                      help='session bags (wheel_states with positions, and a ground truth or measured end poses)')
@@ -51,14 +51,14 @@ def add_parser(add: Any) -> argparse.ArgumentParser:
                      help="the model's parameter file (default: config/walkassist.yaml): its r and b are the "
                           'starting point and sanity check, its values go into --out; with --routes: the '
                           "controller's model")
-    cal.add_argument('--truth-topic', type=_topic, default='ground_truth', metavar='TOPIC',
+    cal.add_argument('--truth-topic', type=topic_type, default='ground_truth', metavar='TOPIC',
                      help='ground-truth topic: nav_msgs/Odometry, geometry_msgs/PoseStamped or '
                           'PoseWithCovarianceStamped (motion capture); default %(default)s')
-    cal.add_argument('--segment', type=_number('a segment length', 0.0, 600.0, low_open=True, unit='s'),
+    cal.add_argument('--segment', type=number_type('a segment length', 0.0, 600.0, low_open=True, unit='s'),
                      default=0.5, help='ground-truth samples this far apart make one interval (default %(default)s s)')
-    cal.add_argument('--start-pose', type=_pose, action='append', default=None, metavar='X,Y,THETA',
+    cal.add_argument('--start-pose', type=pose_type, action='append', default=None, metavar='X,Y,THETA',
                      help="a session's measured start pose [m, m, rad], one per BAG in order (instead of a track)")
-    cal.add_argument('--end-pose', type=_pose, action='append', default=None, metavar='X,Y,THETA',
+    cal.add_argument('--end-pose', type=pose_type, action='append', default=None, metavar='X,Y,THETA',
                      help="a session's measured end pose [m, m, rad], one per BAG in order")
     cal.add_argument('--measurement-std', type=_pair, default=None, metavar='M,RAD',
                      help='standard deviation of one measured position coordinate [m] and heading [rad] (default: '
@@ -73,19 +73,19 @@ def add_parser(add: Any) -> argparse.ArgumentParser:
                      help="the plant's half track over the model's (--simulate, --routes)")
     cal.add_argument('--plant-params', type=Path, default=None,
                      help="the plant's parameter file before scaling (default: config/walkassist.yaml)")
-    cal.add_argument('--length', type=_number('a straight run', 0.0, 100.0, low_open=True, unit='m'), default=5.0,
+    cal.add_argument('--length', type=number_type('a straight run', 0.0, 100.0, low_open=True, unit='m'), default=5.0,
                      help='--simulate: length of each straight run (default %(default)s m)')
-    cal.add_argument('--laps', type=_number('a number of laps', 1, 100, integer=True), default=1,
+    cal.add_argument('--laps', type=number_type('a number of laps', 1, 100, integer=True), default=1,
                      help='--simulate: out, about-turn, back, about-turn; this many times (default %(default)s)')
     cal.add_argument('--truth-noise', type=_pair, default=(0.0, 0.0), metavar='M,RAD',
                      help='--simulate: white noise of the ground truth (a motion capture), m and rad')
-    cal.add_argument('--encoder-counts', type=_number('encoder counts per revolution', 0, 10**7, integer=True),
+    cal.add_argument('--encoder-counts', type=number_type('encoder counts per revolution', 0, 10**7, integer=True),
                      default=4096, help='--simulate: encoder counts per wheel revolution (default %(default)s)')
-    cal.add_argument('--seed', type=_SEED, default=0)
-    cal.add_argument('--gyro-noise', type=_number('a gyro noise', 0.0, 1.0, unit='rad/s'), default=0.005,
+    cal.add_argument('--seed', type=SEED, default=0)
+    cal.add_argument('--gyro-noise', type=number_type('a gyro noise', 0.0, 1.0, unit='rad/s'), default=0.005,
                      help="--routes: the gyro's noise per reading at 200 Hz (default %(default)s rad/s)")
     cal.add_argument('--no-gyro', action='store_true', help='--routes: odometry from the wheels alone')
-    cal.add_argument('--tolerance', type=_number('a tolerance', 0.0, 100.0, low_open=True, unit='m'), default=0.05,
+    cal.add_argument('--tolerance', type=number_type('a tolerance', 0.0, 100.0, low_open=True, unit='m'), default=0.05,
                      help='--routes: largest true end error [m] that passes (default %(default)s m)')
     cal.add_argument('--overwrite', action='store_true', help='replace an existing --out file or --simulate bag')
     cal.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
@@ -94,7 +94,7 @@ def add_parser(add: Any) -> argparse.ArgumentParser:
 
 
 def _plant(args: argparse.Namespace) -> Any:
-    from walkassist_ros.rosparams import load_config
+    from walkassist_ros.session.paramfiles import load_config
 
     robot = load_config(args.plant_params).robot
     return dataclasses.replace(robot, wheel_radius=robot.wheel_radius * args.wheel_radius_scale,
@@ -102,8 +102,8 @@ def _plant(args: argparse.Namespace) -> Any:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from walkassist_ros.calibrate import write_session
-    from walkassist_ros.cli import CliError
+    from walkassist_ros.session.calibrate import write_session
+    from walkassist_ros.cli.args import CliError
     from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
 
     if args.simulate.exists() and not args.overwrite:
@@ -127,8 +127,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _routes(args: argparse.Namespace) -> int:
-    from walkassist_ros.calibrate import check_routes, odometry_sensors
-    from walkassist_ros.rosparams import load_config
+    from walkassist_ros.session.calibrate import check_routes, odometry_sensors
+    from walkassist_ros.session.paramfiles import load_config
 
     model = load_config(args.params)
     sensors = odometry_sensors(args.params, gyro_noise=args.gyro_noise, use_gyro=not args.no_gyro)
@@ -150,17 +150,17 @@ def _routes(args: argparse.Namespace) -> int:
 
 
 def _estimate(args: argparse.Namespace) -> int:
-    from walkassist_ros.calibrate import bag_equations, pose_bag_equations, write_parameter_file
-    from walkassist_ros.cli import CliError, _check_parent
+    from walkassist_ros.session.calibrate import bag_equations, pose_bag_equations, write_parameter_file
+    from walkassist_ros.cli.args import CliError, check_parent
     from walkassist_ros.control.calibration import calibrate
-    from walkassist_ros.rosparams import load_config
+    from walkassist_ros.session.paramfiles import load_config
 
     if args.out is not None:
         if args.out.is_dir():
             raise CliError(f'--out {args.out}: is a directory; --out names a parameter file')
         if args.out.exists() and not args.overwrite:
             raise CliError(f'--out {args.out}: exists; pass --overwrite to replace it')
-        _check_parent(args.out, '--out')
+        check_parent(args.out, '--out')
     model = load_config(args.params).robot
     starts, ends = args.start_pose or [], args.end_pose or []
     poses = bool(starts or ends)
@@ -204,7 +204,7 @@ def _estimate(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``walkassist calibrate``: estimate (BAG...), --simulate or --routes (see the module docstring)."""
-    from walkassist_ros.cli import CliError
+    from walkassist_ros.cli.args import CliError
 
     uses = [bool(args.bags), args.simulate is not None, args.routes]
     if sum(uses) != 1:

@@ -14,15 +14,32 @@ import csv
 import dataclasses
 import json
 import logging
-import math
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
+from walkassist_ros.cli.args import (
+    COUNTS,
+    DURATION,
+    PACE,
+    REPEAT,
+    SEED,
+    TIMEOUT,
+    TOLERANCE,
+    CliError,
+    Parser,
+    UsageError,
+    figure_dir,
+    force_noise_type,
+    new_file,
+    number_type,
+    pose_type,
+    topic_type,
+)
 from walkassist_ros.control.errors import ControlError
 from walkassist_ros.control.params import Config, Mode
 from walkassist_ros.sim.walk import (
@@ -37,134 +54,13 @@ from walkassist_ros.sim.walk import (
     run_walk,
 )
 
-__all__ = ['CliError', 'main']
+__all__ = ['main']
 
 log = logging.getLogger('walkassist')
 
-#: The figure files of --plot and plot --out.
-FIGURES = ('path.png', 'states.png', 'torques.png')
-#: Largest |x|, |y| [m] of --start and --goal (as the planner's goal.x, goal.y), and of |theta| [rad].
-POSITION_LIMIT = 1e4
-THETA_LIMIT = 2.0 * math.pi
 
-
-class CliError(Exception):
-    """A bad input: one line on stderr, exit code 2."""
-
-
-class _UsageError(CliError):
-    """A bad command line, as argparse words it (``prog: error: ...``)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line (no usage block), exit code 2."""
-
-    def error(self, message: str) -> NoReturn:
-        """Raise _UsageError with ``prog: error: message``."""
-        raise _UsageError(f'{self.prog}: error: {message}')
-
-
-def _number(what: str, low: float, high: float, *, low_open: bool = False, integer: bool = False,
-            unit: str = '') -> Callable[[str], Any]:
-    """An argparse type: a finite number (an integer if asked) in [low, high] (``low_open``: (low, high])."""
-    ends = (f'{low}', f'{high}') if integer else (f'{low:g}', f'{high:g}')
-    interval = f'{"(" if low_open else "["}{ends[0]}, {ends[1]}]' + (f' {unit}' if unit else '')
-
-    def parse(text: str) -> float | int:
-        try:
-            value: float | int = int(text, 10) if integer else float(text)
-        except ValueError:
-            kind = 'an integer' if integer else 'a number'
-            msg = f'{what} must be {kind} in {interval}, got {text!r}'
-            raise argparse.ArgumentTypeError(msg) from None
-        ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-        if not ok:
-            msg = f'{what} must be {"an integer" if integer else "a finite number"} in {interval}, got {text!r}'
-            raise argparse.ArgumentTypeError(msg)
-        return value
-    parse.__name__ = what
-    return parse
-
-
-_TIMEOUT = _number('a wall-clock time', 0.0, 86400.0, low_open=True, unit='s')
-_DURATION = _number('a duration', 0.0, 1e6, low_open=True, unit='s')
-_PACE = _number('a pace factor', 0.0, 1000.0, low_open=True)
-_CLOCK_RATE = _number('a /clock rate', 0.0, 10000.0, low_open=True, unit='Hz')
-_TOLERANCE = _number('a tolerance', 0.0, 1e6)
-_REPEAT = _number('a count of runs', 1, 1000, integer=True)
-_SEED = _number('a seed', 0, 2**32 - 1, integer=True)
-_COUNTS = _number('encoder counts per revolution', 0, 10**7, integer=True)
-_ACCEL_NOISE = _number('an accelerometer noise', 0.0, 100.0, unit='m/s^2')
-
-
-def _force_noise(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and 0.0 <= value < 1.0):
-        msg = f'the force noise must be a fraction in [0, 1), got {text!r}'
-        raise argparse.ArgumentTypeError(msg)
-    return value
-
-
-def _pose(text: str) -> tuple[float, float, float]:
-    """An argparse type: ``X,Y,THETA`` [m, m, rad], finite, |X|, |Y| <= 10 km, |THETA| <= 2 pi."""
-    parts = text.split(',')
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        msg = f'a pose must be X,Y,THETA (three numbers: m, m, rad), got {text!r}'
-        raise argparse.ArgumentTypeError(msg)
-    x, y, theta = values
-    if abs(x) > POSITION_LIMIT or abs(y) > POSITION_LIMIT or abs(theta) > THETA_LIMIT:
-        msg = (f'a pose must have |X|, |Y| <= {POSITION_LIMIT:g} m and |THETA| <= 2 pi rad, got {text!r}')
-        raise argparse.ArgumentTypeError(msg)
-    return x, y, theta
-
-
-def _topic(text: str) -> str:
-    """An argparse type: a valid ROS 2 topic name."""
-    from rclpy.exceptions import InvalidTopicNameException
-    from rclpy.validate_topic_name import validate_topic_name
-
-    try:
-        validate_topic_name(text)
-    except InvalidTopicNameException as err:
-        reason = str(err).splitlines()[0].removeprefix('Invalid topic name: ').rstrip(':')
-        msg = f'invalid topic name {text!r}: {reason}'
-        raise argparse.ArgumentTypeError(msg) from None
-    return text
-
-
-def _new_file(path: Path, overwrite: bool, option: str) -> None:
-    """Refuse to replace an existing file (without --overwrite) or a directory."""
-    if path.is_dir():
-        raise CliError(f'{option} {path}: is a directory; {option} names a file')
-    if path.exists() and not overwrite:
-        raise CliError(f'{option} {path}: exists; pass --overwrite to replace it')
-    _check_parent(path, option)
-
-
-def _figure_dir(path: Path, overwrite: bool, option: str) -> None:
-    """Refuse a figure directory that is a file, or holds figures already (without --overwrite)."""
-    if path.exists() and not path.is_dir():
-        raise CliError(f'{option} {path}: is a file; {option} names a directory for {", ".join(FIGURES)}')
-    existing = [f for f in FIGURES if (path / f).exists()]
-    if existing and not overwrite:
-        raise CliError(f'{option} {path}: holds {", ".join(existing)} already; pass --overwrite to replace them')
-    _check_parent(path / FIGURES[0], option)
-
-
-def _check_parent(path: Path, option: str) -> None:
-    """The nearest existing ancestor of ``path`` must be a directory."""
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise CliError(f'{option} {path}: {parent} is not a directory')
-            return
+_CLOCK_RATE = number_type('a /clock rate', 0.0, 10000.0, low_open=True, unit='Hz')
+_ACCEL_NOISE = number_type('an accelerometer noise', 0.0, 100.0, unit='m/s^2')
 
 
 def _params(path: Path | None) -> Config:
@@ -260,15 +156,15 @@ def _not_reached(command: str, message: str) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     """Simulate a guided walk and print the result table or JSON; exit 1 when the goal is not reached."""
     if args.log is not None:
-        _new_file(args.log, args.overwrite, '--log')
+        new_file(args.log, args.overwrite, '--log')
     if args.plot is not None:
-        _figure_dir(args.plot, args.overwrite, '--plot')
+        figure_dir(args.plot, args.overwrite, '--plot')
     config = _config(args)
     scenario = _scenario(args)
     opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
                       accel_noise=args.accel_noise)
     if args.pose == 'odometry':
-        from walkassist_ros.calibrate import odometry_sensors
+        from walkassist_ros.session.calibrate import odometry_sensors
 
         opts = dataclasses.replace(opts, pose='odometry',
                                    odometry=odometry_sensors(args.params, gyro_noise=args.gyro_noise))
@@ -458,7 +354,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     """Draw the figures of walkassist sim --plot from a recorded session (and a second one over it)."""
     from walkassist_ros.session.plot import plot_bag
 
-    _figure_dir(args.out, args.overwrite, '--out')
+    figure_dir(args.out, args.overwrite, '--out')
     config = _params(args.params)
     try:
         files, main, other = plot_bag(args.bag, args.out, compare=args.compare, config=config,
@@ -472,18 +368,18 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _route_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--start', type=_pose, default=None, metavar='X,Y,THETA',
+    parser.add_argument('--start', type=pose_type, default=None, metavar='X,Y,THETA',
                         help="start pose [m, m, rad] (default: the scenario's, or the params file's planner start.*)")
-    parser.add_argument('--goal', type=_pose, default=None, metavar='X,Y,THETA',
+    parser.add_argument('--goal', type=pose_type, default=None, metavar='X,Y,THETA',
                         help="goal pose [m, m, rad] (default: the scenario's, or the params file's planner goal.*)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``walkassist``."""
-    common = _Parser(add_help=False)
+    common = Parser(add_help=False)
     common.add_argument('-v', '--verbose', action='store_true', default=argparse.SUPPRESS,
                         help='log debug messages; print the traceback of an unexpected error')
-    parser = _Parser(prog='walkassist', description=__doc__.split('\n')[0], parents=[common])
+    parser = Parser(prog='walkassist', description=__doc__.split('\n')[0], parents=[common])
     parser.set_defaults(verbose=False)
     sub = parser.add_subparsers(dest='command', required=True)
 
@@ -497,16 +393,16 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--mode', choices=[m.value for m in Mode], default=None,
                      help='active (brakes + gravity compensation) or passive (brakes only); default from --params')
     sim.add_argument('--params', type=Path, default=None, help=params_help)
-    sim.add_argument('--force-noise', type=_force_noise, default=0.0, metavar='FRACTION',
+    sim.add_argument('--force-noise', type=force_noise_type, default=0.0, metavar='FRACTION',
                      help='force sensor noise, uniform within this fraction of F, drawn each period')
-    sim.add_argument('--seed', type=_SEED, default=0)
-    sim.add_argument('--encoder-counts', type=_COUNTS, default=0,
+    sim.add_argument('--seed', type=SEED, default=0)
+    sim.add_argument('--encoder-counts', type=COUNTS, default=0,
                      help='encoder counts per wheel revolution (0: ideal)')
     sim.add_argument('--accel-noise', type=_ACCEL_NOISE, default=0.0, help='accelerometer noise, m/s^2 per axis')
     sim.add_argument('--pose', choices=POSE_SOURCES, default='ideal',
                      help="the guidance's pose: ideal (the true pose) or odometry (as the node: the plant's encoders "
                           "and a gyro, the model's r and b, odom.* of --params)")
-    sim.add_argument('--gyro-noise', type=_number('a gyro noise', 0.0, 1.0, unit='rad/s'), default=0.0,
+    sim.add_argument('--gyro-noise', type=number_type('a gyro noise', 0.0, 1.0, unit='rad/s'), default=0.0,
                      help='--pose odometry: the gyro noise per reading at 200 Hz, rad/s')
     sim.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     sim.add_argument('--plot', type=Path, default=None, metavar='DIR', help='write PNG figures like Figs. 5-10')
@@ -522,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--real-time', action='store_true', help='run at wall-clock pace (default: simulated time)')
     walk.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
                       help='rclpy executor of the graph (default: %(default)s, the fastest here)')
-    walk.add_argument('--timeout', type=_TIMEOUT, default=600.0, help='wall-clock limit, s')
+    walk.add_argument('--timeout', type=TIMEOUT, default=600.0, help='wall-clock limit, s')
     walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
     walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     walk.add_argument('--hardware', choices=('can', 'topics'), default='can',
@@ -532,13 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)
 
-    from walkassist_ros.calibrate_cli import add_parser as add_calibrate
+    from walkassist_ros.cli.calibrate import add_parser as add_calibrate
 
     add_calibrate(add)
 
     bench = add('bench', help='benchmark the guidance step and closed-loop runs (JSON)')
     bench.add_argument('--params', type=Path, default=None, help=params_help)
-    bench.add_argument('--repeat', type=_REPEAT, default=3, help='closed-loop runs per scenario')
+    bench.add_argument('--repeat', type=REPEAT, default=3, help='closed-loop runs per scenario')
     bench.add_argument('--only', default='', metavar='SECTIONS',
                        help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, recorder, '
                             'replay (default: all)')
@@ -576,11 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec = add('record', help='record topics to a rosbag2-compatible MCAP bag until Ctrl-C')
     rec.add_argument('-o', '--output', type=Path, default=None,
                      help='bag directory (default: walkassist_<date>-<time>)')
-    rec.add_argument('topics', nargs='*', type=_topic,
+    rec.add_argument('topics', nargs='*', type=topic_type,
                      help='topics (default: every walker topic, /diagnostics and /clock)')
     rec.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     rec.add_argument('--use-sim-time', action='store_true', help='stamp messages with /clock time')
-    rec.add_argument('--duration', type=_DURATION, default=None, metavar='S', help='stop after S seconds')
+    rec.add_argument('--duration', type=DURATION, default=None, metavar='S', help='stop after S seconds')
     rec.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunk compression')
     rec.set_defaults(func=cmd_record)
 
@@ -597,14 +493,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="inputs of one instant (equal log times) in the contract's order (as the topic-level "
                      'mock publishes them) or as recorded (independent publishers: the CAN nodes, the robot); '
                      'auto: contract for a session of the topic-level mock, else recorded')
-    rep.add_argument('--tolerance', type=_TOLERANCE, default=1e-6, help='difference still counted as equal')
+    rep.add_argument('--tolerance', type=TOLERANCE, default=1e-6, help='difference still counted as equal')
     rep.add_argument('--quiet', action='store_true', help='no progress on stderr')
     rep.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
     rep.set_defaults(func=cmd_replay)
 
     ply = add('play', help="publish a bag's topics at their recorded pace (live replay)")
     ply.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file')
-    ply.add_argument('--rate', type=_PACE, default=1.0, metavar='FACTOR', help='pace factor (2: twice as fast)')
+    ply.add_argument('--rate', type=PACE, default=1.0, metavar='FACTOR', help='pace factor (2: twice as fast)')
     ply.add_argument('--topics', nargs='+', default=None, metavar='TOPIC', help='only these topics (bag names)')
     ply.add_argument('--clock', action='store_true', help='publish /clock with the bag time (for use_sim_time)')
     ply.add_argument('--clock-rate', type=_CLOCK_RATE, default=100.0, metavar='HZ', help='/clock rate in bag time')
@@ -662,7 +558,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                             format='%(levelname)s %(name)s: %(message)s')
         return int(args.func(args))
-    except _UsageError as err:
+    except UsageError as err:
         print(_one_line(str(err)), file=sys.stderr)
         return 2
     except CliError as err:

@@ -1,0 +1,7 @@
+"""``python -m walkassist_ros.cli``: the ``walkassist`` command."""
+
+import sys
+
+from walkassist_ros.cli.main import main
+
+sys.exit(main())
