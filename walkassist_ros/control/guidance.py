@@ -37,11 +37,19 @@ Choices the paper leaves open, and ours:
   when planning fails and says so (``GuidanceOutput.overrun``); a plan
   whose gains or predicted path are not finite is a failed plan. None of
   these checks changes a number of a plan that passes them.
+- Progress (issue 14): every step goes past the progress monitor
+  (:mod:`walkassist_ros.control.progress`); its verdict rides on the output
+  (``GuidanceOutput.progress``). At ERROR (with ``progress.on_error`` 'stop') the
+  guidance stops: it brakes to a standstill as at the goal and holds
+  (Action.STALLED) until a new route (:meth:`Guidance.set_route`) or
+  :meth:`Guidance.reset_progress` (a new pose). Off the path it re-plans the
+  static path from the current pose to the same goal (:meth:`Guidance.plan_route`).
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import logging
 import math
 import time
@@ -58,6 +66,7 @@ from walkassist_ros.control.gains import Selection, select_trajectory
 from walkassist_ros.control.law import needs_hold, net_push
 from walkassist_ros.control.params import Config, IndexEvaluation
 from walkassist_ros.control.path import Pose2D, StaticPath, plan_path
+from walkassist_ros.control.progress import Level, ProgressMonitor, Verdict
 from walkassist_ros.control.terrain import CubicSlope, Terrain, terrain_from_config
 from walkassist_ros.control.trajectory import (
     QuinticTrajectory,
@@ -98,6 +107,8 @@ class Action(str, Enum):
     GOAL = 'goal'
     #: The measurement was not usable (not finite): braking to a standstill.
     INVALID = 'invalid'
+    #: The progress monitor found no progress (ERROR): braking to a standstill, then holding, until a new route.
+    STALLED = 'stalled'
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,6 +224,8 @@ class GuidanceOutput:
     saturated: bool = False
     message: str = ''
     overrun: bool = False
+    #: The progress monitor's verdict on this step (None: not monitored, e.g. no route).
+    progress: Verdict | None = None
 
     @property
     def hold(self) -> bool:
@@ -263,15 +276,20 @@ class Guidance:
         prepare_speed_cost(self.params.cost_samples)  # not in a step: no budget check can cut it short
         #: The clock [s] of the step budget (time.perf_counter; a test may replace it).
         self.clock: Callable[[], float] = time.perf_counter
+        g = self.params
+        #: The progress monitor (control/progress.py), reset with every route.
+        self.progress = ProgressMonitor(config.progress, period=g.period, force_tol=g.force_tol, v_bar=g.v_bar,
+                                        slope=self._slope_of)
 
     # -- route -------------------------------------------------------------
 
-    def plan_route(self, start: Pose2D, goal: Pose2D) -> StaticPath:
+    def plan_route(self, start: Pose2D, goal: Pose2D, *, replan: bool = False) -> StaticPath:
         """Plan the static path (Section IV-A) and take its waypoints as the route (steps 1-3).
 
         Raises PlanningError, and keeps the current route, when start or goal [m, m, rad] is not
         finite, lies farther than ``max_route_length`` [m] from the other, or the planned path
-        is longer than that.
+        is longer than that. ``replan``: the same goal from the current pose (the progress
+        monitor's clocks and counts go on, see :meth:`set_route`).
         """
         limit = self.params.max_route_length
         for name, pose in (('start', start), ('goal', goal)):
@@ -295,7 +313,7 @@ class Guidance:
             raise PlanningError(msg)
         self._check_route(path.waypoints)
         self.path = path
-        self.set_route(path.waypoints)
+        self.set_route(path.waypoints, replan=replan)
         return path
 
     def _slope_of(self, y: float) -> float:
@@ -313,11 +331,13 @@ class Guidance:
                    f'guidance.max_route_length = {limit:g} m')
             raise PlanningError(msg)
 
-    def set_route(self, waypoints: Sequence[Pose2D]) -> None:
+    def set_route(self, waypoints: Sequence[Pose2D], *, replan: bool = False) -> None:
         """Follow these waypoints [m, m, rad] in order, the last being the goal; restarts the guidance.
 
         Raises PlanningError, and keeps the current route, when a waypoint is not finite or the
-        polyline through them is longer than ``max_route_length`` [m].
+        polyline through them is longer than ``max_route_length`` [m]. A new route resets the
+        progress monitor (an ERROR and its stop included); with ``replan`` (the same goal
+        re-planned from the current pose) the monitor only takes the new reference path.
         """
         waypoints = tuple(waypoints)
         self._check_route(waypoints)
@@ -327,6 +347,14 @@ class Guidance:
         self.index = 0
         self.goal_reached = not self.route
         self._committed = None
+        if replan:
+            self.progress.rebase(self.route)
+        else:
+            self.progress.reset(self.route)
+
+    def reset_progress(self) -> None:
+        """Start the progress monitor over on the current route (a new pose): ends a stop (Action.STALLED)."""
+        self.progress.reset(self.route)
 
     @property
     def waypoint(self) -> Pose2D | None:
@@ -340,8 +368,43 @@ class Guidance:
 
         It never raises for a Measurement of numbers: a plan that fails (PlanningError, or a
         floating-point error on extreme input) and a step past ``step_budget`` [s] give braking
-        with the release gain and a message (``overrun`` True for the latter).
+        with the release gain and a message (``overrun`` True for the latter). The progress
+        monitor reviews the step (see the module docstring): its verdict is the output's
+        ``progress``; after an ERROR the step brakes and holds (Action.STALLED).
         """
+        stopped = self.progress.stopped
+        if stopped is None:
+            out = self._step(m)
+            if not self.route or out.action in (Action.GOAL, Action.IDLE):
+                return out
+            verdict = self.progress.update(m, out)
+            if verdict.replan:
+                self._replan(m, verdict)
+            if verdict.level is not Level.ERROR or self.config.progress.on_error != 'stop':
+                return dataclasses.replace(out, progress=verdict)
+            stopped = verdict
+        return self._stalled(m, stopped)
+
+    def _replan(self, m: Measurement, verdict: Verdict) -> None:
+        """Off the path: plan the static path from the current pose to the goal (counted, even when it fails)."""
+        goal = self.route[-1]
+        self.progress.replans += 1
+        log.warning('%s at t = %.3f s: re-planning from the current pose (%d of %d)', verdict.message, m.t,
+                    self.progress.replans, self.config.progress.max_replans)
+        try:
+            self.plan_route(Pose2D(m.x, m.y, m.theta), goal, replan=True)
+        except PlanningError as err:
+            log.warning('re-planning failed: %s', err)
+
+    def _stalled(self, m: Measurement, verdict: Verdict) -> GuidanceOutput:
+        """Stopped by the progress monitor: brake to a standstill as at the goal, then hold (never roll)."""
+        if m.invalid_fields():
+            out = self._brake(m, Action.STALLED, verdict.message, hold=True)
+        else:
+            out = GuidanceOutput(m.t, Action.STALLED, self._stop_schedule(m), self.index, message=verdict.message)
+        return dataclasses.replace(out, progress=verdict)
+
+    def _step(self, m: Measurement) -> GuidanceOutput:
         budget = StepBudget(min(self.params.step_budget, self.params.period), self.clock)
         bad = m.invalid_fields()
         if bad:
@@ -398,14 +461,18 @@ class Guidance:
         holding brake is asked for once the walker stands, and stays until a new route. K is at
         most MAX_GAIN (an absurd push cannot make it infinite).
         """
+        standing = abs(m.v) < self.params.standstill_speed
+        return GuidanceOutput(m.t, Action.GOAL, self._stop_schedule(m), self.index, goal_reached=True,
+                              message='goal reached: holding' if standing else 'goal reached: braking to a standstill')
+
+    def _stop_schedule(self, m: Measurement) -> GainSchedule:
+        """The braking of :meth:`_goal` (and of a stop): K = (F + m a) r^2 / (2 v) [N m s/rad], hold when standing."""
         p = self.params
         r = self.robot.wheel_radius
         v = max(abs(m.v), p.standstill_speed)
         gain = min((max(m.force, 0.0) + self.robot.mass * p.goal_deceleration) * r * r / (2.0 * v), MAX_GAIN)
         standing = abs(m.v) < p.standstill_speed
-        schedule = GainSchedule(brake=max(gain, p.release_gain), hold=standing)
-        return GuidanceOutput(m.t, Action.GOAL, schedule, self.index, goal_reached=True,
-                              message='goal reached: holding' if standing else 'goal reached: braking to a standstill')
+        return GainSchedule(brake=max(gain, p.release_gain), hold=standing)
 
     def _brake(self, m: Measurement, action: Action, message: str, *, hold: bool = False,
                overrun: bool = False) -> GuidanceOutput:

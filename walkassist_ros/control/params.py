@@ -30,6 +30,7 @@ __all__ = [
     'GuidanceParams',
     'IndexEvaluation',
     'Mode',
+    'ProgressParams',
     'RobotParams',
     'config_from_mapping',
     'load_config',
@@ -143,6 +144,18 @@ BOUNDS: dict[str, Bound] = {
     'guidance.goal_deceleration': Bound(0.01, 10.0, 'm/s^2'),
     'guidance.max_route_length': Bound(1.0, 10000.0, 'm'),
     'guidance.step_budget': Bound(1e-9, 10.0, 's'),
+    'progress.min_advance': Bound(1e-3, 10.0, 'm'),
+    'progress.stall_warn': Bound(0.01, 600.0, 's'),
+    'progress.stall_error': Bound(0.01, 600.0, 's'),
+    'progress.regress_warn': Bound(1e-3, 100.0, 'm'),
+    'progress.regress_error': Bound(1e-3, 100.0, 'm'),
+    'progress.off_path_warn': Bound(1e-3, 100.0, 'm'),
+    'progress.off_path_error': Bound(1e-3, 100.0, 'm'),
+    'progress.max_replans': Bound(0, 100),
+    'progress.max_restarts': Bound(0, 10000),
+    'progress.restart_window': Bound(0.01, 3600.0, 's'),
+    'progress.arrival_slip': Bound(0.01, 3600.0, 's'),
+    'progress.arrival_time': Bound(0.01, 3600.0, 's'),
     'terrain.height': Bound(-10.0, 10.0, 'm'),
     'terrain.steepness': Bound(1e-3, 100.0, '1/m'),
     'terrain.center': Bound(-10000.0, 10000.0, 'm'),
@@ -317,6 +330,62 @@ class GuidanceParams:
                                                                self.index_evaluation))
 
 
+@dataclass(frozen=True, slots=True)
+class ProgressParams:
+    """Criteria of the progress monitor (walkassist_ros/control/progress.py; not in the paper, all ours).
+
+    Times are pushed time [s] (periods in which the user pushes with at least F_tol and the
+    guidance guides, starts or holds), distances m. The defaults: the nominal walk advances
+    0.05 m in about 0.2 s at 0.3 m/s, so 2 s without it (an average below 0.025 m/s, under
+    v_tol) is a stall, and 4 s, 16 periods, stops the walker; every nominal, noisy, paused and
+    mis-mapped run of the test suite stays well within them (docs/nodes.md, progress monitor).
+    """
+
+    #: Distance to go must fall by this much to count as progress, m.
+    min_advance: float = 0.05
+    #: Pushed time without progress that warns, s.
+    stall_warn: float = 2.0
+    #: Pushed time without progress that is an ERROR (the guidance stops and holds), s.
+    stall_error: float = 4.0
+    #: Distance to go above its smallest value on the route that warns (moving away from the waypoint), m.
+    regress_warn: float = 0.25
+    #: Distance to go above its smallest value that is an ERROR, m.
+    regress_error: float = 0.5
+    #: Cross-track error from the reference path that warns and re-plans from the current pose, m.
+    off_path_warn: float = 0.5
+    #: Cross-track error that is an ERROR, m.
+    off_path_error: float = 1.5
+    #: Re-plans from the current pose allowed per route (off the path again after the last: ERROR).
+    max_replans: int = 2
+    #: Entries into START from GUIDE (slowed below v_tol under a push) within restart_window that warn when
+    #: exceeded.
+    max_restarts: int = 3
+    #: Window of pushed time over which the starts are counted, s.
+    restart_window: float = 20.0
+    #: Planned arrival later than the earliest planned on the route by more than this warns, s.
+    arrival_slip: float = 30.0
+    #: Pushed time for which the arrival must stay late by arrival_slip to warn, s.
+    arrival_time: float = 8.0
+    #: What the guidance does at ERROR: 'stop' (brake to a standstill and hold until a new route or pose)
+    #: or 'report' (diagnose only; the guidance goes on).
+    on_error: str = 'stop'
+
+    def __post_init__(self) -> None:
+        """Validate every field against its bounds (:data:`BOUNDS`), then the relations between fields."""
+        for f in dataclasses.fields(self):
+            name = f'progress.{f.name}'
+            if name in BOUNDS:
+                _check_bound(name, getattr(self, f.name), integer=isinstance(f.default, int))
+        for what in ('stall', 'regress', 'off_path'):
+            warn, error = getattr(self, f'{what}_warn'), getattr(self, f'{what}_error')
+            if warn > error:
+                msg = f'progress.{what}_warn ({warn:g}) must not exceed progress.{what}_error ({error:g})'
+                raise ParameterError(msg)
+        if self.on_error not in ('stop', 'report'):
+            msg = f"progress.on_error must be 'stop' or 'report', got {self.on_error!r}"
+            raise ParameterError(msg)
+
+
 def _enum(cls: type[Enum], name: str, value: object) -> Any:
     try:
         return cls(value)
@@ -333,6 +402,8 @@ class Config:
     robot: RobotParams = field(default_factory=RobotParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     mode: Mode = Mode.ACTIVE
+    #: The progress monitor's criteria (section ``progress``).
+    progress: ProgressParams = field(default_factory=ProgressParams)
     #: Terrain description for :func:`walkassist_ros.control.terrain.terrain_from_config`.
     terrain: Mapping[str, Any] = field(
         default_factory=lambda: {'kind': 'sigmoid', 'height': 0.3, 'steepness': 2.0, 'center': 3.0})
@@ -373,13 +444,13 @@ def _build(cls: type[Any], section: str, values: Mapping[str, Any]) -> Any:
 
 
 def config_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None) -> Config:
-    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain.
+    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain, progress.
 
     A ROS 2 parameter-file layout (``{node_or_/**: {ros__parameters: {...}}}``)
     is unwrapped first. Unknown sections or keys are refused by name.
     """
     data = _unwrap_ros(data)
-    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain'})
+    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain', 'progress'})
     if unknown:
         msg = f'unknown parameter section(s): {", ".join(unknown)}'
         raise ParameterError(msg)
@@ -387,7 +458,8 @@ def config_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None) -
     guidance = _build(GuidanceParams, 'guidance', data.get('guidance') or {})
     mode = _enum(Mode, 'mode', data.get('mode', Mode.ACTIVE.value))
     terrain = dict(data.get('terrain') or Config().terrain)
-    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, base_dir=base_dir)
+    progress = _build(ProgressParams, 'progress', data.get('progress') or {})
+    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, progress=progress, base_dir=base_dir)
 
 
 def _unwrap_ros(data: Mapping[str, Any]) -> Mapping[str, Any]:

@@ -3,10 +3,12 @@
 Every period dt the guidance is stepped with the measured state, force and
 slope; the plant then integrates eq. (12) over the period with the brake law
 (13) evaluated at each integrator stage from the gain schedule and the wheel
-speeds of that instant. The run ends at the planned arrival at the goal, when
-the walker has been held for two seconds because the user cannot push it on
-(brakes only, uphill), or at a time limit. A start that is the goal (:func:`at_goal`) is
-reached at once (duration 0).
+speeds of that instant. The run ends at the planned arrival at the goal, soon
+after the progress monitor's ERROR (control/progress.py: a stall under a push,
+e.g. brakes only uphill or a load the push cannot move; the run goes on until
+the stopped walker has stood held for STALL_HOLD seconds, at most STALL_TAIL
+seconds, or ends at once with ``progress.on_error`` 'report'), or at a time limit.
+A start that is the goal (:func:`at_goal`) is reached at once (duration 0).
 """
 
 from __future__ import annotations
@@ -23,18 +25,23 @@ from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Me
 from walkassist_ros.control.law import needs_hold, net_push, torque_law
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath
+from walkassist_ros.control.progress import Level, Verdict
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 
-__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'Scenario', 'SimOptions', 'SimResult', 'at_goal',
-           'run_walk']
+__all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'SCENARIOS', 'STALL_HOLD', 'STALL_TAIL', 'Scenario',
+           'SimOptions', 'SimResult', 'at_goal', 'run_walk']
 
 log = logging.getLogger(__name__)
 
 LOG_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'K_r', 'K_l', 'F')
+#: After the progress monitor's ERROR the run goes on until the walker has stood held this long [s] ...
+STALL_HOLD = 1.0
+#: ... or for at most this long [s] after the ERROR.
+STALL_TAIL = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +113,10 @@ class SimResult:
     step_times_ms: list[float] = field(repr=False, default_factory=list)
     #: What the guidance was given at each step (for benchmarks and tests).
     measurements: list[Measurement] = field(repr=False, default_factory=list)
+    #: The progress monitor's ERROR verdict (None: none), and the times [s] of its first WARN and ERROR.
+    progress: Verdict | None = None
+    progress_warned: float | None = None
+    progress_error: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready figures of the run (no time series)."""
@@ -128,6 +139,12 @@ class SimResult:
             'mpc_steps': len(self.outputs),
             'mpc_step_ms': self.mpc_step_ms,
             'message': self.message,
+            'progress': {
+                'level': Level(self.progress.level).name if self.progress else 'OK',
+                'reason': self.progress.reason if self.progress else 'ok',
+                'since': self.progress.since if self.progress else None,
+                'warned_at': self.progress_warned, 'error_at': self.progress_error,
+            },
         }
 
 
@@ -172,7 +189,9 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     outputs: list[GuidanceOutput] = []
     measurements: list[Measurement] = []
     schedule_out: list[GuidanceOutput] = []
-    hold_since: float | None = None
+    held_since: float | None = None
+    verdict: Verdict | None = None
+    warned: float | None = None
     arrival: float | None = None
     next_log = [0.0]
     next_encoder = [0.0]
@@ -232,13 +251,18 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
             plant.lock()
         elif s.locked and not out.schedule.hold:
             plant.unlock()
-        if out.action is Action.HOLD:
-            hold_since = t if hold_since is None else hold_since
-            if t - hold_since >= 2.0:
-                message = out.message
+        level = out.progress.level if out.progress is not None else Level.OK
+        if level >= Level.WARN and warned is None:
+            warned = t
+        if level is Level.ERROR and verdict is None:
+            verdict = out.progress
+            if config.progress.on_error != 'stop':
                 break
-        else:
-            hold_since = None
+        if verdict is not None:
+            # stopped: the walker brakes to a standstill and holds; end once it has stood held a while
+            held_since = (held_since if held_since is not None else t) if plant.state.locked else None
+            if (held_since is not None and t - held_since >= STALL_HOLD) or t - verdict.t >= STALL_TAIL:
+                break
         if out.action is Action.GOAL:
             break
         span = dt
@@ -263,9 +287,10 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     duration = float(t)
     z_end = true_terrain.eval_scalar(s.y)[0]
     gravity_energy = true_robot.mass * true_robot.gravity * (z_end - z0)
-    stalled = hold_since is not None and not goal_reached
-    if stalled and not message:
-        message = 'held: the user force cannot move the walker'
+    stalled = verdict is not None and not goal_reached
+    if stalled and verdict is not None:
+        message = (f'{verdict.message} (no progress since t = {verdict.since:.2f} s; progress monitor: WARN at '
+                   f't = {warned:.2f} s, ERROR at t = {verdict.t:.2f} s)')
     if not goal_reached and not message:
         message = f'time limit {t_max:.0f} s reached'
     if goal_reached:
@@ -282,6 +307,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
         step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
+        progress=verdict, progress_warned=warned, progress_error=verdict.t if verdict is not None else None,
     )
 
 
