@@ -83,6 +83,7 @@ from walkassist_ros.control.params import (
     GuidanceParams,
     IndexEvaluation,
     Mode,
+    ProgressParams,
     RobotParams,
     config_from_mapping,
 )
@@ -321,6 +322,21 @@ _GUIDANCE_META: dict[str, str] = {
     'max_route_length': 'longest route planned or followed, and farthest a waypoint may be from the walker',
     'step_budget': 'longest computation of a guidance step (at most the period); past it the step brakes',
 }
+_PROGRESS_META: dict[str, str] = {
+    'min_advance': 'progress monitor: the distance to go must fall by this much to count as progress',
+    'stall_warn': 'progress monitor: pushed time without progress that warns',
+    'stall_error': 'progress monitor: pushed time without progress that is an ERROR (stop and hold)',
+    'regress_warn': 'progress monitor: distance to go above its smallest value that warns (moving away)',
+    'regress_error': 'progress monitor: distance to go above its smallest value that is an ERROR',
+    'off_path_warn': 'progress monitor: cross-track error that warns and re-plans from the current pose',
+    'off_path_error': 'progress monitor: cross-track error that is an ERROR',
+    'max_replans': 'progress monitor: re-plans from the current pose per route',
+    'max_restarts': 'progress monitor: starts from GUIDE within restart_window that warn when exceeded',
+    'restart_window': 'progress monitor: window of pushed time over which starts are counted',
+    'arrival_slip': 'progress monitor: planned arrival later than the earliest by this much is late',
+    'arrival_time': 'progress monitor: pushed time for which a late arrival warns',
+    'on_error': "progress monitor's action at ERROR: 'stop' (brake, hold until a new route or pose) or 'report'",
+}
 _TERRAIN_META: dict[str, tuple[Any, str]] = {
     'kind': ('sigmoid', 'terrain kind'),
     'height': (0.3, 'sigmoid slope height'),
@@ -351,6 +367,8 @@ def _dataclass_specs(section: str, obj: Any, meta: Mapping[str, str], prefix: st
             value, choices = value.value, tuple(m.value for m in IndexEvaluation)
         elif f.name == 'waypoint_turn_rate':
             choices = ('zero', 'path')
+        elif f.name == 'on_error':
+            choices = ('stop', 'report')
         integer = isinstance(value, int) and not isinstance(value, bool)
         unit, low, high = _bounds(f'{section}.{f.name}', integer)
         if isinstance(value, tuple):
@@ -361,7 +379,7 @@ def _dataclass_specs(section: str, obj: Any, meta: Mapping[str, str], prefix: st
 
 
 def config_param_specs(config: Config | None = None, prefix: str = '') -> list[ParamSpec]:
-    """The library Config as parameter specs: ``robot.*``, ``guidance.*``, ``mode``, ``terrain.*``.
+    """The library Config as parameter specs: ``robot.*``, ``guidance.*``, ``progress.*``, ``mode``, ``terrain.*``.
 
     Defaults come from ``config`` (default: the library defaults, i.e. Section VII);
     a parameter file overrides them. Every number has the library's finite bounds
@@ -372,6 +390,7 @@ def config_param_specs(config: Config | None = None, prefix: str = '') -> list[P
     config = config or Config()
     specs = _dataclass_specs('robot', config.robot, _ROBOT_META, prefix)
     specs += _dataclass_specs('guidance', config.guidance, _GUIDANCE_META, prefix)
+    specs += _dataclass_specs('progress', config.progress, _PROGRESS_META, prefix)
     specs.append(ParamSpec(f'{prefix}mode', config.mode.value,
                            'active: brakes + gravity compensation; passive: brakes only', '',
                            choices=tuple(m.value for m in Mode)))
@@ -395,7 +414,8 @@ def config_from_values(values: Mapping[str, Any], prefix: str = '') -> Config:
     """
     robot_names = {f.name for f in dataclasses.fields(RobotParams)}
     guidance_names = {f.name for f in dataclasses.fields(GuidanceParams)}
-    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'terrain': {}}
+    progress_names = {f.name for f in dataclasses.fields(ProgressParams)}
+    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'terrain': {}, 'progress': {}}
     for name, value in values.items():
         if not name.startswith(prefix):
             continue
@@ -405,6 +425,8 @@ def config_from_values(values: Mapping[str, Any], prefix: str = '') -> Config:
             data['robot'][sub] = value
         elif section == 'guidance' and sub in guidance_names:
             data['guidance'][sub] = value
+        elif section == 'progress' and sub in progress_names:
+            data['progress'][sub] = value
         elif key == 'mode':
             data['mode'] = value
         elif section == 'terrain' and sub in _TERRAIN_META:

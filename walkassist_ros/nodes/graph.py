@@ -43,7 +43,7 @@ from walkassist_ros.control.params import Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.common import config_param_specs, quaternion_yaw, to_sec
-from walkassist_ros.sim.walk import SCENARIOS, Scenario
+from walkassist_ros.sim.walk import SCENARIOS, STALL_HOLD, Scenario
 
 __all__ = ['GraphResult', 'bench_graph', 'bench_latency', 'make_executor', 'parameters_of', 'run_graph']
 
@@ -125,6 +125,10 @@ class _Monitor(Node):
         self.goal_reached = False
         self.steps = 0
         self.diag: dict[str, tuple[int, str]] = {}
+        #: The progress monitor on guidance_status: node time [s] of its first WARN, and its ERROR
+        #: (message, node time [s], no progress since [s]), or None.
+        self.progress_warned: float | None = None
+        self.progress_error: tuple[str, float, float] | None = None
         self.create_subscription(DiagnosticStatus, topics.GUIDANCE_STATUS, self._on_status, topics.CONTROL_QOS)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.CONTROL_QOS)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
@@ -137,6 +141,13 @@ class _Monitor(Node):
             self.arrival = arrival
         if kv.get('goal_reached') == 'True':
             self.goal_reached = True
+        level = msg.level[0] if isinstance(msg.level, (bytes, bytearray)) else int(msg.level)
+        if kv.get('progress', 'ok') != 'ok':
+            t = float(kv.get('t', 'nan'))
+            if level >= DiagnosticStatus.WARN[0] and self.progress_warned is None:
+                self.progress_warned = t
+            if level >= DiagnosticStatus.ERROR[0] and self.progress_error is None:
+                self.progress_error = (msg.message, t, float(kv.get('progress_since', 'nan')))
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -168,7 +179,9 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     time unless ``real_time``. ``timeout`` [s] of wall time bounds the run. The run ends at the
     planned arrival at the goal, or at walk time ``until`` [s] if given (fault scenarios);
     ``mock_overrides`` are extra mock parameters (user force model, faults),
-    ``controller_overrides`` extra mpc_controller parameters. With ``record`` a recorder node,
+    ``controller_overrides`` extra mpc_controller parameters. A walk that the progress monitor
+    stops (ERROR on guidance_status) ends STALL_HOLD s after it, goal not reached, with the
+    monitor's message and times (node time, s). With ``record`` a recorder node,
     started first, writes the session (every walker topic, /diagnostics and /parameter_events,
     so that a replay finds the controller's parameters) to that bag directory; its path is the
     result's ``bag``. ``hardware``: 'topics' (the mock stands in for the drivers at topic level)
@@ -251,6 +264,12 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
                     break
             elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
                 message = 'goal reached'
+                break
+            elif monitor.progress_error is not None and mock.sim_time >= monitor.progress_error[1] + STALL_HOLD:
+                text, t_err, since = monitor.progress_error
+                warned = monitor.progress_warned if monitor.progress_warned is not None else t_err
+                message = (f'{text} (no progress since t = {since:.2f} s; progress monitor: WARN at t = '
+                           f'{warned:.2f} s, ERROR at t = {t_err:.2f} s)')
                 break
         wall = time.perf_counter() - wall0
         history = np.asarray(mock.history or [], dtype=float).reshape(-1, len(HISTORY_COLUMNS))

@@ -63,6 +63,7 @@ from walkassist_ros.control.law import TorqueCommand, torque_law
 from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry, counts_resolution
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
+from walkassist_ros.control.progress import Level
 from walkassist_ros.control.slope import SlopeEstimator
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.common import (
@@ -163,7 +164,9 @@ _ODOM_FLOOR = 1e-6
 #: Wheel-speed change [rad/s] always plausible between samples (quantised speeds), beside limits.max_wheel_accel.
 _SPEED_SLACK = 0.5
 #: Actions whose brake engages the holding brake as soon as the walker stands.
-_HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID})
+_HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID, Action.STALLED})
+#: The progress monitor's levels as diagnostic levels.
+_PROGRESS_LEVELS = {Level.OK: OK, Level.WARN: WARN, Level.ERROR: ERROR}
 
 
 def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, float]:
@@ -285,6 +288,7 @@ class MpcController(Node):
         for what in ('wheel_states', 'user_force', 'imu'):
             self.diagnostics.set(what, STALE, f'no {what} yet')
         self.diagnostics.set('route', WARN, 'no route yet (waypoints)')
+        self.diagnostics.set('progress', OK, 'no route')
         self._report_pose()
         self._save_pose(clean=False)
         self.get_logger().info(f'mpc_controller up: {self._config.mode.value} mode, period '
@@ -489,6 +493,7 @@ class MpcController(Node):
 
     def _set_pose(self, x: float, y: float, theta: float) -> None:
         self._odom.reset_pose(x, y, theta)
+        self._guidance.reset_progress()  # a new pose: the progress monitor starts over (ends a stop)
         self._pose_ok = True
         self._next_step = -math.inf  # guide from the new pose at the next sample
 
@@ -900,7 +905,17 @@ class MpcController(Node):
         if overrun:
             level = WARN
             values['overrun'] = True
-        status = make_status(f'{self.get_name()}: guidance', level, out.message or out.action.value, values)
+        message = out.message or out.action.value
+        verdict = out.progress
+        if verdict is not None:
+            # the progress monitor's verdict: its level and message lead the status when it is not OK
+            values.update({'progress': verdict.reason, 'progress_since': verdict.since})
+            if verdict.level is not Level.OK:
+                level = max(level, _PROGRESS_LEVELS[verdict.level])
+                message = verdict.message
+            self.diagnostics.set('progress', _PROGRESS_LEVELS[verdict.level], verdict.message,
+                                 {**verdict.values, 'since': verdict.since, 't': verdict.t})
+        status = make_status(f'{self.get_name()}: guidance', level, message, values)
         self._status_pub.publish(status)
         self.diagnostics.set('guidance', level, 'step cut short: over its time budget' if overrun
                              else out.action.value,
