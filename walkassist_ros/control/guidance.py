@@ -373,7 +373,7 @@ class Guidance:
         ``progress``; after an ERROR the step brakes and holds (Action.STALLED).
         """
         stopped = self.progress.stopped
-        if stopped is None:
+        if stopped is None or self.config.progress.on_error != 'stop':
             out = self._step(m)
             if not self.route or out.action in (Action.GOAL, Action.IDLE):
                 return out

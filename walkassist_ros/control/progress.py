@@ -24,13 +24,16 @@ The quantities (SI units; x, y in the world's planar frame, REP 103):
 - Cross-track error e [m]: the distance from the walker to the nearest reference piece.
 - Pushed time [s]: time of the periods in which the user pushes (F >= F_tol, the
   guidance's force_tol) and the guidance guides, starts or holds (not released, invalid,
-  idle or at the goal). Every timer below runs on pushed time only, so that a pause
-  (the user lets go) never counts as a stall. A step gap counts as at most two periods.
+  idle or at the goal); the time from one step to the next counts when the user pushed at
+  the first (as at most two periods). Every timer below runs on pushed time only, so that a
+  pause (the user lets go) never counts as a stall.
 
 The criteria (parameters ``progress.*``, :class:`~walkassist_ros.control.params.ProgressParams`):
 
 - stall: D has not fallen by ``min_advance`` for ``stall_warn`` s of pushed time: WARN;
-  for ``stall_error`` s: ERROR. (While the guidance holds under a push, HOLD, the message
+  for ``stall_error`` s: ERROR. (The stall is timed from the first step after the last one
+  from which D has since fallen by min_advance: from when the walker came within
+  min_advance of the least distance it reached.) (While the guidance holds under a push, HOLD, the message
   says that the push cannot move the walker.)
 - regress (moving away from the waypoint): D exceeds its smallest value on this route by
   ``regress_warn`` m: WARN; by ``regress_error`` m: ERROR.
@@ -222,6 +225,7 @@ class ProgressMonitor:
         self._latched: Verdict | None = None
         self._clock = 0.0  # pushed time [s]
         self._last_t: float | None = None
+        self._last_pushed = False
         self._last_action = ''
         self._restarts: deque[float] = deque()
         self._off_since: float | None = None
@@ -237,9 +241,8 @@ class ProgressMonitor:
         self._ref: ReferencePath | None = None
         self._best = math.inf
         self._best_t = math.nan
-        self._mark = math.inf  # D at the last progress event
-        self._mark_clock = self._clock  # pushed time of the last progress event
-        self._mark_t: float | None = None  # its time on the caller's clock
+        #: (pushed time [s], D [m], time [s]) of the pushed steps of the last stall_error or so of pushed time.
+        self._history: deque[tuple[float, float, float]] = deque()
         self._arrival_best = math.inf
         self._slip_since: float | None = None  # pushed time since when the arrival is late
         self._slip_t = math.nan
@@ -264,10 +267,11 @@ class ProgressMonitor:
         ref = self._ref
         action = out.action.value
         pushed = m.force >= self.force_tol and action in _MONITORED
-        if self._last_t is not None and pushed:
+        if self._last_t is not None and self._last_pushed:
+            # the time since the last step belongs to its period: pushed time if the user pushed then
             gap = m.t - self._last_t
             self._clock += min(max(gap, 0.0), 2.0 * self.period) if math.isfinite(gap) else 0.0
-        self._last_t = m.t
+        self._last_t, self._last_pushed = m.t, pushed
         if action == 'start' and self._last_action == 'guide' and pushed:
             self._restarts.append(self._clock)
         self._last_action = action
@@ -277,9 +281,7 @@ class ProgressMonitor:
         d = ref.distance_to_go(m.x, m.y, out.waypoint_index)
         if d < self._best:
             self._best, self._best_t = d, m.t
-        if self._mark_t is None or d <= self._mark - p.min_advance or not math.isfinite(self._mark):
-            self._mark, self._mark_clock, self._mark_t = d, self._clock, m.t
-        stalled = self._clock - self._mark_clock
+        stalled, stall_t = self._no_progress(d, m.t, pushed)
         e = ref.cross_track(m.x, m.y)
         arrival = math.nan
         if action == 'guide' and math.isfinite(out.t_f):
@@ -293,7 +295,7 @@ class ProgressMonitor:
         found: list[tuple[Level, str, float, bool]] = []  # level, reason, since, replan
         if stalled >= p.stall_warn:
             level = Level.ERROR if stalled >= p.stall_error else Level.WARN
-            found.append((level, 'held' if action == 'hold' else 'stall', self._mark_t, False))
+            found.append((level, 'held' if action == 'hold' else 'stall', stall_t, False))
         if d - self._best >= p.regress_warn:
             level = Level.ERROR if d - self._best >= p.regress_error else Level.WARN
             found.append((level, 'regress', self._best_t, False))
@@ -326,6 +328,32 @@ class ProgressMonitor:
                 self._latched = verdict
         self._tell(verdict)
         return verdict
+
+    def _no_progress(self, d: float, t: float, pushed: bool) -> tuple[float, float]:
+        """Pushed time [s] since the walker last came min_advance closer, and the time [s] it began.
+
+        Looking back over the pushed steps: the latest one from which the distance to go has
+        since fallen by min_advance marks progress, and the stall begins at the step after it
+        (the first of the route when there is none). So a walker at any speed above
+        min_advance / stall_warn never stalls, and the stall is timed from when the walker
+        came within min_advance of where it stands.
+        """
+        h = self._history
+        if pushed:
+            h.append((self._clock, d, t))
+            horizon = self.params.stall_error + 2.0 * self.period
+            while len(h) > 1 and self._clock - h[1][0] > horizon:
+                h.popleft()
+        if not h:
+            return 0.0, t
+        least = d
+        after = h[-1]
+        for entry in reversed(h):
+            if entry[1] >= least + self.params.min_advance:
+                break
+            least = min(least, entry[1])
+            after = entry
+        return self._clock - after[0], after[2]
 
     def _tell(self, verdict: Verdict) -> None:
         """Log a change of level or reason: WARN as a warning, ERROR as an error, back to OK as info."""
