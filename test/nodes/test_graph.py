@@ -60,6 +60,8 @@ def test_s_shape_reaches_the_goal_on_sim_time(s_shape: GraphResult) -> None:
     assert math.hypot(r.odom_error['x'], r.odom_error['y']) <= 5e-3
     bad = [d for d in r.diagnostics if d[1] >= 2 and not d[0].startswith('mock_hardware')]
     assert not bad, bad
+    assert r.progress_warned is None and r.progress_error is None  # the progress monitor never warned
+    assert [d[1] for d in r.diagnostics if d[0] == 'mpc_controller: progress'] == [0]
 
 
 def test_the_mock_governor_clips_nothing_on_the_nominal_run(s_shape: GraphResult) -> None:

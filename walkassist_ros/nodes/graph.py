@@ -100,6 +100,9 @@ class GraphResult:
     bag: str | None = None
     #: 'topics' or 'can' (see run_graph).
     hardware: str = 'topics'
+    #: Node time [s] of the progress monitor's first WARN and of its ERROR on guidance_status (None: none).
+    progress_warned: float | None = None
+    progress_error: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready figures."""
@@ -112,6 +115,7 @@ class GraphResult:
             'm_g_dz': self.gravity_energy, 'wall_time': self.wall_time, 'real_time_factor': self.real_time_factor,
             'guidance_steps': self.guidance_steps, 'odom_error': self.odom_error, 'real_time': self.real_time,
             'message': self.message, 'bag': self.bag, 'hardware': self.hardware,
+            'progress': {'warned_at': self.progress_warned, 'error_at': self.progress_error},
         }
 
 
@@ -351,6 +355,8 @@ def _figures(sc: Scenario, config: Config, monitor: _Monitor, planner: Any, hist
         odom_error=odom_err,
         diagnostics=[(name, lvl, text) for name, (lvl, text) in sorted(monitor.diag.items())],
         history=history, odometry=np.asarray(monitor.odom, dtype=float).reshape(-1, 4),
+        progress_warned=monitor.progress_warned,
+        progress_error=monitor.progress_error[1] if monitor.progress_error is not None else None,
     )
 
 
