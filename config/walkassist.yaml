@@ -36,6 +36,20 @@
       release_gain: 0.12        # N m s/rad, braking when released / at the goal (ours)
       hold_gain: 2.0            # N m s/rad, holding brake while it engages (ours)
       torque_limit: 10.0        # N m per wheel (ours)
+    progress:               # the progress monitor (ours; docs/nodes.md, "Progress monitor")
+      min_advance: 0.05     # m, the distance to go must fall by this much to count as progress
+      stall_warn: 2.0       # s of pushed time without progress: WARN
+      stall_error: 4.0      # s: ERROR (the guidance stops and holds)
+      regress_warn: 0.25    # m above the least distance to go: WARN (moving away)
+      regress_error: 0.5    # m: ERROR
+      off_path_warn: 0.5    # m cross-track: WARN, re-plan from the current pose
+      off_path_error: 1.5   # m: ERROR
+      max_replans: 2        # re-plans per route
+      max_restarts: 3       # falls from GUIDE to START within restart_window beyond which it warns
+      restart_window: 20.0  # s of pushed time
+      arrival_slip: 30.0    # s, a planned arrival this much later than the earliest is late ...
+      arrival_time: 8.0     # s ... and warns when late this long
+      on_error: stop        # stop (brake, hold until a new route or pose) | report
     terrain:
       kind: sigmoid         # sigmoid | flat | table (with file: surveyed.csv)
       height: 0.3           # m

@@ -95,7 +95,7 @@ def test_moving_away_from_the_waypoint_warns_then_errors() -> None:
     """Going backwards from the best distance: WARN beyond regress_warn, ERROR beyond regress_error."""
     def pose(t: float) -> tuple[float, float]:
         return (0.0, 1.0 - 0.3 * max(t - 1.0, 0.0)) if t > 1.0 else (0.0, t)
-    verdicts = [v for v in _run(_monitor(), 12, pose=pose, action=Action.GUIDE)]
+    verdicts = _run(_monitor(), 12, pose=pose, action=Action.GUIDE)
     regress = [v for v in verdicts if v.reason == 'regress']
     assert regress and regress[0].level is Level.WARN and regress[0].since == pytest.approx(1.0)
     assert regress[0].values['distance_to_go'] - regress[0].values['best_distance'] >= P.regress_warn

@@ -199,7 +199,7 @@ class ReferencePath:
         return math.hypot(p.x1 - x, p.y1 - y) + self.after[k]
 
     def cross_track(self, x: float, y: float) -> float:
-        """e [m]: distance to the nearest piece."""
+        """The cross-track error e [m]: the distance to the nearest piece."""
         return min(p.distance(x, y) for p in self.pieces)
 
 
