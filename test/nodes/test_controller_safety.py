@@ -236,8 +236,15 @@ def test_restart_after_a_crash_with_the_walker_moved_refuses_to_guide(tmp_path: 
 
 # -- holds on a slope release without rollback --------------------------------------------------------------
 
-def test_hold_after_imu_fault_releases_only_with_full_compensation(harness: SafetyHarness) -> None:
+@pytest.fixture
+def standing_harness() -> Iterator[SafetyHarness]:
+    """The harness with the progress monitor reporting only: its wheels stand under the 10 N push by design."""
+    yield from _harness([Parameter('progress.on_error', value='report')])
+
+
+def test_hold_after_imu_fault_releases_only_with_full_compensation(standing_harness: SafetyHarness) -> None:
     """Standing on a slope through 5 s of NaN imu: the brake lets go only once gravity compensation is back."""
+    harness = standing_harness
     alpha = 0.12
     harness.send_route()
     harness.v = 0.0
