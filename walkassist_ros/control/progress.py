@@ -63,17 +63,36 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 from walkassist_ros.control.params import ProgressParams
 from walkassist_ros.control.path import Pose2D, planar_direction, wrap_angle
 
-if TYPE_CHECKING:
-    from walkassist_ros.control.guidance import GuidanceOutput, Measurement
-
-__all__ = ['Level', 'MESSAGES', 'ProgressMonitor', 'ReferencePath', 'Verdict']
+__all__ = ['MESSAGES', 'Level', 'ProgressMonitor', 'ReferencePath', 'Sample', 'Step', 'Verdict']
 
 log = logging.getLogger(__name__)
+
+
+class Sample(Protocol):
+    """What the monitor reads of a guidance Measurement: time [s], pose [m, m, rad], push [N]."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    force: float
+
+    def invalid_fields(self) -> list[str]:
+        """Names of the fields that are not finite numbers."""
+
+
+class Step(Protocol):
+    """What the monitor reads of a GuidanceOutput: the action, the waypoint index and t_f [s]."""
+
+    action: Any
+    waypoint_index: int
+    t_f: float
+
 
 _TWO_PI = 2.0 * math.pi
 #: Actions in which the walker is meant to move while pushed (their values, so that this module does not
@@ -255,7 +274,7 @@ class ProgressMonitor:
 
     # -- the step -------------------------------------------------------------------------------
 
-    def update(self, m: Measurement, out: GuidanceOutput) -> Verdict:
+    def update(self, m: Sample, out: Step) -> Verdict:
         """The verdict after a guidance step: measurement ``m`` and the guidance's output ``out``."""
         if self._latched is not None:
             return self._latched
