@@ -82,7 +82,7 @@ from walkassist_ros.can.protocol import (
 )
 
 __all__ = [
-    'BUS', 'DriverConfig', 'Fault', 'ForceReading', 'Level', 'Reading', 'SlopeReading', 'WalkerBus',
+    'BUS', 'DriverConfig', 'Fault', 'FaultTracker', 'ForceReading', 'Level', 'Reading', 'SlopeReading', 'WalkerBus',
     'WheelFeedback', 'WheelReading', 'classify_error_frame', 'error_frame',
 ]
 
@@ -148,8 +148,10 @@ class WheelReading:
     #: Why the reading is invalid ('' when valid).
     reason: str
     status: Mapping[str, int] = field(default_factory=dict)
-    #: The drive's heartbeat state (VAL_ name), None before its first heartbeat.
+    #: The drive's heartbeat state (VAL_ name; CiA 402: the state machine's state), None before its first heartbeat.
     state: str | None = None
+    #: The torque [N m] the drive reports it applies (CiA 402: 0x6077), NaN where the drive does not report it.
+    torque: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -387,7 +389,122 @@ class _Listener(can.Listener):
         pass
 
 
-class WalkerBus:
+class FaultTracker:
+    """The condition model of the module doc (begin, repeat at most once per report interval, clear after back-off).
+
+    Shared by the drive backends (:class:`WalkerBus`, and the CiA 402 master of
+    :mod:`walkassist_ros.can.cia402`). A subclass sets ``config`` (``backoff_initial``,
+    ``backoff_factor``, ``backoff_max``, ``report_interval`` [s]), ``on_fault``, ``faults``
+    (a queue), ``stats`` (with ``faults_dropped``) and calls :meth:`_init_tracker`.
+    """
+
+    config: Any
+    on_fault: Callable[[Fault], None] | None
+    faults: queue.Queue[Fault]
+    stats: dict[str, int]
+
+    def _init_tracker(self) -> None:
+        self._lock = threading.RLock()
+        self._flush_lock = threading.Lock()
+        self._pending: list[Fault] = []
+        self._conditions: dict[tuple[str, str, str], _Condition] = {}
+        self._history: dict[tuple[str, str, str], tuple[float, float]] = {}
+
+    # ----------------------------------------------------------------- conditions
+
+    def _occur(self, now: float, source: str, kind: str, level: Level, message: str, frame: str = '',
+               *, quiet_clears: bool = False, immediate: bool = False, invalidates: bool = True) -> _Condition:
+        """The problem (source, kind, frame) happened now: begin or repeat its condition."""
+        key = (source, kind, frame)
+        c = self._conditions.get(key)
+        if c is None:
+            backoff = self.config.backoff_initial
+            hist = self._history.get(key)
+            if hist is not None and now - hist[1] < self.config.backoff_max:
+                backoff = min(self.config.backoff_max, hist[0] * self.config.backoff_factor)
+            c = _Condition(source, kind, frame, level, message, now, backoff, immediate=immediate,
+                           invalidates=invalidates)
+            self._conditions[key] = c
+            c.last_report = now
+            self._pending.append(Fault(now, source, kind, level, message, True, frame, 1))
+        else:
+            c.message = message
+            c.level = max(c.level, level)
+            c.unreported += 1
+            if now - c.last_report >= self.config.report_interval:
+                self._pending.append(Fault(now, source, kind, c.level, message, True, frame, c.unreported))
+                c.last_report = now
+                c.unreported = 0
+        c.good_since = now if quiet_clears else None
+        return c
+
+    def _evidence(self, now: float, pred: Callable[[_Condition], bool]) -> None:
+        """Health seen now for every condition ``pred`` selects."""
+        for c in self._conditions.values():
+            if c.good_since is None and pred(c):
+                c.good_since = now
+
+    def _settle(self, now: float) -> None:
+        """Clear the conditions whose evidence of health has lasted their back-off."""
+        done = [k for k, c in self._conditions.items()
+                if c.good_since is not None and now - c.good_since >= (0.0 if c.immediate else c.backoff)]
+        for key in done:
+            c = self._conditions.pop(key)
+            self._history[key] = (c.backoff, now)
+            msg = f'recovered: {c.message} (lasted {now - c.since:.3f} s, back-off {c.backoff:.3g} s)'
+            self._pending.append(Fault(now, c.source, c.kind, Level.OK, msg, False, c.frame, 0))
+
+    def _flush(self) -> None:
+        """Hand the pending reports to the queue and the callback, in order, one thread at a time (without the lock)."""
+        with self._flush_lock:
+            with self._lock:
+                pending, self._pending = self._pending, []
+            self._dispatch(pending)
+
+    def _dispatch(self, pending: list[Fault]) -> None:
+        for f in pending:
+            if f.active:
+                log.warning('CAN fault %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
+            else:
+                log.info('CAN %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
+            while True:
+                try:
+                    self.faults.put_nowait(f)
+                    break
+                except queue.Full:
+                    try:
+                        self.faults.get_nowait()
+                        self.stats['faults_dropped'] += 1
+                    except queue.Empty:
+                        pass
+            if self.on_fault is not None:
+                try:
+                    self.on_fault(f)
+                except Exception:
+                    log.exception('CAN on_fault callback failed')
+
+    def active_faults(self) -> list[Fault]:
+        """The conditions in force now, as reports (for a periodic /diagnostics status)."""
+        with self._lock:
+            return [Fault(c.since, c.source, c.kind, c.level, c.message, True, c.frame, 1)
+                    for c in self._conditions.values()]
+
+    def healthy(self) -> bool:
+        """No ERROR condition anywhere (bus, send path, every watched device)."""
+        with self._lock:
+            return not any(c.level >= Level.ERROR for c in self._conditions.values())
+
+    def drain_faults(self) -> list[Fault]:
+        """Every report queued since the last drain."""
+        out = []
+        while True:
+            try:
+                out.append(self.faults.get_nowait())
+            except queue.Empty:
+                return out
+
+
+class WalkerBus(FaultTracker):
     """Driver of the walker's CAN bus. Thread-safe; see the module doc for the fault model.
 
     ``on_fault(fault)`` and ``on_update(device, reading)`` run on the
@@ -412,13 +529,9 @@ class WalkerBus:
         self.clock = clock
         #: Every report, oldest first (bounded: the oldest is dropped when full).
         self.faults: queue.Queue[Fault] = queue.Queue(self.config.queue_size)
-        self._lock = threading.RLock()
-        self._flush_lock = threading.Lock()
-        self._pending: list[Fault] = []
+        self._init_tracker()
         #: The last torque command that went out: (tau_r, tau_l, hold, time), after sanitising; None before.
         self.last_command: tuple[float, float, bool, float] | None = None
-        self._conditions: dict[tuple[str, str, str], _Condition] = {}
-        self._history: dict[tuple[str, str, str], tuple[float, float]] = {}
         self._counters_rx = CounterCheck()
         self._counters_tx = RollingCounter()
         self._retry_at = -math.inf
@@ -496,79 +609,6 @@ class WalkerBus:
                 self.check()
             except Exception:
                 log.exception('CAN driver monitor failed')
-
-    # ----------------------------------------------------------------- conditions
-
-    def _occur(self, now: float, source: str, kind: str, level: Level, message: str, frame: str = '',
-               *, quiet_clears: bool = False, immediate: bool = False, invalidates: bool = True) -> _Condition:
-        """The problem (source, kind, frame) happened now: begin or repeat its condition."""
-        key = (source, kind, frame)
-        c = self._conditions.get(key)
-        if c is None:
-            backoff = self.config.backoff_initial
-            hist = self._history.get(key)
-            if hist is not None and now - hist[1] < self.config.backoff_max:
-                backoff = min(self.config.backoff_max, hist[0] * self.config.backoff_factor)
-            c = _Condition(source, kind, frame, level, message, now, backoff, immediate=immediate,
-                           invalidates=invalidates)
-            self._conditions[key] = c
-            c.last_report = now
-            self._pending.append(Fault(now, source, kind, level, message, True, frame, 1))
-        else:
-            c.message = message
-            c.level = max(c.level, level)
-            c.unreported += 1
-            if now - c.last_report >= self.config.report_interval:
-                self._pending.append(Fault(now, source, kind, c.level, message, True, frame, c.unreported))
-                c.last_report = now
-                c.unreported = 0
-        c.good_since = now if quiet_clears else None
-        return c
-
-    def _evidence(self, now: float, pred: Callable[[_Condition], bool]) -> None:
-        """Health seen now for every condition ``pred`` selects."""
-        for c in self._conditions.values():
-            if c.good_since is None and pred(c):
-                c.good_since = now
-
-    def _settle(self, now: float) -> None:
-        """Clear the conditions whose evidence of health has lasted their back-off."""
-        done = [k for k, c in self._conditions.items()
-                if c.good_since is not None and now - c.good_since >= (0.0 if c.immediate else c.backoff)]
-        for key in done:
-            c = self._conditions.pop(key)
-            self._history[key] = (c.backoff, now)
-            msg = f'recovered: {c.message} (lasted {now - c.since:.3f} s, back-off {c.backoff:.3g} s)'
-            self._pending.append(Fault(now, c.source, c.kind, Level.OK, msg, False, c.frame, 0))
-
-    def _flush(self) -> None:
-        """Hand the pending reports to the queue and the callback, in order, one thread at a time (without the lock)."""
-        with self._flush_lock:
-            with self._lock:
-                pending, self._pending = self._pending, []
-            self._dispatch(pending)
-
-    def _dispatch(self, pending: list[Fault]) -> None:
-        for f in pending:
-            if f.active:
-                log.warning('CAN fault %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
-            else:
-                log.info('CAN %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
-            while True:
-                try:
-                    self.faults.put_nowait(f)
-                    break
-                except queue.Full:
-                    try:
-                        self.faults.get_nowait()
-                        self.stats['faults_dropped'] += 1
-                    except queue.Empty:
-                        pass
-            if self.on_fault is not None:
-                try:
-                    self.on_fault(f)
-                except Exception:
-                    log.exception('CAN on_fault callback failed')
 
     # ----------------------------------------------------------------- receive path
 
@@ -881,28 +921,6 @@ class WalkerBus:
             return self.slope()
         msg = f'unknown device {device!r} (known: {DEVICES})'
         raise KeyError(msg)
-
-    # ----------------------------------------------------------------- health
-
-    def active_faults(self) -> list[Fault]:
-        """The conditions in force now, as reports (for a periodic /diagnostics status)."""
-        with self._lock:
-            return [Fault(c.since, c.source, c.kind, c.level, c.message, True, c.frame, 1)
-                    for c in self._conditions.values()]
-
-    def healthy(self) -> bool:
-        """No ERROR condition anywhere (bus, send path, every watched device)."""
-        with self._lock:
-            return not any(c.level >= Level.ERROR for c in self._conditions.values())
-
-    def drain_faults(self) -> list[Fault]:
-        """Every report queued since the last drain."""
-        out = []
-        while True:
-            try:
-                out.append(self.faults.get_nowait())
-            except queue.Empty:
-                return out
 
     # ----------------------------------------------------------------- send path
 
