@@ -509,9 +509,10 @@ def build_parser() -> argparse.ArgumentParser:
     walk.add_argument('--timeout', type=_TIMEOUT, default=600.0, help='wall-clock limit, s')
     walk.add_argument('--no-compare', action='store_true', help='do not run walkassist sim beside it')
     walk.add_argument('--json', action='store_true', help='print one JSON object instead of the table')
-    walk.add_argument('--hardware', choices=('can', 'topics'), default='can',
+    walk.add_argument('--hardware', choices=('can', 'cia402', 'topics'), default='can',
                       help='can: the real CAN driver and sensor nodes against the mock on a virtual CAN bus '
-                           '(default); topics: the mock stands in for the drivers at topic level (faster)')
+                           '(default); cia402: the same with the wheel drives as CANopen CiA 402 drives; '
+                           'topics: the mock stands in for the drivers at topic level (faster)')
     walk.add_argument('--record', default=None, metavar='BAG', help='record the session to this bag directory')
     walk.add_argument('--overwrite', action='store_true', help='replace an existing bag at --record')
     walk.set_defaults(func=cmd_walk)

@@ -83,7 +83,7 @@ from walkassist_ros.can.protocol import (
 
 __all__ = [
     'BUS', 'DriverConfig', 'Fault', 'FaultTracker', 'ForceReading', 'Level', 'Reading', 'SlopeReading', 'WalkerBus',
-    'WheelFeedback', 'WheelReading', 'classify_error_frame', 'error_frame',
+    'WheelFeedback', 'WheelReading', 'classify_error_frame', 'error_frame', 'is_canopen_id',
 ]
 
 log = logging.getLogger(__name__)
@@ -223,6 +223,9 @@ class DriverConfig:
     position_tolerance: float = 0.05
     #: Consecutive implausible but mutually consistent positions after which the position is re-based.
     position_rebase_frames: int = 3
+    #: The bus also carries CANopen (CiA 402 drives): ids of its predefined connection set that the DBC does
+    #: not define are ignored instead of reported as unknown.
+    ignore_canopen: bool = False
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -322,6 +325,14 @@ def classify_error_frame(msg: can.Message) -> list[tuple[str, Level, str]]:
     if not out:
         out.append(('bus_error', Level.WARN, f'error frame with class 0x{cls:X}'))
     return out
+
+
+def is_canopen_id(can_id: int, extended: bool = False) -> bool:
+    """Whether a standard id belongs to CANopen's predefined connection set (NMT, SYNC, EMCY, TIME, PDO, SDO, NMT EC, LSS)."""
+    if extended:
+        return False
+    return (can_id in (0x000, 0x080, 0x100, 0x7E4, 0x7E5) or 0x081 <= can_id <= 0x0FF or 0x181 <= can_id <= 0x67F
+            or 0x701 <= can_id <= 0x77F)
 
 
 # ----------------------------------------------------------------------------- internals
@@ -654,6 +665,8 @@ class WalkerBus(FaultTracker):
         if key in self._rx_ignored:
             return None  # a frame of the database that this instance does not watch (e.g. the commands)
         st = self._streams.get(key)
+        if st is None and self.config.ignore_canopen and is_canopen_id(msg.arbitration_id, msg.is_extended_id):
+            return None  # CANopen on the same bus (the CiA 402 drives), not a frame of the DBC
         try:
             dec = self.protocol.decode(msg)
             self._counters_rx.check(dec)

@@ -16,8 +16,8 @@ python-can error is about the bus, ours about the walker's protocol on it.
 from __future__ import annotations
 
 __all__ = [
-    'CanLayerError', 'CanLayerInitializationError', 'CanLayerOperationError', 'CanLayerTimeoutError',
-    'ChecksumError', 'CounterError', 'DatabaseError', 'DeviceTimeoutError', 'EncodeError',
+    'BringUpError', 'CanLayerError', 'CanLayerInitializationError', 'CanLayerOperationError', 'CanLayerTimeoutError',
+    'ChecksumError', 'CounterError', 'DatabaseError', 'DeviceTimeoutError', 'EdsError', 'EncodeError',
     'FrameError', 'FrameFormatError', 'FrameLengthError', 'SendError', 'SignalRangeError',
     'UnknownFrameError',
 ]
@@ -110,3 +110,11 @@ class CanLayerTimeoutError(CanLayerError, TimeoutError):
 
 class DeviceTimeoutError(CanLayerTimeoutError):
     """A device sent no valid frame for longer than its timeout."""
+
+
+class EdsError(CanLayerInitializationError, ValueError):
+    """An EDS file cannot be read, or lacks an object the CiA 402 master needs."""
+
+
+class BringUpError(CanLayerInitializationError):
+    """A CiA 402 drive could not be brought up: no answer, a refused or wrong setting, not a CiA 402 drive."""

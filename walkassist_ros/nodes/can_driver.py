@@ -45,6 +45,15 @@ Device side (parameter ``source``):
   (status ``can_driver: safe_state`` ERROR with the reason): zero torque with the holding brake,
   at once and then once per command cycle, and torques are passed on again once the CAN layer has
   cleared the fault after its back-off. Hold means zero torque: Torque=0 with Hold=1.
+- ``can`` with ``drives.protocol: cia402``: the drives are CANopen nodes with the CiA 402
+  profile (:class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive` on
+  :class:`~walkassist_ros.can.cia402.Cia402Master`; node ids, EDS, units and timing from
+  ``drives.*``, docs/can.md "CiA 402"). The same command stream, timeout, governor and safe
+  state; the command cycle is ``drives.sync_period``, ``drive_watchdog`` is written to the
+  drives as their RPDO deadline, hold means quick stop and the holding brake, and the effort
+  published is the drives' torque actual (0x6077). The drives' heartbeat, TPDO silence,
+  statusword fault and warning bits, refused transitions, EMCY codes and bring-up failures go
+  to /diagnostics as ``can/<drive>`` like the DBC conditions.
 - ``external`` (the default when a :class:`~walkassist_ros.nodes.sources.WheelDrive`
   is handed in, e.g. the mock hardware's in-process drives): read at ``rate``; the same command
   handling, governor, cyclic repeats and safe state (a hold request keeps its governed braking
@@ -73,10 +82,12 @@ from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_sources import (
     CanAttachment,
     CanWheelDrive,
+    DriveBackend,
     bus_param_specs,
     can_settings,
     command_cycle,
 )
+from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
 from walkassist_ros.nodes.common import (
     ERROR,
     OK,
@@ -188,6 +199,7 @@ def _specs(external: bool = False) -> list[ParamSpec]:
                   'frames on the bus (bus.*); external = a WheelDrive handed to the node in process (the mock '
                   'hardware)', '', choices=('can', 'external'), read_only=True),
         *bus_param_specs(),
+        *drives_param_specs(),
         *GOVERNOR_SPECS,
         *GOVERNOR_ROBOT_SPECS,
     ]
@@ -259,7 +271,9 @@ class CanDriver(Node):
         self._specs = _specs(external=drive is not None)
         self._p = declare_parameters(self, self._specs)
         can_source = self._p['source'] == 'can'
-        self._cycle = _dbc_cycle(self._p, required=can_source)
+        cia402 = can_source and self._p['drives.protocol'] == 'cia402'
+        self._cycle = float(self._p['drives.sync_period']) if cia402 else \
+            _dbc_cycle(self._p, required=can_source)
         check = _cross_check(self._cycle)
         reason = check(dict(self._p))
         if reason is not None:
@@ -270,13 +284,25 @@ class CanDriver(Node):
         self._diag = Diagnostics(self, hardware_id='wheel_drives', period=None)  # _timer_tick: 1 Hz
         self._governor: SafetyGovernor = governor_from_values(self._p, self._p['torque_limit'])
         self._gov_report = GovernorReport(self._diag, self._governor)
-        self._can_drive: CanWheelDrive | None = None
+        self._can_drive: DriveBackend | None = None
         self._can: CanAttachment | None = None
         if can_source:
             if drive is not None:
                 msg = 'parameter source is can but a WheelDrive object was handed to the node (use external)'
                 raise ParameterError(msg)
-            drive = self._can_drive = CanWheelDrive(can_settings(self._p, DRIVES), bus=bus, clock=self._time)
+            settings = can_settings(self._p, DRIVES)
+            if cia402:
+                # a simulated clock does not move with the wall: the SYNC thread polls it
+                sim = clock is not None or bool(self.get_parameter('use_sim_time').value)
+                config = cia402_config(self._p, rpdo_deadline=self._p['drive_watchdog'],
+                                       poll_period=0.001 if sim else None,
+                                       backoff_initial=self._p['bus.backoff_initial'],
+                                       backoff_max=self._p['bus.backoff_max'])
+                self._can_drive = Cia402WheelDrive(settings.bus, config, bus=bus, clock=self._time,
+                                                   reopen_period=settings.reopen_period)
+            else:
+                self._can_drive = CanWheelDrive(settings, bus=bus, clock=self._time)
+            drive = self._can_drive
             self._cycle = self._can_drive.cycle
         self._repeat_period = self._cycle * (1.0 + REPEAT_GUARD)
         self._drive = drive
@@ -531,8 +557,8 @@ class CanDriver(Node):
         return self._timed_out
 
     @property
-    def can_drive(self) -> CanWheelDrive | None:
-        """The CAN drives (``source: can``), else None."""
+    def can_drive(self) -> DriveBackend | None:
+        """The CAN drives (``source: can``: CanWheelDrive, or Cia402WheelDrive with ``drives.protocol: cia402``)."""
         return self._can_drive
 
 

@@ -79,6 +79,15 @@ class CanHardware:
     slope: Any
     channel: str
     nodes: list[Node] = field(default_factory=list)
+    #: The drives' protocol: dbc, or cia402 (CANopen drives, brought up before the walk).
+    protocol: str = 'dbc'
+
+    def ready(self) -> bool:
+        """The drives can be commanded: always for the DBC; CiA 402: both drives brought up by can_driver."""
+        if self.protocol != 'cia402':
+            return True
+        master = self.driver.can_drive.link.driver
+        return master is not None and master.configured()
 
     def start(self) -> None:
         """Start the mock's walk (built with ``autostart: false``)."""
@@ -88,15 +97,21 @@ class CanHardware:
 def build_can_hardware(context: rclpy.context.Context, config: Config, start: Pose2D, *,
                        channel: str | None = None, rate: float = 200.0, real_time: bool = False,
                        mock_overrides: Sequence[Parameter] = (), node_overrides: Sequence[Parameter] = (),
-                       sim_time: bool = True, history: bool = True) -> CanHardware:
+                       sim_time: bool = True, history: bool = True, protocol: str = 'dbc') -> CanHardware:
     """mock_hardware (interface bus, ``autostart: false``) and can_driver, force_sensor, slope_sensor on it.
 
     All on the virtual channel ``channel`` (default: :func:`unique_channel`). On simulated
     time (the mock publishes /clock; the three nodes use it and take their CAN receive
     stamps from the mock's sim time) unless ``sim_time`` is false. Call
-    :meth:`CanHardware.start` once the controller has its route. On an exception the
-    nodes built so far are destroyed.
+    :meth:`CanHardware.start` once the controller has its route (and :meth:`CanHardware.ready`).
+    ``protocol`` cia402: the mock's drives are CANopen CiA 402 drives (interface cia402), can_driver
+    their master (``drives.protocol: cia402``), the sensors ignore the CANopen ids. On an exception
+    the nodes built so far are destroyed.
     """
+    if protocol not in ('dbc', 'cia402'):
+        msg = f"protocol must be 'dbc' or 'cia402', got {protocol!r}"
+        raise ValueError(msg)
+    cia402 = protocol == 'cia402'
     from walkassist_ros.nodes.can_driver import CanDriver
     from walkassist_ros.nodes.force_sensor import ForceSensor
     from walkassist_ros.nodes.graph import parameters_of
@@ -110,18 +125,19 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         mock = MockHardware(context=context, parameter_overrides=[
             *parameters_of(config, start__x=start.x, start__y=start.y, start__theta=start.theta,
                            rate=float(rate), real_time=bool(real_time), history=history, autostart=False,
-                           interface='bus', use_sim_clock=bool(sim_time)),
+                           interface='cia402' if cia402 else 'bus', use_sim_clock=bool(sim_time)),
             *bus, *mock_overrides])
         nodes.append(mock)
         common = [*bus, Parameter('source', value='can'), Parameter('use_sim_time', value=bool(sim_time)),
-                  *node_overrides]
+                  *([Parameter('bus.canopen', value=True)] if cia402 else []), *node_overrides]
         clock: Callable[[], float] | None = (lambda: mock.sim_time) if sim_time else None
         robot = config.robot  # the governor in can_driver judges with the run's own mode and robot
         driver = CanDriver(context=context, clock=clock, parameter_overrides=[
             *common, Parameter('torque_limit', value=float(config.guidance.torque_limit)),
             Parameter('mode', value=config.mode.value), Parameter('robot.mass', value=float(robot.mass)),
             Parameter('robot.wheel_radius', value=float(robot.wheel_radius)),
-            Parameter('robot.gravity', value=float(robot.gravity))])
+            Parameter('robot.gravity', value=float(robot.gravity)),
+            *([Parameter('drives.protocol', value='cia402')] if cia402 else [])])
         nodes.append(driver)
         force = ForceSensor(context=context, clock=clock, parameter_overrides=common)
         nodes.append(force)
@@ -131,7 +147,7 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         for node in nodes:
             node.destroy_node()
         raise
-    return CanHardware(mock, driver, force, slope, channel, nodes)
+    return CanHardware(mock, driver, force, slope, channel, nodes, protocol)
 
 
 def run_can_graph(scenario: str | Scenario = 's_shape', config: Config | None = None, *,

@@ -40,7 +40,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import can
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -64,7 +64,7 @@ from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
 
 __all__ = [
     'BUS_INTERFACES', 'CanAttachment', 'CanForceSource', 'CanImuSource', 'CanLink', 'CanSettings', 'CanWheelDrive',
-    'ExecutorWaker', 'FaultBoard', 'WAKE_QOS',
+    'DriveBackend', 'DriveLink', 'ExecutorWaker', 'FaultBoard', 'WAKE_QOS',
     'bus_param_specs', 'can_settings', 'command_cycle',
 ]
 
@@ -101,6 +101,8 @@ def bus_param_specs(interface: str = 'socketcan', channel: str = 'can0') -> list
         ParamSpec('bus.backoff_max', 5.0, 'longest back-off', 's', 1e-3, 600.0, read_only=True),
         ParamSpec('bus.reopen_period', 1.0, 'while the bus cannot be opened, retry this often (wall time)', 's',
                   0.01, 600.0, read_only=True),
+        ParamSpec('bus.canopen', False, 'the bus also carries CANopen (drives.protocol cia402): the ids of its '
+                  'predefined connection set are not reported as unknown frames', read_only=True),
         ParamSpec('bus.publish_from', 'receive', 'where a new reading is checked and published: receive = in '
                   "the CAN receive thread as its frame arrives (under the node's lock; the least latency), "
                   "executor = in the node's executor after a wake-up (one more hand-over)", '',
@@ -136,7 +138,8 @@ def can_settings(values: Mapping[str, Any], devices: tuple[str, ...]) -> CanSett
         driver = DriverConfig(counts_per_rev=int(values['bus.counts_per_rev']),
                               timeout_cycles=float(values['bus.timeout_cycles']),
                               backoff_initial=float(values['bus.backoff_initial']),
-                              backoff_max=float(values['bus.backoff_max']), devices=devices)
+                              backoff_max=float(values['bus.backoff_max']), devices=devices,
+                              ignore_canopen=bool(values.get('bus.canopen', False)))
     except CanLayerError as err:
         msg = f'parameter bus.*: {err}'
         raise ParameterError(msg) from err
@@ -148,6 +151,61 @@ def command_cycle(protocol: Protocol) -> float:
     lay = protocol.layout
     cycles = [protocol.frame(lay.drive(d).command).cycle_time for d in DRIVES]
     return min((c for c in cycles if c), default=0.01)
+
+
+class DriveLink(Protocol):
+    """What a node's CAN attachment needs of a link: :class:`CanLink` (DBC) and the CiA 402 one.
+
+    ``wake`` is called (receive thread) on every new valid reading; ``driver`` is the running
+    backend (``active_faults()``, ``healthy()``), None while the bus is not open.
+    """
+
+    wake: Callable[[], None] | None
+    driver: Any
+    clock: Callable[[], float]
+
+    def try_open(self) -> bool:
+        """Open the bus (if the retry is due); True if open."""
+        ...
+
+    def drain(self) -> list[Fault]:
+        """Every fault report since the previous call, oldest first."""
+        ...
+
+    def healthy(self) -> bool:
+        """Open, and no ERROR condition active."""
+        ...
+
+    def close(self) -> None:
+        """Stop the backend; shut the bus down if the link opened it."""
+        ...
+
+
+class DriveBackend(Protocol):
+    """The wheel drives on the bus as can_driver uses them, whatever the protocol (``drives.protocol``).
+
+    A :class:`~walkassist_ros.nodes.sources.WheelDrive` (``read()`` a feedback pair,
+    ``command()`` torques or the hold) with its command cycle [s] (the node's cyclic
+    repeats), its link (faults, wake-ups) and counters. Implemented by :class:`CanWheelDrive`
+    (DBC) and :class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive` (CiA 402).
+    """
+
+    cycle: float
+    link: DriveLink
+    counts: dict[str, int]
+    last_sent: float
+
+    def read(self) -> WheelSample | None:
+        """Both wheels' newest valid feedback once both are new."""
+        ...
+
+    def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
+        """Torques [N m] at the wheels, or the hold; never raises."""
+        ...
+
+    def close(self) -> None:
+        """Stop (and shut the bus down if the backend opened it)."""
+        ...
 
 
 class CanLink:
@@ -467,7 +525,7 @@ class CanAttachment:
     The node's timer calls :meth:`service` too.
     """
 
-    def __init__(self, node: Any, diag: Diagnostics, link: CanLink, on_data: Callable[[], None],
+    def __init__(self, node: Any, diag: Diagnostics, link: DriveLink, on_data: Callable[[], None],
                  lock: threading.RLock | None = None, publish_from: str = 'receive') -> None:
         """Hook the link's wake-ups to the node; ``lock``: the node's callback lock."""
         if publish_from not in PUBLISH_FROM:

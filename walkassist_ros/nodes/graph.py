@@ -98,7 +98,7 @@ class GraphResult:
     odometry: np.ndarray | None = field(default=None, repr=False)
     #: The bag directory the session was recorded to (None: not recorded).
     bag: str | None = None
-    #: 'topics' or 'can' (see run_graph).
+    #: 'topics', 'can' or 'cia402' (see run_graph).
     hardware: str = 'topics'
 
     def summary(self) -> dict[str, Any]:
@@ -173,10 +173,11 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     so that a replay finds the controller's parameters) to that bag directory; its path is the
     result's ``bag``. ``hardware``: 'topics' (the mock stands in for the drivers at topic level)
     or 'can' (the real can_driver, force_sensor and slope_sensor nodes against the mock on a
-    python-can virtual bus, ``channel`` or a fresh one; lock-step over the bus, slower).
+    python-can virtual bus, ``channel`` or a fresh one; lock-step over the bus, slower) or 'cia402'
+    (the same with the wheel drives as CANopen CiA 402 drives, can_driver their master).
     """
-    if hardware not in ('topics', 'can'):
-        msg = f"hardware must be 'topics' or 'can', got {hardware!r}"
+    if hardware not in ('topics', 'can', 'cia402'):
+        msg = f"hardware must be 'topics', 'can' or 'cia402', got {hardware!r}"
         raise ValueError(msg)
     from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS, MockHardware
     from walkassist_ros.nodes.mpc_controller import MpcController
@@ -207,11 +208,11 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             while '/parameter_events' not in recorder.received and time.perf_counter() < deadline:
                 ex.spin_once(timeout_sec=0.05)
         hw = None
-        if hardware == 'can':
+        if hardware in ('can', 'cia402'):
             from walkassist_ros.nodes.can_graph import build_can_hardware
 
             hw = build_can_hardware(ctx, config, sc.start, channel=channel, rate=rate, real_time=real_time,
-                                    mock_overrides=mock_overrides)
+                                    mock_overrides=mock_overrides, protocol='cia402' if hardware == 'cia402' else 'dbc')
             mock = hw.mock
             for node in hw.nodes:
                 nodes.append(node)
@@ -240,6 +241,9 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         if hw is not None:
             settle = time.perf_counter() + 0.05  # /clock = start_time reaches every node before t_0
             while time.perf_counter() < settle:
+                ex.spin_once(timeout_sec=0.01)
+            ready_by = time.perf_counter() + 10.0  # CiA 402: the drives brought up (SDO) before t_0
+            while not hw.ready() and time.perf_counter() < ready_by:
                 ex.spin_once(timeout_sec=0.01)
             hw.start()
         message = 'timeout'
@@ -499,7 +503,9 @@ def result_table(result: GraphResult, sim: Any = None) -> str:
         ('real-time factor', result.real_time_factor, None, None, ''),
     ]
     width = max(len(r[0]) for r in rows)
-    via = 'the CAN driver and sensor nodes on a virtual bus' if result.hardware == 'can' else 'topic-level mock'
+    via = {'can': 'the CAN driver and sensor nodes on a virtual bus',
+           'cia402': 'the CAN nodes on a virtual bus, the drives CiA 402 over CANopen'}.get(result.hardware,
+                                                                                          'topic-level mock')
     lines = [f'walkassist walk: {result.scenario}, {result.mode} mode, node graph ({via}) on '
              f'{"wall-clock" if result.real_time else "simulated"} time: {result.message}',
              f'{"":{width}}  {"graph":>14}  {"walkassist sim":>14}  {"paper":>14}']

@@ -42,7 +42,10 @@ Interfaces (``interface``): ``topics`` publishes ``user_force``, ``imu`` and
 and serves in-process sources (:meth:`MockHardware.force_source`,
 :meth:`MockHardware.imu_source`, :meth:`MockHardware.wheel_drive`) that the real
 force_sensor, slope_sensor and can_driver nodes read; ``bus`` answers on a CAN bus
-as the drives and sensors do. With ``ground_truth`` the mock also publishes the true
+as the drives and sensors do; ``cia402`` the same with the drives as CANopen CiA 402 drives
+(:class:`~walkassist_ros.can.cia402_emulator.Cia402Emulator`, ``drives.*``; the sensors stay DBC
+frames): in lock-step the mock then waits, after each tick that reaches a SYNC instant (a multiple
+of ``drives.sync_period``), for that SYNC and both drives' RPDOs after it. With ``ground_truth`` the mock also publishes the true
 pose and speeds (nav_msgs/Odometry, frame odom, child base_link) on ``ground_truth``
 every 5th tick, for tests and benchmarks in other processes.
 
@@ -93,6 +96,7 @@ from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
 from walkassist_ros.nodes.can_sources import ExecutorWaker, bus_param_specs, can_settings
+from walkassist_ros.nodes.cia402_drive import cia402_config, drive_emulation_specs
 from walkassist_ros.nodes.common import (
     ERROR,
     OK,
@@ -131,7 +135,7 @@ STREAMS = (topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES)
 HISTORY_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'F')
 _WHEELS = ('wheel_right', 'wheel_left', 'both')
 #: The mock's interfaces.
-INTERFACES = ('topics', 'devices', 'bus')
+INTERFACES = ('topics', 'devices', 'bus', 'cia402')
 #: Bus-level faults of the bus interface (parameter faults.can.kind).
 CAN_FAULTS = ('silent', 'bad_checksum', 'counter_jump', 'wrong_dlc', 'fault_bits', 'bus_off')
 #: Device of each sample stream on the bus.
@@ -437,8 +441,12 @@ def mock_param_specs() -> list[ParamSpec]:
                   read_only=True),
         ParamSpec('interface', 'topics', 'topics: publish the sensor topics, take wheel_torque_cmd; devices: '
                   'serve in-process sources to the driver and sensor nodes; bus: answer on the CAN bus (bus.*) '
-                  'as the drives and sensors do', '', choices=INTERFACES, read_only=True),
+                  'as the drives and sensors do; cia402: the same with CANopen CiA 402 drives (drives.*)', '',
+                  choices=INTERFACES, read_only=True),
         *bus_param_specs('virtual', 'walker'),
+        *drive_emulation_specs(),
+        ParamSpec('drives.rated_torque', 100, 'interface cia402: the emulated drives\' motor rated torque 0x6076',
+                  'mN m', 1, 2 ** 31, read_only=True),
         ParamSpec('use_sim_clock', True, 'own the time: publish /clock and tick as fast as possible (or at '
                   'real-time pace); false: tick at wall-clock pace and stamp with the node clock',
                   read_only=True),
@@ -657,7 +665,13 @@ class MockHardware(Node):
         install_validator(self, self._specs, cross_check=_cross_check, on_change=self._on_params)
         self._lock = threading.RLock()
         self._devices = values['interface'] == 'devices'
-        self._bus_mode = values['interface'] == 'bus'
+        self._bus_mode = values['interface'] in ('bus', 'cia402')
+        #: The CiA 402 drives (interface ``cia402``), and the SYNC the lock-step awaits (its count).
+        self.drives402: Any = None
+        self._expect_sync: int | None = None
+        #: Cleared when a SYNC is awaited, set once that tick's samples are out: the drives sample them.
+        self._samples_ready = threading.Event()
+        self._samples_ready.set()
         self._lock_step = self._sim_clock and bool(values['lock_step']) and not self._devices
         self._real_time = bool(values['real_time']) or not self._sim_clock
         self._diag = Diagnostics(self, hardware_id='mock_hardware')
@@ -736,10 +750,14 @@ class MockHardware(Node):
             raise ParameterError(msg) from err
         self._own_bus = bus is None
         self._protocol = link_protocol
+        cia402 = values['interface'] == 'cia402'
         self.emulator = WalkerEmulator(
             self._bus, link_protocol, wheels=self._emu_wheels, force=self._emu_force,
             specific_force=self._emu_accel, on_command=self._on_bus_command, clock=lambda: self.walker.stamp,
-            watchdog=float(values['command_timeout']), counts_per_rev=int(values['bus.counts_per_rev']))
+            watchdog=float(values['command_timeout']), counts_per_rev=int(values['bus.counts_per_rev']),
+            devices=(FORCE, SLOPE) if cia402 else DEVICES, listen=not cia402)
+        if cia402:
+            self._setup_cia402(values)
         # the emulator's Notifier reads the bus itself; its sends go through a tap that notes the ids
         self._sent_ids: set[int] = set()
         self.emulator.bus = _SendTap(self._bus, self._sent_ids)
@@ -747,7 +765,69 @@ class MockHardware(Node):
         self._feedback_ids = {link_protocol.frame(lay.drive(d).feedback).frame_id for d in DRIVES}
         self._wake = ExecutorWaker(self, self._on_bus_answer)
 
+    def _setup_cia402(self, values: Mapping[str, Any]) -> None:
+        """The drives as CiA 402 drives on the same bus (their receive thread reads it for both emulators)."""
+        from walkassist_ros.can.cia402_emulator import Cia402Emulator
+
+        cfg = cia402_config(values, rpdo_deadline=0.1)
+        assert self._bus is not None
+        try:
+            self.drives402 = Cia402Emulator(
+                self._bus, wheels=self._emu_wheels, node_ids=cfg.node_ids, eds=cfg.eds, units=cfg.units,
+                directions=cfg.directions, rated_torque=int(values['drives.rated_torque']), master_id=cfg.master_id,
+                on_command=self._on_402_command, on_sync=self._on_402_sync, clock=lambda: self.walker.stamp)
+        except CanLayerError as err:
+            msg = f'parameter drives.eds: {err}'
+            raise ParameterError(msg) from err
+        self._sync_period = cfg.sync_period
+
+    def _arm_exchange(self, stamp: float) -> None:
+        """Before the clock reaches ``stamp`` [s]: if a SYNC falls there, await it and both drives' answers."""
+        k = stamp / self._sync_period
+        if abs(k - round(k)) > 1e-6 or not self._lock_step or self._real_time:
+            return
+        with self._answer_lock:
+            self._expect_sync = self.drives402.drive(DRIVES[0]).syncs + 1
+            self._samples_ready.clear()
+            self._answered = set()
+            self._bus_answered = False
+            self._bus_waiting = True
+            self._await_since = time.monotonic()
+
+    def _answer_402(self, device: str) -> None:
+        """A drive answered the awaited SYNC (an RPDO after it, or nothing to answer): once both did, wake."""
+        with self._answer_lock:
+            self._answered.add(device)
+            done = self._bus_waiting and not self._bus_answered and all(d in self._answered for d in DRIVES)
+            if done:
+                self._bus_answered = True
+        if done:
+            self._wake()
+
+    def _on_402_sync(self, device: str, sent: bool, syncs: int) -> None:
+        """A drive took a SYNC (receive thread); one that sent no TPDOs has nothing to be answered."""
+        expect = self._expect_sync
+        if not sent and expect is not None and syncs >= expect:
+            self._answer_402(device)
+
+    def _on_402_command(self, cmd: Any) -> None:
+        """A drive accepted an RPDO (receive thread)."""
+        with self._answer_lock:
+            self._bus_commands += 1
+        expect = self._expect_sync
+        if expect is not None and cmd.sync >= expect:
+            self._answer_402(cmd.device)
+
+    def _applied(self) -> Any:
+        """What the emulated drives apply now (DBC or CiA 402)."""
+        if self.drives402 is not None:
+            return self.drives402.applied(self.walker.stamp)
+        assert self.emulator is not None
+        return self.emulator.applied(self.walker.stamp)
+
     def _emu_wheels(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        if self.drives402 is not None:
+            self._samples_ready.wait(1.0)  # a SYNC at this tick's instant samples this tick's wheels
         s = self._bus_latest.get(topics.WHEEL_STATES)
         if not isinstance(s, WheelSample):
             return (math.nan, math.nan), (math.nan, math.nan)
@@ -859,6 +939,12 @@ class MockHardware(Node):
         except Exception as exc:  # noqa: BLE001 - the mock keeps going
             self.get_logger().debug(f'error frame not sent: {exc}')
         self._bus_off = bus_off
+        if self.drives402 is not None:
+            self._samples_ready.set()
+            self.emulator.tick(stamp + 0.25 * self.walker.dt)  # the sensors
+            self.drives402.tick(stamp)  # heartbeats, the drives' watch of the master
+            with self._answer_lock:
+                return 1 if self._bus_waiting else 0
         wait = self._lock_step and not self._real_time and self._feedback_intact(faults)
         with self._answer_lock:
             self._answered = set()
@@ -878,6 +964,8 @@ class MockHardware(Node):
         if self.emulator is not None:
             self._wake.closed = True
             self.emulator.stop()
+        if self.drives402 is not None:
+            self.drives402.stop()
         if self._bus is not None and self._own_bus:
             try:
                 self._bus.shutdown()
@@ -1073,8 +1161,10 @@ class MockHardware(Node):
         """
         with self._lock:
             if self.emulator is not None:
-                a = self.emulator.applied(self.walker.stamp)
+                a = self._applied()
                 self.walker.set_drive(a.tau_r, a.tau_l, a.hold_r, a.hold_l)
+            if self.drives402 is not None:
+                self._arm_exchange(self.walker.stamp + self.walker.dt if stamp is None else stamp)
             if stamp is None:
                 self.walker.advance()
             else:
@@ -1097,7 +1187,7 @@ class MockHardware(Node):
             self._publish_truth(stamp_msg, state)
         if self.emulator is not None:
             sent = self._emit_bus(samples, walker.stamp)
-            a = self.emulator.applied(walker.stamp)
+            a = self._applied()
             fault = self._can_fault_now()
             if fault is not None:
                 active = [*active, f'can_{fault[0]}({",".join(fault[1])})']
