@@ -31,6 +31,8 @@
   <exec_depend>python3-cantools-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- python-can-remote (bus.interface remote only) has no rosdep key: pip install python-can-remote -->
+  <!-- canopen 2.4 or newer (drives.protocol cia402: the CiA 402 drive backend), pip-only like cantools -->
+  <exec_depend>python3-canopen-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>
