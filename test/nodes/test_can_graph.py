@@ -89,3 +89,34 @@ def test_s_shape_through_the_can_nodes_reaches_the_goal(tmp_path: Path) -> None:
     # the contract's order (the topic-level mock's) is the wrong evidence here: nearly every command differs
     contract = replay(r.bag, out=tmp_path / 'contract', order='contract').comparison('wheel_torque_cmd')
     assert contract is not None and contract.diverged > 10 * max(cmd.diverged, 1)
+
+
+def test_s_shape_through_cia402_drives_reaches_the_goal() -> None:
+    """``walk --hardware cia402``: the same run with CANopen CiA 402 drives, within the same tolerances.
+
+    The drives are brought up by SDO before the walk; each torque reaches the wheel one SYNC later
+    than on the DBC path (synchronous RPDOs), quantised to 1 per mille of the rated torque
+    (2 mN m at the wheel with the defaults). Measured: 31.88 s, 0.283 m/s, 0.213 rad/s, 89.96 J.
+    """
+    from walkassist_ros.nodes.graph import run_graph
+
+    r = run_graph('s_shape', executor='events', timeout=120.0, channel=unique_channel('test-cia402'),
+                  hardware='cia402')
+    assert r.goal_reached, r.message
+    assert r.hardware == 'cia402'
+    assert abs(r.final_error['x']) <= 1e-3
+    assert abs(r.final_error['y']) <= 1e-3
+    assert abs(r.final_error['theta']) <= 1e-3
+    assert math.hypot(r.odom_error['x'], r.odom_error['y']) <= 5e-3
+    sim = run_walk('s_shape', load_config())
+    assert r.duration == pytest.approx(sim.duration, rel=0.03)
+    assert r.mean_speed == pytest.approx(sim.mean_speed, rel=0.03)
+    assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
+    assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
+    levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
+    for name in ('can_driver: drive', 'can_driver: command', 'can_driver: safe_state', 'can_driver: can/drive_right',
+                 'can_driver: can/drive_left', 'force_sensor: device', 'slope_sensor: device'):
+        assert levels[name][0] == 0, (name, levels[name])
+    assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
+    bad = [d for d in r.diagnostics if d[1] >= 1 and d[0] != 'mock_hardware: lock_step']
+    assert not bad, bad  # not even a WARN: the sensors ignore the CANopen ids
