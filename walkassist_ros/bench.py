@@ -5,7 +5,8 @@ both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
 to torque command through the controller node, in one process), ``graph``
 (the node graph's S-shaped run on simulated time, topic-level mock),
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
-a virtual bus), ``can_latency`` (feedback frame to torque frame through the CAN
+a virtual bus), ``cia402`` (the bus load with CiA 402 drives at the default rates, bring-up,
+SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated drives), ``can_latency`` (feedback frame to torque frame through the CAN
 and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
 (the recorder's writer), ``recorder`` (the recorder node against a publisher
 process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and
@@ -111,6 +112,13 @@ def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     return run()
 
 
+def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """CiA 402 drives: bus load at the default rates, bring-up, SYNC timing against the emulated drives."""
+    from walkassist_ros.can.load import bench_cia402 as run
+
+    return run()
+
+
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Messages per second the bag writer takes, for the walker's message types."""
     from walkassist_ros.bag.bench import bench_writer
@@ -137,6 +145,7 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'latency': bench_latency,
     'graph': bench_graph,
     'can': bench_can,
+    'cia402': bench_cia402,
     'can_latency': bench_can_latency,
     'graph_can': bench_graph_can,
     'bag': bench_bag,

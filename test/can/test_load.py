@@ -52,3 +52,35 @@ def test_bench_can_is_json_able(protocol: Protocol) -> None:
     assert back['bus_load']['within_limit'] is True
     assert back['feedback_to_torque']['samples'] == 5
     assert back['encode_us']['median_us'] > 0 and back['decode_us']['median_us'] > 0
+
+
+def test_cia402_bus_load_at_the_default_rates() -> None:
+    """CiA 402 drives at the defaults: SYNC, 3 PDOs a drive at 100 Hz, heartbeats at 20 Hz, the DBC sensors: 19.9 %."""
+    from walkassist_ros.can.load import cia402_bus_load
+
+    load = cia402_bus_load()
+    assert load['bit_per_s'] == pytest.approx(100 * 55 + 2 * 100 * (95 + 105 + 135) + 3 * 20 * 65 + 100 * (95 + 135))
+    assert load['load'] == pytest.approx(0.1988)
+    assert load['within_limit']
+    assert {f['frame'] for f in load['frames']} >= {'SYNC', 'RPDO1 drive R', 'TPDO2 drive L', 'heartbeat master',
+                                                    'HandleForce', 'SlopeSensor'}
+
+
+def test_cia402_load_follows_the_sync_period() -> None:
+    """Halving the SYNC period doubles the PDO share (the budget check is the caller's to read)."""
+    from walkassist_ros.can.cia402 import Cia402Config
+    from walkassist_ros.can.load import cia402_bus_load
+
+    slow, fast = cia402_bus_load(Cia402Config()), cia402_bus_load(Cia402Config(sync_period=0.005))
+    pdo = 100 * 55 + 2 * 100 * (95 + 105 + 135)
+    assert fast['bit_per_s'] - slow['bit_per_s'] == pytest.approx(pdo)
+
+
+def test_bench_cia402_is_json_able() -> None:
+    """bench_cia402() brings the emulated drives up and returns JSON-able numbers (no timing assertions)."""
+    from walkassist_ros.can.load import bench_cia402
+
+    back = json.loads(json.dumps(bench_cia402(seconds=0.3)))
+    assert back['bus_load']['within_limit'] is True
+    assert back['bring_up_s'] > 0
+    assert back['sync_to_tpdos_ms']['samples'] > 0

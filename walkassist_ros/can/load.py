@@ -9,7 +9,8 @@ Frame length (classical CAN, worst-case bit stuffing, Tindell and Burns):
 * extended 29-bit id: ``67 + 8 n + floor((54 + 8 n - 1) / 4)`` bits.
 
 The load is the sum over frames of bits x rate (rate = 1 / GenMsgCycleTime),
-as a share of the bitrate. :func:`bench_can` returns JSON-able numbers; the
+as a share of the bitrate (:func:`cia402_bus_load`: with CiA 402 drives in place of the
+DBC ones). :func:`bench_can` and :func:`bench_cia402` return JSON-able numbers; the
 lead wires it into ``walkassist bench``; ``python -m walkassist_ros.can bench``
 prints them, ``python -m walkassist_ros.can load`` the load table.
 """
@@ -32,7 +33,7 @@ from walkassist_ros.can.protocol import (
     Protocol,
 )
 
-__all__ = ['LOAD_LIMIT', 'bench_can', 'bus_load', 'frame_bits', 'load_table']
+__all__ = ['LOAD_LIMIT', 'bench_can', 'bench_cia402', 'bus_load', 'cia402_bus_load', 'frame_bits', 'load_table']
 
 #: The budget: at most this share of the bitrate at the default frame rates.
 LOAD_LIMIT = 0.30
@@ -186,3 +187,113 @@ def load_table(load: dict[str, Any] | None = None) -> str:
     rows.append(f"| **total** | | | | | **{d['bit_per_s']:g}** = {100 * d['load']:.2f} % of {d['bitrate']} bit/s "
                 f"(limit {100 * d['limit']:.0f} %) |")
     return '\n'.join(rows)
+
+
+def cia402_bus_load(config: Any = None, protocol: Protocol | None = None, bitrate: int | None = None) -> dict[str, Any]:
+    """The bus load with CiA 402 drives (``drives.protocol: cia402``) at the default (or ``config``'s) rates.
+
+    Frames: SYNC (no data) every ``sync_period``; per drive RPDO1 (controlword, target torque:
+    4 bytes), TPDO1 (statusword, torque actual, mode display: 5 bytes) and TPDO2 (position,
+    velocity: 8 bytes) every SYNC, its heartbeat (1 byte) every ``heartbeat_period``; the
+    master's heartbeat; and the DBC's sensor frames (HandleForce, SlopeSensor), which share the
+    bus. SDO (bring-up only) and EMCY (on events) are left out. Same shape as :func:`bus_load`.
+    """
+    from walkassist_ros.can.cia402 import Cia402Config
+    from walkassist_ros.can.protocol import FORCE, SLOPE
+
+    cfg = config or Cia402Config()
+    p = protocol or Protocol.load()
+    rate_bps = bitrate or p.bitrate or 500_000
+    rows: list[tuple[str, int, int, float]] = [('SYNC', 0x080, 0, 1.0 / cfg.sync_period)]
+    for dev, nid in zip(('R', 'L'), cfg.node_ids):
+        rows += [(f'RPDO1 drive {dev}', 0x200 + nid, 4, 1.0 / cfg.sync_period),
+                 (f'TPDO1 drive {dev}', 0x180 + nid, 5, 1.0 / cfg.sync_period),
+                 (f'TPDO2 drive {dev}', 0x280 + nid, 8, 1.0 / cfg.sync_period),
+                 (f'heartbeat drive {dev}', 0x700 + nid, 1, 1.0 / cfg.heartbeat_period)]
+    rows.append(('heartbeat master', 0x700 + cfg.master_id, 1, 1.0 / cfg.master_heartbeat_period))
+    for dev in (FORCE, SLOPE):
+        for spec in p.frames_of(dev).values():
+            if spec.cycle_time:
+                rows.append((spec.name, spec.frame_id, spec.length, 1.0 / spec.cycle_time))
+    frames = []
+    total = 0.0
+    for name, fid, dlc, hz in rows:
+        bits = frame_bits(dlc)
+        frames.append({'frame': name, 'id': f'0x{fid:03X}', 'dlc': dlc, 'bits': bits, 'rate_hz': hz,
+                       'bit_per_s': bits * hz})
+        total += bits * hz
+    return {'bitrate': rate_bps, 'frames': frames, 'bit_per_s': total, 'load': total / rate_bps,
+            'frames_per_s': sum(f['rate_hz'] for f in frames), 'limit': LOAD_LIMIT,
+            'within_limit': total / rate_bps <= LOAD_LIMIT}
+
+
+def bench_cia402(seconds: float = 3.0) -> dict[str, Any]:
+    """The CiA 402 bus load at the default rates, and the master against the emulated drives on a virtual bus.
+
+    Measured on the wall clock in this process (a sniffing bus stamps every frame): the
+    bring-up time (master start to both drives in Operation Enabled), the SYNC period and
+    the time from a SYNC to both drives' TPDO pairs, over ``seconds`` of running with a
+    torque command every SYNC; frames per second seen.
+    """
+    import threading
+
+    from walkassist_ros.can.cia402 import Cia402Master
+    from walkassist_ros.can.cia402_emulator import Cia402Emulator
+
+    load = cia402_bus_load()
+    channel = f'bench402-{time.monotonic_ns()}'
+    buses = [can.Bus(interface='virtual', channel=channel, ignore_config=True) for _ in range(3)]
+    emu = Cia402Emulator(buses[1], wheels=lambda: ((0.0, 1.0), (0.0, 1.0))).start(0.002)
+    seen: list[tuple[float, int]] = []
+    stop = threading.Event()
+
+    def sniff() -> None:
+        while not stop.is_set():
+            msg = buses[2].recv(0.05)
+            if msg is not None:
+                seen.append((msg.timestamp, msg.arbitration_id))
+
+    sniffer = threading.Thread(target=sniff, daemon=True)
+    sniffer.start()
+    t0 = time.monotonic()
+    master = Cia402Master(buses[0])
+    bring_up = math.nan
+    try:
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not master.operation_enabled():
+            master.send_torque(0.1, 0.1)
+            time.sleep(0.01)
+        if master.operation_enabled():
+            bring_up = time.monotonic() - t0
+        seen.clear()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            master.send_torque(0.1, 0.1)
+            time.sleep(0.01)
+    finally:
+        master.stop()
+        emu.stop()
+        stop.set()
+        sniffer.join(1.0)
+        for b in buses:
+            b.shutdown()
+    syncs = [t for t, i in seen if i == 0x080]
+    tpdo_ids = {0x181, 0x182, 0x281, 0x282}
+    lat = []
+    for t_sync, t_next in zip(syncs, [*syncs[1:], math.inf]):
+        got = [t for t, i in seen if i in tpdo_ids and t_sync <= t < t_next]
+        if len(got) == len(tpdo_ids):
+            lat.append(max(got) - t_sync)
+    periods = [b - a for a, b in zip(syncs, syncs[1:])]
+    out: dict[str, Any] = {
+        'bus_load': {k: load[k] for k in ('bitrate', 'bit_per_s', 'load', 'frames_per_s', 'limit', 'within_limit')},
+        'frames': load['frames'], 'bring_up_s': bring_up, 'seconds': seconds,
+        'frames_per_s_seen': len(seen) / seconds if seconds > 0 else math.nan}
+    if periods:
+        out['sync_period_ms'] = {'median': statistics.median(periods) * 1e3,
+                                 'p99': sorted(periods)[min(len(periods) - 1, int(0.99 * len(periods)))] * 1e3}
+    if lat:
+        out['sync_to_tpdos_ms'] = {'median': statistics.median(lat) * 1e3,
+                                   'p99': sorted(lat)[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3,
+                                   'samples': len(lat)}
+    return out
