@@ -6,8 +6,9 @@ to torque command through the controller node, in one process), ``graph``
 (the node graph's S-shaped run on simulated time, topic-level mock),
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
 a virtual bus), ``cia402`` (the bus load with CiA 402 drives at the default rates, bring-up,
-SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated drives), ``can_latency`` (feedback frame to torque frame through the CAN
-and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
+SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated drives),
+``can_latency`` (feedback frame to torque frame through the CAN and ROS nodes), ``graph_can``
+(the S-shaped run through the CAN nodes), ``bag``
 (the recorder's writer), ``recorder`` (the recorder node against a publisher
 process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and
 percentiles come from this one run; the machine's load is what it is, so compare ratios measured
@@ -113,7 +114,7 @@ def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 
 def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
-    """CiA 402 drives: bus load at the default rates, bring-up, SYNC timing against the emulated drives."""
+    """Measure the CiA 402 drives: bus load at the default rates, bring-up, SYNC timing (emulated drives)."""
     from walkassist_ros.can.load import bench_cia402 as run
 
     return run()

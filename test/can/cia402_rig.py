@@ -99,6 +99,3 @@ def fast(**changes: Any) -> Cia402Config:
 def settle(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
     """:func:`wait_for` with the CiA 402 tests' bound."""
     return wait_for(pred, timeout)
-
-
-

@@ -184,7 +184,7 @@ def test_not_a_cia402_device_is_refused(bus_pair: tuple[can.BusABC, can.BusABC])
 
 
 def test_node_that_never_answers(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
-    """A node id with no drive behind it: the bring-up reports no SDO answer and keeps retrying; the other drive runs."""
+    """A node id with no drive behind it: bring-up reports no SDO answer and keeps retrying; the other drive runs."""
     config = fast(node_ids=(1, 9), sdo_timeout=0.05, retry_period=0.1)
     with Rig(bus_pair, config, emulator={'node_ids': (1, 2)}) as rig:
         assert settle(lambda: rig.active(L, 'bring_up') is not None
@@ -194,10 +194,12 @@ def test_node_that_never_answers(bus_pair: tuple[can.BusABC, can.BusABC]) -> Non
         assert not rig.master.configured(L)
 
 
-@pytest.mark.parametrize(('fault', 'match'), [('refuse_write', 'refused 0x6007'),
-                                              ('ignore_write', '0x6007 reads back 1')])
-def test_drive_that_refuses_or_drops_the_safe_reaction(bus_pair: tuple[can.BusABC, can.BusABC], fault: str,
-                                                      match: str) -> None:
+_SETTINGS = [('refuse_write', 'refused 0x6007'), ('ignore_write', '0x6007 reads back 1')]
+
+
+@pytest.mark.parametrize(('fault', 'match'), _SETTINGS)
+def test_drive_that_refuses_or_drops_the_safe_reaction(bus_pair: tuple[can.BusABC, can.BusABC],
+                                                       fault: str, match: str) -> None:
     """0x6007 refused, or taken but not kept: the read-back catches it, the drive is not brought up."""
     def put(emu: object) -> None:
         getattr(emu.faults[R], fault).add(0x6007)  # type: ignore[attr-defined]
@@ -384,7 +386,7 @@ def test_silent_master_quick_stops_the_drives(bus_pair: tuple[can.BusABC, can.Bu
 
 
 def test_commands_stop_but_heartbeat_goes_on(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
-    """RPDOs stop while SYNC and heartbeat go on: the RPDO deadline quick-stops the drives."""
+    """The RPDOs stop while SYNC and heartbeat go on: the RPDO deadline quick-stops the drives."""
     with Rig(bus_pair) as rig:
         rig.torques = (0.5, 0.5)
         assert settle(rig.enabled)

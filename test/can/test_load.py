@@ -55,7 +55,7 @@ def test_bench_can_is_json_able(protocol: Protocol) -> None:
 
 
 def test_cia402_bus_load_at_the_default_rates() -> None:
-    """CiA 402 drives at the defaults: SYNC, 3 PDOs a drive at 100 Hz, heartbeats at 20 Hz, the DBC sensors: 19.9 %."""
+    """The CiA 402 load at the defaults: SYNC, 3 PDOs a drive at 100 Hz, heartbeats at 20 Hz, the sensors: 19.9 %."""
     from walkassist_ros.can.load import cia402_bus_load
 
     load = cia402_bus_load()

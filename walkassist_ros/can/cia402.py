@@ -347,7 +347,7 @@ class Cia402Config:
         if len(ids) != 2 or not all(isinstance(i, int) and 1 <= i <= 127 for i in ids) or ids[0] == ids[1]:
             bad('node_ids', self.node_ids, 'two different node ids in [1, 127]')
         if not (isinstance(self.master_id, int) and 1 <= self.master_id <= 127) or self.master_id in ids:
-            bad('master_id', self.master_id, 'a node id in [1, 127] other than the drives\'')
+            bad('master_id', self.master_id, "a node id in [1, 127] other than the drives'")
         if len(self.directions) != 2 or any(d not in (1, -1) for d in self.directions):
             bad('directions', self.directions, 'two of +1 / -1')
         u = self.units
@@ -877,7 +877,8 @@ class Cia402Master(FaultTracker):
             elif now - since > self.config.transition_timeout:
                 self._occur(now, dev, 'refused', Level.ERROR,
                             f'{dev} stays in {state.value if state else "?"} although controlword 0x{cw:04X} asked '
-                            f'for {want.value} for {now - since:.3g} s (timeout {self.config.transition_timeout:.3g} s)',
+                            f'for {want.value} for {now - since:.3g} s '
+                            f'(timeout {self.config.transition_timeout:.3g} s)',
                             invalidates=False)
         if state == State.OPERATION_ENABLED:
             axis.fault_resets = 0
@@ -987,7 +988,8 @@ class Cia402Master(FaultTracker):
                 last = a.last_tpdo if a.last_tpdo is not None else a.configured_at
                 if t - last > cfg.tpdo_timeout:
                     self._occur(t, a.device, 'timeout', Level.ERROR,
-                                f'{a.device} silent: no TPDO pair for {t - last:.3f} s (timeout {cfg.tpdo_timeout:.3g} s)')
+                                f'{a.device} silent: no TPDO pair for {t - last:.3f} s '
+                                f'(timeout {cfg.tpdo_timeout:.3g} s)')
                 if a.pending is not None and t - a.pending[1] > cfg.transition_timeout:
                     want, since, cw = a.pending
                     self._occur(t, a.device, 'refused', Level.ERROR,
@@ -1010,7 +1012,8 @@ class Cia402Master(FaultTracker):
         """Both wheels' latest readings."""
         with self._lock:
             now = self.clock()
-            return WheelFeedback(self._reading(self._axes[DRIVE_RIGHT], now), self._reading(self._axes[DRIVE_LEFT], now))
+            return WheelFeedback(self._reading(self._axes[DRIVE_RIGHT], now),
+                                 self._reading(self._axes[DRIVE_LEFT], now))
 
     # ----------------------------------------------------------------- send path
 
@@ -1112,4 +1115,3 @@ def _emcy_text(code: int) -> str:
 def with_units(config: Cia402Config, **changes: Any) -> Cia402Config:
     """A copy of ``config`` with unit fields changed (``counts_per_rev``, ``gear_ratio``, ``velocity_unit``)."""
     return dataclasses.replace(config, units=dataclasses.replace(config.units, **changes))
-

@@ -1,4 +1,4 @@
-"""Two emulated CiA 402 wheel drives on a CAN bus, for tests and the mock walker (``walkassist walk --hardware cia402``).
+"""Two emulated CiA 402 wheel drives on a CAN bus, for the tests and the mock walker (``walk --hardware cia402``).
 
 Each drive is a ``canopen`` :class:`~canopen.LocalNode` with the object
 dictionary of an EDS file (default: the package's ``config/cia402_drive.eds``)
@@ -393,7 +393,7 @@ class EmulatedDrive:
             self._enter(State.SWITCH_ON_DISABLED)
 
     def fault(self, code: int = 0x2310) -> None:
-        """A drive fault (default 0x2310, continuous over-current): fault reaction, EMCY."""
+        """Raise a drive error with EMCY ``code`` (0x2310: continuous over-current): fault reaction, EMCY."""
         with self.lock:
             self.error_code = code
             self.state = State.FAULT_REACTION_ACTIVE

@@ -328,7 +328,7 @@ def classify_error_frame(msg: can.Message) -> list[tuple[str, Level, str]]:
 
 
 def is_canopen_id(can_id: int, extended: bool = False) -> bool:
-    """Whether a standard id belongs to CANopen's predefined connection set (NMT, SYNC, EMCY, TIME, PDO, SDO, NMT EC, LSS)."""
+    """Whether a standard id belongs to CANopen's predefined connection set (NMT, SYNC, EMCY, TIME, PDO, SDO, ...)."""
     if extended:
         return False
     return (can_id in (0x000, 0x080, 0x100, 0x7E4, 0x7E5) or 0x081 <= can_id <= 0x0FF or 0x181 <= can_id <= 0x67F

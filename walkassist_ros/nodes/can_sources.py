@@ -40,7 +40,8 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
+from typing import Protocol as TypingProtocol
 
 import can
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -153,7 +154,7 @@ def command_cycle(protocol: Protocol) -> float:
     return min((c for c in cycles if c), default=0.01)
 
 
-class DriveLink(Protocol):
+class DriveLink(TypingProtocol):
     """What a node's CAN attachment needs of a link: :class:`CanLink` (DBC) and the CiA 402 one.
 
     ``wake`` is called (receive thread) on every new valid reading; ``driver`` is the running
@@ -181,7 +182,7 @@ class DriveLink(Protocol):
         ...
 
 
-class DriveBackend(Protocol):
+class DriveBackend(TypingProtocol):
     """The wheel drives on the bus as can_driver uses them, whatever the protocol (``drives.protocol``).
 
     A :class:`~walkassist_ros.nodes.sources.WheelDrive` (``read()`` a feedback pair,

@@ -96,7 +96,7 @@ def drives_param_specs() -> list[ParamSpec]:
         *drive_emulation_specs(),
         ParamSpec('drives.heartbeat_period', _D.heartbeat_period, "CiA 402: the drives' heartbeat period "
                   '(written to 0x1017)', 's', 0.001, 65.0, read_only=True),
-        ParamSpec('drives.heartbeat_timeout', _D.heartbeat_timeout, "CiA 402: no heartbeat of a drive for this "
+        ParamSpec('drives.heartbeat_timeout', _D.heartbeat_timeout, 'CiA 402: no heartbeat of a drive for this '
                   'long: heartbeat lost (ERROR, safe state)', 's', 0.002, 65.0, read_only=True),
         ParamSpec('drives.master_heartbeat_period', _D.master_heartbeat_period, "CiA 402: the master's heartbeat "
                   'period', 's', 0.001, 65.0, read_only=True),
@@ -126,7 +126,7 @@ def drives_param_specs() -> list[ParamSpec]:
 
 def cia402_config(values: Mapping[str, Any], *, rpdo_deadline: float, poll_period: float | None = None,
                   backoff_initial: float = 0.1, backoff_max: float = 5.0) -> Cia402Config:
-    """The master's configuration from ``drives.*`` values (missing ones: the defaults); ParameterError with the reason."""
+    """The master's configuration from ``drives.*`` values (missing: the defaults); ParameterError with the reason."""
     defaults = {spec.name: spec.default for spec in drives_param_specs()}
     values = {**defaults, **values}
     eds = Path(str(values['drives.eds'])) if values['drives.eds'] else default_eds()

@@ -503,9 +503,9 @@ def result_table(result: GraphResult, sim: Any = None) -> str:
         ('real-time factor', result.real_time_factor, None, None, ''),
     ]
     width = max(len(r[0]) for r in rows)
-    via = {'can': 'the CAN driver and sensor nodes on a virtual bus',
-           'cia402': 'the CAN nodes on a virtual bus, the drives CiA 402 over CANopen'}.get(result.hardware,
-                                                                                          'topic-level mock')
+    vias = {'can': 'the CAN driver and sensor nodes on a virtual bus',
+            'cia402': 'the CAN nodes on a virtual bus, the drives CiA 402 over CANopen'}
+    via = vias.get(result.hardware, 'topic-level mock')
     lines = [f'walkassist walk: {result.scenario}, {result.mode} mode, node graph ({via}) on '
              f'{"wall-clock" if result.real_time else "simulated"} time: {result.message}',
              f'{"":{width}}  {"graph":>14}  {"walkassist sim":>14}  {"paper":>14}']

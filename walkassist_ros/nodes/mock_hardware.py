@@ -43,10 +43,10 @@ and serves in-process sources (:meth:`MockHardware.force_source`,
 :meth:`MockHardware.imu_source`, :meth:`MockHardware.wheel_drive`) that the real
 force_sensor, slope_sensor and can_driver nodes read; ``bus`` answers on a CAN bus
 as the drives and sensors do; ``cia402`` the same with the drives as CANopen CiA 402 drives
-(:class:`~walkassist_ros.can.cia402_emulator.Cia402Emulator`, ``drives.*``; the sensors stay DBC
-frames): in lock-step the mock then waits, after each tick that reaches a SYNC instant (a multiple
-of ``drives.sync_period``), for that SYNC and both drives' RPDOs after it. With ``ground_truth`` the mock also publishes the true
-pose and speeds (nav_msgs/Odometry, frame odom, child base_link) on ``ground_truth``
+(:class:`~walkassist_ros.can.cia402_emulator.Cia402Emulator`, ``drives.*``; the sensors stay
+DBC frames): in lock-step the mock then waits, after each tick that reaches a SYNC instant (a multiple
+of ``drives.sync_period``), for that SYNC and both drives' RPDOs after it. With ``ground_truth``
+the mock also publishes the true pose and speeds (nav_msgs/Odometry, frame odom, child base_link) on ``ground_truth``
 every 5th tick, for tests and benchmarks in other processes.
 
 Time: with ``use_sim_clock`` the mock owns time: it publishes /clock = t_k
@@ -445,7 +445,7 @@ def mock_param_specs() -> list[ParamSpec]:
                   choices=INTERFACES, read_only=True),
         *bus_param_specs('virtual', 'walker'),
         *drive_emulation_specs(),
-        ParamSpec('drives.rated_torque', 100, 'interface cia402: the emulated drives\' motor rated torque 0x6076',
+        ParamSpec('drives.rated_torque', 100, "interface cia402: the emulated drives' motor rated torque 0x6076",
                   'mN m', 1, 2 ** 31, read_only=True),
         ParamSpec('use_sim_clock', True, 'own the time: publish /clock and tick as fast as possible (or at '
                   'real-time pace); false: tick at wall-clock pace and stamp with the node clock',
