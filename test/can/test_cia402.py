@@ -63,6 +63,8 @@ def test_units_round_trip() -> None:
     """Wheel torque, angle and speed through the drive's units and back (gear ratio, rated torque, rpm)."""
     u = Units(counts_per_rev=4096, gear_ratio=26.0, velocity_unit=0.1)
     assert u.torque(u.permille(1.3, 128.0), 128.0) == pytest.approx(1.3)
+    assert u.torque(1000, 128.0) == pytest.approx(0.128 * 26.0)  # rated torque 128 mN m at the motor
+    assert Units(gear_ratio=26.0, rated_torque_unit=1e-6).torque(1000, 128_000.0) == pytest.approx(0.128 * 26.0)
     assert u.position(u.counts(2.0)) == pytest.approx(2.0, abs=2 * math.pi / (4096 * 26))
     assert u.velocity(u.velocity_raw(1.7)) == pytest.approx(1.7, abs=u.velocity(1))
 

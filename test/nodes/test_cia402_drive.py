@@ -96,7 +96,7 @@ def test_cia402_config_takes_the_watchdog_as_the_deadline() -> None:
     values = {s.name: s.default for s in drives_param_specs()}
     values.update({'drives.gear_ratio': 26.0, 'drives.counts_per_rev': 4096})
     cfg = cia402_config(values, rpdo_deadline=0.08)
-    assert cfg.rpdo_deadline == 0.08 and cfg.units == Units(4096, 26.0, 1.0)
+    assert cfg.rpdo_deadline == 0.08 and cfg.units == Units(4096, 26.0, 1.0, 1e-3)
     with pytest.raises(ParameterError, match='rpdo_deadline'):
         cia402_config(values, rpdo_deadline=0.001)
 

@@ -260,6 +260,8 @@ class Units:
     gear_ratio: float = 20.0
     #: Motor rpm per unit of 0x606C (1: rpm).
     velocity_unit: float = 1.0
+    #: N m per unit of the rated torque 0x6076 (CiA 402: mN m, 1e-3; a drive that counts in uN m: 1e-6).
+    rated_torque_unit: float = 1e-3
 
     def position(self, counts: int) -> float:
         """Wheel angle [rad] of ``counts`` motor increments."""
@@ -278,12 +280,12 @@ class Units:
         return round(speed * self.gear_ratio * 60.0 / (2.0 * math.pi * self.velocity_unit))
 
     def torque(self, permille: int | float, rated: float) -> float:
-        """Wheel torque [N m] of ``permille`` of the rated motor torque ``rated`` [mN m]."""
-        return permille * rated * 1e-6 * self.gear_ratio
+        """Wheel torque [N m] of ``permille`` of the rated motor torque ``rated`` [units of 0x6076]."""
+        return permille * 1e-3 * rated * self.rated_torque_unit * self.gear_ratio
 
     def permille(self, torque: float, rated: float) -> float:
-        """Per mille of the rated motor torque ``rated`` [mN m] (unrounded) of a wheel torque [N m]."""
-        return torque / (rated * 1e-6 * self.gear_ratio)
+        """Per mille of the rated motor torque ``rated`` [units of 0x6076] (unrounded) of a wheel torque [N m]."""
+        return torque / (1e-3 * rated * self.rated_torque_unit * self.gear_ratio)
 
 
 @dataclass(frozen=True)
@@ -353,7 +355,8 @@ class Cia402Config:
         u = self.units
         if not (isinstance(u.counts_per_rev, int) and 1 <= u.counts_per_rev <= 2 ** 30):
             bad('counts_per_rev', u.counts_per_rev, 'an integer in [1, 2^30]')
-        for name, v in (('gear_ratio', u.gear_ratio), ('velocity_unit', u.velocity_unit)):
+        for name, v in (('gear_ratio', u.gear_ratio), ('velocity_unit', u.velocity_unit),
+                        ('rated_torque_unit', u.rated_torque_unit)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1e6):
                 bad(name, v, 'a positive finite number')
         for name in ('sync_period', 'heartbeat_period', 'heartbeat_timeout', 'master_heartbeat_period',

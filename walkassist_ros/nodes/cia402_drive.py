@@ -80,6 +80,8 @@ def drive_emulation_specs() -> list[ParamSpec]:
                   1e6, read_only=True),
         ParamSpec('drives.velocity_unit', u.velocity_unit, 'CiA 402: motor rpm per unit of velocity actual 0x606C '
                   '(1: rpm)', 'rpm', 1e-9, 1e6, read_only=True),
+        ParamSpec('drives.rated_torque_unit', u.rated_torque_unit, "CiA 402: N m per unit of the motor's rated "
+                  'torque 0x6076 (CiA 402: mN m = 0.001; check the drive manual)', 'N m', 1e-12, 1.0, read_only=True),
         ParamSpec('drives.directions', list(_D.directions), 'CiA 402: +1 / -1 per wheel (right, left); -1 for a '
                   'drive whose positive torque drives its wheel backwards', check=_dirs, read_only=True),
         ParamSpec('drives.sync_period', _D.sync_period, 'CiA 402: SYNC period (the command cycle; every PDO is '
@@ -135,7 +137,7 @@ def cia402_config(values: Mapping[str, Any], *, rpdo_deadline: float, poll_perio
             node_ids=tuple(int(i) for i in values['drives.node_ids']), eds=eds,  # type: ignore[arg-type]
             master_id=int(values['drives.master_id']),
             units=Units(int(values['drives.counts_per_rev']), float(values['drives.gear_ratio']),
-                        float(values['drives.velocity_unit'])),
+                        float(values['drives.velocity_unit']), float(values['drives.rated_torque_unit'])),
             directions=tuple(int(d) for d in values['drives.directions']),  # type: ignore[arg-type]
             sync_period=float(values['drives.sync_period']),
             heartbeat_period=float(values['drives.heartbeat_period']),
