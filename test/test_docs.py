@@ -33,3 +33,12 @@ def test_nodes_doc_lists_every_controller_and_governor_parameter() -> None:
     text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')
     missing = [s.name for s in (*NODE_SPECS, *GOVERNOR_SPECS) if f'`{s.name}`' not in text]
     assert not missing, missing
+
+
+def test_nodes_doc_lists_every_drives_parameter() -> None:
+    """docs/nodes.md names every drives.* parameter of can_driver (the CiA 402 backend)."""
+    from walkassist_ros.nodes.cia402_drive import drives_param_specs
+
+    text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')
+    missing = [s.name for s in drives_param_specs() if f'`{s.name}`' not in text]
+    assert not missing, missing
