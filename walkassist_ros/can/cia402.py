@@ -929,21 +929,24 @@ class Cia402Master(FaultTracker):
 
     def _cycle_loop(self) -> None:
         cfg = self.config
-        due = None
+        period = cfg.sync_period
+        n: int | None = None  # the next SYNC is due at n periods on the clock (multiples: the mock's grid)
+        due = math.inf
         hb_due = -math.inf
         while not self._stop.is_set():
             try:
                 now = self.clock()
-                if due is None:
-                    due = math.ceil(now / cfg.sync_period - 1e-6) * cfg.sync_period
+                if n is None:
+                    n = math.ceil(now / period - 1e-6)
+                due = n * period
                 if now >= due - 1e-6:
                     with self._lock:
                         self._sync_count += 1
                     self._send(0x080, b'', 'SYNC')
                     self.stats['syncs'] += 1
-                    k = round(now / cfg.sync_period)
-                    due = (k + 1) * cfg.sync_period if now - due < cfg.sync_period else \
-                        (math.floor(now / cfg.sync_period + 1e-6) + 1) * cfg.sync_period
+                    # the next multiple; after a stall (clock jump, overload) re-grid rather than send a burst
+                    n = n + 1 if now - due < period else math.floor(now / period + 1e-6) + 1
+                    due = n * period
                 if now >= hb_due:
                     self._send(0x700 + cfg.master_id, bytes([NMT_OPERATIONAL]), 'heartbeat')
                     hb_due = now + cfg.master_heartbeat_period
@@ -953,7 +956,7 @@ class Cia402Master(FaultTracker):
             if cfg.poll_period is not None:
                 wait = cfg.poll_period
             else:
-                wait = max(0.0, min(due - self.clock(), hb_due - self.clock(), 0.01)) if due is not None else 0.001
+                wait = max(0.0, min(due - self.clock(), hb_due - self.clock(), 0.01))
             self._stop.wait(wait)
 
     def _send(self, cob_id: int, data: bytes, what: str) -> bool:
