@@ -44,3 +44,12 @@ def test_nodes_doc_lists_every_progress_monitor_parameter() -> None:
     assert len(names) >= 10
     missing = [name for name in names if f'`{name}`' not in text]
     assert not missing, missing
+
+
+def test_nodes_doc_lists_every_drives_parameter() -> None:
+    """docs/nodes.md names every drives.* parameter of can_driver (the CiA 402 backend)."""
+    from walkassist_ros.nodes.cia402_drive import drives_param_specs
+
+    text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')
+    missing = [s.name for s in drives_param_specs() if f'`{s.name}`' not in text]
+    assert not missing, missing

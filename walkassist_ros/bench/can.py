@@ -275,3 +275,76 @@ def bench_can(repeat: int = 2000, latency_samples: int = 300, protocol: Protocol
     for v in out['encode_us'].values():
         assert math.isfinite(v)
     return out
+
+
+def bench_cia402(seconds: float = 3.0) -> dict[str, Any]:
+    """The CiA 402 bus load at the default rates, and the master against the emulated drives on a virtual bus.
+
+    Measured on the wall clock in this process (a sniffing bus stamps every frame): the
+    bring-up time (master start to both drives in Operation Enabled), the SYNC period and
+    the time from a SYNC to both drives' TPDO pairs, over ``seconds`` of running with a
+    torque command every SYNC; frames per second seen.
+    """
+    import threading
+
+    from walkassist_ros.can.cia402 import Cia402Master
+    from walkassist_ros.can.cia402_emulator import Cia402Emulator
+
+    from walkassist_ros.can.load import cia402_bus_load
+
+    load = cia402_bus_load()
+    channel = f'bench402-{time.monotonic_ns()}'
+    buses = [can.Bus(interface='virtual', channel=channel, ignore_config=True) for _ in range(3)]
+    emu = Cia402Emulator(buses[1], wheels=lambda: ((0.0, 1.0), (0.0, 1.0))).start(0.002)
+    seen: list[tuple[float, int]] = []
+    stop = threading.Event()
+
+    def sniff() -> None:
+        while not stop.is_set():
+            msg = buses[2].recv(0.05)
+            if msg is not None:
+                seen.append((msg.timestamp, msg.arbitration_id))
+
+    sniffer = threading.Thread(target=sniff, daemon=True)
+    sniffer.start()
+    t0 = time.monotonic()
+    master = Cia402Master(buses[0])
+    bring_up = math.nan
+    try:
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not master.operation_enabled():
+            master.send_torque(0.1, 0.1)
+            time.sleep(0.01)
+        if master.operation_enabled():
+            bring_up = time.monotonic() - t0
+        seen.clear()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            master.send_torque(0.1, 0.1)
+            time.sleep(0.01)
+    finally:
+        master.stop()
+        emu.stop()
+        stop.set()
+        sniffer.join(1.0)
+        for b in buses:
+            b.shutdown()
+    syncs = [t for t, i in seen if i == 0x080]
+    tpdo_ids = {0x181, 0x182, 0x281, 0x282}
+    lat = []
+    for t_sync, t_next in zip(syncs, [*syncs[1:], math.inf]):
+        got = [t for t, i in seen if i in tpdo_ids and t_sync <= t < t_next]
+        if len(got) == len(tpdo_ids):
+            lat.append(max(got) - t_sync)
+    periods = [b - a for a, b in zip(syncs, syncs[1:])]
+    out: dict[str, Any] = {
+        'bus_load': {k: load[k] for k in ('bitrate', 'bit_per_s', 'load', 'frames_per_s', 'limit', 'within_limit')},
+        'frames': load['frames'], 'bring_up_s': bring_up, 'seconds': seconds,
+        'frames_per_s_seen': len(seen) / seconds if seconds > 0 else math.nan}
+    if periods:
+        s = summary(periods, 1e3)
+        out['sync_period_ms'] = {'median': s['p50'], 'p99': s['p99']}
+    if lat:
+        s = summary(lat, 1e3)
+        out['sync_to_tpdos_ms'] = {'median': s['p50'], 'p99': s['p99'], 'samples': s['count']}
+    return out

@@ -5,8 +5,10 @@ both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
 to torque command through the controller node, in one process), ``graph``
 (the node graph's S-shaped run on simulated time, topic-level mock),
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
-a virtual bus), ``can_latency`` (feedback frame to torque frame through the CAN
-and ROS nodes), ``graph_can`` (the S-shaped run through the CAN nodes), ``bag``
+a virtual bus), ``cia402`` (the bus load with CiA 402 drives at the default rates, bring-up,
+SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated drives),
+``can_latency`` (feedback frame to torque frame through the CAN and ROS nodes), ``graph_can``
+(the S-shaped run through the CAN nodes), ``bag``
 (the recorder's writer), ``recorder`` (the recorder node against a publisher
 process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and
 percentiles come from this one run; the machine's load is what it is, so compare ratios measured
@@ -112,6 +114,13 @@ def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     return run()
 
 
+def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Measure the CiA 402 drives: bus load at the default rates, bring-up, SYNC timing (emulated drives)."""
+    from walkassist_ros.bench.can import bench_cia402 as run
+
+    return run()
+
+
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Messages per second the bag writer takes, for the walker's message types."""
     from walkassist_ros.bench.bag import bench_writer
@@ -153,6 +162,7 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'latency': bench_latency,
     'graph': bench_graph,
     'can': bench_can,
+    'cia402': bench_cia402,
     'can_latency': bench_can_latency,
     'graph_can': bench_graph_can,
     'bag': bench_bag,

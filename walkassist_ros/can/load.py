@@ -9,9 +9,10 @@ Frame length (classical CAN, worst-case bit stuffing, Tindell and Burns):
 * extended 29-bit id: ``67 + 8 n + floor((54 + 8 n - 1) / 4)`` bits.
 
 The load is the sum over frames of bits x rate (rate = 1 / GenMsgCycleTime),
-as a share of the bitrate; ``python -m walkassist_ros.can load`` prints the load table. The
-cost of encoding and decoding a frame is measured by ``walkassist bench --only can``
-(walkassist_ros/bench/can.py).
+as a share of the bitrate (:func:`cia402_bus_load`: with CiA 402 drives in place of the
+DBC ones); ``python -m walkassist_ros.can load`` prints the load table. The cost of encoding
+and decoding a frame, and the CiA 402 master's timing, are measured by ``walkassist bench
+--only can,cia402`` (walkassist_ros/bench/can.py).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 
 from walkassist_ros.can.protocol import Protocol
 
-__all__ = ['LOAD_LIMIT', 'bus_load', 'frame_bits', 'load_table']
+__all__ = ['LOAD_LIMIT', 'bus_load', 'cia402_bus_load', 'frame_bits', 'load_table']
 
 #: The budget: at most this share of the bitrate at the default frame rates.
 LOAD_LIMIT = 0.30
@@ -65,3 +66,43 @@ def load_table(load: dict[str, Any] | None = None) -> str:
     rows.append(f"| **total** | | | | | **{d['bit_per_s']:g}** = {100 * d['load']:.2f} % of {d['bitrate']} bit/s "
                 f"(limit {100 * d['limit']:.0f} %) |")
     return '\n'.join(rows)
+
+
+def cia402_bus_load(config: Any = None, protocol: Protocol | None = None, bitrate: int | None = None) -> dict[str, Any]:
+    """The bus load with CiA 402 drives (``drives.protocol: cia402``) at the default (or ``config``'s) rates.
+
+    Frames: SYNC (no data) every ``sync_period``; per drive RPDO1 (controlword, target torque:
+    4 bytes), TPDO1 (statusword, torque actual, mode display: 5 bytes) and TPDO2 (position,
+    velocity: 8 bytes) every SYNC, its heartbeat (1 byte) every ``heartbeat_period``; the
+    master's heartbeat; and the DBC's sensor frames (HandleForce, SlopeSensor), which share the
+    bus. SDO (bring-up only) and EMCY (on events) are left out. Same shape as :func:`bus_load`.
+    """
+    from walkassist_ros.can.cia402 import Cia402Config
+    from walkassist_ros.can.protocol import FORCE, SLOPE
+
+    cfg = config or Cia402Config()
+    p = protocol or Protocol.load()
+    rate_bps = bitrate or p.bitrate or 500_000
+    rows: list[tuple[str, int, int, float]] = [('SYNC', 0x080, 0, 1.0 / cfg.sync_period)]
+    for dev, nid in zip(('R', 'L'), cfg.node_ids):
+        rows += [(f'RPDO1 drive {dev}', 0x200 + nid, 4, 1.0 / cfg.sync_period),
+                 (f'TPDO1 drive {dev}', 0x180 + nid, 5, 1.0 / cfg.sync_period),
+                 (f'TPDO2 drive {dev}', 0x280 + nid, 8, 1.0 / cfg.sync_period),
+                 (f'heartbeat drive {dev}', 0x700 + nid, 1, 1.0 / cfg.heartbeat_period)]
+    rows.append(('heartbeat master', 0x700 + cfg.master_id, 1, 1.0 / cfg.master_heartbeat_period))
+    for dev in (FORCE, SLOPE):
+        for spec in p.frames_of(dev).values():
+            if spec.cycle_time:
+                rows.append((spec.name, spec.frame_id, spec.length, 1.0 / spec.cycle_time))
+    frames = []
+    total = 0.0
+    for name, fid, dlc, hz in rows:
+        bits = frame_bits(dlc)
+        frames.append({'frame': name, 'id': f'0x{fid:03X}', 'dlc': dlc, 'bits': bits, 'rate_hz': hz,
+                       'bit_per_s': bits * hz})
+        total += bits * hz
+    return {'bitrate': rate_bps, 'frames': frames, 'bit_per_s': total, 'load': total / rate_bps,
+            'frames_per_s': sum(f['rate_hz'] for f in frames), 'limit': LOAD_LIMIT,
+            'within_limit': total / rate_bps <= LOAD_LIMIT}
+
+
