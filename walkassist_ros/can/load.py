@@ -104,5 +104,3 @@ def cia402_bus_load(config: Any = None, protocol: Protocol | None = None, bitrat
     return {'bitrate': rate_bps, 'frames': frames, 'bit_per_s': total, 'load': total / rate_bps,
             'frames_per_s': sum(f['rate_hz'] for f in frames), 'limit': LOAD_LIMIT,
             'within_limit': total / rate_bps <= LOAD_LIMIT}
-
-
