@@ -20,7 +20,7 @@ def to_sqlite(src: Path, dst: Path, version: int = 9, custom: dict[str, str] | N
     from rosbags.rosbag2 import Writer as RosbagsWriter
     from rosbags.typesys import Stores, get_typestore
 
-    from walkassist_ros.bag.check import scan_file
+    from walkassist_ros.bag.scan import scan_file
 
     store = get_typestore(Stores.ROS2_JAZZY)
     with Reader(src) as reader:

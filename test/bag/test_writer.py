@@ -216,7 +216,7 @@ def test_chunks_reach_the_disk_without_close(tmp_path: Path) -> None:
     """The periodic flush puts a chunk on disk within the flush interval while the bag stays open."""
     import time
 
-    from walkassist_ros.bag.check import scan_file
+    from walkassist_ros.bag.scan import scan_file
 
     writer = Writer(tmp_path / 'f', flush_interval=0.2).open()
     writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')

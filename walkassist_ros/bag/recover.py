@@ -1,6 +1,6 @@
 """Repair a bag: keep every intact chunk of a damaged or unfinished MCAP file, say what was lost.
 
-:func:`recover` reads the bag's MCAP file with :func:`walkassist_ros.bag.check.scan_file`
+:func:`recover` reads the bag's MCAP file with :func:`walkassist_ros.bag.scan.scan_file`
 (every chunk, resynchronising after a damaged record), then:
 
 - a healthy bag (complete file, every CRC, size and index right, metadata.yaml
@@ -36,7 +36,8 @@ from typing import Any
 
 import yaml
 
-from .check import FileScan, Problem, metadata_problems, scan_file
+from .check import metadata_problems
+from .scan import FileScan, Problem, scan_file
 from .errors import BagError, ReaderError, WriterError
 from .metadata import dump_yaml, parse_metadata, qos_from_string, safe_load
 from .reader import format_ns

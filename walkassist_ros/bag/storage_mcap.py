@@ -11,7 +11,8 @@ chunk.
 
 Reading is :mod:`walkassist_ros.bag.chunks` (the messages of a finished file);
 scanning a damaged or unfinished file record by record, past the damage, is
-:mod:`walkassist_ros.bag.check`, and repairing it :mod:`walkassist_ros.bag.recover`.
+:mod:`walkassist_ros.bag.scan` (:mod:`walkassist_ros.bag.check` for a whole bag), and repairing
+it :mod:`walkassist_ros.bag.recover`.
 """
 
 from __future__ import annotations
