@@ -43,7 +43,11 @@ bootstrap_venv() {
     echo "walkassist: Python 3.11 or newer is needed (set PYTHON=/path/to/python3)" >&2
     exit 1
   fi
-  echo "walkassist: creating the virtual environment $VENV with $("$py" --version) (first run only)" >&2
+  if [ -x "$VENV/bin/python" ]; then
+    echo "walkassist: updating the virtual environment $VENV (requirements.txt or setup.py changed)" >&2
+  else
+    echo "walkassist: creating the virtual environment $VENV with $("$py" --version) (first run only)" >&2
+  fi
   "$py" -m venv "$VENV"
   "$VENV/bin/python" -m pip install -qq --upgrade pip >&2
   "$VENV/bin/python" -m pip install -qq -r "$ROOT/requirements.txt" >&2

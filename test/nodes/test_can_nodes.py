@@ -14,6 +14,8 @@ import itertools
 import math
 import os
 import random
+import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -331,14 +333,22 @@ def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors
     try:
         def m(fid: int, data: bytes) -> can.Message:
             return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
-        for k in range(300):
-            for node in (1, 2):
-                other.send(m(0x700 + node, b'\x05'))
-                other.send(m(0x180 + node, bytes((k + node) % 256 for _ in range(8))))
-            if k % 50 == 0:
-                other.send(m(0x000, b'\x01\x00'))
-                other.send(m(0x080, b''))
-            rig.ex.spin_once(timeout_sec=0.001)
+
+        def canopen_nodes() -> None:
+            """The two nodes talk on their own, as other devices on a bus do, while the graph spins."""
+            for k in range(300):
+                for node in (1, 2):
+                    other.send(m(0x700 + node, b'\x05'))
+                    other.send(m(0x180 + node, bytes((k + node) % 256 for _ in range(8))))
+                if k % 50 == 0:
+                    other.send(m(0x000, b'\x01\x00'))
+                    other.send(m(0x080, b''))
+                time.sleep(0.001)
+
+        sender = threading.Thread(target=canopen_nodes, daemon=True)
+        sender.start()
+        spin_until(rig.ex, lambda: not sender.is_alive(), deadline=60.0)
+        sender.join(5.0)
         assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/bus', 1, 'unknown'))
         assert rig.torques_reach_the_drives()
     finally:
