@@ -15,8 +15,9 @@ from typing import Any, Self
 import can
 from can_rig import wait_for
 
-from walkassist_ros.can.cia402 import Cia402Config, Cia402Master, State
+from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
 from walkassist_ros.can.cia402_emulator import Cia402Command, Cia402Emulator
+from walkassist_ros.can.cia402_profile import State
 from walkassist_ros.can.driver import Fault, Level
 
 __all__ = ['Rig', 'wait_for']

@@ -13,11 +13,11 @@ import can
 import pytest
 from cia402_rig import Rig, fast, settle
 
-from walkassist_ros.can.cia402 import (
+from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
+from walkassist_ros.can.cia402_emulator import EMCY_HEARTBEAT
+from walkassist_ros.can.cia402_profile import (
     CST,
     PROFILE_TORQUE,
-    Cia402Config,
-    Cia402Master,
     State,
     Units,
     controlword_toward,
@@ -25,7 +25,6 @@ from walkassist_ros.can.cia402 import (
     load_eds,
     state_of,
 )
-from walkassist_ros.can.cia402_emulator import EMCY_HEARTBEAT
 from walkassist_ros.can.errors import CanLayerInitializationError, EdsError
 
 R, L = 'drive_right', 'drive_left'

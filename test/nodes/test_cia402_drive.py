@@ -19,12 +19,12 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from mock_rig import Answerer, Probe, ros, spin_until  # type: ignore[import-not-found]
 from rclpy.parameter import Parameter
 
-from walkassist_ros.can.cia402 import State, Units
 from walkassist_ros.can.cia402_emulator import Cia402Emulator
+from walkassist_ros.can.cia402_profile import State, Units
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.can_driver import CanDriver
-from walkassist_ros.session.can_graph import can_bus_parameters
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
+from walkassist_ros.session.can_graph import can_bus_parameters
 
 ERROR = DiagnosticStatus.ERROR[0]
 OK = DiagnosticStatus.OK[0]

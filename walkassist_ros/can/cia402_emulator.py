@@ -47,7 +47,7 @@ from typing import Any, Self
 
 import can
 
-from walkassist_ros.can.cia402 import (
+from walkassist_ros.can.cia402_profile import (
     CONSUMER_HEARTBEAT,
     CONTROLWORD,
     CST,
@@ -56,8 +56,8 @@ from walkassist_ros.can.cia402 import (
     MODES,
     MODES_DISPLAY,
     POSITION_ACTUAL,
-    PROFILE_TORQUE,
     PRODUCER_HEARTBEAT,
+    PROFILE_TORQUE,
     QUICK_STOP_OPTION,
     RATED_TORQUE,
     RPDO1_COMM,

@@ -28,7 +28,8 @@ from typing import Any
 import can
 
 from walkassist_ros.can.bus import BusParams
-from walkassist_ros.can.cia402 import Cia402Config, Cia402Master, Units, default_eds
+from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
+from walkassist_ros.can.cia402_profile import Units, default_eds
 from walkassist_ros.can.driver import BUS, Fault, Level, WheelReading
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT
@@ -190,7 +191,7 @@ class Cia402Link:
                  clock: Callable[[], float] = time.monotonic, reopen_period: float = 1.0,
                  on_update: Callable[[str, WheelReading], None] | None = None) -> None:
         """Check the EDS, try to open the bus and start the master."""
-        from walkassist_ros.can.cia402 import load_eds
+        from walkassist_ros.can.cia402_profile import load_eds
 
         try:
             for nid in config.node_ids:
