@@ -42,6 +42,7 @@ Choices the paper leaves open, and ours:
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import logging
 import math
 import time
@@ -56,7 +57,7 @@ from walkassist_ros.control.errors import ParameterError, PlanningError, StepOve
 from walkassist_ros.control.flatness import brake_gains, flat_state
 from walkassist_ros.control.gains import Selection, select_trajectory
 from walkassist_ros.control.law import needs_hold, net_push
-from walkassist_ros.control.params import Config, IndexEvaluation
+from walkassist_ros.control.params import Config, IndexEvaluation, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath, plan_path
 from walkassist_ros.control.terrain import CubicSlope, Terrain, terrain_from_config
 from walkassist_ros.control.trajectory import (
@@ -107,7 +108,8 @@ class Measurement:
     t [s] on the caller's clock; pose x, y [m], heading theta [rad]; speed v
     [m/s], turn rate omega [rad/s]; user force F [N] along the heading; slope
     angle alpha [rad] (positive when the walker's +y is uphill); height z [m]
-    (None: from the terrain map at y).
+    (None: from the terrain map at y); the walker's effective mass [kg] for this
+    step (None: the model's robot.mass; see :mod:`walkassist_ros.control.load`).
     """
 
     t: float
@@ -119,13 +121,16 @@ class Measurement:
     force: float
     slope: float
     z: float | None = None
+    mass: float | None = None
 
     def invalid_fields(self) -> list[str]:
-        """Names of the fields that are not finite numbers."""
+        """Names of the fields that are not finite numbers (a mass must be positive too)."""
         names = ('t', 'x', 'y', 'theta', 'v', 'omega', 'force', 'slope')
         bad = [n for n in names if not _finite(getattr(self, n))]
         if self.z is not None and not _finite(self.z):
             bad.append('z')
+        if self.mass is not None and not (_finite(self.mass) and self.mass > 0.0):
+            bad.append('mass')
         return bad
 
 
@@ -249,6 +254,9 @@ class Guidance:
     def __init__(self, config: Config, terrain: Terrain | None = None) -> None:
         """Set up the guidance without a route."""
         self.config = config
+        #: The controller's model of the walker (config.robot).
+        self.model = config.robot
+        #: The robot of the current step: the model with the step's mass (Measurement.mass).
         self.robot = config.robot
         self.params = config.guidance
         self.mode = config.mode
@@ -328,6 +336,18 @@ class Guidance:
         self.goal_reached = not self.route
         self._committed = None
 
+    def robot_with(self, mass: float | None) -> RobotParams:
+        """The model with mass ``mass`` [kg] (None: the model itself), for eqs. (13), (16)-(20) and the goal."""
+        if mass is None or mass == self.model.mass:
+            return self.model
+        if mass != self.robot.mass:
+            try:
+                return dataclasses.replace(self.model, mass=mass)
+            except ParameterError:
+                log.warning('mass %r kg outside robot.mass bounds: the model mass is used', mass)
+                return self.model
+        return self.robot
+
     @property
     def waypoint(self) -> Pose2D | None:
         """The current waypoint, or None when the goal is reached or there is no route."""
@@ -346,6 +366,7 @@ class Guidance:
         bad = m.invalid_fields()
         if bad:
             return self._brake(m, Action.INVALID, f'measurement not finite: {", ".join(bad)}')
+        self.robot = self.robot_with(m.mass)
         if not self.route:
             if self.goal_reached:
                 return self._brake(m, Action.GOAL, 'goal reached (start equals goal)')

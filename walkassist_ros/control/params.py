@@ -29,6 +29,7 @@ __all__ = [
     'Config',
     'GuidanceParams',
     'IndexEvaluation',
+    'LoadParams',
     'Mode',
     'RobotParams',
     'config_from_mapping',
@@ -143,6 +144,16 @@ BOUNDS: dict[str, Bound] = {
     'guidance.goal_deceleration': Bound(0.01, 10.0, 'm/s^2'),
     'guidance.max_route_length': Bound(1.0, 10000.0, 'm'),
     'guidance.step_budget': Bound(1e-9, 10.0, 's'),
+    'load.max_payload': Bound(0.0, 500.0, 'kg'),
+    'load.min_mass': Bound(1.0, 1000.0, 'kg'),
+    'load.window': Bound(0.01, 10.0, 's'),
+    'load.memory': Bound(0.05, 600.0, 's'),
+    'load.min_excitation': Bound(0.01, 10.0, 'm/s^2'),
+    'load.min_speed': Bound(0.0, 1.0, 'm/s'),
+    'load.noise': Bound(0.01, 1000.0, 'N'),
+    'load.prior_stddev': Bound(0.1, 1000.0, 'kg'),
+    'load.deadband': Bound(0.0, 100.0, 'kg'),
+    'load.max_gap': Bound(1e-3, 10.0, 's'),
     'terrain.height': Bound(-10.0, 10.0, 'm'),
     'terrain.steepness': Bound(1e-3, 100.0, '1/m'),
     'terrain.center': Bound(-10000.0, 10000.0, 'm'),
@@ -317,6 +328,53 @@ class GuidanceParams:
                                                                self.index_evaluation))
 
 
+@dataclass(frozen=True, slots=True)
+class LoadParams:
+    """The online estimate of the walker's effective mass, eqs. (L1)-(L6) of docs/load.md (not in the paper).
+
+    The model's ``robot.mass`` is the prior; the estimate is bounded to
+    [``min_mass``, robot.mass + ``max_payload``] and used wherever the model's mass enters
+    (gravity compensation (13), the gains (20), the goal braking, the holding brake's push).
+    """
+
+    #: Estimate the load online (false: the model's robot.mass throughout, as the paper).
+    enabled: bool = True
+    #: Largest mass beyond robot.mass the estimate may reach, kg (a bag, a user leaning on the walker).
+    max_payload: float = 20.0
+    #: Smallest mass the estimate may reach, kg (at most robot.mass).
+    min_mass: float = 15.0
+    #: Length of the integration window of eq. (L2), s: one update per window.
+    window: float = 0.25
+    #: Time constant of the forgetting, s: lambda = exp(-window / memory), eq. (L4).
+    memory: float = 1.0
+    #: Smallest |mean specific force along the heading| over a window that updates the estimate, m/s^2
+    #: (the excitation: on flat ground at a steady speed m cannot be told from the push).
+    min_excitation: float = 0.1
+    #: Slowest walking speed at which a sample counts, m/s (standing: the brakes, not the drives, may hold).
+    min_speed: float = 0.02
+    #: Standard deviation of the window-mean force residual of eq. (L3), N (force sensor, torques, friction).
+    noise: float = 2.0
+    #: Standard deviation of the prior robot.mass, kg: the initial (and largest) P of eq. (L4) is its square.
+    prior_stddev: float = 10.0
+    #: Estimates within this of robot.mass use robot.mass itself, kg, eq. (L6): the model is kept while it is right.
+    deadband: float = 0.5
+    #: Longest interval between two samples within a window, s (a longer one restarts the window).
+    max_gap: float = 0.1
+
+    def __post_init__(self) -> None:
+        """Validate every number against its bounds (:data:`BOUNDS`)."""
+        if not isinstance(self.enabled, bool):
+            msg = f'load.enabled must be true or false, got {self.enabled!r}'
+            raise ParameterError(msg)
+        for f in dataclasses.fields(self):
+            if f.name != 'enabled':
+                _check_bound(f'load.{f.name}', getattr(self, f.name))
+
+    def bounds(self, robot: RobotParams) -> tuple[float, float]:
+        """The interval [kg] of the estimate: [min_mass, robot.mass + max_payload]."""
+        return self.min_mass, robot.mass + self.max_payload
+
+
 def _enum(cls: type[Enum], name: str, value: object) -> Any:
     try:
         return cls(value)
@@ -333,6 +391,8 @@ class Config:
     robot: RobotParams = field(default_factory=RobotParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)
     mode: Mode = Mode.ACTIVE
+    #: The online load estimate (docs/load.md); its bounds relative to ``robot.mass``.
+    load: LoadParams = field(default_factory=LoadParams)
     #: Terrain description for :func:`walkassist_ros.control.terrain.terrain_from_config`.
     terrain: Mapping[str, Any] = field(
         default_factory=lambda: {'kind': 'sigmoid', 'height': 0.3, 'steepness': 2.0, 'center': 3.0})
@@ -341,6 +401,9 @@ class Config:
 
     def __post_init__(self) -> None:
         """Validate the sigmoid terrain's numbers against their bounds (the rest is terrain_from_config's)."""
+        if self.load.min_mass > self.robot.mass:
+            msg = f'load.min_mass ({self.load.min_mass:g} kg) must not exceed robot.mass ({self.robot.mass:g} kg)'
+            raise ParameterError(msg)
         terrain = self.terrain
         if isinstance(terrain, Mapping) and terrain.get('kind', 'sigmoid') == 'sigmoid':
             for key in ('height', 'steepness', 'center'):
@@ -361,7 +424,11 @@ def _build(cls: type[Any], section: str, values: Mapping[str, Any]) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in values.items():
         default = names[key].default
-        if isinstance(value, bool) or value is None:
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                msg = f'{section}.{key} must be true or false, got {value!r}'
+                raise ParameterError(msg)
+        elif isinstance(value, bool) or value is None:
             msg = f'{section}.{key} must be a number, got {value!r}'
             raise ParameterError(msg)
         if isinstance(default, float) and isinstance(value, int):
@@ -373,21 +440,22 @@ def _build(cls: type[Any], section: str, values: Mapping[str, Any]) -> Any:
 
 
 def config_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None) -> Config:
-    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain.
+    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain, load.
 
     A ROS 2 parameter-file layout (``{node_or_/**: {ros__parameters: {...}}}``)
     is unwrapped first. Unknown sections or keys are refused by name.
     """
     data = _unwrap_ros(data)
-    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain'})
+    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain', 'load'})
     if unknown:
         msg = f'unknown parameter section(s): {", ".join(unknown)}'
         raise ParameterError(msg)
     robot = _build(RobotParams, 'robot', data.get('robot') or {})
     guidance = _build(GuidanceParams, 'guidance', data.get('guidance') or {})
+    load = _build(LoadParams, 'load', data.get('load') or {})
     mode = _enum(Mode, 'mode', data.get('mode', Mode.ACTIVE.value))
     terrain = dict(data.get('terrain') or Config().terrain)
-    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, base_dir=base_dir)
+    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, base_dir=base_dir, load=load)
 
 
 def _unwrap_ros(data: Mapping[str, Any]) -> Mapping[str, Any]:

@@ -21,6 +21,7 @@ import numpy as np
 
 from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import needs_hold, net_push, torque_law
+from walkassist_ros.control.load import AnnouncedMass, LoadEstimator
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.control.slope import slope_from_specific_force
@@ -106,6 +107,8 @@ class SimResult:
     step_times_ms: list[float] = field(repr=False, default_factory=list)
     #: What the guidance was given at each step (for benchmarks and tests).
     measurements: list[Measurement] = field(repr=False, default_factory=list)
+    #: Per guidance step: t [s], the load estimate [kg], the mass applied [kg] (control/load.py).
+    mass_log: list[tuple[float, float, float]] = field(repr=False, default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The JSON-ready figures of the run (no time series)."""
@@ -127,6 +130,8 @@ class SimResult:
             'active_torque_sign_ok': self.torque_sign_ok,
             'mpc_steps': len(self.outputs),
             'mpc_step_ms': self.mpc_step_ms,
+            'mass_estimate': self.mass_log[-1][1] if self.mass_log else None,
+            'mass_applied': self.mass_log[-1][2] if self.mass_log else None,
             'message': self.message,
         }
 
@@ -147,6 +152,12 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     The simulated walker (the plant) is a different robot where ``plant_robot`` is given (a
     load the model does not know, worn wheels: mass [kg], wheel radius and half track [m], ...)
     and walks on ``plant_terrain`` where given; by default plant and model are the same.
+
+    The controller estimates the walker's effective mass online (``config.load``,
+    :mod:`walkassist_ros.control.load`) from samples at the integrator's rate: the user's
+    push, the applied torques and an accelerometer's forward specific force (a sensor of its
+    own, with ``accel_noise``); the guidance step takes the mass announced a step before, and
+    law (13) uses it at the integrator's rate.
     """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     config = config or Config()
@@ -179,21 +190,42 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     wheel_meas = [0.0, 0.0]
     last_cmd = [0.0, 0.0, 0.0, 0.0]
     v_dot_est = 0.0
+    estimator = LoadEstimator(config.load, robot) if config.load.enabled else None
+    announced = AnnouncedMass(robot.mass, 0.5 * dt)
+    load_accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 5)
+    load_force = ForceSensor(opts.force_noise, opts.seed + 6)
+    mass_log: list[tuple[float, float, float]] = []
+    applied = [robot]  # the model with the mass applied this period
 
     def torques(t: float, s: PlantState) -> tuple[float, float]:
         out = schedule_out[0]
         k_r, k_l = out.schedule.gains(t)
         alpha = plant.slope(s.y)
         w_r, w_l = plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
-        cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, robot, mode, hold=out.schedule.hold,
+        cmd = torque_law(k_r, k_l, w_r, w_l, s.theta, alpha, applied[0], mode, hold=out.schedule.hold,
                          hold_gain=params.hold_gain, torque_limit=params.torque_limit)
         last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
         return cmd.tau_r, cmd.tau_l
 
+    def estimate(t: float, s: PlantState) -> None:
+        # the load estimator's sample at the integrator's rate: the torques applied at (t, s), the
+        # accelerometer's forward specific force for the resulting acceleration, the measured push
+        if s.locked:
+            estimator.add(t, 0.0, 0.0, 0.0, 0.0, 0.0, held=True)
+            return
+        logged = last_cmd[:]
+        tau = torques(t, s)
+        last_cmd[:] = logged  # the log keeps the torques the integrator applied
+        v_dot = plant.accelerations(t, s, *tau)[0]
+        f_x = load_accel.read(plant.slope(s.y), s.theta, v_dot, s.v, s.omega)[0]
+        estimator.add(t, load_force.read(opts.user(t)), f_x, tau[0], tau[1], s.v)
+
     def record(t: float, s: PlantState) -> None:
+        if estimator is not None and schedule_out:
+            estimate(t, s)
         # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
         if not s.locked:
-            push = net_push(opts.user(t), s.theta, plant.slope(s.y), robot, mode)
+            push = net_push(opts.user(t), s.theta, plant.slope(s.y), applied[0], mode)
             if needs_hold(s.v, push, params.standstill_speed, params.force_tol):
                 plant.lock()
         if t + 1e-12 >= next_log[0]:
@@ -220,8 +252,11 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         alpha_true = plant.slope(s.y)
         f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
         alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
+        mass = announced.step(t, estimator.used()) if estimator is not None else robot.mass
+        applied[0] = guidance.robot_with(mass)
+        mass_log.append((t, estimator.mass if estimator is not None else robot.mass, mass))
         m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas,
-                        terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z)
+                        terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z, mass)
         measurements.append(m)
         t0 = time.perf_counter_ns()
         out = guidance.step(m)
@@ -281,7 +316,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         gravity_energy=gravity_energy, min_gain=float(ks.min()),
         torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
         mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
-        step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements,
+        step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements, mass_log=mass_log,
     )
 
 
