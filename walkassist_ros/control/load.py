@@ -18,7 +18,10 @@ forgetting lambda = exp(-window/memory), run once per window with enough excitat
     P- = min(P / lambda, P0),  K = P- X / (noise^2 + P- X^2),
     m = clamp(m + K (Y - m X), min_mass, robot.mass + max_payload),  P = (1 - K X) P-    (L4)
 
-starting from m = robot.mass, P = P0. A sample counts only when every value is finite, the
+starting from m = robot.mass, P = P0. A load that changes (the user leans on the walker) shows
+as residuals Y - m X beyond ``reset_residual`` x noise: after two such windows in a row, of one
+sign, P is reset to P0 before the update (covariance resetting), so the estimate converges again
+as from the start instead of at the forgetting's pace. A sample counts only when every value is finite, the
 walker moves (abs(v) >= ``min_speed``) and the holding brake is not engaged (its torque is
 not in tau); any other sample, or a gap longer than ``max_gap``, restarts the window, so the
 estimate is kept, not updated, while the walker stands, is held, or a sensor fails. The
@@ -83,6 +86,8 @@ class LoadEstimator:
         self.windows = 0
         self.rejected = 0
         self.excitation = 0.0
+        self.resets = 0
+        self._last_residual = 0.0
         self._restart(-math.inf)
 
     def _restart(self, t: float) -> None:
@@ -128,9 +133,15 @@ class LoadEstimator:
         if not (math.isfinite(x) and math.isfinite(y)) or abs(x) < self.params.min_excitation:
             self.rejected += 1
             return False
+        residual = y - self.mass * x
+        big = self.params.reset_residual * self.params.noise
         p_pred = min(self.P / self._lambda, self._p0)
+        if abs(residual) > big and abs(self._last_residual) > big and residual * self._last_residual > 0.0:
+            p_pred = self._p0  # the load changed: converge again as from the prior
+            self.resets += 1
+        self._last_residual = residual
         k = p_pred * x / (self._r + p_pred * x * x)
-        m = self.mass + k * (y - self.mass * x)
+        m = self.mass + k * residual
         self.mass = min(max(m, self.low), self.high)
         self.P = (1.0 - k * x) * p_pred
         self.updates += 1

@@ -154,6 +154,7 @@ BOUNDS: dict[str, Bound] = {
     'load.prior_stddev': Bound(0.1, 1000.0, 'kg'),
     'load.deadband': Bound(0.0, 100.0, 'kg'),
     'load.max_gap': Bound(1e-3, 10.0, 's'),
+    'load.reset_residual': Bound(1.0, 1e6),
     'terrain.height': Bound(-10.0, 10.0, 'm'),
     'terrain.steepness': Bound(1e-3, 100.0, '1/m'),
     'terrain.center': Bound(-10000.0, 10000.0, 'm'),
@@ -360,6 +361,8 @@ class LoadParams:
     deadband: float = 0.5
     #: Longest interval between two samples within a window, s (a longer one restarts the window).
     max_gap: float = 0.1
+    #: Residuals beyond this many ``noise`` in two windows in a row (one sign) reset P to the prior's: the load changed.
+    reset_residual: float = 4.0
 
     def __post_init__(self) -> None:
         """Validate every number against its bounds (:data:`BOUNDS`)."""
