@@ -179,6 +179,32 @@ def _config(args: argparse.Namespace) -> Config:
     return config
 
 
+def _plant(args: argparse.Namespace, config: Config) -> Any:
+    """The simulated walker of ``--plant-params`` (None: the controller's model)."""
+    if getattr(args, 'plant_params', None) is None:
+        return None
+    from walkassist_ros.rosparams import load_plant
+
+    return load_plant(args.plant_params, config)
+
+
+def _plant_summary(plant: Any, config: Config) -> dict[str, Any]:
+    """The plant where it differs from the model, for --json: robot fields (plant, model), terrain, user."""
+    u = plant.user
+    return {'robot': {k: {'plant': a, 'model': b} for k, a, b in
+                      ((k, *v) for k, v in plant.differs(config.robot).items())},
+            'terrain': dict(plant.terrain_config) if plant.terrain_config is not None else 'model',
+            'user': {'mean': u.mean, 'ripple': u.ripple, 'period': u.period,
+                     'release_after': u.release_after if math.isfinite(u.release_after) else None}}
+
+
+def _plant_line(plant: Any, config: Config) -> str:
+    """One line: how the simulated walker differs from the controller's model."""
+    diffs = ', '.join(f'{k} {a:g} (model {b:g})' for k, (a, b) in plant.differs(config.robot).items())
+    terrain = 'its own terrain' if plant.terrain_config is not None else "the model's terrain"
+    return f'plant: {diffs or "the model robot"}; {terrain}; user push {plant.user.mean:g} N'
+
+
 def _scenario(args: argparse.Namespace) -> Scenario:
     """The named scenario with the route of the parameter file's planner section, then --start and --goal."""
     from walkassist_ros.control.path import Pose2D
@@ -225,6 +251,7 @@ def result_table(result: SimResult) -> str:
         ('m g (z_end - z_start)', result.gravity_energy,
          (paper['user_energy_brakes_only'] - paper['user_energy']) if paper.get('user_energy') else None, ' J'),
         ('min brake gain K', result.min_gain, None, ' N m s/rad'),
+        ('mass estimate (load)', result.mass_log[-1][1] if result.mass_log else None, None, ' kg'),
         ('MPC step p50', result.mpc_step_ms['p50'], 0.2, ' ms'),
     ]
     width = max(len(r[0]) for r in rows)
@@ -259,9 +286,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         _figure_dir(args.plot, args.overwrite, '--plot')
     config = _config(args)
     scenario = _scenario(args)
+    plant = _plant(args, config)
     opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
-                      accel_noise=args.accel_noise)
-    result = run_walk(scenario, config, opts)
+                      accel_noise=args.accel_noise, **({'user': plant.user} if plant is not None else {}))
+    result = run_walk(scenario, config, opts, plant_robot=plant.robot if plant is not None else None,
+                      plant_terrain=plant.terrain if plant is not None else None)
     if args.log:
         write_log(result, Path(args.log))
     if args.plot:
@@ -276,8 +305,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if not args.json:
             print('figures: ' + ', '.join(str(f) for f in files))
     if args.json:
-        print(json.dumps(result.summary(), default=_json_default))
+        out = result.summary()
+        if plant is not None:
+            out['plant'] = _plant_summary(plant, config)
+        print(json.dumps(out, default=_json_default))
     else:
+        if plant is not None:
+            print(_plant_line(plant, config))
         print(result_table(result))
         if args.log:
             print(f'time series: {args.log}')
@@ -323,10 +357,22 @@ def cmd_walk(args: argparse.Namespace) -> int:
         else:
             print(f'walkassist walk: {scenario.name}: {message}')
         return 0
+    plant = _plant(args, config)
+    overrides = []
+    if plant is not None:
+        from rclpy.parameter import Parameter
+
+        from walkassist_ros.rosparams import plant_values
+
+        overrides = [Parameter(k, value=v) for k, v in plant_values(args.plant_params).items()]
     result = run_graph(scenario, config, real_time=args.real_time, executor=args.executor,
                        timeout=args.timeout, record=args.record, record_overwrite=args.overwrite,
-                       hardware=args.hardware)
-    sim = None if args.no_compare else run_walk(scenario, config)
+                       hardware=args.hardware, mock_overrides=overrides)
+    sim = None
+    if not args.no_compare:
+        sim = run_walk(scenario, config, SimOptions(user=plant.user) if plant is not None else None,
+                       plant_robot=plant.robot if plant is not None else None,
+                       plant_terrain=plant.terrain if plant is not None else None)
     if args.json:
         out = result.summary()
         if sim is not None:
@@ -480,12 +526,15 @@ def build_parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
     params_help = "ROS 2 parameter file (default: config/walkassist.yaml); read with ROS's own parser"
+    plant_help = ("mock_hardware parameter file of the simulated walker (plant.robot.*, plant.terrain.*, user.*), "
+                  "apart from the controller's --params (docs/nodes.md, mock_hardware)")
     sim = add('sim', help="simulate a guided walk (the paper's Section VII)")
     sim.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
     _route_options(sim)
     sim.add_argument('--mode', choices=[m.value for m in Mode], default=None,
                      help='active (brakes + gravity compensation) or passive (brakes only); default from --params')
     sim.add_argument('--params', type=Path, default=None, help=params_help)
+    sim.add_argument('--plant-params', type=Path, default=None, metavar='FILE', help=plant_help)
     sim.add_argument('--force-noise', type=_force_noise, default=0.0, metavar='FRACTION',
                      help='force sensor noise, uniform within this fraction of F, drawn each period')
     sim.add_argument('--seed', type=_SEED, default=0)
@@ -503,6 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     _route_options(walk)
     walk.add_argument('--mode', choices=[m.value for m in Mode], default=None)
     walk.add_argument('--params', type=Path, default=None, help=params_help)
+    walk.add_argument('--plant-params', type=Path, default=None, metavar='FILE', help=plant_help)
     walk.add_argument('--real-time', action='store_true', help='run at wall-clock pace (default: simulated time)')
     walk.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
                       help='rclpy executor of the graph (default: %(default)s, the fastest here)')

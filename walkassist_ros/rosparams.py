@@ -33,8 +33,8 @@ from typing import Any
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import DEFAULT_CONFIG, Config, GuidanceParams, RobotParams, config_from_mapping
 
-__all__ = ['WALKER_NODES', 'check_sections', 'config_names', 'known_names', 'load_config', 'node_parameters',
-           'parse_file', 'route_from_file']
+__all__ = ['WALKER_NODES', 'check_sections', 'config_names', 'known_names', 'load_config', 'load_plant',
+           'node_parameters', 'parse_file', 'plant_values', 'route_from_file']
 
 #: Parameters every rclpy node has.
 _ROS_NAMES = frozenset({'use_sim_time', 'start_type_description_service'})
@@ -349,6 +349,45 @@ def load_config(path: str | os.PathLike[str] | None = None, node: str = 'mpc_con
     sections = parse_file(path)
     check_sections(path, sections)
     return config_from_values(path, node_parameters(sections, node))
+
+
+def plant_values(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The plant's parameters (``plant.*``, ``user.*``) that mock_hardware takes from a ROS 2 parameter file.
+
+    Sections apply as for the node; a parameter no walker node declares is refused by name, as is
+    a file without any plant or user parameter. A relative ``plant.terrain.file`` is made absolute
+    (relative to the file's directory).
+    """
+    path = Path(path)
+    sections = parse_file(path)
+    check_sections(path, sections)
+    values = {k: v for k, v in node_parameters(sections, 'mock_hardware').items()
+              if k.startswith(('plant.', 'user.'))}
+    if not values:
+        msg = (f'{path}: no plant.* or user.* parameters for mock_hardware (sections /**, mock_hardware or a '
+               'wildcard matching it); e.g. `/**: ros__parameters: plant: robot: mass: 39.0`')
+        raise ParameterError(msg)
+    file = values.get('plant.terrain.file')
+    if isinstance(file, str) and file and not Path(file).is_absolute():
+        values['plant.terrain.file'] = str(path.parent / file)
+    return values
+
+
+def load_plant(path: str | os.PathLike[str], model: Config) -> Any:
+    """The simulated walker (:class:`~walkassist_ros.sim.plant_params.PlantModel`) of a plant parameter file.
+
+    ``model`` is the controller's Config (``plant.robot.*`` = 0 and ``plant.terrain.kind`` '' take
+    its values). Every value is checked; a failure is a ParameterError of one line naming the file
+    and the parameter.
+    """
+    from walkassist_ros.sim.plant_params import plant_from_values
+
+    values = plant_values(path)
+    try:
+        return plant_from_values(values, model, Path(path).parent)
+    except ParameterError as err:
+        msg = f'{path}: {err}'
+        raise ParameterError(msg) from None
 
 
 Pose = tuple[float, float, float]

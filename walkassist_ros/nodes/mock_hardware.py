@@ -86,7 +86,7 @@ from walkassist_ros.can.emulator import Command, EmulatorFaults, WalkerEmulator
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.control.params import Config
+from walkassist_ros.control.params import Config, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
@@ -116,6 +116,7 @@ from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
 from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
 from walkassist_ros.sim.plant import Plant, PlantState
+from walkassist_ros.sim.plant_params import PLANT_PARAMS, plant_from_values
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor, Gyro
 from walkassist_ros.sim.user import UserForce
 
@@ -173,11 +174,13 @@ class SimulatedWalker:
                  faults: Mapping[str, StreamFaults[Sample]] | None = None,
                  stuck: tuple[StuckEncoder, StuckEncoder] | None = None, history: bool = False,
                  governor: SafetyGovernor | None = None, gyro_noise: float = 0.0, gyro_bias: float = 0.0,
-                 half_track_scale: float = 1.0) -> None:
+                 half_track_scale: float = 1.0, plant_robot: RobotParams | None = None) -> None:
         """Build the walker at rest at ``start`` (z from the terrain); see the module docstring for the rest.
 
-        ``half_track_scale``: the plant's half track is the configured one times this (a walker
-        whose real track differs from the controller's model; 1: the same).
+        ``terrain`` is the one the simulated walker walks on. ``plant_robot``: the simulated
+        walker's robot (mass, inertias, wheel radius, half track) where it is not the controller's
+        model ``config.robot`` (default: the model); ``half_track_scale`` (deprecated, use
+        ``plant_robot``): its half track times this.
 
         ``governor``: the safety governor every command passes before the drives apply it
         (re-governed at every tick with the freshest measured samples); None: the commands are
@@ -190,7 +193,9 @@ class SimulatedWalker:
         if not (math.isfinite(half_track_scale) and half_track_scale > 0.0):
             msg = f'half_track_scale must be a finite number > 0, got {half_track_scale!r}'
             raise ParameterError(msg)
-        true_robot = dataclasses.replace(robot, half_track=robot.half_track * half_track_scale)
+        true = plant_robot or robot
+        true_robot = dataclasses.replace(true, half_track=true.half_track * half_track_scale) \
+            if half_track_scale != 1.0 else true
         self.plant = Plant(true_robot, terrain, self._force, PlantState(start.x, start.y, z0, start.theta), step=step)
         self.dt = 1.0 / rate
         self.start_time = start_time
@@ -419,6 +424,12 @@ class SimulatedWalker:
 # Parameters
 # ---------------------------------------------------------------------------------------------
 
+def plant_param_specs() -> list[ParamSpec]:
+    """The plant's own parameters (``plant.*``, read-only) and the user's (``user.*``): sim/plant_params.py."""
+    return [ParamSpec(p.name, p.default, p.description, p.unit, p.low, p.high, p.choices,
+                      read_only=p.name.startswith('plant.')) for p in PLANT_PARAMS]
+
+
 def _topic_choice(name: str) -> ParamSpec:
     return ParamSpec(f'faults.{name}.topic', '', f'stream of the {name} fault ("": off)', '',
                      choices=('', *STREAMS))
@@ -467,12 +478,7 @@ def mock_param_specs() -> list[ParamSpec]:
                   'every 5th tick)', read_only=True),
         ParamSpec('max_clock_jump', 1.0, 'without use_sim_clock: a node-clock step beyond this (or backwards) is '
                   'not integrated, sim time is re-based onto the clock', 's', 0.01, 60.0, read_only=True),
-        ParamSpec('user.mean', 10.0, 'mean handle force F0 of the user, F = F0 (1 + k sin(2 pi t / T))', 'N',
-                  -1000.0, 1000.0),
-        ParamSpec('user.ripple', 0.1, 'relative ripple k of the user force', '', -10.0, 10.0),
-        ParamSpec('user.period', 4.0, 'period T of the force ripple', 's', 1e-3, 1e6),
-        ParamSpec('user.release_after', -1.0, 'walk time at which the user lets go (negative: never)', 's',
-                  -1.0, 1e9),
+        *plant_param_specs(),
         ParamSpec('sensors.encoder_counts', 0, 'encoder counts per wheel revolution (0: ideal)', '', 0, 10**9,
                   read_only=True),
         ParamSpec('sensors.force_noise', 0.0, 'force sensor noise, a fraction of F drawn each reading', '',
@@ -482,8 +488,6 @@ def mock_param_specs() -> list[ParamSpec]:
         ParamSpec('sensors.gyro_noise', 0.0, 'yaw-rate gyro white noise per reading (each axis)', 'rad/s', 0.0, 10.0,
                   read_only=True),
         ParamSpec('sensors.gyro_bias', 0.0, 'yaw-rate gyro bias', 'rad/s', -1.0, 1.0, read_only=True),
-        ParamSpec('plant.half_track_scale', 1.0, "the simulated walker's half track over robot.half_track (the "
-                  "controller's model): a track that is not what the model says", '', 0.5, 2.0, read_only=True),
         ParamSpec('sensors.seed', 0, 'seed of the sensor noise and of the reordering', '', 0, 2**31 - 1,
                   read_only=True),
         _topic_choice('dropout'), *_window_specs('dropout'),
@@ -512,9 +516,7 @@ def _window(values: Mapping[str, Any], name: str, on: bool) -> Window:
 
 def build_user(values: Mapping[str, Any]) -> UserForce:
     """The user force model from parameter values (raises ParameterError)."""
-    release = values['user.release_after']
-    return UserForce(values['user.mean'], values['user.ripple'], values['user.period'],
-                     math.inf if release < 0 else float(release))
+    return plant_from_values({k: v for k, v in values.items() if k.startswith('user.')}, Config()).user
 
 
 def build_faults(values: Mapping[str, Any]) -> tuple[dict[str, StreamFaults[Sample]], tuple[StuckEncoder, ...]]:
@@ -538,8 +540,9 @@ def build_walker(values: Mapping[str, Any], start_time: float | None = None,
                  governor: SafetyGovernor | None = None) -> SimulatedWalker:
     """The simulated walker from the mock's parameter values (raises ParameterError with the reason)."""
     config = config_from_values(values)
-    terrain = terrain_from_config(config.terrain, config.base_dir)
-    robot = config.robot
+    plant = plant_from_values(values, config)
+    terrain = plant.terrain or terrain_from_config(config.terrain, config.base_dir)
+    robot = plant.robot
     # the friction brake must not make the RK4 step unstable: |lambda| h <= 2.5
     stiff = 2.0 * values['brake_gain'] / (robot.mass * robot.wheel_radius ** 2) * values['step']
     if stiff > 2.5:
@@ -548,15 +551,14 @@ def build_walker(values: Mapping[str, Any], start_time: float | None = None,
         raise ParameterError(msg)
     faults, stuck = build_faults(values)
     return SimulatedWalker(
-        config, terrain, Pose2D(values['start.x'], values['start.y'], values['start.theta']), build_user(values),
+        config, terrain, Pose2D(values['start.x'], values['start.y'], values['start.theta']), plant.user,
         rate=values['rate'], step=values['step'],
         start_time=values['start_time'] if start_time is None else start_time,
         encoder_counts=int(values['sensors.encoder_counts']), force_noise=values['sensors.force_noise'],
         accel_noise=values['sensors.accel_noise'], seed=int(values['sensors.seed']),
         command_timeout=values['command_timeout'], brake_gain=values['brake_gain'],
         faults=faults, stuck=stuck, history=bool(values['history']), governor=governor,  # type: ignore[arg-type]
-        gyro_noise=values['sensors.gyro_noise'], gyro_bias=values['sensors.gyro_bias'],
-        half_track_scale=values['plant.half_track_scale'])
+        gyro_noise=values['sensors.gyro_noise'], gyro_bias=values['sensors.gyro_bias'], plant_robot=plant.robot)
 
 
 def _cross_check(values: dict[str, Any]) -> str | None:
