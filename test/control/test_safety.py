@@ -294,6 +294,76 @@ def test_v_dot_restarts_after_a_gap() -> None:
     assert gov.envelope(1.0).hi == pytest.approx(UNIT * P.slope_margin)
 
 
+# -- the load: the envelope is for the announced mass, never beyond the configured payload ---------------------
+
+_LOADED = GovernorParams(mass=50.0, model_mass=30.0, mass_max_age=1.0)
+_UNIT_KG = 0.5 * P.gravity * P.wheel_radius  # gravity torque per wheel [N m] per kg per unit of sin(pitch)
+
+
+def _loaded(*loads: tuple[float, float]) -> SafetyGovernor:
+    gov = SafetyGovernor(_LOADED)
+    gov.update_speeds(0.0, 5.0, 5.0)
+    gov.update_slope(0.0, 0.1 * P.gravity)
+    for t, m in loads:
+        gov.update_mass(t, m)
+    return gov
+
+
+def test_without_an_announced_load_the_envelope_is_the_models() -> None:
+    """No load announced: the envelope is robot.mass's (model_mass), not the payload bound's."""
+    gov = _loaded()
+    assert gov.mass(0.0) == 30.0
+    assert gov.envelope(0.0).hi == pytest.approx(_UNIT_KG * 30.0 * (0.1 + P.slope_margin))
+    assert SafetyGovernor(GovernorParams(mass=40.0)).mass(0.0) == 40.0  # no model_mass: mass, as before
+
+
+@pytest.mark.parametrize('rogue', [1e9, math.inf, 1e308, 600.0])
+def test_a_rogue_load_never_widens_the_envelope_beyond_the_payload(rogue: float) -> None:
+    """An announced 1e9 kg (or inf, ignored) gives at most the configured robot.mass + max_payload."""
+    gov = _loaded((0.0, rogue))
+    assert gov.mass(0.0) <= 50.0
+    assert gov.envelope(0.0).hi <= _UNIT_KG * 50.0 * (0.1 + P.slope_margin) * (1 + 1e-12)
+    g = gov.govern(0.0, 10.0, 10.0)  # a driving command: clipped to the capped envelope
+    assert g.tau_r <= _UNIT_KG * 50.0 * (0.1 + P.slope_margin) * (1 + 1e-12)
+
+
+def test_a_nan_load_is_ignored_and_the_last_one_stays() -> None:
+    """A NaN (or inf) announced load is refused; the envelope stays the one of the last good load."""
+    gov = _loaded((0.0, 39.0))
+    assert not gov.update_mass(0.1, math.nan) and not gov.update_mass(0.1, -math.inf)
+    assert gov.mass(0.1) == 39.0
+
+
+def test_a_stale_load_falls_back_to_the_model() -> None:
+    """An announced load older than mass_max_age no longer counts: robot.mass again."""
+    gov = _loaded((0.0, 45.0))
+    assert gov.mass(1.0) == 45.0
+    assert gov.mass(1.0 + 1e-6) == 30.0
+    assert gov.mass(-2 * P.max_future) == 30.0  # nor one stamped ahead of the command's time
+
+
+def test_the_larger_of_the_last_two_loads_counts() -> None:
+    """The controller applies a mass a step after announcing it: the governor allows the larger of the last two."""
+    gov = _loaded((0.0, 45.0), (0.25, 35.0))
+    assert gov.mass(0.25) == 45.0
+    gov.update_mass(0.5, 32.0)
+    assert gov.mass(0.5) == 35.0
+    gov.update_mass(0.75, -3.0)  # below zero: clamped to 0 (a lighter envelope is the safe side)
+    assert gov.mass(0.75) == 32.0
+    gov.update_mass(1.0, 0.0)
+    assert gov.mass(1.0) == 0.0 and gov.envelope(1.0).hi == 0.0
+    gov.reset()
+    assert gov.mass(1.0) == 30.0
+
+
+def test_a_light_load_narrows_the_envelope() -> None:
+    """An announced 18 kg walker gets the compensation of 18 kg: a command for 30 kg is clipped to it."""
+    gov = _loaded((0.0, 18.0))
+    need_30 = _UNIT_KG * 30.0 * 0.1
+    g = gov.govern(0.0, need_30 + 0.05, need_30 + 0.05)
+    assert g.clipped == ('dissipative',) and g.tau_r == pytest.approx(_UNIT_KG * 18.0 * (0.1 + P.slope_margin))
+
+
 # -- the invariant, written once ----------------------------------------------------------------------------
 #
 # An independent statement of what the governor may output, from the operations alone (it does not call
@@ -326,6 +396,7 @@ class Invariant:
         self.fx = (0.0, 0.0)  # hull of the saturated f_x since the filters last restarted
         self.s: tuple[float, float] | None = None  # hull of the raw slopes since then
         self.provisional = False  # whether a reading since then came without a known v_dot
+        self.load: tuple[float, float, float | None] | None = None  # latest announced (t, m, previous m)
 
     def _admit(self, t: float, last: float, now: float | None) -> tuple[bool, bool]:
         """(admitted, forget the stream) for a stamp t [s]: the time-order rules."""
@@ -389,6 +460,23 @@ class Invariant:
         self.slope_t = t
         return True
 
+    def update_mass(self, t: float, m: float, now: float | None) -> bool:
+        """What update_mass must return; records the announced load as the governor must."""
+        ok, forget = self._admit(t, self.load[0] if self.load else -math.inf, now)
+        if forget:
+            self.load = None
+        if not (ok and math.isfinite(m)):
+            return False
+        self.load = (t, max(0.0, min(m, self.p.mass)), self.load[1] if self.load else None)
+        return True
+
+    def mass(self, t: float) -> float:
+        """The mass [kg] of the envelope at t: the larger of the last two fresh announced, else the model's."""
+        p = self.p
+        if self.load is not None and math.isfinite(t) and -p.max_future <= t - self.load[0] <= p.mass_max_age:
+            return max(self.load[1], self.load[1] if self.load[2] is None else self.load[2])
+        return min(p.mass if p.model_mass is None else p.model_mass, p.mass)
+
     def envelopes(self, t: float, margin: bool = True) -> tuple[tuple[float, float], tuple[float, float]]:
         """(outer, inner) bounds [N m] on the compensation envelope at t [s] (standing: without the margin)."""
         p = self.p
@@ -397,7 +485,7 @@ class Invariant:
         age = t - self.slope_t
         scale = 1.0 if age <= p.slope_max_age else (
             0.0 if p.slope_ramp == 0.0 else max(0.0, 1.0 - (age - p.slope_max_age) / p.slope_ramp))
-        k = 0.5 * p.mass * p.gravity * p.wheel_radius * scale
+        k = 0.5 * self.mass(t) * p.gravity * p.wheel_radius * scale
         s_lo, s_hi = self.s
         if not margin:  # standing: the need alone, with the governor's allowance (5 %, 1e-9 N m)
             return ((k * min(0.0, s_lo) * (1 + 0.05) - 1e-9, k * max(0.0, s_hi) * (1 + 0.05) + 1e-9),
@@ -433,6 +521,7 @@ class Invariant:
 #   ('advance', dt)                          the clock moves by dt [s] (forwards or back)
 #   ('speeds', stamp, w_r, w_l, now)         update_speeds
 #   ('slope', stamp, f_x, now)               update_slope
+#   ('mass', stamp, m, now)                  update_mass (m a float or ('cap', f): f times params.mass)
 #   ('govern', stamp, tau_r, tau_l, hold)    govern, then checked against the invariant and re-governed
 #   ('reset',)
 # stamp: ('rel', dt) clock + dt; ('abs', t); ('last',) the stream's previous stamp; ('bound', name, f)
@@ -454,7 +543,7 @@ class Sequence:
         self.gov = SafetyGovernor(p)
         self.inv = Invariant(p)
         self.clock = start
-        self.last = {'speeds': start, 'slope': start, 'govern': start}
+        self.last = {'speeds': start, 'slope': start, 'govern': start, 'mass': start}
         self.w = (0.0, 0.0)
         self.tally = dict.fromkeys(('governed', 'clipped', 'limit', 'dissipative', 'unknown_speed', 'non_finite'), 0)
         self.max_clip = 0.0
@@ -518,6 +607,11 @@ class Sequence:
                 t, now = self.stamp(op[1], 'slope'), self.now(op[3])
                 got = self.gov.update_slope(t, op[2], now=now)
                 assert got == self.inv.update_slope(t, op[2], now), op
+            elif kind == 'mass':
+                t, now = self.stamp(op[1], 'mass'), self.now(op[3])
+                m = op[2][1] * self.p.mass if isinstance(op[2], tuple) else op[2]
+                got = self.gov.update_mass(t, m, now=now)
+                assert got == self.inv.update_mass(t, m, now), op
             else:
                 t = self.stamp(op[1], 'govern')
                 self.command(t, self.torque(op[2], t, 0), self.torque(op[3], t, 1), op[4])
@@ -531,6 +625,8 @@ class Sequence:
         allowed = self.inv.allowed(t)
         assert self.gov.speeds(t) == (None if allowed is None else (allowed[0][0], allowed[1][0]))
         env = self.gov.envelope(t)
+        # the envelope's mass: the checker's, and never beyond the configured payload, whatever was announced
+        assert self.gov.mass(t) == self.inv.mass(t) <= p.mass
         (o_lo, o_hi), (i_lo, i_hi) = self.inv.envelopes(t)
         assert o_lo - tol <= env.lo <= min(0.0, i_lo + tol) and max(0.0, i_hi - tol) <= env.hi <= o_hi + tol
         g = self.gov.govern(t, tau_r, tau_l, hold)
@@ -581,7 +677,8 @@ def _params(mode: st.SearchStrategy) -> st.SearchStrategy:
         GovernorParams, mode=mode, torque_limit=f(1e-3, 1e6), mass=f(0.0, 500.0), wheel_radius=f(1e-3, 2.0),
         gravity=f(1.0, 30.0), standstill_speed=f(0.0, 1.0), slope_margin=f(0.0, 1.0), speed_max_age=f(1e-3, 1.0),
         slope_max_age=f(1e-3, 2.0), slope_ramp=f(0.0, 3.0), accel_filter=f(0.0, 1.0), slope_filter=f(0.0, 1.0),
-        accel_max=f(0.0, 20.0), max_future=f(0.0, 0.1))
+        accel_max=f(0.0, 20.0), max_future=f(0.0, 0.1), model_mass=st.one_of(st.none(), f(0.0, 600.0)),
+        mass_max_age=f(1e-3, 2.0))
 
 
 # Each argument is one or two draws (a float, or one of a list of hostile specials), to keep generation fast.
@@ -606,9 +703,12 @@ _ADVANCE = st.one_of(st.floats(0.0, 0.06),
 _SPEEDS_OP = st.tuples(st.just('speeds'), _STAMP, _SPEED, _SPEED, _NOW)
 _SLOPE_OP = st.tuples(st.just('slope'), _STAMP, _FX, _NOW)
 _GOVERN_OP = st.tuples(st.just('govern'), _GOVERN_STAMP, _TORQUE, _TORQUE, _HOLD)
+_MASS = st.one_of(st.floats(-10.0, 600.0), st.sampled_from(
+    SPECIAL + [('cap', k) for k in (0.0, 0.5, 1.0, 1.0 + 1e-9, 2.0, 1e6)]))
+_MASS_OP = st.tuples(st.just('mass'), _STAMP, _MASS, _NOW)
 _ADVANCE_OP = st.tuples(st.just('advance'), _ADVANCE)
 _HOSTILE_OP = st.one_of(_SPEEDS_OP, _GOVERN_OP, _SLOPE_OP, _ADVANCE_OP, _SPEEDS_OP, _GOVERN_OP, _SLOPE_OP, _ADVANCE_OP,
-                        st.just(('reset',)))
+                        _MASS_OP, st.just(('reset',)))
 #: Adversarial sequences: every operation with random and hostile arguments.
 HOSTILE = st.lists(_HOSTILE_OP, max_size=16)
 _START = st.one_of(st.sampled_from([0.0, 1.7e9, 1e3]), st.floats(-1e6, 1e6))
@@ -624,6 +724,7 @@ def walks(draw: st.DrawFn) -> list[tuple]:
     lag_w, lag_a = draw(st.floats(0.0, 0.004)), draw(st.floats(0.0, 0.004))  # stamps behind the clock
     now = draw(st.sampled_from([None, ('rel', 0.0)]))
     gain = draw(st.sampled_from([0.0, 0.2, 1.0, 3.0]))
+    load = draw(st.sampled_from([None, 0.6, 1.0, 1.6, 50.0]))  # announced load over the cap (None: none)
     ops: list[tuple] = []
     for _ in range(draw(st.integers(3, 12))):
         step = draw(_STEP)
@@ -634,6 +735,8 @@ def walks(draw: st.DrawFn) -> list[tuple]:
         if step != 'skip':
             ops.append(('speeds', ('rel', -lag_w), ('walk', v, dv), ('walk', v, dv), now))
         ops.append(('slope', ('rel', -lag_a), 9.81 * s + a, now))
+        if load is not None and step != 'skip':
+            ops.append(('mass', ('rel', -lag_a), ('cap', load), now))
         extra = {'push': 0.5, 'pull': -0.5}.get(step, 0.0)  # a guidance bug beyond gravity compensation
         ops.append(('govern', ('rel', 0.0), ('law', gain, s + extra), ('law', gain, s), step == 'hold'))
     return ops

@@ -46,7 +46,7 @@ interval of the last finite difference, which lags by that much), so that on fla
 ground the two cancel also while the acceleration changes. With
 s = clamp((filtered f_x - v_dot)/g, -1, 1) low-pass filtered over ``slope_filter`` [s]
 (both filters restart at the first reading after a gap longer than ``slope_max_age``)
-and m the largest mass the walker may carry (``mass`` [kg]),
+and m the mass the compensation may carry now [kg] (**the load**, below),
 
     g_lo = (1/2) m g r k min(0, s - slope_margin),   g_hi = (1/2) m g r k max(0, s + slope_margin),
 
@@ -54,6 +54,16 @@ with k = 1 while the freshest slope reading (stamp t_a) is at most ``slope_max_a
 old, then falling linearly to 0 over ``slope_ramp`` [s]. Without a slope reading,
 when t is not finite, or when t_a > t + max_future, G = {0}. A non-finite f_x is
 ignored (the envelope ramps down from the last good reading).
+
+**The load.** The controller estimates the walker's effective mass (control/load.py) and
+announces each mass a guidance step before it applies it (:meth:`update_mass`, stamped, with
+the time-order rules of the other streams). ``mass`` [kg] is the largest mass the compensation
+may ever carry (robot.mass + the configured payload): every announced mass is clamped to
+[0, ``mass``], a non-finite one is ignored (the last one stays). At t, m is the larger of the
+last two announced masses while the latest is at most ``mass_max_age`` [s] old (and not stamped
+more than ``max_future`` ahead), else ``model_mass`` (the model's robot.mass; None: ``mass``),
+at most ``mass``. So the envelope is the one for the estimated load, and no estimate, rogue,
+NaN or stale, widens it beyond the configured payload.
 
 What the governor clips is counted (:attr:`SafetyGovernor.counts`, per command) and the
 largest clip kept; the first clip of each reason is logged once.
@@ -112,6 +122,10 @@ class GovernorParams:
     accel_max: float = 2.0
     #: How far [s] a stamp may lie ahead of the time it is used at (the nodes' FUTURE_TOLERANCE).
     max_future: float = 0.02
+    #: Mass [kg] of the envelope without a fresh announced load (the model's robot.mass); None: ``mass``.
+    model_mass: float | None = None
+    #: An announced load older than this [s] no longer counts: the envelope is ``model_mass``'s.
+    mass_max_age: float = 1.0
 
     def __post_init__(self) -> None:
         """Refuse values that would disable the envelope (non-finite, negative, zero ages, overflowing)."""
@@ -121,9 +135,9 @@ class GovernorParams:
             except ValueError:
                 msg = f'governor mode must be one of {[m.value for m in Mode]}, got {self.mode!r}'
                 raise ParameterError(msg) from None
-        positive = ('torque_limit', 'wheel_radius', 'gravity', 'speed_max_age', 'slope_max_age')
+        positive = ('torque_limit', 'wheel_radius', 'gravity', 'speed_max_age', 'slope_max_age', 'mass_max_age')
         nonnegative = ('mass', 'standstill_speed', 'slope_margin', 'slope_ramp', 'accel_filter', 'slope_filter',
-                       'accel_max', 'max_future')
+                       'accel_max', 'max_future') + (('model_mass',) if self.model_mass is not None else ())
         for name in positive + nonnegative:
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, numbers.Real) and math.isfinite(value)):
@@ -233,6 +247,13 @@ class _Slope:
 
 
 @dataclass(slots=True)
+class _Mass:
+    t: float = -math.inf  # stamp of the latest announced load
+    m: float | None = None  # the latest announced load [kg], clamped to [0, mass]
+    prev: float | None = None  # the one before it [kg]
+
+
+@dataclass(slots=True)
 class _Counts:
     governed: int = 0
     clipped: int = 0
@@ -251,6 +272,7 @@ class SafetyGovernor:
         self.params = params or GovernorParams()
         self._speeds = _Speeds()
         self._slope = _Slope()
+        self._mass = _Mass()
         self._counts = _Counts()
         self._logged: set[str] = set()
 
@@ -318,10 +340,35 @@ class SafetyGovernor:
         sl.t, sl.provisional = t, not known or (sl.provisional and not restart)
         return True
 
+    def update_mass(self, t: float, mass: float, *, now: float | None = None) -> bool:
+        """The load [kg] the controller announced at t [s]; True if accepted (see the module docstring).
+
+        False (ignored, the last one stays) if ``mass`` is not finite or the stamp is refused as for
+        :meth:`update_speeds`. An accepted mass is clamped to [0, ``mass``].
+        """
+        ok, forget = self._admit(t, self._mass.t, now)
+        if forget:
+            self._mass = _Mass()
+        if not (ok and isinstance(mass, numbers.Real) and math.isfinite(mass)):
+            return False
+        m = min(max(float(mass), 0.0), self.params.mass)
+        self._mass = _Mass(t, m, self._mass.m)
+        return True
+
+    def mass(self, t: float) -> float:
+        """The mass [kg] the compensation envelope is for at t [s] (see the module docstring)."""
+        p, ms = self.params, self._mass
+        if ms.m is not None and math.isfinite(t):
+            age = t - ms.t
+            if -age <= p.max_future and age <= p.mass_max_age:
+                return ms.m if ms.prev is None else max(ms.m, ms.prev)
+        return min(p.mass if p.model_mass is None else p.model_mass, p.mass)
+
     def reset(self) -> None:
-        """Forget the measurements (speeds unknown, envelope {0}); the counts stay."""
+        """Forget the measurements (speeds unknown, envelope {0}, no announced load); the counts stay."""
         self._speeds = _Speeds()
         self._slope = _Slope()
+        self._mass = _Mass()
 
     # -- what the invariant allows -------------------------------------------------------------
     def _speed_known(self, t: float) -> bool:
@@ -351,7 +398,7 @@ class SafetyGovernor:
             scale = 0.0 if p.slope_ramp <= 0 else max(0.0, 1.0 - (age - p.slope_max_age) / p.slope_ramp)
         if scale <= 0.0:
             return Envelope()
-        unit = 0.5 * p.mass * p.gravity * p.wheel_radius * scale
+        unit = 0.5 * self.mass(t) * p.gravity * p.wheel_radius * scale
         # standing: the need alone, up to rounding (the guidance computes the same torque another way)
         need_lo, need_hi = unit * min(0.0, sl.s), unit * max(0.0, sl.s)
         return Envelope(unit * min(0.0, sl.s - p.slope_margin), unit * max(0.0, sl.s + p.slope_margin),

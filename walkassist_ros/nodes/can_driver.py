@@ -62,6 +62,7 @@ from typing import Any
 
 import can
 from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import InertiaStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
@@ -284,6 +285,8 @@ class CanDriver(Node):
         self._sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
                                              topics.CONTROL_QOS)
         self._imu_sub = self.create_subscription(Imu, topics.IMU, self._on_imu, topics.CONTROL_QOS)
+        # the controller's announced load: the governor's envelope is for it (never beyond governor.max_payload)
+        self._load_sub = self.create_subscription(InertiaStamped, topics.LOAD, self._on_load, topics.CONTROL_QOS)
         self._start = self._time()
         #: The latest valid command (held and repeated until the next one or the timeout), None before.
         self._cmd: TorqueRequest | None = None
@@ -420,6 +423,11 @@ class CanDriver(Node):
         self.counts['commands'] += 1
         self._diag.set('command', OK, 'commands arriving')
         self._output(now)
+
+    def _on_load(self, msg: InertiaStamped) -> None:
+        """The controller's announced load [kg] into the governor (ignored if not finite or out of time order)."""
+        with self._cb_lock:
+            self._governor.update_mass(to_sec(msg.header.stamp), msg.inertia.m, now=self._time())
 
     def _on_imu(self, msg: Imu) -> None:
         with self._cb_lock:

@@ -24,8 +24,10 @@ _D = GovernorParams()
 
 #: The governor's own parameters (``governor.*``).
 GOVERNOR_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('governor.max_payload', 0.0, 'largest mass beyond robot.mass that gravity compensation may carry',
-              'kg', 0.0, 500.0),
+    ParamSpec('governor.max_payload', 20.0, 'largest mass beyond robot.mass that gravity compensation may carry '
+              "(the controller's announced load estimate is clamped to robot.mass + this)", 'kg', 0.0, 500.0),
+    ParamSpec('governor.load_max_age', _D.mass_max_age, "an announced load (the controller's load topic) older than "
+              'this no longer counts: the envelope is for robot.mass', 's', 1e-3, 60.0),
     ParamSpec('governor.standstill_speed', _D.standstill_speed, 'wheel speed at or below which a wheel counts '
               'as standing: only the compensation envelope is allowed', 'rad/s', 0.0, 1.0),
     ParamSpec('governor.slope_margin', _D.slope_margin, 'widening of the compensation envelope on sin(pitch)',
@@ -58,6 +60,7 @@ def governor_from_values(values: Mapping[str, Any], torque_limit: float) -> Safe
     return SafetyGovernor(GovernorParams(
         mode=Mode(values['mode']), torque_limit=float(torque_limit),
         mass=float(values['robot.mass']) + float(values['governor.max_payload']),
+        model_mass=float(values['robot.mass']), mass_max_age=float(values['governor.load_max_age']),
         wheel_radius=float(values['robot.wheel_radius']), gravity=float(values['robot.gravity']),
         standstill_speed=float(values['governor.standstill_speed']),
         slope_margin=float(values['governor.slope_margin']),

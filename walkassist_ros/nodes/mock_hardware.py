@@ -73,7 +73,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import can
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -107,6 +107,7 @@ from walkassist_ros.nodes.common import (
     now_sec,
     parameter_values,
     run_node,
+    to_sec,
     to_time_msg,
     yaw_quaternion,
 )
@@ -701,6 +702,8 @@ class MockHardware(Node):
             }
             self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
                                                      topics.CONTROL_QOS)
+            # the controller's announced load: the governor's envelope is for it (never beyond its payload)
+            self._load_sub = self.create_subscription(InertiaStamped, topics.LOAD, self._on_load, topics.CONTROL_QOS)
         self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
         self._gyro_variance = max(values['sensors.gyro_noise'] ** 2, 1e-6)
         self._started = False
@@ -952,6 +955,12 @@ class MockHardware(Node):
         with self._lock:
             self.walker.command(tau_r, tau_l, hold)
             self.counts['commands'] += 1
+
+    def _on_load(self, msg: InertiaStamped) -> None:
+        """The controller's announced load [kg] into the governor (ignored if not finite or out of time order)."""
+        if self.governor is not None:
+            with self._lock:
+                self.governor.update_mass(to_sec(msg.header.stamp), msg.inertia.m, now=self.walker.stamp)
 
     def _on_command(self, msg: JointState) -> None:
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)

@@ -51,7 +51,7 @@ from typing import Any
 import rclpy
 import rclpy.clock
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
+from geometry_msgs.msg import InertiaStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -60,6 +60,7 @@ from sensor_msgs.msg import Imu, JointState
 from walkassist_ros.control.errors import PlanningError
 from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import TorqueCommand, torque_law
+from walkassist_ros.control.load import AnnouncedMass, LoadEstimator
 from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry, counts_resolution
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
@@ -190,6 +191,7 @@ class MpcController(Node):
         self._apply_node_values(values)
         self._guidance = Guidance(self._config)
         self._terrain = self._guidance.terrain
+        self._new_load()
         self._route: tuple[Pose2D, ...] = ()
         self._odom = self._initial_odometry()
         self._output: GuidanceOutput | None = None
@@ -207,6 +209,7 @@ class MpcController(Node):
         self._force_reason = 'no user_force yet'
         self._alpha = self._map_slope(self._odom.y)
         self._imu_stamp: float | None = None
+        self._fx_raw = math.nan  # the latest imu forward specific force [m/s^2] (for the load estimate)
         self._fx_lagged: float | None = None  # f_x through the v_dot estimate's filter [m/s^2]
         self._fx_t = -math.inf
         self._acc: float | None = None  # the latest finite difference of the speed [m/s^2] (None: none yet)
@@ -258,6 +261,9 @@ class MpcController(Node):
             self.diagnostics.set('tf', OK if self._odom_tf is not None else WARN, why)
         self._plan_pub = self.create_publisher(Path, topics.PLAN, topics.CONTROL_QOS)
         self._status_pub = self.create_publisher(DiagnosticStatus, topics.GUIDANCE_STATUS, topics.CONTROL_QOS)
+        self._load_pub = self.create_publisher(InertiaStamped, topics.LOAD, topics.CONTROL_QOS)
+        self._load_msg = InertiaStamped()
+        self._load_msg.header.frame_id = self._frame_base
         # force and imu first: an executor that finds all three ready takes them in this order, so a
         # sample's torque uses the force and slope of the same instant
         guard = self._guarded
@@ -314,6 +320,62 @@ class MpcController(Node):
         self._plan_samples = int(v['plan.samples'])
         self._async_step = bool(v['async_step'])
 
+    def _new_load(self) -> None:
+        """A load estimator for the current Config (control/load.py), at the model's mass."""
+        robot = self._config.robot
+        self._load = LoadEstimator(self._config.load, robot)
+        self._announced = AnnouncedMass(robot.mass, 0.5 * self._config.guidance.period)
+        #: The robot of law (13) and the guidance step: the model with the applied mass.
+        self._robot = robot
+        self._load_level: bytes | None = None
+
+    def _load_sample(self, stamp: float, msg: JointState) -> None:
+        """One sample of the load estimate, eq. (L1): push, imu f_x, applied torques, speed, at the wheel-state rate.
+
+        The torques are the drives' reported efforts (wheel_states.effort, what they apply after the
+        governor) when finite, else the last command; a missing or stale force or imu, a hold and a
+        standing walker give no sample (the estimate is kept).
+        """
+        if not self._config.load.enabled:
+            return
+        effort = msg.effort[:2] if len(msg.effort) >= 2 else ()
+        if len(effort) == 2 and math.isfinite(effort[0]) and math.isfinite(effort[1]):
+            tau_r, tau_l = float(effort[0]), float(effort[1])
+        elif self.last_command is not None:
+            tau_r, tau_l = self.last_command.tau_r, self.last_command.tau_l
+        else:
+            tau_r = tau_l = math.nan
+        force = self._force if self._force_ok else math.nan
+        fx = self._fx_raw if self._imu_ok else math.nan
+        self._load.add(stamp, force, fx, tau_r, tau_l, self._odom.v, held=self._held)
+
+    def _step_mass(self, t: float) -> float:
+        """At a guidance step at t [s]: apply the mass announced at the last step, announce the estimate now."""
+        mass = self._announced.step(t, self._load.used())
+        self._robot = self._guidance.robot_with(mass)
+        msg = self._load_msg
+        msg.header.stamp = to_time_msg(max(t, 0.0))
+        msg.inertia.m = float(self._announced.announced)
+        self._load_pub.publish(msg)
+        self._report_load()
+        return mass
+
+    def _report_load(self) -> None:
+        """The estimate on /diagnostics (``load``): WARN at the upper bound (the load may exceed load.max_payload)."""
+        st = self._load.status()
+        values = {'mass_estimate': st.mass, 'mass_used': st.used, 'mass_applied': self._robot.mass,
+                  'mass_announced': self._announced.announced, 'stddev': st.stddev, 'updates': st.updates,
+                  'windows': st.windows, 'rejected': st.rejected, 'resets': self._load.resets,
+                  'model_mass': self._config.robot.mass, 'enabled': self._config.load.enabled}
+        at_bound = self._config.load.enabled and st.mass >= self._load.high
+        level = WARN if at_bound else OK
+        if level != self._load_level or self._step_count % 4 == 0:
+            text = (f'load estimate at its bound {self._load.high:g} kg (robot.mass + load.max_payload): the '
+                    'walker may carry more' if at_bound else
+                    f'load estimate {st.mass:.1f} kg (model {self._config.robot.mass:g} kg)')
+            self.diagnostics.set('load', level, text, values)
+            self._load_level = level
+
     def _resolve_pose_file(self, value: str) -> str:
         if value != 'auto':
             return os.path.expanduser(value)
@@ -360,6 +422,7 @@ class MpcController(Node):
                 self._config = config_from_values(self._values)
                 self._guidance = Guidance(self._config)
                 self._terrain = self._guidance.terrain
+                self._new_load()
                 if self._route:
                     try:
                         self._guidance.set_route(self._route)
@@ -568,6 +631,7 @@ class MpcController(Node):
                     self._slope.reset()
                     self._fx_lagged = None
                 self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
+                self._fx_raw = a.x
                 self._imu_stamp = to_sec(msg.header.stamp)
                 if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
                     self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
@@ -663,6 +727,7 @@ class MpcController(Node):
             dt = stamp - t_prev
             known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
             self._acc = (self._odom.v - v_prev) / dt if known else None
+            self._load_sample(stamp, msg)
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')
@@ -747,7 +812,7 @@ class MpcController(Node):
         o = self._odom
         force = self._force if self._force_ok else 0.0
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
-        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z)
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z, self._step_mass(t))
 
     def _slot_after(self, t: float) -> float:
         period = self._config.guidance.period
@@ -831,7 +896,7 @@ class MpcController(Node):
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
         # the ramp scales the active torque (1/2) m g r sin(theta) sin(alpha) through sin(alpha)
         alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
-        cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._config.robot,
+        cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._robot,
                          self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
         if not (math.isfinite(cmd.tau_r) and math.isfinite(cmd.tau_l)):
             # a bug or an input no check caught: never a non-finite torque, brake and hold instead
@@ -895,6 +960,7 @@ class MpcController(Node):
             't_ns': round(out.t * 1e9) if math.isfinite(out.t) else -1,  # full precision (integer ns)
             'arrival_time': out.arrival_time if out.arrival_time is not None else math.nan,
             'hold': out.hold, 'saturated': out.saturated,
+            'mass': self._robot.mass, 'mass_estimate': self._load.mass,
         }
         overrun = bool(getattr(out, 'overrun', False))
         if overrun:

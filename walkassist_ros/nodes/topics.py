@@ -13,7 +13,8 @@ whole graph; /diagnostics and /clock are absolute as ROS expects.
 | waypoints | nav_msgs/Path | the static path's waypoints, frame odom (transient local) | planner | mpc_controller |
 | odom | nav_msgs/Odometry | pose on the slope (z from the map), twist v, omega; odom -> base_link | mpc_controller | planner, recorder |
 | plan | nav_msgs/Path | predicted trajectory to the current waypoint, frame odom | mpc_controller | (viewers) |
-| guidance_status | diagnostic_msgs/DiagnosticStatus | key-values: action, K_r, K_l, p, a, n, planner, waypoint, goal_reached, mode, t_f | mpc_controller | recorder |
+| guidance_status | diagnostic_msgs/DiagnosticStatus | key-values: action, K_r, K_l, p, a, n, planner, waypoint, goal_reached, mode, t_f, mass, mass_estimate | mpc_controller | recorder |
+| load | geometry_msgs/InertiaStamped | inertia.m kg: the walker's effective mass the controller announces (applied from its next guidance step; control/load.py), each step | mpc_controller | can_driver or mock_hardware (the governor), recorder |
 | ground_truth | nav_msgs/Odometry | the true pose on the slope and twist v, omega of the simulated walker, frame odom, child base_link, every 5th tick (parameter ground_truth) | mock_hardware | tests, benchmarks |
 | /tf | tf2_msgs/TFMessage | odom -> base_link from the odometry (REP 105), with each odom message | mpc_controller (odom.publish_tf) | RViz, robot_state_publisher users |
 | /diagnostics | diagnostic_msgs/DiagnosticArray | faults with level and reason, on change and at 1 Hz | every node | (monitors, diagnostic_aggregator) |
@@ -28,7 +29,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 __all__ = [
     'CONTROL_QOS', 'FRAME_BASE', 'FRAME_ODOM', 'GOAL_QOS', 'LATCHED_QOS', 'TF_QOS', 'WHEEL_NAMES',
-    'CLOCK', 'DIAGNOSTICS', 'GOAL_POSE', 'TF', 'check_frame_prefix', 'prefixed', 'GROUND_TRUTH', 'GUIDANCE_STATUS', 'IMU', 'ODOM', 'PLAN', 'USER_FORCE',
+    'CLOCK', 'DIAGNOSTICS', 'GOAL_POSE', 'TF', 'check_frame_prefix', 'prefixed', 'GROUND_TRUTH', 'GUIDANCE_STATUS', 'IMU',
+    'LOAD', 'ODOM', 'PLAN', 'USER_FORCE',
     'WAYPOINTS', 'WHEEL_STATES', 'WHEEL_TORQUE_CMD',
 ]
 
@@ -41,6 +43,8 @@ WAYPOINTS = 'waypoints'
 ODOM = 'odom'
 PLAN = 'plan'
 GUIDANCE_STATUS = 'guidance_status'
+#: The announced load estimate (geometry_msgs/InertiaStamped, inertia.m in kg).
+LOAD = 'load'
 DIAGNOSTICS = '/diagnostics'
 GROUND_TRUTH = 'ground_truth'
 CLOCK = '/clock'
