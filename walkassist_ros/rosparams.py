@@ -31,7 +31,14 @@ from pathlib import Path
 from typing import Any
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.control.params import DEFAULT_CONFIG, Config, GuidanceParams, RobotParams, config_from_mapping
+from walkassist_ros.control.params import (
+    DEFAULT_CONFIG,
+    Config,
+    GuidanceParams,
+    LoadParams,
+    RobotParams,
+    config_from_mapping,
+)
 
 __all__ = ['WALKER_NODES', 'check_sections', 'config_names', 'known_names', 'load_config', 'load_plant',
            'node_parameters', 'parse_file', 'plant_values', 'route_from_file']
@@ -207,10 +214,11 @@ def node_parameters(sections: Iterable[tuple[str, Mapping[str, Any]]], node: str
 
 
 def config_names() -> frozenset[str]:
-    """The parameter names of the library Config (``mode``, ``robot.*``, ``guidance.*``, ``terrain.*``)."""
+    """The parameter names of the library Config (``mode``, ``robot.*``, ``guidance.*``, ``load.*``, ``terrain.*``)."""
     names = {'mode'}
     names |= {f'robot.{f.name}' for f in dataclasses.fields(RobotParams)}
     names |= {f'guidance.{f.name}' for f in dataclasses.fields(GuidanceParams)}
+    names |= {f'load.{f.name}' for f in dataclasses.fields(LoadParams)}
     names |= {f'terrain.{k}' for k in _TERRAIN_KEYS}
     return frozenset(names)
 
@@ -303,13 +311,13 @@ def _number_pair(path: Path, name: str, value: Any) -> tuple[float, float]:
 
 def config_from_values(path: Path, values: Mapping[str, Any]) -> Config:
     """The library Config of the Config parameters in ``values`` (dotted names), relative files beside ``path``."""
-    data: dict[str, Any] = {'robot': {}, 'guidance': {}}
+    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'load': {}}
     terrain: dict[str, Any] = {}
     for name, value in values.items():
         section, _, key = name.partition('.')
         if name == 'mode':
             data['mode'] = value
-        elif section in ('robot', 'guidance') and key:
+        elif section in ('robot', 'guidance', 'load') and key:
             if name == 'guidance.tf_search':
                 value = _number_pair(path, name, value)
             data[section][key] = value

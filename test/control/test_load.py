@@ -178,11 +178,13 @@ def test_bad_load_parameters_are_refused(kwargs: dict, words: str) -> None:
         LoadParams(**kwargs)
 
 
-def test_min_mass_above_the_model_is_refused() -> None:
-    """load.min_mass above robot.mass would move the prior out of the bounds."""
-    with pytest.raises(ParameterError, match='load.min_mass'):
-        config_from_mapping({'load': {'min_mass': 31.0}})
+def test_min_mass_above_the_model_counts_as_the_model() -> None:
+    """load.min_mass above robot.mass: the lower bound is robot.mass (the prior stays inside the bounds)."""
+    config = config_from_mapping({'robot': {'mass': 10.0}, 'load': {'min_mass': 15.0}})
+    assert LoadEstimator(config.load, config.robot).low == 10.0
     assert config_from_mapping({'load': {'enabled': False}}).load.enabled is False
+    with pytest.raises(ParameterError, match='load.enabled must be true or false'):
+        config_from_mapping({'load': {'enabled': 'yes'}})
 
 
 def test_the_guidance_uses_the_mass_of_the_measurement() -> None:

@@ -54,7 +54,8 @@ controller declared (``/parameter_events`` in the bag, if recorded); the initial
 the first recorded odom (if the bag has no recorded parameters); the YAML given
 (``--params``, ROS 2 parameter-file layout, sections ``/**`` and ``mpc_controller``).
 Parameter changes recorded during the session are applied at their log time, except for
-names the YAML sets.
+names the YAML sets. A bag whose recorded controller declared no ``load.*`` (one from before
+the load estimate, docs/load.md) replays with ``load.enabled`` false, as it ran.
 """
 
 from __future__ import annotations
@@ -309,6 +310,7 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
     sources = ['config/walkassist.yaml and node defaults']
     changes: list[tuple[int, str, Any]] = []
     recorded = 0
+    recorded_names: set[str] = set()
     mock_interface: str | None = None
     topic = found.get('/parameter_events')
     node_name = f'{ns}/mpc_controller'
@@ -325,11 +327,16 @@ def _parameters(reader: Reader, found: Mapping[str, str], ns: str, params: str |
                 if p.name in specs:
                     values[p.name] = _coerce(specs[p.name], _python_value(p.value))
                     recorded += 1
+                    recorded_names.add(p.name)
             for p in ev.changed_parameters:
                 if p.name in specs:
                     changes.append((m.log_time_ns, p.name, _coerce(specs[p.name], _python_value(p.value))))
         if recorded:
             sources.append(f'{recorded} recorded ({topic} of {node_name})')
+        if recorded and 'load.enabled' in values and 'load.enabled' not in recorded_names:
+            # a controller from before the load estimate (it declared no load.*): replay it as it ran
+            values['load.enabled'] = False
+            sources.append('load.enabled false (the recorded controller had no load estimate)')
     if not recorded and 'odom' in found:
         first = next(iter(_chunk_messages(reader, [found['odom']])), None)
         if first is not None:

@@ -342,7 +342,7 @@ class LoadParams:
     enabled: bool = True
     #: Largest mass beyond robot.mass the estimate may reach, kg (a bag, a user leaning on the walker).
     max_payload: float = 20.0
-    #: Smallest mass the estimate may reach, kg (at most robot.mass).
+    #: Smallest mass the estimate may reach, kg (one above robot.mass counts as robot.mass).
     min_mass: float = 15.0
     #: Length of the integration window of eq. (L2), s: one update per window.
     window: float = 0.25
@@ -374,8 +374,8 @@ class LoadParams:
                 _check_bound(f'load.{f.name}', getattr(self, f.name))
 
     def bounds(self, robot: RobotParams) -> tuple[float, float]:
-        """The interval [kg] of the estimate: [min_mass, robot.mass + max_payload]."""
-        return self.min_mass, robot.mass + self.max_payload
+        """The interval [kg] of the estimate: [min(min_mass, robot.mass), robot.mass + max_payload]."""
+        return min(self.min_mass, robot.mass), robot.mass + self.max_payload
 
 
 def _enum(cls: type[Enum], name: str, value: object) -> Any:
@@ -404,9 +404,6 @@ class Config:
 
     def __post_init__(self) -> None:
         """Validate the sigmoid terrain's numbers against their bounds (the rest is terrain_from_config's)."""
-        if self.load.min_mass > self.robot.mass:
-            msg = f'load.min_mass ({self.load.min_mass:g} kg) must not exceed robot.mass ({self.robot.mass:g} kg)'
-            raise ParameterError(msg)
         terrain = self.terrain
         if isinstance(terrain, Mapping) and terrain.get('kind', 'sigmoid') == 'sigmoid':
             for key in ('height', 'steepness', 'center'):

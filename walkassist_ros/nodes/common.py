@@ -82,6 +82,7 @@ from walkassist_ros.control.params import (
     Config,
     GuidanceParams,
     IndexEvaluation,
+    LoadParams,
     Mode,
     RobotParams,
     config_from_mapping,
@@ -321,6 +322,20 @@ _GUIDANCE_META: dict[str, str] = {
     'max_route_length': 'longest route planned or followed, and farthest a waypoint may be from the walker',
     'step_budget': 'longest computation of a guidance step (at most the period); past it the step brakes',
 }
+_LOAD_META: dict[str, str] = {
+    'enabled': 'estimate the walker\'s effective mass online (docs/load.md); false: robot.mass throughout',
+    'max_payload': 'largest mass beyond robot.mass the load estimate may reach',
+    'min_mass': 'smallest mass the load estimate may reach (above robot.mass: robot.mass)',
+    'window': 'integration window of the load estimate, eq. (L2): one update per window',
+    'memory': 'forgetting time constant of the load estimate, lambda = exp(-window / memory), eq. (L4)',
+    'min_excitation': 'smallest mean forward specific force over a window that updates the load estimate',
+    'min_speed': 'slowest speed at which a sample counts for the load estimate',
+    'noise': 'standard deviation of the window-mean force residual of eq. (L3)',
+    'prior_stddev': 'standard deviation of the prior robot.mass (the initial P of eq. (L4) is its square)',
+    'deadband': 'load estimates within this of robot.mass use robot.mass itself, eq. (L6)',
+    'max_gap': 'longest interval between two samples of a window (longer: the window restarts)',
+    'reset_residual': 'residuals beyond this many load.noise in two windows in a row reset P (the load changed)',
+}
 _TERRAIN_META: dict[str, tuple[Any, str]] = {
     'kind': ('sigmoid', 'terrain kind'),
     'height': (0.3, 'sigmoid slope height'),
@@ -372,6 +387,7 @@ def config_param_specs(config: Config | None = None, prefix: str = '') -> list[P
     config = config or Config()
     specs = _dataclass_specs('robot', config.robot, _ROBOT_META, prefix)
     specs += _dataclass_specs('guidance', config.guidance, _GUIDANCE_META, prefix)
+    specs += _dataclass_specs('load', config.load, _LOAD_META, prefix)
     specs.append(ParamSpec(f'{prefix}mode', config.mode.value,
                            'active: brakes + gravity compensation; passive: brakes only', '',
                            choices=tuple(m.value for m in Mode)))
@@ -395,7 +411,8 @@ def config_from_values(values: Mapping[str, Any], prefix: str = '') -> Config:
     """
     robot_names = {f.name for f in dataclasses.fields(RobotParams)}
     guidance_names = {f.name for f in dataclasses.fields(GuidanceParams)}
-    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'terrain': {}}
+    load_names = {f.name for f in dataclasses.fields(LoadParams)}
+    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'terrain': {}, 'load': {}}
     for name, value in values.items():
         if not name.startswith(prefix):
             continue
@@ -405,6 +422,8 @@ def config_from_values(values: Mapping[str, Any], prefix: str = '') -> Config:
             data['robot'][sub] = value
         elif section == 'guidance' and sub in guidance_names:
             data['guidance'][sub] = value
+        elif section == 'load' and sub in load_names:
+            data['load'][sub] = value
         elif key == 'mode':
             data['mode'] = value
         elif section == 'terrain' and sub in _TERRAIN_META:
