@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -318,6 +319,34 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0 if result.goal_reached else _not_reached('sim', result.message)
 
 
+def _mass_factors(text: str) -> tuple[float, ...]:
+    from walkassist_ros.sim.trials import mass_factors
+
+    try:
+        return mass_factors(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def cmd_trials(args: argparse.Namespace) -> int:
+    """The hold-out routes with the plant's mass off the model's: a table (or JSON); exit 1 if one is not reached."""
+    from walkassist_ros.sim.trials import TRIAL_ROUTES, run_trials, trials_table
+
+    routes = args.routes.split(',') if args.routes else ['s_shape', 'turn_around', *(f'random_{k}' for k in range(5))]
+    unknown = [r for r in routes if r not in TRIAL_ROUTES]
+    if unknown:
+        raise CliError(f'--routes: unknown route(s) {", ".join(unknown)}; choose from {", ".join(TRIAL_ROUTES)}')
+    config = _config(args)
+    trials = run_trials(args.mass, routes, config)
+    if args.json:
+        print(json.dumps([dataclasses.asdict(t) for t in trials], default=_json_default))
+    else:
+        print(f'walkassist trials: {config.mode.value} mode, model mass {config.robot.mass:g} kg, load estimate '
+              f'{"on" if config.load.enabled else "off"}')
+        print(trials_table(trials))
+    return 0 if all(t.reached for t in trials) else 1
+
+
 def _json_default(o: object) -> Any:
     if isinstance(o, (np.bool_,)):
         return bool(o)
@@ -546,6 +575,16 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--log', type=Path, default=None, metavar='FILE', help='write the time series as CSV')
     sim.add_argument('--overwrite', action='store_true', help='replace an existing --log file or --plot figures')
     sim.set_defaults(func=cmd_sim)
+
+    trials = add('trials', help="the hold-out routes with the plant's mass off the controller's model (issue 14)")
+    trials.add_argument('--mass', type=_mass_factors, default=_mass_factors('0.6:1.6:0.1'), metavar='FACTORS',
+                        help="plant mass over the model's: FIRST:LAST:STEP or a list (default 0.6:1.6:0.1)")
+    trials.add_argument('--routes', default='', metavar='NAMES',
+                        help='comma-separated routes of sim/trials.py (default: s_shape, turn_around, random_0..4)')
+    trials.add_argument('--mode', choices=[m.value for m in Mode], default=None)
+    trials.add_argument('--params', type=Path, default=None, help=params_help)
+    trials.add_argument('--json', action='store_true', help='print one JSON list instead of the table')
+    trials.set_defaults(func=cmd_trials)
 
     walk = add('walk', help='the ROS 2 node graph with the mock hardware on a scenario (one process)')
     walk.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')
