@@ -555,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
     params_help = "ROS 2 parameter file (default: config/walkassist.yaml); read with ROS's own parser"
-    plant_help = ("mock_hardware parameter file of the simulated walker (plant.robot.*, plant.terrain.*, user.*), "
+    plant_help = ('mock_hardware parameter file of the simulated walker (plant.robot.*, plant.terrain.*, user.*), '
                   "apart from the controller's --params (docs/nodes.md, mock_hardware)")
     sim = add('sim', help="simulate a guided walk (the paper's Section VII)")
     sim.add_argument('--scenario', choices=sorted(SCENARIOS), default='s_shape')

@@ -103,7 +103,7 @@ def test_a_non_finite_stamp_is_ignored() -> None:
 
 
 def test_standing_still_does_not_update() -> None:
-    """v = 0 (standing, the brakes may hold it): no window closes, the estimate is kept."""
+    """Standing (v = 0, the brakes may hold it): no window closes, the estimate is kept."""
     est = _est()
     Walk(40.0).samples(3.0, est, v=0.0)
     assert est.windows == 0 and est.mass == ROBOT.mass
@@ -133,7 +133,7 @@ def test_a_gap_restarts_the_window() -> None:
 
 @pytest.mark.parametrize(('mass', 'bound', 'used'), [(200.0, 50.0, 49.5), (3.0, 15.0, 15.5)])
 def test_the_estimate_stays_within_its_bounds(mass: float, bound: float, used: float) -> None:
-    """Bounded by [load.min_mass, robot.mass + load.max_payload], whatever the samples say (used: less the dead band)."""
+    """Bounded by [load.min_mass, robot.mass + load.max_payload], whatever the samples say (used: the dead band in)."""
     est = _est()
     Walk(mass).samples(3.0, est)
     assert est.mass == bound and est.used() == used

@@ -73,7 +73,7 @@ def test_every_value_is_checked(name: str, value: object, words: str) -> None:
 
 
 def test_a_table_terrain_needs_its_file(tmp_path: Path) -> None:
-    """kind table without a file, or with a missing one, is refused by name."""
+    """Kind table without a file, or with a missing one, is refused by name."""
     with pytest.raises(ParameterError, match='plant.terrain.file must name a CSV'):
         plant_from_values({'plant.terrain.kind': 'table'}, MODEL)
     with pytest.raises(ParameterError, match='plant.terrain'):

@@ -176,7 +176,7 @@ class AnnouncedMass:
     """
 
     def __init__(self, model_mass: float, lead: float) -> None:
-        """Apply ``model_mass`` [kg] until a mass is announced; ``lead`` [s] is the least time from announce to apply."""
+        """Apply ``model_mass`` [kg] until a mass is announced; ``lead`` [s]: least time from announce to apply."""
         self.applied = model_mass
         self.announced = model_mass
         self.lead = lead

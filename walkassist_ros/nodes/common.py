@@ -323,7 +323,7 @@ _GUIDANCE_META: dict[str, str] = {
     'step_budget': 'longest computation of a guidance step (at most the period); past it the step brakes',
 }
 _LOAD_META: dict[str, str] = {
-    'enabled': 'estimate the walker\'s effective mass online (docs/load.md); false: robot.mass throughout',
+    'enabled': "estimate the walker's effective mass online (docs/load.md); false: robot.mass throughout",
     'max_payload': 'largest mass beyond robot.mass the load estimate may reach',
     'min_mass': 'smallest mass the load estimate may reach (above robot.mass: robot.mass)',
     'window': 'integration window of the load estimate, eq. (L2): one update per window',

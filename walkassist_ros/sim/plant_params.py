@@ -76,7 +76,7 @@ def _robot_params() -> list[PlantParam]:
 PLANT_PARAMS: tuple[PlantParam, ...] = (
     *_robot_params(),
     PlantParam('plant.half_track_scale', 1.0, "deprecated (use plant.robot.half_track): the simulated walker's half "
-               "track over robot.half_track", '', 0.5, 2.0),
+               'track over robot.half_track', '', 0.5, 2.0),
     PlantParam('plant.terrain.kind', '', "the simulated walker's terrain: '' the controller's map (terrain.*); "
                'sigmoid, flat or table: the plant.terrain.* below', '', choices=('', *_TERRAIN_KINDS)),
     PlantParam('plant.terrain.height', 0.3, "height of the plant's sigmoid slope", 'm',

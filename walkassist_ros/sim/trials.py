@@ -53,8 +53,11 @@ TRIAL_TOLERANCE = 0.05
 
 @dataclass(frozen=True, slots=True)
 class Trial:
-    """One hold-out run: plant mass over the model's, route, whether the goal was reached within
-    TRIAL_TOLERANCE on the true pose, the end error [m], duration [s], the final load estimate [kg]."""
+    """One hold-out run: plant mass over the model's, route, and what it gave.
+
+    ``reached``: the goal within TRIAL_TOLERANCE on the true pose; the end error [m], the
+    duration [s], the final load estimate [kg], the run's message.
+    """
 
     factor: float
     route: str
