@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from walkassist_ros.control.params import Config, Mode, RobotParams
+from walkassist_ros.control.params import Config, LoadParams, Mode, RobotParams
 from walkassist_ros.control.terrain import FlatGround, SigmoidSlope
 from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.walk import PAPER, SimOptions, SimResult, run_walk
@@ -136,7 +136,7 @@ def test_plant_equal_to_the_model_changes_nothing() -> None:
 
 def test_plant_mass_is_the_plant_s_not_the_model_s() -> None:
     """A heavier plant than the model walks differently: the plant integrates its own mass (eq. 12)."""
-    config = Config()
+    config = Config(load=LoadParams(enabled=False))  # the model's mass throughout (no load estimate)
     heavy = run_walk('s_shape', config, SimOptions(t_max=20.0),
                      plant_robot=dataclasses.replace(config.robot, mass=39.0))
     nominal = run_walk('s_shape', config, SimOptions(t_max=20.0))
