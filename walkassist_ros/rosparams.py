@@ -31,7 +31,14 @@ from pathlib import Path
 from typing import Any
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.control.params import Config, GuidanceParams, ProgressParams, RobotParams, config_from_mapping
+from walkassist_ros.control.params import (
+    Config,
+    GuidanceParams,
+    LoadParams,
+    ProgressParams,
+    RobotParams,
+    config_from_mapping,
+)
 
 __all__ = ['ROS_NAMES', 'config_from_values', 'config_names', 'node_parameters', 'parse_file', 'section_pattern']
 
@@ -211,6 +218,7 @@ def config_names() -> frozenset[str]:
     names |= {f'robot.{f.name}' for f in dataclasses.fields(RobotParams)}
     names |= {f'guidance.{f.name}' for f in dataclasses.fields(GuidanceParams)}
     names |= {f'progress.{f.name}' for f in dataclasses.fields(ProgressParams)}
+    names |= {f'load.{f.name}' for f in dataclasses.fields(LoadParams)}
     names |= {f'terrain.{k}' for k in _TERRAIN_KEYS}
     return frozenset(names)
 
@@ -225,13 +233,13 @@ def _number_pair(path: Path, name: str, value: Any) -> tuple[float, float]:
 
 def config_from_values(path: Path, values: Mapping[str, Any]) -> Config:
     """The library Config of the Config parameters in ``values`` (dotted names), relative files beside ``path``."""
-    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'progress': {}}
+    data: dict[str, Any] = {'robot': {}, 'guidance': {}, 'progress': {}, 'load': {}}
     terrain: dict[str, Any] = {}
     for name, value in values.items():
         section, _, key = name.partition('.')
         if name == 'mode':
             data['mode'] = value
-        elif section in ('robot', 'guidance', 'progress') and key:
+        elif section in ('robot', 'guidance', 'progress', 'load') and key:
             if name == 'guidance.tf_search':
                 value = _number_pair(path, name, value)
             data[section][key] = value

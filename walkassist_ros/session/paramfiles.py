@@ -28,7 +28,8 @@ from walkassist_ros.rosparams import (
     section_pattern,
 )
 
-__all__ = ['WALKER_NODES', 'check_known', 'check_sections', 'known_names', 'load_config', 'route_from_file']
+__all__ = ['WALKER_NODES', 'check_known', 'check_sections', 'known_names', 'load_config', 'load_plant',
+           'plant_values', 'route_from_file']
 
 
 #: The walker's nodes (their names as they run), whose sections of a parameter file are checked.
@@ -151,3 +152,42 @@ def route_from_file(path: str | os.PathLike[str] | None) -> tuple[Pose | None, P
     goal = pose('goal') if values.get('goal.enabled') is True else None
     start = pose('start') if values.get('start.from_odom') is False else None
     return start, goal
+
+
+def plant_values(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The plant's parameters (``plant.*``, ``user.*``) that mock_hardware takes from a ROS 2 parameter file.
+
+    Sections apply as for the node; a parameter no walker node declares is refused by name, as is
+    a file without any plant or user parameter. A relative ``plant.terrain.file`` is made absolute
+    (relative to the file's directory).
+    """
+    path = Path(path)
+    sections = parse_file(path)
+    check_sections(path, sections)
+    values = {k: v for k, v in node_parameters(sections, 'mock_hardware').items()
+              if k.startswith(('plant.', 'user.'))}
+    if not values:
+        msg = (f'{path}: no plant.* or user.* parameters for mock_hardware (sections /**, mock_hardware or a '
+               'wildcard matching it); e.g. `/**: ros__parameters: plant: robot: mass: 39.0`')
+        raise ParameterError(msg)
+    file = values.get('plant.terrain.file')
+    if isinstance(file, str) and file and not Path(file).is_absolute():
+        values['plant.terrain.file'] = str(path.parent / file)
+    return values
+
+
+def load_plant(path: str | os.PathLike[str], model: Config) -> Any:
+    """The simulated walker (:class:`~walkassist_ros.sim.plant_params.PlantModel`) of a plant parameter file.
+
+    ``model`` is the controller's Config (``plant.robot.*`` = 0 and ``plant.terrain.kind`` '' take
+    its values). Every value is checked; a failure is a ParameterError of one line naming the file
+    and the parameter.
+    """
+    from walkassist_ros.sim.plant_params import plant_from_values
+
+    values = plant_values(path)
+    try:
+        return plant_from_values(values, model, Path(path).parent)
+    except ParameterError as err:
+        msg = f'{path}: {err}'
+        raise ParameterError(msg) from None

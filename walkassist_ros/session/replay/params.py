@@ -5,7 +5,8 @@ node's defaults; the parameters the recorded controller declared (``/parameter_e
 bag, if recorded); the initial pose from the first recorded odom (if the bag has no recorded
 parameters); the YAML given (``--params``, a ROS 2 parameter file read by rcl's parser).
 Parameter changes recorded during the session are applied at their log time, except for names
-the YAML sets.
+the YAML sets. A bag whose recorded controller declared no ``load.*`` (one from before the load
+estimate, docs/load.md) replays with ``load.enabled`` false, as it ran.
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ def read_parameters(reader: Reader, found: Mapping[str, str], ns: str,
     sources = ['config/walkassist.yaml and node defaults']
     changes: list[tuple[int, str, Any]] = []
     recorded = 0
+    recorded_names: set[str] = set()
     mock_interface: str | None = None
     topic = found.get('/parameter_events')
     node_name = f'{ns}/mpc_controller'
@@ -143,11 +145,16 @@ def read_parameters(reader: Reader, found: Mapping[str, str], ns: str,
                 if p.name in specs:
                     values[p.name] = coerce(specs[p.name], python_value(p.value))
                     recorded += 1
+                    recorded_names.add(p.name)
             for p in ev.changed_parameters:
                 if p.name in specs:
                     changes.append((m.log_time_ns, p.name, coerce(specs[p.name], python_value(p.value))))
         if recorded:
             sources.append(f'{recorded} recorded ({topic} of {node_name})')
+        if recorded and 'load.enabled' in values and 'load.enabled' not in recorded_names:
+            # a controller from before the load estimate (it declared no load.*): replay it as it ran
+            values['load.enabled'] = False
+            sources.append('load.enabled false (the recorded controller had no load estimate)')
     if not recorded and 'odom' in found:
         first = next(iter(reader.messages([found['odom']])), None)
         if first is not None:
