@@ -396,6 +396,9 @@ class ProgressParams:
         if self.on_error not in ('stop', 'report'):
             msg = f"progress.on_error must be 'stop' or 'report', got {self.on_error!r}"
             raise ParameterError(msg)
+
+
+@dataclass(frozen=True, slots=True)
 class LoadParams:
     """The online estimate of the walker's effective mass, eqs. (L1)-(L6) of docs/load.md (not in the paper).
 
@@ -508,15 +511,13 @@ def _build(cls: type[Any], section: str, values: Mapping[str, Any]) -> Any:
 
 
 def config_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None) -> Config:
-    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain, progress.
-    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain, load.
+    """Build a :class:`Config` from a mapping with sections robot, guidance, mode, terrain, progress, load.
 
     A ROS 2 parameter-file layout (``{node_or_/**: {ros__parameters: {...}}}``)
     is unwrapped first. Unknown sections or keys are refused by name.
     """
     data = _unwrap_ros(data)
-    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain', 'progress'})
-    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain', 'load'})
+    unknown = sorted(set(data) - {'robot', 'guidance', 'mode', 'terrain', 'progress', 'load'})
     if unknown:
         msg = f'unknown parameter section(s): {", ".join(unknown)}'
         raise ParameterError(msg)
@@ -526,8 +527,8 @@ def config_from_mapping(data: Mapping[str, Any], base_dir: Path | None = None) -
     mode = _enum(Mode, 'mode', data.get('mode', Mode.ACTIVE.value))
     terrain = dict(data.get('terrain') or Config().terrain)
     progress = _build(ProgressParams, 'progress', data.get('progress') or {})
-    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, progress=progress, base_dir=base_dir)
-    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, base_dir=base_dir, load=load)
+    return Config(robot=robot, guidance=guidance, mode=mode, terrain=terrain, progress=progress, load=load,
+                  base_dir=base_dir)
 
 
 def _unwrap_ros(data: Mapping[str, Any]) -> Mapping[str, Any]:
