@@ -118,6 +118,9 @@ def test_hostile_inputs_across_processes_are_refused_and_the_walk_goes_on(tmp_pa
         assert not result.successful and 'tf_candidates' in result.reason
         g.wait_for(lambda: g.truth[-1].t > t + 1.0, timeout=30.0, what='a second of walk time')
         fastest = max(r.v for r in g.truth if r.t >= t)
+        # the planner's ERROR comes on /diagnostics at once and with its 1 Hz heartbeat: wait for it
+        g.wait_for(lambda: (d := g.diag('planner: goal')) is not None and d[0] == 2, timeout=10.0,
+                   what="the planner's goal ERROR on /diagnostics")
         planner = g.diag('planner: goal')
         error = _reached_on_the_true_pose(g)
         print(f'hostile inputs: fastest {fastest:.3f} m/s after the injection, planner {planner}, '

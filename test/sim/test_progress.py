@@ -62,6 +62,13 @@ class _Case:
     mode: Mode = Mode.ACTIVE
     force: float = 10.0
     reason: str = 'stall'
+    #: The controller's load estimate (docs/load.md): off for the cases of a model that does not know
+    #: the load (what the monitor must catch without it), on where even the estimate cannot help.
+    estimate: bool = False
+
+    def config(self) -> Config:
+        """The controller's Config of the case."""
+        return CONFIG.replace(mode=self.mode, load=dataclasses.replace(CONFIG.load, enabled=self.estimate))
 
 
 FAILING = {
@@ -72,6 +79,8 @@ FAILING = {
     'load 1.3x, experiment at 7 N': _Case('experiment', 1.3, force=EXPERIMENT_FORCE),
     'load 0.7x, downhill': _Case('downhill', 0.7),
     'load 0.7x, turn-around': _Case('turn_around', 0.7),
+    "load 2.0x, beyond the estimate's bound (robot.mass + load.max_payload), random_2":
+        _Case('random_2', 2.0, estimate=True),
 }
 
 
@@ -79,7 +88,7 @@ FAILING = {
 def test_a_run_that_cannot_reach_its_goal_ends_with_the_monitors_error(name: str) -> None:
     """Not reached, stalled: the monitor's WARN then ERROR within WITHIN_PERIODS of the true stall; the run ends."""
     case = FAILING[name]
-    config = CONFIG.replace(mode=case.mode)
+    config = case.config()
     r = run_walk(TRIAL_ROUTES[case.route], config, SimOptions(user=UserForce(mean=case.force)),
                  plant_robot=_heavier(case.mass))
     assert not r.goal_reached and r.stalled
@@ -99,7 +108,7 @@ def test_a_run_that_cannot_reach_its_goal_ends_with_the_monitors_error(name: str
 def test_the_stopped_walker_is_held_on_the_slope(name: str) -> None:
     """After the ERROR the walker brakes to a standstill on the slope and the holding brake holds it: no roll."""
     case = FAILING[name]
-    r = run_walk(TRIAL_ROUTES[case.route], CONFIG.replace(mode=case.mode), plant_robot=_heavier(case.mass))
+    r = run_walk(TRIAL_ROUTES[case.route], case.config(), plant_robot=_heavier(case.mass))
     assert r.progress_error is not None
     t, v, z = r.log['t'], r.log['v'], r.log['z']
     after = t >= r.progress_error

@@ -1,8 +1,8 @@
-"""The ``walkassist`` command line (main.py), its argument types (args.py), ``walkassist calibrate``."""
+"""The ``walkassist`` command line (commands.py), its argument types (args.py), ``walkassist calibrate``."""
 
 from __future__ import annotations
 
 from .args import CliError
-from .main import main
+from .commands import main
 
 __all__ = ['CliError', 'main']

@@ -2,6 +2,6 @@
 
 import sys
 
-from walkassist_ros.cli.main import main
+from walkassist_ros.cli.commands import main
 
 sys.exit(main())
