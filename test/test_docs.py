@@ -37,7 +37,7 @@ def test_nodes_doc_lists_every_controller_and_governor_parameter() -> None:
 
 def test_nodes_doc_lists_every_progress_monitor_parameter() -> None:
     """docs/nodes.md names every progress.* parameter of the library Config (the monitor's criteria)."""
-    from walkassist_ros.nodes.common import config_param_specs
+    from walkassist_ros.nodes.params import config_param_specs
 
     text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')
     names = [s.name for s in config_param_specs() if s.name.startswith('progress.')]

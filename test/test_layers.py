@@ -118,7 +118,7 @@ def _is_init_of(package: str, module: str) -> bool:
 def test_the_checker_finds_an_upward_import(tmp_path: Path, bad: str) -> None:
     """A planted import of nodes/ in a lower layer is found (the checker can fail)."""
     planted = ROOT / bad / '_planted_for_test.py'
-    planted.write_text('from walkassist_ros.nodes import common\n', encoding='utf-8')
+    planted.write_text('from walkassist_ros.nodes import params\n', encoding='utf-8')
     try:
         with pytest.raises(AssertionError, match='_planted_for_test'):
             test_no_import_goes_up_the_stack()

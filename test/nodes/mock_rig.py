@@ -23,7 +23,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import torque_command
-from walkassist_ros.nodes.common import to_sec
+from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.mock_hardware import MockHardware
 
 __all__ = ['DT', 'Answerer', 'Probe', 'mock', 'ros', 'spin_until']

@@ -74,7 +74,8 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import DIAGNOSTICS_QOS, now_sec, quaternion_yaw, to_sec
+from walkassist_ros.nodes.checks import now_sec, quaternion_yaw, to_sec
+from walkassist_ros.nodes.diagnostics import DIAGNOSTICS_QOS
 from walkassist_ros.sim.walk import SCENARIOS
 
 __all__ = ['CONFIG', 'NODES', 'ProcessGraph', 'Truth']

@@ -31,10 +31,10 @@ from walkassist_ros.can.emulator import Command, WalkerEmulator
 from walkassist_ros.can.protocol import Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.can_driver import CanDriver
-from walkassist_ros.session.can_graph import can_bus_parameters
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
 from walkassist_ros.nodes.sources import WheelSample
+from walkassist_ros.session.can_graph import can_bus_parameters
 
 ERROR = DiagnosticStatus.ERROR[0]
 OK = DiagnosticStatus.OK[0]

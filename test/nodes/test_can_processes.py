@@ -25,9 +25,9 @@ from mock_rig import Probe, ros, spin_until  # type: ignore[import-not-found]
 from walkassist_ros.can.bus import RemoteServerProcess, remote_available
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.control.params import load_config
-from walkassist_ros.nodes.spin import parameters_of
 from walkassist_ros.nodes.mpc_controller import MpcController
 from walkassist_ros.nodes.planner import Planner
+from walkassist_ros.nodes.spin import parameters_of
 from walkassist_ros.sim.walk import SCENARIOS
 
 OK = DiagnosticStatus.OK[0]

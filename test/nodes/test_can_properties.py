@@ -44,8 +44,8 @@ from walkassist_ros.control.params import Mode  # noqa: E402
 from walkassist_ros.control.safety import GovernorParams, SafetyGovernor  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
 from walkassist_ros.nodes.can_driver import CanDriver  # noqa: E402
+from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
 from walkassist_ros.session.can_graph import can_bus_parameters  # noqa: E402
-from walkassist_ros.nodes.common import to_time_msg  # noqa: E402
 
 _seq = itertools.count()
 LIMIT = 10.0

@@ -29,7 +29,8 @@ from walkassist_ros.control.params import Config  # noqa: E402
 from walkassist_ros.control.path import Pose2D  # noqa: E402
 from walkassist_ros.control.slope import specific_force  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.common import ERROR, OK, to_time_msg  # noqa: E402
+from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
+from walkassist_ros.nodes.diagnostics import ERROR, OK  # noqa: E402
 from walkassist_ros.nodes.mpc_controller import MpcController  # noqa: E402
 from walkassist_ros.nodes.planner import route_message  # noqa: E402
 

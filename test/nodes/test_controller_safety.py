@@ -20,7 +20,8 @@ from test_controller import CFG, DT, START, Harness, R, _level, run_harness  # n
 
 from walkassist_ros.control.law import gravity_torque  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.common import ERROR, OK, to_time_msg, yaw_quaternion  # noqa: E402
+from walkassist_ros.nodes.checks import to_time_msg, yaw_quaternion  # noqa: E402
+from walkassist_ros.nodes.diagnostics import ERROR, OK  # noqa: E402
 
 
 class SafetyHarness(Harness):

@@ -23,7 +23,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from walkassist_ros.nodes import topics  # noqa: E402
 from walkassist_ros.nodes.bringup import NODES  # noqa: E402
-from walkassist_ros.nodes.common import DIAGNOSTICS_QOS, OK, Diagnostics, to_sec, to_time_msg  # noqa: E402
+from walkassist_ros.nodes.checks import to_sec, to_time_msg  # noqa: E402
+from walkassist_ros.nodes.diagnostics import DIAGNOSTICS_QOS, OK, Diagnostics  # noqa: E402
 from walkassist_ros.nodes.planner import Planner  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -14,7 +14,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticStatus
 from mock_rig import DT, Answerer, Probe, mock, ros, spin_until  # type: ignore[import-not-found]
 
-from walkassist_ros.nodes.common import to_sec
+from walkassist_ros.nodes.checks import to_sec
 
 START = 1.0  # start_time: sim time of walk time 0
 ERROR_LEVEL = DiagnosticStatus.ERROR[0]

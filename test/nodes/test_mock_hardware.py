@@ -14,8 +14,8 @@ from typing import Any
 
 import pytest
 from mock_rig import DT, Answerer, Probe, mock, ros, spin_until  # type: ignore[import-not-found]
-from process_rig import ProcessGraph  # type: ignore[import-not-found]
 from nav_msgs.msg import Odometry
+from process_rig import ProcessGraph  # type: ignore[import-not-found]
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -26,7 +26,7 @@ from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.safety import GovernorParams, SafetyGovernor
 from walkassist_ros.control.terrain import terrain_from_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import quaternion_yaw, to_sec
+from walkassist_ros.nodes.checks import quaternion_yaw, to_sec
 from walkassist_ros.nodes.mock_hardware import SimulatedWalker
 from walkassist_ros.sim.user import UserForce
 

@@ -23,7 +23,7 @@ from walkassist_ros.nodes import (  # noqa: E402
     recorder,
     slope_sensor,
 )
-from walkassist_ros.nodes.common import ParamSpec, config_param_specs  # noqa: E402
+from walkassist_ros.nodes.params import ParamSpec, config_param_specs  # noqa: E402
 
 #: Each node's parameter specs, by the module that owns them (bringup and sensor_node declare none
 #: of their own: the sensor nodes' lists are force_sensor's and slope_sensor's, bus.* included).

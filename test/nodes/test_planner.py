@@ -20,7 +20,7 @@ from walkassist_ros.control.guidance import Guidance  # noqa: E402
 from walkassist_ros.control.params import Config  # noqa: E402
 from walkassist_ros.control.path import Pose2D  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.common import quaternion_yaw, yaw_quaternion  # noqa: E402
+from walkassist_ros.nodes.checks import quaternion_yaw, yaw_quaternion  # noqa: E402
 from walkassist_ros.nodes.planner import Planner  # noqa: E402
 
 
@@ -242,7 +242,7 @@ def _finite_route(msg: Path) -> bool:
 
 def test_the_reported_goal_is_refused_and_the_route_stays(rig: _Rig) -> None:
     """Goal (1e300, 6): refused naming the value and route.max_length, once in the log; the old route stays."""
-    from walkassist_ros.nodes.common import ERROR, OK
+    from walkassist_ros.nodes.diagnostics import ERROR, OK
     rig.goal(6.0, 6.0, math.pi / 2)
     assert rig.spin_until(lambda: len(rig.got) == 1)
     path = rig.planner.path
@@ -261,7 +261,7 @@ def test_the_reported_goal_is_refused_and_the_route_stays(rig: _Rig) -> None:
 
 def test_goals_beyond_the_route_length_are_refused(rig: _Rig) -> None:
     """A goal farther than route.max_length, or whose planned route is longer, is refused; a good one plans."""
-    from walkassist_ros.nodes.common import ERROR, OK
+    from walkassist_ros.nodes.diagnostics import ERROR, OK
     rig.goal(101.0, 0.0)
     assert rig.spin_until(lambda: rig.status('goal')[0] == ERROR)
     assert 'beyond route.max_length = 100 m' in (rig.status('goal')[1] or '')
@@ -286,7 +286,7 @@ def test_route_length_bound_is_bounded(rig: _Rig) -> None:
 
 def test_a_goal_parameter_beyond_the_route_length_is_refused(ctx: rclpy.context.Context) -> None:
     """goal.x set at run time beyond the bound: the goal is refused, the route stays."""
-    from walkassist_ros.nodes.common import ERROR
+    from walkassist_ros.nodes.diagnostics import ERROR
     r = _Rig(ctx, [Parameter('start.from_odom', value=False), Parameter('goal.enabled', value=True)])
     try:
         assert r.spin_until(lambda: len(r.got) == 1)
@@ -306,7 +306,7 @@ def _boom(*args: object, **kw: object) -> None:
 def test_an_exception_in_the_goal_callback_is_reported_and_the_node_goes_on(
         rig: _Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     """plan_route raising in goal_pose: an ERROR diagnostic and one log line; the next goal plans."""
-    from walkassist_ros.nodes.common import ERROR, OK
+    from walkassist_ros.nodes.diagnostics import ERROR, OK
     monkeypatch.setattr(Guidance, 'plan_route', _boom)
     rig.goal(3.0, 4.0, math.pi / 2)
     assert rig.spin_until(lambda: rig.status('goal_pose callback')[0] == ERROR)
@@ -321,7 +321,7 @@ def test_an_exception_in_the_goal_callback_is_reported_and_the_node_goes_on(
 def test_an_exception_in_the_odom_callback_is_reported(ctx: rclpy.context.Context,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     """plan_route raising when odom arrives for a waiting goal: ERROR, and the node goes on."""
-    from walkassist_ros.nodes.common import ERROR
+    from walkassist_ros.nodes.diagnostics import ERROR
     r = _Rig(ctx, [])
     try:
         r.spin_until(lambda: r.odom_pub.get_subscription_count() > 0)
@@ -342,7 +342,7 @@ def test_an_exception_in_the_odom_callback_is_reported(ctx: rclpy.context.Contex
 def test_an_exception_in_the_parameter_callback_is_reported(ctx: rclpy.context.Context,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """plan_route raising after a goal parameter change: the set succeeds, ERROR diagnostic, node goes on."""
-    from walkassist_ros.nodes.common import ERROR
+    from walkassist_ros.nodes.diagnostics import ERROR
     r = _Rig(ctx, [Parameter('start.from_odom', value=False), Parameter('goal.enabled', value=True)])
     try:
         assert r.spin_until(lambda: len(r.got) == 1)

@@ -13,14 +13,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from process_rig import ProcessGraph  # type: ignore[import-not-found]
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
+from process_rig import ProcessGraph  # type: ignore[import-not-found]
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.control.params import load_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import torque_command
-from walkassist_ros.nodes.common import to_sec, to_time_msg, yaw_quaternion
+from walkassist_ros.nodes.checks import to_sec, to_time_msg, yaw_quaternion
 
 GOVERNOR = 'mock_hardware: governor'
 

@@ -15,7 +15,7 @@ from test_controller import START, Harness, run_harness  # noqa: E402
 from walkassist_ros.control.params import ProgressParams  # noqa: E402
 from walkassist_ros.control.progress import MESSAGES, STOP_TEXT  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.common import yaw_quaternion  # noqa: E402
+from walkassist_ros.nodes.checks import yaw_quaternion  # noqa: E402
 
 P = ProgressParams()
 

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import CanDriver, parse_torque_command, torque_command
-from walkassist_ros.nodes.common import to_sec
+from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
 from walkassist_ros.nodes.sources import ForceSample, ForceSource, ImuSample, ImuSource, WheelDrive, WheelSample

@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from walkassist_ros.control.errors import ParameterError  # noqa: E402
 from walkassist_ros.control.params import Config  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.common import to_time_msg, yaw_quaternion  # noqa: E402
+from walkassist_ros.nodes.checks import to_time_msg, yaw_quaternion  # noqa: E402
 from walkassist_ros.nodes.mpc_controller import MpcController  # noqa: E402
 from walkassist_ros.nodes.planner import Planner  # noqa: E402
 

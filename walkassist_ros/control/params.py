@@ -107,7 +107,7 @@ _TWO_PI = 2.0 * math.pi
 #: The bounds of every numeric parameter of the Config, by dotted name (``tf_search``: each end).
 #: They hold every value used in config/, test/ and docs/, and are finite so that no parameter can ask
 #: the guidance for an unbounded amount of work or memory (the search sizes) or for a non-finite
-#: number (masses, gains, times). The node descriptors (``nodes/common.config_param_specs``) use them.
+#: number (masses, gains, times). The node descriptors (``nodes/params.config_param_specs``) use them.
 #: cost_samples stops at 200: its Gauss-Legendre rule is computed once per value (an eigenvalue
 #: problem of that size, about 0.5 s at 1000 on the robot PC) and it integrates a quintic's speed.
 BOUNDS: dict[str, Bound] = {

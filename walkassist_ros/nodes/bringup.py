@@ -26,7 +26,7 @@ from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.common import spin_nodes
+from walkassist_ros.nodes.spin import spin_nodes
 
 __all__ = ['DEFAULT_NODES', 'NODES', 'build_nodes', 'main', 'parse_args']
 

@@ -88,24 +88,14 @@ from walkassist_ros.nodes.can_sources import (
     can_settings,
     command_cycle,
 )
+from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    WARN,
-    Diagnostics,
-    ParamSpec,
-    check_fresh,
-    declare_parameters,
-    install_validator,
-    now_sec,
-    run_node,
-    to_sec,
-    to_time_msg,
-)
+from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
 from walkassist_ros.nodes.governor import GOVERNOR_ROBOT_SPECS, GOVERNOR_SPECS, GovernorReport, governor_from_values
+from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
 from walkassist_ros.nodes.sensor_node import SampleGate
 from walkassist_ros.nodes.sources import WheelDrive, WheelSample
+from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['REPEAT_GUARD', 'CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command',
            'timing_check', 'torque_command']

@@ -60,7 +60,8 @@ from walkassist_ros.can.driver import (
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES, FORCE, SLOPE, Protocol, default_dbc
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.common import ERROR, OK, WARN, Diagnostics, ParamSpec
+from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
+from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
 
 __all__ = [

@@ -34,7 +34,7 @@ from walkassist_ros.can.driver import BUS, Fault, Level, WheelReading
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.common import ParamSpec
+from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sources import WheelSample
 
 __all__ = ['DRIVE_PROTOCOLS', 'Cia402Link', 'Cia402WheelDrive', 'cia402_config', 'drive_emulation_specs',

@@ -32,9 +32,11 @@ from geometry_msgs.msg import WrenchStamped
 from walkassist_ros.can.protocol import FORCE
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_sources import CanForceSource, bus_param_specs
-from walkassist_ros.nodes.common import ParamSpec, run_node, to_time_msg
+from walkassist_ros.nodes.checks import to_time_msg
+from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sensor_node import SensorNode
 from walkassist_ros.nodes.sources import ForceSample, ForceSource
+from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['ForceSensor', 'main', 'wrench_message']
 

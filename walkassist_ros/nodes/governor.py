@@ -16,7 +16,8 @@ from typing import Any
 
 from walkassist_ros.control.params import Mode
 from walkassist_ros.control.safety import GovernorParams, SafetyGovernor
-from walkassist_ros.nodes.common import OK, WARN, Diagnostics, ParamSpec
+from walkassist_ros.nodes.diagnostics import OK, WARN, Diagnostics
+from walkassist_ros.nodes.params import ParamSpec
 
 __all__ = ['GOVERNOR_ROBOT_SPECS', 'GOVERNOR_SPECS', 'GovernorReport', 'governor_from_values']
 

@@ -96,29 +96,22 @@ from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
 from walkassist_ros.nodes.can_sources import ExecutorWaker, bus_param_specs, can_settings
+from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg, yaw_quaternion
 from walkassist_ros.nodes.cia402_drive import cia402_config, drive_emulation_specs
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    WARN,
-    Diagnostics,
+from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
+from walkassist_ros.nodes.force_sensor import wrench_message
+from walkassist_ros.nodes.governor import GOVERNOR_SPECS, GovernorReport, governor_from_values
+from walkassist_ros.nodes.params import (
     ParamSpec,
-    check_fresh,
     config_from_values,
     config_param_specs,
     declare_parameters,
     install_validator,
-    now_sec,
     parameter_values,
-    run_node,
-    to_sec,
-    to_time_msg,
-    yaw_quaternion,
 )
-from walkassist_ros.nodes.force_sensor import wrench_message
-from walkassist_ros.nodes.governor import GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
+from walkassist_ros.nodes.spin import run_node
 from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
 from walkassist_ros.sim.plant import Plant, PlantState
 from walkassist_ros.sim.plant_params import PLANT_PARAMS, plant_from_values

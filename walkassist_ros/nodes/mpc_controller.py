@@ -67,30 +67,27 @@ from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.progress import Level
 from walkassist_ros.control.slope import SlopeEstimator
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    STALE,
-    WARN,
-    Diagnostics,
-    ParamSpec,
+from walkassist_ros.nodes.checks import (
     check_finite,
     check_fresh,
+    now_sec,
+    quaternion_yaw,
+    to_sec,
+    to_time_msg,
+    yaw_quaternion,
+)
+from walkassist_ros.nodes.diagnostics import ERROR, OK, STALE, WARN, Diagnostics, make_status
+from walkassist_ros.nodes.odom_tf import OdomTfBroadcaster, make_odom_tf
+from walkassist_ros.nodes.params import (
+    ParamSpec,
     config_cross_check,
     config_from_values,
     config_param_specs,
     declare_parameters,
     install_validator,
-    make_status,
-    now_sec,
     parameter_values,
-    quaternion_yaw,
-    run_node,
-    to_sec,
-    to_time_msg,
-    yaw_quaternion,
 )
-from walkassist_ros.nodes.odom_tf import OdomTfBroadcaster, make_odom_tf
+from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
 

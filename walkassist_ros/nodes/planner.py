@@ -40,26 +40,18 @@ from walkassist_ros.control.errors import ControlError, ParameterError
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.path import Pose2D, StaticPath
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    STALE,
-    WARN,
-    Diagnostics,
+from walkassist_ros.nodes.checks import check_finite, check_fresh, now_sec, quaternion_yaw, yaw_quaternion
+from walkassist_ros.nodes.diagnostics import ERROR, OK, STALE, WARN, Diagnostics
+from walkassist_ros.nodes.params import (
     ParamSpec,
-    check_finite,
-    check_fresh,
     config_cross_check,
     config_from_values,
     config_param_specs,
     declare_parameters,
     install_validator,
-    now_sec,
     parameter_values,
-    quaternion_yaw,
-    run_node,
-    yaw_quaternion,
 )
+from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['NODE_SPECS', 'Planner', 'main', 'route_message']
 

@@ -42,7 +42,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from walkassist_ros.bag import BagError, Writer, message_class
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import OK, WARN, Diagnostics, ParamSpec, declare_parameters, run_node
+from walkassist_ros.nodes.diagnostics import OK, WARN, Diagnostics
+from walkassist_ros.nodes.params import ParamSpec, declare_parameters
+from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['DEFAULT_TOPICS', 'WALKER_TYPES', 'Recorder', 'RecordResult', 'default_output', 'main', 'record']
 

@@ -23,15 +23,9 @@ from rclpy.node import Node
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.can_sources import CanAttachment, can_settings
-from walkassist_ros.nodes.common import (
-    ERROR,
-    OK,
-    Diagnostics,
-    ParamSpec,
-    declare_parameters,
-    install_validator,
-    now_sec,
-)
+from walkassist_ros.nodes.checks import now_sec
+from walkassist_ros.nodes.diagnostics import ERROR, OK, Diagnostics
+from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
 
 __all__ = ['SampleGate', 'SensorNode']
 

@@ -182,7 +182,7 @@ def write_session(session: Any, path: str | os.PathLike[str], *, overwrite: bool
 
     from walkassist_ros.bag.writer import Writer
     from walkassist_ros.nodes import topics
-    from walkassist_ros.nodes.common import yaw_quaternion
+    from walkassist_ros.nodes.checks import yaw_quaternion
 
     wheels, truth = f'/{topics.WHEEL_STATES}', f'/{topics.GROUND_TRUTH}'
     with Writer(path, overwrite=overwrite) as writer:

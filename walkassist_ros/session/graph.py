@@ -39,7 +39,7 @@ from rclpy.parameter import Parameter
 from walkassist_ros.control.params import Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.common import quaternion_yaw, to_sec
+from walkassist_ros.nodes.checks import quaternion_yaw, to_sec
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.sim.walk import SCENARIOS, STALL_HOLD, Scenario
 

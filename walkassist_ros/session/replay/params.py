@@ -24,8 +24,8 @@ from walkassist_ros.session.replay.errors import ReplayError
 
 def controller_specs() -> dict[str, Any]:
     """The controller's parameter specs by name (the library Config's and the node's own)."""
-    from walkassist_ros.nodes.common import config_param_specs
     from walkassist_ros.nodes.mpc_controller import NODE_SPECS
+    from walkassist_ros.nodes.params import config_param_specs
 
     return {s.name: s for s in (*config_param_specs(), *NODE_SPECS)}
 
@@ -119,7 +119,7 @@ def read_parameters(reader: Reader, found: Mapping[str, str], ns: str,
                     params: str | os.PathLike[str] | None) -> ReplayParams:
     """The controller's parameters for the replay of ``reader``'s session (see the module docstring)."""
     from walkassist_ros.control.params import load_config
-    from walkassist_ros.nodes.common import config_param_specs
+    from walkassist_ros.nodes.params import config_param_specs
 
     specs = controller_specs()
     values: dict[str, Any] = {name: spec.default for name, spec in specs.items()}

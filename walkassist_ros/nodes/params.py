@@ -1,80 +1,17 @@
-"""Shared plumbing of the walker's nodes: parameters, validation, diagnostics, freshness, time, main.
-
-The nodes are thin shells over ``walkassist_ros.control`` / ``walkassist_ros.sim``;
-this module holds what every shell needs, so that none of them repeats it.
-The API below is stable (other nodes import it):
-
-Parameters
-    ``ParamSpec(name, default, description, unit='', low=None, high=None, choices=(), check=None,
-    read_only=False)``
-        one parameter: typed default (float/int/bool/str/list), description, unit
-        (appended to the description as ``[unit]``), an inclusive range (becomes a
-        FloatingPointRange / IntegerRange), string choices, and an optional
-        ``check(value) -> reason | None``.
-    ``declare_parameters(node, specs) -> dict[str, value]``
-        declares each with a ParameterDescriptor (YAML overrides win) and returns the values.
-    ``install_validator(node, specs, cross_check=None, on_change=None) -> ParameterValidator``
-        an ``add_on_set_parameters_callback`` that refuses a bad value with a reason
-        (type, range, choices, ``check``, then ``cross_check(all_values) -> reason | None``
-        over the proposed full set); the old value stays. ``on_change(changed_values)``
-        runs after a successful set (``add_post_set_parameters_callback``).
-    ``parameter_values(node, names) -> dict``  current values by name.
-    ``config_param_specs(config=None, prefix='') -> list[ParamSpec]``
-        the library's :class:`~walkassist_ros.control.params.Config` (robot.*, guidance.*,
-        mode, terrain.*) as specs with units and ranges.
-    ``config_from_values(values, prefix='') -> Config``  back to a Config (raises ParameterError).
-    ``config_cross_check(prefix='')``  a ``cross_check`` that builds the Config and
-        returns the library's ParameterError text as the reason.
-
-Diagnostics
-    ``Diagnostics(node, hardware_id='', *, period=1.0)``  a DiagnosticArray publisher on /diagnostics,
-        as diagnostic_updater publishes: every status carries ``hardware_id`` (default: the node's
-        name), and all statuses go out at least once per ``period`` [s, node clock] besides on change.
-        ``set(what, level, message, values=None) -> bool`` keeps the status
-        ``'<node>: <what>'`` and publishes at once when its level or message changed
-        (returns True then; cheap otherwise); ``publish()`` publishes all statuses;
-        ``level(what)``, ``message(what)``, ``statuses()``.
-        Levels: ``OK, WARN, ERROR, STALE`` (module constants, bytes as in DiagnosticStatus).
-    ``make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus``.
-
-Input checks (each returns ``None`` when fine, else the reason as a string)
-    ``check_finite(what, values)``, ``check_range(what, value, low, high)``,
-    ``check_fresh(what, stamp, now, max_age, max_future=FUTURE_TOLERANCE)`` (age of a header
-    stamp by the node's clock: a zero stamp, an age above ``max_age`` s or a stamp more than
-    ``max_future`` s in the future are refused; the reason names the bound, not the age),
-    ``stamp_age(stamp, now) -> float`` s.
-
-Time
-    ``to_sec(t) -> float`` (builtin_interfaces/Time, rclpy Time or Duration),
-    ``to_time_msg(seconds) -> builtin_interfaces/Time``, ``now_sec(node) -> float``;
-    ``yaw_quaternion(theta) -> (x, y, z, w)``, ``quaternion_yaw(x, y, z, w) -> theta`` [rad].
-
-Main
-    ``run_node(node_cls, args=None, executor_cls=SingleThreadedExecutor) -> int``
-        ``rclpy.init(args)``, spin ``node_cls()`` until Ctrl-C or external shutdown,
-        destroy and shut down cleanly. ``spin_nodes(nodes, executor, context)``
-        does the same for several nodes already built.
-"""
+"""Node parameters: typed specs with descriptors, declaration and validation, the library Config as parameters."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import (
@@ -88,30 +25,9 @@ from walkassist_ros.control.params import (
     RobotParams,
     config_from_mapping,
 )
-from walkassist_ros.nodes import topics
 
-__all__ = [
-    'DIAGNOSTICS_QOS', 'ERROR', 'OK', 'STALE', 'WARN',
-    'Diagnostics', 'ParamSpec', 'ParameterValidator',
-    'check_finite', 'check_fresh', 'check_range', 'config_cross_check', 'config_from_values',
-    'config_param_specs', 'declare_parameters', 'install_validator', 'make_status', 'now_sec',
-    'parameter_values', 'quaternion_yaw', 'run_node', 'spin_nodes', 'stamp_age', 'to_sec', 'to_time_msg',
-    'yaw_quaternion',
-]
-
-OK: bytes = DiagnosticStatus.OK
-WARN: bytes = DiagnosticStatus.WARN
-ERROR: bytes = DiagnosticStatus.ERROR
-STALE: bytes = DiagnosticStatus.STALE
-_LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
-
-#: /diagnostics: reliable, keep the last 10, volatile (as diagnostic_updater does).
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-
-# ---------------------------------------------------------------------------------------------
-# Parameters
-# ---------------------------------------------------------------------------------------------
+__all__ = ['ParamSpec', 'ParameterValidator', 'config_cross_check', 'config_from_values', 'config_param_specs',
+           'declare_parameters', 'install_validator', 'parameter_values']
 
 _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -293,6 +209,8 @@ _ROBOT_META: dict[str, str] = {
     'half_track': 'half the distance b between the wheels',
     'gravity': 'gravitational acceleration g',
 }
+
+
 _GUIDANCE_META: dict[str, str] = {
     'period': 'MPC period dt (the guidance step runs every period on the node clock)',
     'v_bar': 'desired walking speed v_bar',
@@ -323,6 +241,8 @@ _GUIDANCE_META: dict[str, str] = {
     'max_route_length': 'longest route planned or followed, and farthest a waypoint may be from the walker',
     'step_budget': 'longest computation of a guidance step (at most the period); past it the step brakes',
 }
+
+
 _PROGRESS_META: dict[str, str] = {
     'min_advance': 'progress monitor: the distance to go must fall by this much to count as progress',
     'stall_warn': 'progress monitor: pushed time without progress that warns',
@@ -338,6 +258,8 @@ _PROGRESS_META: dict[str, str] = {
     'arrival_time': 'progress monitor: pushed time for which a late arrival warns',
     'on_error': "progress monitor's action at ERROR: 'stop' (brake, hold until a new route or pose) or 'report'",
 }
+
+
 _LOAD_META: dict[str, str] = {
     'enabled': "estimate the walker's effective mass online (docs/load.md); false: robot.mass throughout",
     'max_payload': 'largest mass beyond robot.mass the load estimate may reach',
@@ -352,6 +274,8 @@ _LOAD_META: dict[str, str] = {
     'max_gap': 'longest interval between two samples of a window (longer: the window restarts)',
     'reset_residual': 'residuals beyond this many load.noise in two windows in a row reset P (the load changed)',
 }
+
+
 _TERRAIN_META: dict[str, tuple[Any, str]] = {
     'kind': ('sigmoid', 'terrain kind'),
     'height': (0.3, 'sigmoid slope height'),
@@ -359,6 +283,8 @@ _TERRAIN_META: dict[str, tuple[Any, str]] = {
     'center': (3.0, 'sigmoid centre along y'),
     'file': ('', "CSV of surveyed y,z points for kind 'table' (relative to the config directory)"),
 }
+
+
 _TERRAIN_KINDS = ('sigmoid', 'flat', 'table')
 
 
@@ -475,303 +401,3 @@ def config_cross_check(prefix: str = '') -> Callable[[dict[str, Any]], str | Non
             return f'invalid configuration: {err}'
         return None
     return check
-
-
-# ---------------------------------------------------------------------------------------------
-# Diagnostics
-# ---------------------------------------------------------------------------------------------
-
-def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any] | None = None,
-                hardware_id: str = '') -> DiagnosticStatus:
-    """A DiagnosticStatus; values become KeyValue strings (floats with 6 significant digits)."""
-    kvs = []
-    for key, value in (values or {}).items():
-        text = f'{value:.6g}' if isinstance(value, float) else str(value)
-        kvs.append(KeyValue(key=str(key), value=text))
-    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id, values=kvs)
-
-
-class Diagnostics:
-    """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and each period.
-
-    As diagnostic_updater does: each status has a ``hardware_id`` (the one given, else the node's
-    name), and a timer on the node's clock publishes all statuses every ``period`` s (1 s,
-    diagnostic_updater's default), besides the publications on change, so that a late listener or
-    diagnostic_aggregator sees every status within a period and never marks a quiet node stale.
-    On simulated time the period is simulated too (deterministic under replay). ``period=None``:
-    no timer, for a node whose own timer calls ``publish()`` once a second.
-
-    ``set`` is cheap when nothing changed (no message is built until ``publish``), so a node
-    may call it at its sample rate. Messages are meant to be stable (a reason, not a
-    measurement: ages and counts go in ``values``), and faults stay readable even when they
-    are not: a change of level publishes at once, a change of message at the same level only
-    if the last publication is ``min_interval`` [s, wall] old, else it goes out with the next
-    ``set`` or ``publish`` after that; such a change is also logged at most once per
-    ``log_interval`` [s, wall] per status (level changes are always logged).
-    """
-
-    def __init__(self, node: Node, hardware_id: str = '', *, min_interval: float = 0.1,
-                 log_interval: float = 5.0, period: float | None = 1.0) -> None:
-        """Create the /diagnostics publisher of ``node`` and its ``period`` [s] timer."""
-        self._node = node
-        self._hardware_id = hardware_id or node.get_name()
-        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self._state: dict[str, tuple[bytes, str, Mapping[str, Any] | None]] = {}
-        self._min_interval = min_interval
-        self._log_interval = log_interval
-        self._last_publish = -math.inf
-        self._pending = False
-        self._logged: dict[str, float] = {}
-        #: Publications made and changes that waited for the rate limit.
-        self.published = 0
-        self.deferred = 0
-        if period is not None:
-            if not (math.isfinite(period) and period > 0.0):
-                msg = f'diagnostics period must be > 0 s, got {period!r}'
-                raise ValueError(msg)
-            node.create_timer(period, self.publish)
-
-    @property
-    def hardware_id(self) -> str:
-        """The hardware_id of every status."""
-        return self._hardware_id
-
-    def name(self, what: str) -> str:
-        """The status name for ``what``."""
-        return f'{self._node.get_name()}: {what}'
-
-    def set(self, what: str, level: bytes, message: str, values: Mapping[str, Any] | None = None) -> bool:
-        """Keep the status of ``what``; publish if its level or message changed (rate-limited, see the class)."""
-        old = self._state.get(what)
-        self._state[what] = (level, message, dict(values) if values else None)
-        changed = old is None or old[0] != level or old[1] != message
-        now = time.monotonic()
-        if changed:
-            if old is None or old[0] != level or now - self._last_publish >= self._min_interval:
-                self.publish()
-            else:
-                self._pending = True
-                self.deferred += 1
-            self._log(what, old, level, message, now)
-        elif self._pending and now - self._last_publish >= self._min_interval:
-            self.publish()
-        return changed
-
-    def _log(self, what: str, old: tuple[bytes, str, Any] | None, level: bytes, message: str, now: float) -> None:
-        same_level = old is not None and old[0] == level
-        if same_level and now - self._logged.get(what, -math.inf) < self._log_interval:
-            return
-        if level in (WARN, ERROR):
-            self._logged[what] = now
-            self._node.get_logger().warning(f'{what}: {_LEVEL_NAMES[level]} {message}')
-        elif old is not None and old[0] in (WARN, ERROR, STALE):
-            self._logged[what] = now
-            self._node.get_logger().info(f'{what}: recovered ({message})')
-
-    def level(self, what: str) -> bytes | None:
-        """Current level of ``what`` (None if never set)."""
-        state = self._state.get(what)
-        return None if state is None else state[0]
-
-    def message(self, what: str) -> str | None:
-        """Current message of ``what`` (None if never set)."""
-        state = self._state.get(what)
-        return None if state is None else state[1]
-
-    def statuses(self) -> list[DiagnosticStatus]:
-        """All current statuses as messages."""
-        return [make_status(self.name(what), level, message, values, self._hardware_id)
-                for what, (level, message, values) in self._state.items()]
-
-    def publish(self) -> None:
-        """Publish all statuses in one DiagnosticArray stamped with the node's clock."""
-        if not self._state:
-            return
-        msg = DiagnosticArray()
-        msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = self.statuses()
-        self._pub.publish(msg)
-        self._last_publish = time.monotonic()
-        self._pending = False
-        self.published += 1
-
-
-# ---------------------------------------------------------------------------------------------
-# Input checks and time
-# ---------------------------------------------------------------------------------------------
-
-def to_sec(t: TimeMsg | Time | Duration) -> float:
-    """Seconds of a builtin_interfaces/Time, an rclpy Time or an rclpy Duration."""
-    if type(t) is TimeMsg:
-        return float(t.sec) + float(t.nanosec) * 1e-9
-    if isinstance(t, Time):
-        return t.nanoseconds * 1e-9
-    if isinstance(t, Duration):
-        return t.nanoseconds * 1e-9
-    return float(t.sec) + float(t.nanosec) * 1e-9
-
-
-def to_time_msg(seconds: float) -> TimeMsg:
-    """builtin_interfaces/Time of ``seconds`` (>= 0, finite)."""
-    if not (math.isfinite(seconds) and seconds >= 0.0):
-        msg = f'time must be finite and >= 0 s, got {seconds!r}'
-        raise ValueError(msg)
-    ns = int(round(seconds * 1e9))
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by theta [rad] about z."""
-    return 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta)
-
-
-def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Yaw [rad] of a quaternion (ZYX convention)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def now_sec(node: Node) -> float:
-    """The node's clock (sim time if use_sim_time), s.
-
-    Read from the clock's handle (what ``Clock.now()`` reads) without building an rclpy
-    Time: this is called several times per 5 ms sample.
-    """
-    return node.get_clock().handle.get_now().nanoseconds * 1e-9
-
-
-def stamp_age(stamp: TimeMsg, now: float | Time) -> float:
-    """Age of a header stamp at ``now`` (s, or an rclpy Time), s; negative if the stamp is in the future."""
-    now_s = to_sec(now) if isinstance(now, Time) else float(now)
-    return now_s - to_sec(stamp)
-
-
-#: How far [s] a stamp may lie ahead of the receiving node's clock (clock skew, a /clock message
-#: a tick late on simulated time) before the message is refused as stamped in the future.
-FUTURE_TOLERANCE = 0.02
-
-
-def check_fresh(what: str, stamp: TimeMsg, now: float | Time, max_age: float,
-                max_future: float = FUTURE_TOLERANCE) -> str | None:
-    """None if the stamp is set, at most ``max_age`` s old and at most ``max_future`` s ahead, else why.
-
-    The reason is stable (it names the bound, not the age: ``stamp_age`` gives that), so that a
-    diagnostic built from it does not change with every message.
-    """
-    if stamp.sec == 0 and stamp.nanosec == 0:
-        return f'{what}: message has no stamp'
-    age = stamp_age(stamp, now)
-    if age > max_age:
-        return f'{what}: stale (older than {max_age:.3f} s)'
-    if age < -max_future:
-        return f'{what}: stamped in the future (more than {max_future:.3f} s ahead)'
-    return None
-
-
-def check_finite(what: str, values: Iterable[float]) -> str | None:
-    """None if every value is a finite number, else why."""
-    for i, value in enumerate(values):
-        if not math.isfinite(value):
-            return f'{what}: value {i} is not finite ({value!r})'
-    return None
-
-
-def check_range(what: str, value: float, low: float, high: float) -> str | None:
-    """None if ``low <= value <= high`` (and finite), else why."""
-    if not math.isfinite(value):
-        return f'{what}: not finite ({value!r})'
-    if value < low or value > high:
-        return f'{what}: {value:.6g} out of range [{low:.6g}, {high:.6g}]'
-    return None
-
-
-# ---------------------------------------------------------------------------------------------
-# Main helpers
-# ---------------------------------------------------------------------------------------------
-
-def spin_nodes(nodes: Sequence[Node], executor: rclpy.executors.Executor,
-               context: rclpy.context.Context | None = None) -> int:
-    """Spin ``nodes`` on ``executor`` until Ctrl-C or external shutdown; clean up; return 0.
-
-    A loop of ``spin_once`` with a timeout rather than ``spin()``: rclpy's EventsExecutor holds
-    the interpreter lock in ``spin()`` while idle (the CAN nodes' receive threads would never
-    run) and does not return on Ctrl-C; the loop works on every executor.
-    """
-    ctx = context if context is not None else nodes[0].context if nodes else None
-    try:
-        for node in nodes:
-            executor.add_node(node)
-        while ctx is None or ctx.ok():
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except Exception:
-                if ctx is not None and not ctx.ok():
-                    break  # shut down (Ctrl-C) while taking a message: that is the way out
-                raise
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        if context is None:
-            rclpy.try_shutdown()
-        else:
-            rclpy.try_shutdown(context=context)
-    return 0
-
-
-def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
-             executor_cls: Callable[..., rclpy.executors.Executor] = SingleThreadedExecutor) -> int:
-    """``main()`` of a node: rclpy.init(args), spin ``node_cls()``, clean shutdown; exit code.
-
-    The node script's error boundary: a bad input (a parameter file rcl cannot parse, a
-    parameter the node refuses, an invalid name) is one line on stderr and exit code 2;
-    an unexpected error is one line with the hint ``--verbose for the traceback`` (the
-    traceback follows when ``--verbose`` is among the arguments before ``--ros-args``),
-    exit code 1.
-    """
-    import re
-    import sys
-    import traceback
-
-    import rclpy.exceptions
-    from rclpy._rclpy_pybind11 import RCLError
-
-    argv = list(sys.argv[1:] if args is None else args)
-    verbose = '--verbose' in (argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv)
-    name = re.sub(r'(?<!^)(?=[A-Z])', '_', getattr(node_cls, '__name__', 'node')).lower()
-
-    def fail(text: str, code: int) -> int:
-        if verbose and code == 1:
-            traceback.print_exc()
-        text = ' '.join(re.sub(r', at \S+:\d+', '', text).split())
-        hint = ' (--verbose for the traceback)' if code == 1 and not verbose else ''
-        print(f'{name}: {"error" if code == 2 else "internal error"}: {text}{hint}', file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return code
-
-    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
-    for i, arg in enumerate(ros_args[:-1]):
-        if arg == '--params-file':  # parsed here first: rcl would log a second line about it
-            from walkassist_ros.rosparams import parse_file
-
-            try:
-                parse_file(ros_args[i + 1])
-            except ParameterError as err:
-                return fail(f'cannot start: {err}', 2)
-    try:
-        rclpy.init(args=None if args is None else list(args))
-    except RCLError as err:
-        return fail(f'cannot start: {err}', 2)
-    try:
-        node = node_cls()
-    except (ParameterError, rclpy.exceptions.ParameterException, rclpy.exceptions.InvalidParameterException,
-            rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException,
-            rclpy.exceptions.NameValidationException) as err:
-        return fail(f'cannot start: {err}', 2)
-    except Exception as err:  # noqa: BLE001 - the boundary
-        return fail(f'cannot start: {type(err).__name__}: {err}', 1)
-    try:
-        return spin_nodes([node], executor_cls())
-    except Exception as err:  # noqa: BLE001 - the boundary
-        return fail(f'{type(err).__name__}: {err}', 1)
