@@ -1,15 +1,10 @@
 """Odometry from the wheel encoders' positions, the heading aided by a yaw-rate gyro, with its covariance.
 
 The walker's pose on the slope, x, y [m] (horizontal, frame odom), z [m] (from the map) and the
-heading theta [rad], comes from the *positions* of the two wheels (encoder counts, as the drives
-report them), not from their speeds: the pose after k samples is then a function of the counts
-of sample k alone, up to the path between samples, so the counts' rounding never accumulates
-(diff_drive_controller's default, ``position_feedback``). Integrating the speeds instead adds
-each sample's speed error; with speeds that are themselves count differences over a window
-shorter than the sample interval (a drive at 200 Hz read through 100 Hz CAN frames) that error
-is a random walk, measured at 0.01 rad of heading over the S-shaped route. The speeds are used
-only where positions are missing or implausible. Where an IMU gives the yaw rate (sensor_msgs/Imu
-``angular_velocity.z``), a small Kalman filter fuses it with the wheels' heading change.
+heading theta [rad], comes from the *positions* of the two wheels (encoder counts), so the counts'
+rounding never accumulates; the speeds are used only where positions are missing or implausible.
+Where an IMU gives the yaw rate [rad/s], a small Kalman filter fuses it with the wheels' heading
+change. Why positions, the diagnostics and the measured errors: docs/nodes.md, "Odometry".
 
 Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; wheel radius r
 [m], half track b [m]; phi_i [rad] the wheel positions, w_i [rad/s] the wheel speeds, i = r, l):

@@ -1,58 +1,31 @@
 """The progress monitor: does the walker progress along its route while the user pushes?
 
-The guidance of Section VI plans from the measured state to the current waypoint every
-period, and when the model is wrong (an unknown load, issue 14) it may never get there:
-brakes cannot add energy, so where the push cannot move the load the MPC's best is K = 0
-and the walker stands under a push, starting over and over (START), its planned arrival
-receding. :class:`ProgressMonitor` watches the guidance's measurements and outputs and
-says so, as a :class:`Verdict` (OK, WARN, ERROR) with a stable message, the time the
-condition began and the figures behind it. The guidance acts on it
-(:meth:`walkassist_ros.control.guidance.Guidance.step`): at ERROR it stops (brakes to a
-standstill and holds, Action.STALLED) until a new route or pose; off the path it
-re-plans from the current pose.
+When the model is wrong (an unknown load) the guidance of Section VI may never reach its
+waypoint: brakes cannot add energy, so where the push cannot move the load the MPC's best is
+K = 0 and the walker stands under a push, START after START. :class:`ProgressMonitor` watches
+the guidance's measurements and outputs and says so, as a :class:`Verdict` (OK, WARN, ERROR)
+with a stable message, the time the condition began and the figures behind it. The guidance
+acts on it (:meth:`walkassist_ros.control.guidance.Guidance.step`): at ERROR it brakes to a
+standstill and holds (Action.STALLED) until a new route or pose; off the path it re-plans.
 
-The quantities (SI units; x, y in the world's planar frame, REP 103):
+The quantities (SI units; x, y in the world's planar frame, REP 103): the reference path
+(from the pose at the route's first step through every waypoint, each piece the arc or line
+leaving the previous pose along its planar heading); the distance to go D [m]; the cross-track
+error e [m]; pushed time [s] (periods in which F >= force_tol [N] and the guidance guides,
+starts or holds: every timer runs on it, so a pause never counts).
 
-- The reference path: from the walker's pose at the first step of the route, through
-  every waypoint in order; each piece is the circular arc (or line) that leaves the
-  previous pose along its planar heading phi = planar_direction(theta, z'(y)) and ends at
-  the next waypoint. For a route of the static planner (Section IV-A) these are its arcs
-  and line exactly.
-- Distance to go D [m]: the straight distance from the walker to the current waypoint
-  plus the reference length of the pieces after it. Nominally it falls at about the
-  walking speed.
-- Cross-track error e [m]: the distance from the walker to the nearest reference piece.
-- Pushed time [s]: time of the periods in which the user pushes (F >= F_tol, the
-  guidance's force_tol) and the guidance guides, starts or holds (not released, invalid,
-  idle or at the goal); the time from one step to the next counts when the user pushed at
-  the first (as at most two periods). Every timer below runs on pushed time only, so that a
-  pause (the user lets go) never counts as a stall.
-
-The criteria (parameters ``progress.*``, :class:`~walkassist_ros.control.params.ProgressParams`):
-
-- stall: D has not fallen by ``min_advance`` for ``stall_warn`` s of pushed time: WARN;
-  for ``stall_error`` s: ERROR. (The stall is timed from the first step after the last one
-  from which D has since fallen by min_advance: from when the walker came within
-  min_advance of the least distance it reached.) (While the guidance holds under a push, HOLD, the message
-  says that the push cannot move the walker.)
-- regress (moving away from the waypoint): D exceeds its smallest value on this route by
-  ``regress_warn`` m: WARN; by ``regress_error`` m: ERROR.
-- off the path: e above ``off_path_warn`` m: WARN, and the guidance re-plans from the
-  current pose (at most ``max_replans`` times a route); above ``off_path_error`` m, or off
-  the path again with no re-plan left: ERROR.
-- repeated starts: more than ``max_restarts`` entries into START from GUIDE (the walker
-  slowed below v_tol under a push; a start after a release or a hold does not count)
-  within ``restart_window`` s of pushed time: WARN.
-- arrival receding: the planned arrival at the goal, t + t_f + (reference length after
-  the current waypoint) / v_bar [s], has been more than ``arrival_slip`` s later than the
-  earliest one planned on this route for ``arrival_time`` s of pushed time: WARN. (The
-  plan's t_f alone is no measure: a walker faster than v_bar gets slow plans for a few
-  periods, their t_f up to minutes, while it walks on well.)
+The criteria (``progress.*``, :class:`~walkassist_ros.control.params.ProgressParams`): stall
+(D not fallen by ``min_advance`` [m] for ``stall_warn`` / ``stall_error`` [s]), regress (D above
+its least by ``regress_warn`` / ``regress_error`` [m]), off the path (e above ``off_path_warn``
+[m]: re-plan, at most ``max_replans``; ``off_path_error`` [m]), repeated starts (more than
+``max_restarts`` within ``restart_window`` [s]: WARN), arrival receding (the planned arrival
+t + t_f + reference after the waypoint / v_bar [s] later than the earliest by ``arrival_slip``
+[s] for ``arrival_time`` [s]: WARN).
 
 The level is the highest criterion's; an ERROR latches until :meth:`ProgressMonitor.reset`
-(a new route, a new pose). A step whose measurement is not finite changes nothing.
-No rclpy here: the nodes publish the verdict (``mpc_controller: progress`` on /diagnostics
-and the guidance_status).
+(a new route, a new pose). A step whose measurement is not finite changes nothing. No rclpy
+here. The thresholds' defaults, the messages and the measured margins: docs/nodes.md,
+"Progress monitor".
 """
 
 from __future__ import annotations

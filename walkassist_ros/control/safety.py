@@ -21,39 +21,24 @@ w_s is ``standstill_speed`` [rad/s]. The holding brake itself is a brake: a hold
 request passes through, and the governor never releases one. A non-finite torque
 gives zero torque and the holding brake.
 
-**Which sample decides.** Every stamp is on one clock (the receiving node's), in
-seconds. A measurement is refused when its stamp is not finite or not newer than
-the freshest one recorded; with ``now=`` (the receiver's clock) it is also refused
-when stamped more than ``max_future`` [s] ahead, and a recorded sample stamped more
-than ``max_future`` ahead of ``now`` (the clock went back) is forgotten first. At a
-command's time t, the freshest speed sample (stamp t_w) decides only when
--max_future <= t - t_w <= speed_max_age; otherwise the speed is unknown. A newer
-sample with a non-finite speed makes the speed unknown from its stamp on.
+**Which sample decides.** Every stamp is on one clock (the receiving node's), in seconds. A
+measurement is refused when its stamp is not finite, not newer than the freshest one recorded,
+or (with ``now=``) more than ``max_future`` [s] ahead. At a command's time t the freshest speed
+sample (stamp t_w) decides only when -max_future <= t - t_w <= speed_max_age [s]; otherwise, or
+after a newer non-finite sample, the speed is unknown.
 
-**The envelope.** On a slope the accelerometer reads the specific force
-f_x = g sin(theta) sin(alpha) + v_dot along the heading (:mod:`walkassist_ros.control.slope`),
-so the gravity torque that law (13) adds per wheel, (1/2) m g r sin(theta) sin(alpha),
-is (1/2) m r (f_x - v_dot). The governor estimates v_dot from the measured wheel
-speeds: finite differences over at least ``MIN_ACCEL_DT`` [s], each saturated at
-+-``accel_max`` [m/s^2], low-pass filtered over ``accel_filter`` [s], starting from the
-first difference after a gap longer than ``speed_max_age``, a non-finite sample or a
-restart (no derivative across those). A slope reading taken while v_dot is unknown
-(the speed unknown at its stamp, or no difference yet) is provisional: it counts with
-v_dot = 0 (the governor holds the walker while the speed is unknown), and the first
-reading with a known v_dot restarts the filters below. f_x, saturated at
-+-(g + accel_max), passes through a filter of the same time constant plus h/2 (h the
-interval of the last finite difference, which lags by that much), so that on flat
-ground the two cancel also while the acceleration changes. With
-s = clamp((filtered f_x - v_dot)/g, -1, 1) low-pass filtered over ``slope_filter`` [s]
-(both filters restart at the first reading after a gap longer than ``slope_max_age``)
-and m the mass the compensation may carry now [kg] (**the load**, below),
+**The envelope.** The accelerometer reads f_x = g sin(theta) sin(alpha) + v_dot [m/s^2] along the
+heading (:mod:`walkassist_ros.control.slope`), so law (13)'s gravity torque per wheel,
+(1/2) m g r sin(theta) sin(alpha), is (1/2) m r (f_x - v_dot). With v_dot [m/s^2] estimated from
+the measured wheel speeds (lag-matched to the filtered f_x), s = clamp((f_x - v_dot)/g, -1, 1)
+filtered over ``slope_filter`` [s] and m the mass the compensation may carry now [kg] (the load,
+below),
 
     g_lo = (1/2) m g r k min(0, s - slope_margin),   g_hi = (1/2) m g r k max(0, s + slope_margin),
 
-with k = 1 while the freshest slope reading (stamp t_a) is at most ``slope_max_age``
-old, then falling linearly to 0 over ``slope_ramp`` [s]. Without a slope reading,
-when t is not finite, or when t_a > t + max_future, G = {0}. A non-finite f_x is
-ignored (the envelope ramps down from the last good reading).
+with k = 1 while the freshest slope reading is at most ``slope_max_age`` [s] old, then falling
+linearly to 0 over ``slope_ramp`` [s]; without a usable slope reading G = {0}. The filters, the
+provisional readings and their restarts: docs/safety_invariant.md, "As formulas".
 
 **The load.** The controller estimates the walker's effective mass (control/load.py) and
 announces each mass a guidance step before it applies it (:meth:`update_mass`, stamped, with

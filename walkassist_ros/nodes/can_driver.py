@@ -1,64 +1,32 @@
 """can_driver: the wheel drives at topic level: torque commands in, wheel states out, every torque governed.
 
 Topic side: subscribes ``wheel_torque_cmd`` (sensor_msgs/JointState, effort N m per wheel by
-name; a 2-entry ``position`` asks for the holding brake) and ``imu`` (sensor_msgs/Imu: the
-forward specific force ``linear_acceleration.x`` [m/s^2] feeds the safety governor's slope
-envelope; only finite messages fresher than ``governor.slope_max_age`` count). A command is
-checked (names, stamped and fresh by ``command_timeout``); a command with a non-finite effort
-gives zero torque and the holding brake *at once* (``command`` ERROR) until the next valid one.
-Publishes ``wheel_states`` (position rad, velocity rad/s, effort N m the drive applies) from
-the drives' feedback, checked (finite, speed within ``max_wheel_speed``), and reports on
-/diagnostics.
+name; a 2-entry ``position`` asks for the holding brake) and ``imu`` (the forward specific force
+``linear_acceleration.x`` [m/s^2] feeds the governor's slope envelope). Publishes
+``wheel_states`` (position rad, velocity rad/s, effort N m the drive applies) from the drives'
+feedback, checked (finite, speed within ``max_wheel_speed`` [rad/s]), and reports on /diagnostics.
 
-**Every torque passes the safety governor** (:mod:`walkassist_ros.control.safety`, parameters
-``governor.*``, ``mode``, ``robot.*``, ``torque_limit``; docs/can.md, "Safety"): it is fed the
-drives' own wheel speeds of every accepted feedback pair and the imu's forward specific force;
-each command, each cyclic repeat and each safe-state frame is governed with the freshest
-measurements at the moment it goes out. Its counts go to /diagnostics (``governor``) once a second.
+Contract:
 
-**Timing.** The latest command is *held*: it goes out at once when it arrives and again from the
-node's own timer one DBC command cycle (``GenMsgCycleTime`` of DriveR_Cmd/DriveL_Cmd, 10 ms;
-plus a 2 % guard, so that a repeat never races the controller's answer to the feedback of the
-same cycle) after the last frame, whatever the controller's rate. No valid command for
-``command_timeout`` (default 0.05 s): zero torque and the holding brake, repeated at the cycle.
-``command_timeout`` must stay at least two command cycles below ``drive_watchdog`` (0.1 s, the
-drives' own watchdog, a property of the drives given here read-only), so that the node's hold
-frames are on the bus well before a drive's watchdog would trip.
+- Every torque, each cyclic repeat and each safe-state frame passes the safety governor
+  (:mod:`walkassist_ros.control.safety`; ``governor.*``, ``mode``, ``robot.*``, ``torque_limit``
+  [N m]) with the freshest measured wheel speeds and slope.
+- The latest command is held and repeated every DBC command cycle (10 ms, + 2 %); a non-finite
+  effort gives zero torque and the holding brake at once. No valid command for
+  ``command_timeout`` [s] (0.05): zero torque and the holding brake; ``command_timeout`` stays
+  at least two command cycles below ``drive_watchdog`` [s] (0.1, the drives' own watchdog).
+- While any ERROR condition of the CAN layer is active the node is in the safe state
+  (``can_driver: safe_state`` ERROR): zero torque with the holding brake, at once and then once
+  per command cycle.
 
-Device side (parameter ``source``):
+Device side (parameter ``source``): ``can`` (default without a drive object): the two drives on
+the bus (:class:`~walkassist_ros.nodes.can_sources.CanWheelDrive`, ``bus.*``), or with
+``drives.protocol: cia402`` CANopen CiA 402 drives
+(:class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive`, ``drives.*``); ``external``: a
+:class:`~walkassist_ros.nodes.sources.WheelDrive` handed in (the mock's in-process drives).
 
-- ``can`` (the default when no drive object is handed to the constructor): the two
-  drives on the walker's bus (:class:`~walkassist_ros.nodes.can_sources.CanWheelDrive`;
-  bus from the ``bus.*`` parameters, socketcan ``can0`` by default, or the ``bus``
-  constructor argument). A wheel_states message is published as soon as both
-  drives' feedback frames arrived (position unwrapped from the encoder counts,
-  velocity, effort = the torque of the last frame sent, zero while the drive reports
-  Enabled=0, BrakeEngaged, WatchdogTripped, a Fault bit or a heartbeat state other than
-  Operational; stamps strictly increasing: on sim time a pair whose receive time is not
-  newer than the last one, because the node clock follows /clock a message late, is held
-  until the clock moves on and stamped then). Bus faults and drive status (error frames /
-  bus-off, a drive silent, malformed or implausible frames, unknown ids, failed sends, the bus
-  not open, Enabled=0, WatchdogTripped, BrakeEngaged without a hold request, TorqueLimited,
-  heartbeat Boot/SafeStop/Fault) go to /diagnostics as ``can_driver: can/<source>`` with level
-  and reason; while any ERROR condition is active, or no valid command came for
-  ``command_timeout``, or the last command was not finite, the node is in the **safe state**
-  (status ``can_driver: safe_state`` ERROR with the reason): zero torque with the holding brake,
-  at once and then once per command cycle, and torques are passed on again once the CAN layer has
-  cleared the fault after its back-off. Hold means zero torque: Torque=0 with Hold=1.
-- ``can`` with ``drives.protocol: cia402``: the drives are CANopen nodes with the CiA 402
-  profile (:class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive` on
-  :class:`~walkassist_ros.can.cia402.Cia402Master`; node ids, EDS, units and timing from
-  ``drives.*``, docs/can.md "CiA 402"). The same command stream, timeout, governor and safe
-  state; the command cycle is ``drives.sync_period``, ``drive_watchdog`` is written to the
-  drives as their RPDO deadline, hold means quick stop and the holding brake, and the effort
-  published is the drives' torque actual (0x6077). The drives' heartbeat, TPDO silence,
-  statusword fault and warning bits, refused transitions, EMCY codes and bring-up failures go
-  to /diagnostics as ``can/<drive>`` like the DBC conditions.
-- ``external`` (the default when a :class:`~walkassist_ros.nodes.sources.WheelDrive`
-  is handed in, e.g. the mock hardware's in-process drives): read at ``rate``; the same command
-  handling, governor, cyclic repeats and safe state (a hold request keeps its governed braking
-  torque there: the in-process drive engages its brake at standstill). Without a drive the node
-  reports "no drive" and publishes nothing.
+Timing, supervision, the safe state and the fault table: docs/can.md, "can_driver: the torque
+path" and "CiA 402 drives"; parameters: docs/nodes.md, "can_driver".
 """
 
 from __future__ import annotations

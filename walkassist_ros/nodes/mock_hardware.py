@@ -1,69 +1,25 @@
 """mock_hardware: the simulated walker of ``walkassist_ros.sim`` standing in for the drives and sensors.
 
-The walker is :class:`walkassist_ros.sim.plant.Plant` (eq. 12) with the user
-force :class:`~walkassist_ros.sim.user.UserForce`, read through the sensor
-models of :mod:`walkassist_ros.sim.sensors` (Encoder, ForceSensor,
-Accelerometer) and the fault models of :mod:`walkassist_ros.sim.faults`;
-:class:`SimulatedWalker` ties them together without rclpy, and the node is
-the shell that turns it into topics, parameters and timers.
+The walker is :class:`walkassist_ros.sim.plant.Plant` (eq. 12) with the user force
+:class:`~walkassist_ros.sim.user.UserForce` [N], read through the sensor models of
+:mod:`walkassist_ros.sim.sensors` and the fault models of :mod:`walkassist_ros.sim.faults`.
+:class:`SimulatedWalker` ties them together without rclpy; :class:`MockHardware` is the node.
 
-Each tick (``rate`` Hz, >= 200) the mock samples the walker at time t_k,
-emits the samples (through the faults), and integrates the plant to t_k +
-1/rate with the torques last commanded, held over the tick, as a real drive
-applies them. Its drive model:
+Each tick (``rate`` Hz, >= 200) the mock samples the walker at t_k [s], emits the samples
+(through the faults) and integrates the plant to t_k + 1/rate with the last commanded torques
+[N m], held over the tick. Commands are checked as can_driver checks them
+(:func:`~walkassist_ros.nodes.can_driver.parse_torque_command`). With interface ``topics`` every
+command passes a :class:`~walkassist_ros.control.safety.SafetyGovernor` fed with the readings the
+mock emits, never the true state; with ``devices``, ``bus`` or ``cia402`` can_driver governs.
+The drive's watchdog (no valid command for ``command_timeout`` s) gives zero torque and the
+holding brake, tau = -``brake_gain`` w [N m].
 
-- ``wheel_torque_cmd`` (JointState, effort N m by wheel name) is checked like
-  can_driver checks it (:func:`~walkassist_ros.nodes.can_driver.parse_torque_command`,
-  stamped and at most ``command_timeout`` s old).
-- Safety governor (interface ``topics``, where the mock stands for can_driver and the
-  drives): every command passes a :class:`~walkassist_ros.control.safety.SafetyGovernor`
-  (``governor.*``, ``mode``, ``robot.*``, ``guidance.torque_limit``;
-  :func:`~walkassist_ros.nodes.governor.governor_from_values`) fed with the mock's *measured*
-  readings, the ones it emits after the faults (the encoder speeds of ``wheel_states``, the
-  accelerometer's forward specific force of ``imu``), never the true state. The command held
-  between commands is governed again at the start of every tick with the freshest readings
-  (a held torque that turns into a driving one when the speed changes sign is clipped); its
-  safe state for an unknown speed, zero torque and the holding brake, is the watchdog's brake
-  below. The counts go to /diagnostics (``mock_hardware: governor``, WARN at once when a
-  command is clipped). With interface ``devices`` or ``bus`` the real wheel-drive node
-  (can_driver) is in front of the simulated drives and governs; the mock only clips to
-  ``guidance.torque_limit``.
-- Holding brake: a command with a 2-entry ``position`` asks for it; the wheels lock
-  (``Plant.lock()``) once |v| < ``guidance.standstill_speed``, as ``sim/walk.py``
-  does, and unlock on the first valid command with an empty ``position``.
-- Watchdog (a drive's own): no valid command for ``command_timeout`` s of walk time
-  gives zero motor torque and the holding brake: a friction brake modelled as
-  tau = -``brake_gain`` w clipped to +-``guidance.torque_limit`` per wheel, evaluated at
-  every integrator stage, and the lock at standstill, so that the walker never rolls away.
+Time: with ``use_sim_clock`` the mock owns time (/clock, optionally lock-step); sim time [s] =
+``start_time`` + walk time. Without it the stamps follow the node clock and each tick integrates
+the real time elapsed.
 
-Interfaces (``interface``): ``topics`` publishes ``user_force``, ``imu`` and
-``wheel_states`` (in that order, all stamped t_k) and subscribes
-``wheel_torque_cmd``; ``devices`` publishes nothing but /clock and diagnostics
-and serves in-process sources (:meth:`MockHardware.force_source`,
-:meth:`MockHardware.imu_source`, :meth:`MockHardware.wheel_drive`) that the real
-force_sensor, slope_sensor and can_driver nodes read; ``bus`` answers on a CAN bus
-as the drives and sensors do; ``cia402`` the same with the drives as CANopen CiA 402 drives
-(:class:`~walkassist_ros.can.cia402_emulator.Cia402Emulator`, ``drives.*``; the sensors stay
-DBC frames): in lock-step the mock then waits, after each tick that reaches a SYNC instant (a multiple
-of ``drives.sync_period``), for that SYNC and both drives' RPDOs after it. With ``ground_truth``
-the mock also publishes the true pose and speeds (nav_msgs/Odometry, frame odom, child base_link) on ``ground_truth``
-every 5th tick, for tests and benchmarks in other processes.
-
-Time: with ``use_sim_clock`` the mock owns time: it publishes /clock = t_k
-before the samples of tick k, and ticks as fast as it can (``real_time: false``)
-or at wall-clock pace; with ``lock_step`` it waits (at most
-``lock_step_timeout`` wall seconds) after publishing a wheel state for the
-command stamped like it, so that a run is deterministic. Sim time (the
-stamps, /clock and the plant's ``t``) is ``start_time`` + walk time; walk time
-is the time of the user force model and of the fault windows, as in
-``walkassist sim``. Without ``use_sim_clock`` the stamps follow the node clock:
-walk time 0 is the node clock's now at the first tick, and each tick (a timer
-of period 1/rate, about ``rate`` per second) integrates the real time elapsed
-since the last samples (in steps of at most 1/rate, the drive model evaluated at
-each, RK4 steps of ``step`` within) and stamps the new samples with the clock's
-now, so a late or skipped timer callback never makes the stamps fall behind. A
-clock step beyond ``max_clock_jump`` (or backwards) is not integrated: sim time is
-re-based onto the clock (WARN ``clock``).
+Interfaces, lock-step, the drive model, the faults and every parameter: docs/nodes.md,
+"Mock hardware" and "What mpc_controller and session/graph.py rely on in mock_hardware".
 """
 
 from __future__ import annotations
