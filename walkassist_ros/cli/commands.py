@@ -488,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--overwrite', action='store_true', help='replace an existing --log file or --plot figures')
     sim.set_defaults(func=cmd_sim)
 
-    trials = add('trials', help="the hold-out routes with the plant's mass off the controller's model (issue 14)")
+    trials = add('trials', help="the hold-out routes with the plant's mass off the controller's model")
     trials.add_argument('--mass', type=_mass_factors, default=_mass_factors('0.6:1.6:0.1'), metavar='FACTORS',
                         help="plant mass over the model's: FIRST:LAST:STEP or a list (default 0.6:1.6:0.1)")
     trials.add_argument('--routes', default='', metavar='NAMES',

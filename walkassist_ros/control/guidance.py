@@ -37,7 +37,7 @@ Choices the paper leaves open, and ours:
   when planning fails and says so (``GuidanceOutput.overrun``); a plan
   whose gains or predicted path are not finite is a failed plan. None of
   these checks changes a number of a plan that passes them.
-- Progress (issue 14): every step goes past the progress monitor
+- Progress: every step goes past the progress monitor
   (:mod:`walkassist_ros.control.progress`); its verdict rides on the output
   (``GuidanceOutput.progress``). At ERROR (with ``progress.on_error`` 'stop') the
   guidance stops: it brakes to a standstill as at the goal and holds

@@ -396,7 +396,7 @@ def _window_specs(name: str) -> list[ParamSpec]:
 
 
 def mock_param_specs() -> list[ParamSpec]:
-    """The mock's own parameters (the library Config's come from ``common.config_param_specs``)."""
+    """The mock's own parameters (the library Config's come from ``params.config_param_specs``)."""
     return [
         ParamSpec('rate', 200.0, 'tick rate: wheel_states, user_force and imu per second', 'Hz', 200.0, 10000.0,
                   read_only=True),

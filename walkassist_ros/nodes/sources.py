@@ -16,9 +16,9 @@ knows it, else None and the node stamps the sample when it reads it. Values
 are as measured, unchecked: the node checks them (finite, in range) before
 anything reaches a topic.
 
-Today the sources are the mock hardware's simulated devices
-(``MockHardware.force_source()`` etc., parameter ``interface: devices``); the
-CAN issue adds sources that decode bus frames, without touching the topic side.
+The sources are the mock hardware's simulated devices (``MockHardware.force_source()``
+etc., parameter ``interface: devices``) or those that decode bus frames
+(:mod:`walkassist_ros.nodes.can_sources`); the topic side is the same for both.
 No rclpy here.
 """
 

@@ -47,7 +47,7 @@ TRIAL_ROUTES: dict[str, Scenario] = {
 }
 
 
-#: Largest end error [m] on the true pose that counts as reaching the goal in a trial (issue 14).
+#: Largest end error [m] on the true pose that counts as reaching the goal in a trial.
 TRIAL_TOLERANCE = 0.05
 
 
