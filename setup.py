@@ -32,7 +32,9 @@ setup(
         'console_scripts': [
             'walkassist = walkassist_ros.cli:main',
             # ROS 2 node executables (installed under lib/walkassist_ros for `ros2 run`)
-            'can_driver = walkassist_ros.nodes.can_driver:main',
+            'wheel_drives = walkassist_ros.nodes.wheel_drives:main',
+            # deprecated alias of wheel_drives for one release (runs the node under its old name can_driver)
+            'can_driver = walkassist_ros.nodes.wheel_drives:deprecated_main',
             'force_sensor = walkassist_ros.nodes.force_sensor:main',
             'slope_sensor = walkassist_ros.nodes.slope_sensor:main',
             'planner = walkassist_ros.nodes.planner:main',

@@ -10,7 +10,7 @@ analyzers:
     drives:
       type: diagnostic_aggregator/GenericAnalyzer
       path: Wheel drives
-      find_and_remove_prefix: ['can_driver: ']
+      find_and_remove_prefix: ['wheel_drives: ']
       timeout: 5.0
     force_sensor:
       type: diagnostic_aggregator/GenericAnalyzer

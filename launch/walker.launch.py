@@ -4,7 +4,7 @@
 [hardware:=can|mock] [record:=true] [bag:=session1] [frame_prefix:=walker1/] [can_channel:=can0]
 [real_time:=true]``
 
-- hardware ``can`` (default): can_driver, force_sensor and slope_sensor on the walker's CAN bus
+- hardware ``can`` (default): wheel_drives, force_sensor and slope_sensor on the walker's CAN bus
   (socketcan ``can_channel``), on the wall clock.
 - hardware ``mock``: mock_hardware (the simulated walker of walkassist_ros.sim, at topic level)
   stands in for them and owns the time: it publishes /clock (at wall-clock pace with
@@ -62,7 +62,7 @@ def generate_launch_description() -> LaunchDescription:
     ]
 
     can_nodes = [
-        Node(package=PACKAGE, executable='can_driver', name='can_driver', output='screen',
+        Node(package=PACKAGE, executable='wheel_drives', name='wheel_drives', output='screen',
              parameters=[params_file, {'bus.channel': LaunchConfiguration('can_channel')}]),
         Node(package=PACKAGE, executable='force_sensor', name='force_sensor', output='screen',
              parameters=[params_file, {'bus.channel': LaunchConfiguration('can_channel'),

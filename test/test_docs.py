@@ -47,7 +47,7 @@ def test_nodes_doc_lists_every_progress_monitor_parameter() -> None:
 
 
 def test_nodes_doc_lists_every_drives_parameter() -> None:
-    """docs/nodes.md names every drives.* parameter of can_driver (the CiA 402 backend)."""
+    """docs/nodes.md names every drives.* parameter of wheel_drives (the CiA 402 backend)."""
     from walkassist_ros.nodes.cia402_drive import drives_param_specs
 
     text = (ROOT / 'docs' / 'nodes.md').read_text(encoding='utf-8')

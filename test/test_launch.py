@@ -168,7 +168,7 @@ def test_every_executable_exists(launch: _Launch, setup_kwargs: dict[str, Any]) 
     scripts = _console_scripts(setup_kwargs)
     depends = {e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('exec_depend')}
     if launch.path.name == 'walker.launch.py':
-        assert {n['executable'] for n in launch.nodes} >= {'can_driver', 'force_sensor', 'slope_sensor', 'planner',
+        assert {n['executable'] for n in launch.nodes} >= {'wheel_drives', 'force_sensor', 'slope_sensor', 'planner',
                                                            'mpc_controller', 'mock_hardware', 'recorder',
                                                            'robot_state_publisher'}
     for node in launch.nodes:

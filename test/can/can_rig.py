@@ -55,7 +55,7 @@ class Sim:
 class Rig:
     """WalkerBus on bus a, WalkerEmulator on bus b, one FakeClock; :meth:`run` steps both.
 
-    With ``keepalive`` the rig commands the drives as can_driver does: the latest command
+    With ``keepalive`` the rig commands the drives as wheel_drives does: the latest command
     (initially zero torque with the holding brake) again once per DBC command cycle, so that
     the drives' watchdog stays clear unless a test stops the commands.
     """

@@ -1,6 +1,6 @@
 """A CiA 402 master and two emulated drives on one virtual channel, on the wall clock (shared by the CiA 402 tests).
 
-The rig plays can_driver's part: a thread hands the master the command (torques or the
+The rig plays wheel_drives's part: a thread hands the master the command (torques or the
 hold) once per SYNC period, as the node's cyclic stream does. Tests wait for outcomes with
 generous wall-clock bounds and assert on what happened, never on how fast.
 """

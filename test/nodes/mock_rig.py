@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_driver import torque_command
+from walkassist_ros.nodes.wheel_drives import torque_command
 from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.mock_hardware import MockHardware
 

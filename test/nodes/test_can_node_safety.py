@@ -1,4 +1,4 @@
-"""can_driver on simulated time against drives crafted with cantools: cyclic frames, timeouts, governor, supervision.
+"""wheel_drives on simulated time against drives crafted with cantools: cyclic frames, timeouts, governor, supervision.
 
 The test owns /clock: it steps simulated time by 1 ms and, at each step, first waits until the
 driver's clock has it. The drives are the test's own (dbc_frames.py: cantools on
@@ -35,7 +35,7 @@ from dbc_frames import Frames, TorqueFrame  # noqa: E402
 
 from walkassist_ros.control.errors import ParameterError  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.can_driver import CanDriver  # noqa: E402
+from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
 from walkassist_ros.nodes.sources import WheelSample  # noqa: E402
 from walkassist_ros.session.can_graph import can_bus_parameters  # noqa: E402
@@ -76,7 +76,7 @@ class SimRig:
     """The driver, the test's clock, drives, controller and imu; :meth:`run` steps simulated time."""
 
     ex: Any
-    driver: CanDriver
+    driver: WheelDrives
     clock_pub: Any
     cmd_pub: Any
     imu_pub: Any
@@ -220,7 +220,7 @@ def make_rig(channel: str) -> Iterator[Callable[..., SimRig]]:
             clock_pub.publish(Clock(clock=to_time_msg(T0)))
             overrides = [Parameter('use_sim_time', value=True), *can_bus_parameters('virtual', channel),
                          *[Parameter(k.replace('__', '.'), value=v) for k, v in params.items()]]
-            driver = CanDriver(context=ctx, parameter_overrides=overrides)
+            driver = WheelDrives(context=ctx, parameter_overrides=overrides)
             nodes.append(driver)
             rig = SimRig(ex, driver, clock_pub, cmd_pub, imu_pub, bus)
             sim.create_subscription(JointState, topics.WHEEL_STATES, lambda m: rig.wheel_states.append((rig.t, m)),
@@ -303,7 +303,7 @@ def test_when_the_controller_stops_hold_frames_come_well_before_the_drive_watchd
     assert len(between) >= 4 and all(s.torques == pytest.approx((-0.5, -0.5)) and not s.hold for s in between)
     assert max(rig.gaps(0.05)) <= MAX_GAP
     assert all(s.hold for s in rig.sent if s.t >= first_hold.t)
-    assert rig.saw('can_driver: command', ERROR, 'holding brake')
+    assert rig.saw('wheel_drives: command', ERROR, 'holding brake')
 
 
 def test_command_timeout_parameters_keep_a_margin_below_the_drive_watchdog(make_rig: Callable[..., SimRig]) -> None:
@@ -322,7 +322,7 @@ def test_command_timeout_parameters_keep_a_margin_below_the_drive_watchdog(make_
         r = desc.floating_point_range[0]
         assert math.isfinite(r.from_value) and math.isfinite(r.to_value) and r.to_value < 1e6
     with pytest.raises(ParameterError, match='drive_watchdog'):
-        CanDriver(context=d.context, node_name='bad_driver', parameter_overrides=[
+        WheelDrives(context=d.context, node_name='bad_driver', parameter_overrides=[
             Parameter('command_timeout', value=0.095), *can_bus_parameters('virtual', 'unused-bad')])
 
 
@@ -338,7 +338,7 @@ def test_a_non_finite_command_gives_zero_torque_and_hold_at_once(make_rig: Calla
     assert rig.driver.counts['non_finite_commands'] == 1
     rig.run(0.02)
     assert all(s.hold for s in rig.frames_between(0.21))
-    assert spin_until(rig.ex, lambda: rig.saw('can_driver: command', ERROR, 'non-finite'))
+    assert spin_until(rig.ex, lambda: rig.saw('wheel_drives: command', ERROR, 'non-finite'))
     rig.command(-0.5, -0.5)
     assert not rig.sent[-1].hold and rig.sent[-1].torques == pytest.approx((-0.5, -0.5))
 
@@ -364,7 +364,7 @@ def test_the_governor_limits_a_driving_command_to_the_envelope(make_rig: Callabl
     assert max(s.right.torque for s in after) == pytest.approx(ENVELOPE, abs=2e-3)
     c = rig.driver.governor.counts
     assert c['clipped'] >= len(after) - 2 and c['dissipative'] >= len(after)
-    reports = [v for _, n, lv, _, v in rig.diag if n == 'can_driver: governor' and lv == WARN]
+    reports = [v for _, n, lv, _, v in rig.diag if n == 'wheel_drives: governor' and lv == WARN]
     assert reports and int(reports[-1]['clipped']) > 0
 
 
@@ -418,11 +418,11 @@ def test_drive_status_is_supervised(make_rig: Callable[..., SimRig], status: dic
     rig.state = state
     t_bad = rig.t
     rig.run(0.25)
-    assert rig.saw('can_driver: can/drive_right', level, text), [d[1:4] for d in rig.diag if 'drive_right' in d[1]]
-    assert any('drive_right' in m for _, n, _, m, _ in rig.diag if n == 'can_driver: can/drive_right')
+    assert rig.saw('wheel_drives: can/drive_right', level, text), [d[1:4] for d in rig.diag if 'drive_right' in d[1]]
+    assert any('drive_right' in m for _, n, _, m, _ in rig.diag if n == 'wheel_drives: can/drive_right')
     states = [m for t, m in rig.wheel_states if t > t_bad + 0.011]
     if level == ERROR:
-        assert rig.saw('can_driver: safe_state', ERROR)
+        assert rig.saw('wheel_drives: safe_state', ERROR)
         # zero torque + hold from the frame that showed it, at least for the CAN layer's back-off (0.1 s; a
         # drive that still says so when the node tries again after it is held again, with a doubled back-off)
         first = next(s for s in rig.sent if s.t > t_bad and s.hold)
@@ -432,7 +432,7 @@ def test_drive_status_is_supervised(make_rig: Callable[..., SimRig], status: dic
         assert all(m.effort[0] == 0.0 for m in states)  # (a drive with a Fault bit publishes nothing at all)
     else:
         late = [s for s in rig.sent if s.t > t_bad + 0.11]
-        assert not rig.saw('can_driver: safe_state', ERROR, since=t_bad)
+        assert not rig.saw('wheel_drives: safe_state', ERROR, since=t_bad)
         assert late and all(s.torques == pytest.approx((-0.5, -0.5)) for s in late)
         assert states and all(m.effort[0] == pytest.approx(-0.5) for m in states)
 
@@ -460,7 +460,7 @@ def test_heartbeat_silence_puts_the_driver_in_its_safe_state(make_rig: Callable[
     rig.run(0.2)
     rig.heartbeats = False
     rig.run(0.7)
-    assert rig.saw('can_driver: can/drive_right', ERROR, 'Heartbeat')
+    assert rig.saw('wheel_drives: can/drive_right', ERROR, 'Heartbeat')
     assert rig.sent[-1].hold
 
 
@@ -486,7 +486,7 @@ def test_an_external_drive_gets_governed_commands_and_repeats() -> None:
     """With ``source: external``, +10 N m at a positive speed reaches the drive in the envelope; repeats follow."""
     drive = ScriptedDrive(2.0)
     with ros() as (ctx, ex, nodes):
-        driver = CanDriver(drive, context=ctx)
+        driver = WheelDrives(drive, context=ctx)
         sim = Node('sim', context=ctx)
         pub = sim.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
         nodes += [driver, sim]

@@ -1,4 +1,4 @@
-"""can_driver, force_sensor and slope_sensor with ``source: can`` on a virtual bus, against a WalkerEmulator.
+"""wheel_drives, force_sensor and slope_sensor with ``source: can`` on a virtual bus, against a WalkerEmulator.
 
 Each test has a virtual channel of its own and a private Context; the emulator plays the
 devices from its own thread on the wall clock (the nodes run on the system clock). Faults:
@@ -30,7 +30,7 @@ from rclpy.parameter import Parameter
 from walkassist_ros.can.emulator import Command, WalkerEmulator
 from walkassist_ros.can.protocol import Protocol
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.can_driver import CanDriver
+from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
 from walkassist_ros.nodes.sources import WheelSample
@@ -123,7 +123,7 @@ def test_default_source_is_can_on_can0_and_a_missing_bus_is_a_fault_not_a_crash(
     """
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
-        driver = CanDriver(context=ctx)
+        driver = WheelDrives(context=ctx)
         force = ForceSensor(context=ctx)
         slope = SlopeSensor(context=ctx)
         nodes += [probe, driver, force, slope]
@@ -134,9 +134,9 @@ def test_default_source_is_can_on_can0_and_a_missing_bus_is_a_fault_not_a_crash(
             assert node.get_parameter('bus.interface').value == 'socketcan'
             assert node.get_parameter('bus.channel').value == 'can0'
             assert node.get_parameter('bus.dbc').value.endswith('walker.dbc')
-        for name in ('can_driver', 'force_sensor', 'slope_sensor'):
+        for name in ('wheel_drives', 'force_sensor', 'slope_sensor'):
             assert spin_until(ex, lambda n=name: saw(probe, f'{n}: can/bus', ERROR, 'cannot open'))
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: safe_state', ERROR, 'not open'))
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: safe_state', ERROR, 'not open'))
         assert not probe.wheel and not probe.force and not probe.imu
 
 
@@ -149,7 +149,7 @@ def test_an_external_source_keeps_source_external_and_bad_bus_parameters_are_ref
             def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
                 pass
 
-        driver = CanDriver(Drive(), context=ctx)
+        driver = WheelDrives(Drive(), context=ctx)
         nodes.append(driver)
         assert driver.get_parameter('source').value == 'external'
         assert driver.can_drive is None
@@ -217,7 +217,7 @@ LAW = (-1.5, -1.0)
 class DriverRig:
     ex: Any
     probe: Probe
-    driver: CanDriver
+    driver: WheelDrives
     bus: FailingBus
     devices: Devices
 
@@ -243,7 +243,7 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
     bus = FailingBus(channel=channel)
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
-        driver = CanDriver(context=ctx, bus=bus,
+        driver = WheelDrives(context=ctx, bus=bus,
                            parameter_overrides=bus_params(channel, bus__publish_from=request.param))
         answerer = Answerer(ctx, lambda t, msg: (*LAW, False))
         nodes += [probe, driver, answerer]
@@ -255,7 +255,7 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
         assert list(w.velocity) == pytest.approx([2.0, 2.0])
         assert w.position[0] > 0.0 and w.effort[0] in (0.0, LAW[0])
         assert rig.torques_reach_the_drives()
-        assert spin_until(ex, lambda: now_ok(probe, 'can_driver: safe_state'))
+        assert spin_until(ex, lambda: now_ok(probe, 'wheel_drives: safe_state'))
         try:
             yield rig
         finally:
@@ -264,8 +264,8 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
 
 def _recovers(rig: DriverRig, source: str) -> None:
     p = rig.probe
-    assert spin_until(rig.ex, lambda: now_ok(p, f'can_driver: {source}'))
-    assert spin_until(rig.ex, lambda: now_ok(p, 'can_driver: safe_state'))
+    assert spin_until(rig.ex, lambda: now_ok(p, f'wheel_drives: {source}'))
+    assert spin_until(rig.ex, lambda: now_ok(p, 'wheel_drives: safe_state'))
     assert rig.torques_reach_the_drives()
 
 
@@ -274,8 +274,8 @@ def test_driver_bus_off_from_error_frames(driver_rig: DriverRig) -> None:
     rig.devices.emu.faults.silent.update({'drive_right', 'drive_left', 'force', 'slope'})  # nothing gets through
     for _ in range(5):
         rig.devices.emu.send_error_frame(bus_off=True)
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/bus', ERROR, 'bus-off'))
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: safe_state', ERROR, 'bus_off'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: can/bus', ERROR, 'bus-off'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: safe_state', ERROR, 'bus_off'))
     # no torque goes out during bus-off: the drives' own watchdog holds the walker
     assert spin_until(rig.ex, lambda: rig.devices.emu.applied().locked and rig.devices.emu.applied().watchdog_r)
     n = len(p.wheel)
@@ -289,10 +289,10 @@ def test_driver_bus_off_from_error_frames(driver_rig: DriverRig) -> None:
 def test_driver_drive_silent(driver_rig: DriverRig) -> None:
     rig, p = driver_rig, driver_rig.probe
     rig.devices.emu.faults.silent.add('drive_left')
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/drive_left', ERROR, 'silent'))
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: safe_state', ERROR, 'drive_left/timeout'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: can/drive_left', ERROR, 'silent'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: safe_state', ERROR, 'drive_left/timeout'))
     assert rig.held()  # zero torque + holding brake commanded on the bus (the left drive still listens)
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: drive', ERROR, 'silent'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: drive', ERROR, 'silent'))
     rig.devices.emu.faults.silent.clear()
     _recovers(rig, 'can/drive_left')
 
@@ -300,7 +300,7 @@ def test_driver_drive_silent(driver_rig: DriverRig) -> None:
 def test_driver_bad_checksum(driver_rig: DriverRig) -> None:
     rig, p = driver_rig, driver_rig.probe
     rig.devices.emu.faults.bad_checksum.add('DriveR_Feedback')
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/drive_right', ERROR, 'checksum'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: can/drive_right', ERROR, 'checksum'))
     assert rig.held()
     n = len(p.wheel)
     spin_until(rig.ex, lambda: False, deadline=0.1)
@@ -312,8 +312,8 @@ def test_driver_bad_checksum(driver_rig: DriverRig) -> None:
 def test_driver_send_failure_enobufs(driver_rig: DriverRig) -> None:
     rig, p = driver_rig, driver_rig.probe
     rig.bus.fail = True
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/bus', ERROR, f'errno {errno.ENOBUFS}'))
-    assert spin_until(rig.ex, lambda: saw(p, 'can_driver: safe_state', ERROR, 'send_failed'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: can/bus', ERROR, f'errno {errno.ENOBUFS}'))
+    assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: safe_state', ERROR, 'send_failed'))
     # nothing reaches the drives: their watchdog gives zero torque and the holding brake
     assert spin_until(rig.ex, lambda: rig.devices.emu.applied().locked and rig.devices.emu.applied().watchdog_l)
     rig.bus.fail = False
@@ -349,7 +349,7 @@ def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors
         sender.start()
         spin_until(rig.ex, lambda: not sender.is_alive(), deadline=60.0)
         sender.join(5.0)
-        assert spin_until(rig.ex, lambda: saw(p, 'can_driver: can/bus', 1, 'unknown'))
+        assert spin_until(rig.ex, lambda: saw(p, 'wheel_drives: can/bus', 1, 'unknown'))
         assert rig.torques_reach_the_drives()
     finally:
         other.shutdown()
@@ -405,7 +405,7 @@ def test_fuzz_no_exception_and_nothing_invalid_reaches_a_topic(channel: str, dev
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         params = bus_params(channel)
-        driver = CanDriver(context=ctx, parameter_overrides=params)
+        driver = WheelDrives(context=ctx, parameter_overrides=params)
         force = ForceSensor(context=ctx, parameter_overrides=params)
         slope = SlopeSensor(context=ctx, parameter_overrides=params)
         nodes += [probe, driver, force, slope]
@@ -442,5 +442,5 @@ def test_fuzz_no_exception_and_nothing_invalid_reaches_a_topic(channel: str, dev
         assert all(math.isfinite(v) and abs(v) <= 30.0 for v in (a.x, a.y, a.z))
     # the fuzz was seen: malformed frames and unknown ids reported by the CAN layer
     names = {name for name, _, _ in probe.diag}
-    assert 'can_driver: can/drive_right' in names and 'force_sensor: can/force' in names
+    assert 'wheel_drives: can/drive_right' in names and 'force_sensor: can/force' in names
     assert any(name.endswith('can/bus') for name in names)

@@ -2,7 +2,7 @@
 
 Processes: the python-can-remote server (RemoteServerProcess, a free port on 127.0.0.1); the
 mock walker on the remote bus (``bringup --nodes mock_hardware``, interface bus, wall-clock
-time); the CAN nodes (``bringup --nodes can_driver,force_sensor,slope_sensor``, source can on
+time); the CAN nodes (``bringup --nodes wheel_drives,force_sensor,slope_sensor``, source can on
 the remote bus); and this test process with planner + mpc_controller + a probe in a private
 Context. Frames go end to end: the mock's feedback becomes wheel_states that reach the
 controller, the controller's torque commands become frames that reach the mock's drives
@@ -74,7 +74,7 @@ def test_split_processes_exchange_frames_end_to_end(server: RemoteServerProcess)
     sc = SCENARIOS['s_shape']
     procs = [
         _bringup('mock_hardware', 'interface:=bus', 'use_sim_clock:=false', 'history:=false', *bus),
-        _bringup('can_driver,force_sensor,slope_sensor', 'source:=can', *bus),
+        _bringup('wheel_drives,force_sensor,slope_sensor', 'source:=can', *bus),
     ]
     try:
         config = load_config()
@@ -93,13 +93,13 @@ def test_split_processes_exchange_frames_end_to_end(server: RemoteServerProcess)
                 s = [(lvl, m) for n, lvl, m in probe.diag if n == name]
                 return bool(s) and s[-1][0] == OK
 
-            # wheel states from the mock's feedback frames, through can_driver, reach this process
+            # wheel states from the mock's feedback frames, through wheel_drives, reach this process
             assert spin_until(ex, lambda: len(probe.wheel) > 50, deadline=40.0), \
                 [p.poll() for p in procs]
             assert spin_until(ex, lambda: len(probe.force) > 20 and len(probe.imu) > 20, deadline=10.0)
-            # the controller's torque commands, through can_driver, reach the mock's drives
+            # the controller's torque commands, through wheel_drives, reach the mock's drives
             assert spin_until(ex, lambda: diag_ok('mock_hardware: command'), deadline=10.0)
-            assert spin_until(ex, lambda: diag_ok('can_driver: safe_state'), deadline=10.0)
+            assert spin_until(ex, lambda: diag_ok('wheel_drives: safe_state'), deadline=10.0)
             assert spin_until(ex, lambda: diag_ok('mpc_controller: wheel_states'), deadline=10.0)
             # the user pushes: the walker rolls forward under the controller's (released) brakes
             assert spin_until(ex, lambda: probe.wheel[-1].velocity[0] > 0.5, deadline=20.0)

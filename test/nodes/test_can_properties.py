@@ -1,6 +1,6 @@
 """Property test at the driver: every torque frame on the bus satisfies the governor's invariant.
 
-can_driver (source can, a virtual bus) on a hand-set clock, not spun: the test calls its command,
+wheel_drives (source can, a virtual bus) on a hand-set clock, not spun: the test calls its command,
 imu and timer callbacks itself and puts crafted feedback frames (cantools, dbc_frames.py) on the
 bus, waiting each time until the driver's receive thread is done with them. Hypothesis draws
 random and adversarial sequences: commands (NaN, infinite, huge, hold, stale, future and missing
@@ -43,7 +43,7 @@ from dbc_frames import Frames  # noqa: E402
 from walkassist_ros.control.params import Mode  # noqa: E402
 from walkassist_ros.control.safety import GovernorParams, SafetyGovernor  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.can_driver import CanDriver  # noqa: E402
+from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
 from walkassist_ros.session.can_graph import can_bus_parameters  # noqa: E402
 
@@ -58,7 +58,7 @@ TOL = 1e-9
 class Rig:
     """One driver (one mode), its bus, the event log the spies write, the reference governor."""
 
-    driver: CanDriver
+    driver: WheelDrives
     bus: can.BusABC
     clock: FakeClock
     mode: Mode
@@ -70,7 +70,7 @@ class Rig:
 
 def _make(ctx: Any, mode: Mode, clock: FakeClock) -> Rig:
     channel = f'prop-{mode.value}-{os.getpid()}-{next(_seq)}'
-    driver = CanDriver(context=ctx, node_name=f'can_driver_{mode.value}', clock=clock, parameter_overrides=[
+    driver = WheelDrives(context=ctx, node_name=f'wheel_drives_{mode.value}', clock=clock, parameter_overrides=[
         *can_bus_parameters('virtual', channel), Parameter('mode', value=mode.value)])
     bus = can.Bus(interface='virtual', channel=channel, ignore_config=True)
     rig = Rig(driver, bus, clock, mode)

@@ -1,4 +1,4 @@
-"""can_driver with ``drives.protocol: cia402`` on a virtual bus against the emulated CiA 402 drives.
+"""wheel_drives with ``drives.protocol: cia402`` on a virtual bus against the emulated CiA 402 drives.
 
 The node brings the drives up, passes a scripted controller's torques through its governor to the
 RPDOs, publishes wheel_states from the TPDOs, and goes to its safe state (quick stop and holding
@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.cia402_profile import State, Units
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.can_driver import CanDriver
+from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
 from walkassist_ros.session.can_graph import can_bus_parameters
 
@@ -82,8 +82,8 @@ def test_drives_parameters_are_declared_and_checked(channel: str) -> None:
                              ({'drives__quick_stop_option': 0}, 'quick_stop_option'),
                              ({'drives__protocol': 'ethercat'}, 'drives.protocol')):
             with pytest.raises(ParameterError, match=match):
-                nodes.append(CanDriver(context=ctx, parameter_overrides=params(channel, **extra)))
-        driver = CanDriver(context=ctx, parameter_overrides=params(channel))
+                nodes.append(WheelDrives(context=ctx, parameter_overrides=params(channel, **extra)))
+        driver = WheelDrives(context=ctx, parameter_overrides=params(channel))
         nodes.append(driver)
         assert isinstance(driver.can_drive, Cia402WheelDrive)
         assert driver.can_drive.cycle == 0.01
@@ -106,7 +106,7 @@ def test_node_runs_the_drives_and_publishes_their_states(channel: str, drives: C
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         answerer = Answerer(ctx, lambda t, msg: (0.4, 0.4, False))
-        driver = CanDriver(context=ctx, parameter_overrides=params(channel, governor__standstill_speed=0.0,
+        driver = WheelDrives(context=ctx, parameter_overrides=params(channel, governor__standstill_speed=0.0,
                                                                    mode='passive'))
         nodes += [probe, answerer, driver]
         for n in nodes:
@@ -115,8 +115,8 @@ def test_node_runs_the_drives_and_publishes_their_states(channel: str, drives: C
         assert spin_until(ex, lambda: len(probe.wheel) > 30)
         msg = probe.wheel[-1]
         assert list(msg.velocity) == pytest.approx([2.0, 2.0], abs=Units().velocity(1))
-        assert spin_until(ex, lambda: last(probe, 'can_driver: safe_state') is not None
-                          and last(probe, 'can_driver: safe_state')[0] == OK)
+        assert spin_until(ex, lambda: last(probe, 'wheel_drives: safe_state') is not None
+                          and last(probe, 'wheel_drives: safe_state')[0] == OK)
         # passive mode: the governor allows braking only; the driving 0.4 N m is clipped to zero
         assert drives.applied().torques == (0.0, 0.0)
         assert driver.governor.counts['clipped'] > 0
@@ -127,15 +127,15 @@ def test_drive_fault_puts_the_node_in_its_safe_state_and_recovers(channel: str, 
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         answerer = Answerer(ctx, lambda t, msg: (-0.3, -0.3, False))  # braking: inside every envelope
-        driver = CanDriver(context=ctx, parameter_overrides=params(channel, bus__backoff_initial=0.05))
+        driver = WheelDrives(context=ctx, parameter_overrides=params(channel, bus__backoff_initial=0.05))
         nodes += [probe, answerer, driver]
         for n in nodes:
             ex.add_node(n)
         assert spin_until(ex, lambda: drives.applied().tau_r < -0.2)
         drives.drive('drive_right').fault(0x3210)
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: can/drive_right', ERROR, 'fault'))
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: safe_state', ERROR, 'drive_right/device_fault'))
-        assert spin_until(ex, lambda: drives.applied().tau_r < -0.2 and last(probe, 'can_driver: safe_state')[0] == OK)
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: can/drive_right', ERROR, 'fault'))
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: safe_state', ERROR, 'drive_right/device_fault'))
+        assert spin_until(ex, lambda: drives.applied().tau_r < -0.2 and last(probe, 'wheel_drives: safe_state')[0] == OK)
 
 
 def test_silent_drive_and_silent_controller(channel: str, drives: Cia402Emulator) -> None:
@@ -144,7 +144,7 @@ def test_silent_drive_and_silent_controller(channel: str, drives: Cia402Emulator
         probe = Probe(ctx)
         answering = [True]
         answerer = Answerer(ctx, lambda t, msg: (-0.3, -0.3, False) if answering[0] else None)
-        driver = CanDriver(context=ctx, parameter_overrides=params(channel))
+        driver = WheelDrives(context=ctx, parameter_overrides=params(channel))
         nodes += [probe, answerer, driver]
         for n in nodes:
             ex.add_node(n)
@@ -155,6 +155,6 @@ def test_silent_drive_and_silent_controller(channel: str, drives: Cia402Emulator
         answering[0] = True
         assert spin_until(ex, lambda: drives.applied().tau_l < -0.2)
         drives.faults['drive_left'].silent = True
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: can/drive_left', ERROR, 'silent'))
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: safe_state', ERROR, 'drive_left'))
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: can/drive_left', ERROR, 'silent'))
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: safe_state', ERROR, 'drive_left'))
         assert spin_until(ex, lambda: drives.drive('drive_right').state == State.QUICK_STOP_ACTIVE)

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-NODES = ('can_driver', 'force_sensor', 'slope_sensor', 'planner', 'mpc_controller', 'mock_hardware', 'bringup',
-         'recorder')
+NODES = ('wheel_drives', 'force_sensor', 'slope_sensor', 'planner', 'mpc_controller', 'mock_hardware', 'bringup',
+         'recorder', 'can_driver')  # can_driver: wheel_drives' deprecated alias, for one release
 
 
 def _colcon() -> Path:

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from walkassist_ros.control.errors import ParameterError  # noqa: E402
 from walkassist_ros.nodes import (  # noqa: E402
-    can_driver,
+    wheel_drives,
     force_sensor,
     governor,
     mock_hardware,
@@ -32,7 +32,7 @@ SPECS: dict[str, list[ParamSpec]] = {
     'planner': list(planner.NODE_SPECS),
     'mpc_controller': list(mpc_controller.NODE_SPECS),
     'mock_hardware': mock_hardware.mock_param_specs(),
-    'can_driver': can_driver._specs(),
+    'wheel_drives': wheel_drives._specs(),
     'governor': [*governor.GOVERNOR_SPECS, *governor.GOVERNOR_ROBOT_SPECS],
     'recorder': recorder._specs(),
     'force_sensor': force_sensor._specs(),

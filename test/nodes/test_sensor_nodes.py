@@ -1,4 +1,4 @@
-"""force_sensor, slope_sensor and can_driver: topic side over scripted sources, and over the mock's devices.
+"""force_sensor, slope_sensor and wheel_drives: topic side over scripted sources, and over the mock's devices.
 
 Each node publishes valid data, refuses invalid values (nothing invalid reaches a topic),
 reports a silent device on /diagnostics and recovers. The scripted sources switch mode; the
@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_driver import CanDriver, parse_torque_command, torque_command
+from walkassist_ros.nodes.wheel_drives import WheelDrives, parse_torque_command, torque_command
 from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
@@ -145,7 +145,7 @@ def test_torque_command_helpers_round_trip_and_refuse_malformed_messages() -> No
         assert isinstance(parse_torque_command(bad), str)
 
 
-def test_can_driver_limits_commands_holds_on_timeout_and_publishes_checked_feedback() -> None:
+def test_wheel_drives_limits_commands_holds_on_timeout_and_publishes_checked_feedback() -> None:
     # the right wheel turns backwards, the left forwards: the safety governor lets a positive right and a
     # negative left torque through (each brakes or stays within the limit)
     feedback = WheelSample(None, (1.0, 2.0), (-0.5, 0.6), (0.1, 0.2))
@@ -153,7 +153,7 @@ def test_can_driver_limits_commands_holds_on_timeout_and_publishes_checked_feedb
                       'range': WheelSample(None, (1.0, 2.0), (500.0, 0.6), (0.1, 0.2)), 'silent': None})
     assert isinstance(drive, WheelDrive)
     with ros() as (ctx, ex, nodes):
-        node = CanDriver(drive, context=ctx)
+        node = WheelDrives(drive, context=ctx)
         probe = Probe(ctx)
         cmd = Commander(ctx)
         nodes += [node, probe, cmd]
@@ -178,16 +178,16 @@ def test_can_driver_limits_commands_holds_on_timeout_and_publishes_checked_feedb
         assert (2.0, 2.0, False) not in drive.commands and (3.0, 3.0, False) not in drive.commands
         # the watchdog: no valid command for 0.1 s gives zero torque and the holding brake
         assert spin_until(ex, lambda: node.timed_out and drive.commands[-1] == (0.0, 0.0, True))
-        assert spin_until(ex, lambda: saw(probe, 'can_driver: command', ERROR, 'holding brake'))
+        assert spin_until(ex, lambda: saw(probe, 'wheel_drives: command', ERROR, 'holding brake'))
         cmd.send(0.5, -0.5)
         assert spin_until(ex, lambda: drive.commands[-1] == (0.5, -0.5, False) and not node.timed_out)
 
         def commanding() -> bool:  # a controller that goes on (one command alone times out after 0.05 s)
             cmd.send(0.5, -0.5)
-            return statuses(probe, 'can_driver: command')[-1][0] == OK
+            return statuses(probe, 'wheel_drives: command')[-1][0] == OK
         assert spin_until(ex, commanding)
         # feedback: published when valid, refused when not, silence reported, recovery
-        _sensor_cycle(ex, probe, drive, 'can_driver: drive', probe.wheel, ('nan', 'range'))
+        _sensor_cycle(ex, probe, drive, 'wheel_drives: drive', probe.wheel, ('nan', 'range'))
         assert all(tuple(w.position) == (1.0, 2.0) and tuple(w.velocity) == (-0.5, 0.6) for w in probe.wheel)
         assert all(list(w.name) == list(topics.WHEEL_NAMES) for w in probe.wheel)
 
@@ -204,13 +204,13 @@ class WheelAnswerer(Node):
 
 
 def test_driver_and_sensor_nodes_on_the_mock_devices_with_a_dropout() -> None:
-    """The real force_sensor, slope_sensor and can_driver read the mock's devices on sim time."""
+    """The real force_sensor, slope_sensor and wheel_drives read the mock's devices on sim time."""
     sim = [Parameter('use_sim_time', value=True)]
     with ros() as (ctx, ex, nodes):
         m = mock(ctx, interface='devices', real_time=True)
         force = ForceSensor(m.force_source(), context=ctx, parameter_overrides=sim)
         slope = SlopeSensor(m.imu_source(), context=ctx, parameter_overrides=sim)
-        driver = CanDriver(m.wheel_drive(), context=ctx, parameter_overrides=sim)
+        driver = WheelDrives(m.wheel_drive(), context=ctx, parameter_overrides=sim)
         answerer = WheelAnswerer(ctx)
         probe = Probe(ctx, sim_time=True)
         nodes += [m, force, slope, driver, answerer, probe]
@@ -236,3 +236,39 @@ def test_driver_and_sensor_nodes_on_the_mock_devices_with_a_dropout() -> None:
         assert spin_until(ex, lambda: statuses(probe, 'force_sensor: device')[-1][0] == OK)
         gap = [to_sec(x.header.stamp) - 1.0 for x in probe.force]
         assert not [t for t in gap if t0 + 1e-6 < t < t0 + 0.3 - 1e-6]
+
+
+def test_the_old_executable_warns_and_runs_the_node_under_its_old_name() -> None:
+    """``can_driver`` (deprecated alias of wheel_drives): a deprecation warning, the node named can_driver."""
+    import os
+    import selectors
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = 'import sys; from walkassist_ros.nodes.wheel_drives import deprecated_main; sys.exit(deprecated_main())'
+    proc = subprocess.Popen([sys.executable, '-c', code, '--ros-args', '-p', 'source:=can',
+                             '-p', 'bus.interface:=virtual', '-p', f'bus.channel:=alias-{os.getpid()}'],
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    err = ''
+    try:
+        assert proc.stderr is not None
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stderr, selectors.EVENT_READ)
+        deadline = time.monotonic() + 60.0  # generous: only what it prints is asserted
+        while time.monotonic() < deadline and not ('deprecated' in err and '[can_driver]' in err):
+            if sel.select(timeout=0.5):
+                line = proc.stderr.readline()
+                if not line:
+                    break
+                err += line
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=20)
+        err += rest or ''
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert 'can_driver: warning: the executable can_driver is deprecated' in err, err
+    assert '[can_driver]' in err, err  # the node's own log lines carry its (old) name
+    assert '`ros2 run walkassist_ros wheel_drives`' in err

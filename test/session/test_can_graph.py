@@ -1,7 +1,7 @@
 """The whole graph through the CAN layer in one process: the S-shaped run reaches the goal.
 
 mock_hardware answers on a python-can virtual bus (a channel of this test alone) as the drives
-and sensors would (WalkerEmulator at the DBC rates, the drives' watchdog); the real can_driver,
+and sensors would (WalkerEmulator at the DBC rates, the drives' watchdog); the real wheel_drives,
 force_sensor and slope_sensor (``source: can``) decode the frames; planner and mpc_controller
 guide, on simulated time in lock-step over the bus (docs/nodes.md, "CAN").
 
@@ -33,7 +33,7 @@ from walkassist_ros.sim.walk import run_walk  # noqa: E402
 
 
 def _last_governor_report(bag: str | None) -> dict[str, str]:
-    """The key-values of the last 'can_driver: governor' status recorded in the session."""
+    """The key-values of the last 'wheel_drives: governor' status recorded in the session."""
     from walkassist_ros.bag.reader import Reader
 
     assert bag is not None
@@ -41,7 +41,7 @@ def _last_governor_report(bag: str | None) -> dict[str, str]:
     with Reader(bag) as reader:
         for m in reader.messages(['/diagnostics']):
             for s in reader.deserialize(m).status:
-                if s.name == 'can_driver: governor':
+                if s.name == 'wheel_drives: governor':
                     found = {kv.key: kv.value for kv in s.values}
     assert found, 'no governor report on /diagnostics'
     return found
@@ -89,9 +89,9 @@ def test_every_can_node_ends_healthy(can_run: Any) -> None:
     """The drivers got frames, the drives commands, nothing timed out, nothing above OK at the end."""
     r = can_run
     levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
-    for name in ('can_driver: drive', 'can_driver: command', 'force_sensor: device', 'slope_sensor: device'):
+    for name in ('wheel_drives: drive', 'wheel_drives: command', 'force_sensor: device', 'slope_sensor: device'):
         assert levels[name][0] == 0, (name, levels[name])
-    assert levels['can_driver: safe_state'][0] == 0
+    assert levels['wheel_drives: safe_state'][0] == 0
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 2]
     assert not bad, bad
@@ -146,8 +146,8 @@ def test_s_shape_through_cia402_drives_reaches_the_goal() -> None:
     assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
     assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
     levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
-    for name in ('can_driver: drive', 'can_driver: command', 'can_driver: safe_state', 'can_driver: can/drive_right',
-                 'can_driver: can/drive_left', 'force_sensor: device', 'slope_sensor: device'):
+    for name in ('wheel_drives: drive', 'wheel_drives: command', 'wheel_drives: safe_state', 'wheel_drives: can/drive_right',
+                 'wheel_drives: can/drive_left', 'force_sensor: device', 'slope_sensor: device'):
         assert levels[name][0] == 0, (name, levels[name])
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 1 and d[0] != 'mock_hardware: lock_step']

@@ -38,9 +38,9 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
 
     One process, wall-clock time: a bench thread plays the walker's devices
     (:class:`WalkerEmulator` on a virtual bus: both drives' feedback at 0.3 m/s, heartbeats,
-    force 10 N, slope sensor level) every ``period`` s; can_driver (source can) publishes
+    force 10 N, slope sensor level) every ``period`` s; wheel_drives (source can) publishes
     wheel_states from the feedback pair, mpc_controller (with the planner's S-shaped route,
-    force_sensor and slope_sensor on the same bus) answers with wheel_torque_cmd, can_driver
+    force_sensor and slope_sensor on the same bus) answers with wheel_torque_cmd, wheel_drives
     sends the two torque frames, the emulator's Notifier receives them.
 
     ``bus_ms`` (the budget's measure): bus timestamp of the second torque frame - bus
@@ -62,7 +62,7 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     if switch_interval is not None:
         sys.setswitchinterval(switch_interval)
     from walkassist_ros.bench.graph import latency_stats, split_latencies
-    from walkassist_ros.nodes.can_driver import CanDriver
+    from walkassist_ros.nodes.wheel_drives import WheelDrives
     from walkassist_ros.nodes.force_sensor import ForceSensor
     from walkassist_ros.nodes.mpc_controller import MpcController
     from walkassist_ros.nodes.planner import Planner
@@ -81,7 +81,7 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     emu: WalkerEmulator | None = None
     try:
         bus_params = can_bus_parameters('virtual', channel)
-        driver = CanDriver(context=ctx, parameter_overrides=[
+        driver = WheelDrives(context=ctx, parameter_overrides=[
             *bus_params, Parameter('torque_limit', value=float(config.guidance.torque_limit))])
         nodes.append(driver)
         nodes.append(ForceSensor(context=ctx, parameter_overrides=bus_params))

@@ -1,6 +1,6 @@
 """The walker's CAN layer: the DBC protocol, the bus driver, bus opening, the device emulator, bus load.
 
-A pure library (python-can and cantools, no rclpy): the can_driver,
+A pure library (python-can and cantools, no rclpy): the wheel_drives,
 force_sensor, slope_sensor and mock_hardware nodes are written against it.
 See docs/can.md.
 """

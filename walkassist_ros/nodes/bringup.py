@@ -10,7 +10,7 @@ or ``events`` choose rclpy's SingleThreadedExecutor or the experimental EventsEx
 which have a much lower latency in Python (docs/nodes.md gives the measured numbers).
 
 With ``mock_hardware`` in the set and its parameter ``interface: devices``, the driver
-nodes (can_driver, force_sensor, slope_sensor) are handed the mock's in-process devices.
+nodes (wheel_drives, force_sensor, slope_sensor) are handed the mock's in-process devices.
 Ctrl-C stops all nodes cleanly.
 """
 
@@ -33,7 +33,7 @@ __all__ = ['DEFAULT_NODES', 'NODES', 'build_nodes', 'main', 'parse_args']
 #: Node name -> (module, class) of every node bringup can start, in start order.
 NODES: dict[str, tuple[str, str]] = {
     'mock_hardware': ('walkassist_ros.nodes.mock_hardware', 'MockHardware'),
-    'can_driver': ('walkassist_ros.nodes.can_driver', 'CanDriver'),
+    'wheel_drives': ('walkassist_ros.nodes.wheel_drives', 'WheelDrives'),
     'force_sensor': ('walkassist_ros.nodes.force_sensor', 'ForceSensor'),
     'slope_sensor': ('walkassist_ros.nodes.slope_sensor', 'SlopeSensor'),
     'planner': ('walkassist_ros.nodes.planner', 'Planner'),
@@ -41,7 +41,7 @@ NODES: dict[str, tuple[str, str]] = {
     'recorder': ('walkassist_ros.nodes.recorder', 'Recorder'),
 }
 DEFAULT_NODES = ('mock_hardware', 'planner', 'mpc_controller')
-_DEVICE_OF = {'can_driver': 'wheel_drive', 'force_sensor': 'force_source', 'slope_sensor': 'imu_source'}
+_DEVICE_OF = {'wheel_drives': 'wheel_drive', 'force_sensor': 'force_source', 'slope_sensor': 'imu_source'}
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:

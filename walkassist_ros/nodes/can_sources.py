@@ -1,4 +1,4 @@
-"""The CAN device side of can_driver, force_sensor and slope_sensor: sources that decode the walker's bus.
+"""The CAN device side of wheel_drives, force_sensor and slope_sensor: sources that decode the walker's bus.
 
 Each node that runs with parameter ``source: can`` owns one :class:`CanLink`: a
 python-can bus (opened from the node's ``bus.*`` parameters, or a
@@ -184,7 +184,7 @@ class DriveLink(TypingProtocol):
 
 
 class DriveBackend(TypingProtocol):
-    """The wheel drives on the bus as can_driver uses them, whatever the protocol (``drives.protocol``).
+    """The wheel drives on the bus as wheel_drives uses them, whatever the protocol (``drives.protocol``).
 
     A :class:`~walkassist_ros.nodes.sources.WheelDrive` (``read()`` a feedback pair,
     ``command()`` torques or the hold) with its command cycle [s] (the node's cyclic

@@ -1,9 +1,9 @@
-"""The CiA 402 drive backend of can_driver (``drives.protocol: cia402``): two CANopen drives as a WheelDrive.
+"""The CiA 402 drive backend of wheel_drives (``drives.protocol: cia402``): two CANopen drives as a WheelDrive.
 
 :class:`Cia402WheelDrive` is to :class:`~walkassist_ros.can.cia402.Cia402Master`
 what :class:`~walkassist_ros.nodes.can_sources.CanWheelDrive` is to the DBC's
 :class:`~walkassist_ros.can.driver.WalkerBus`: both are a
-:class:`~walkassist_ros.nodes.can_sources.DriveBackend`, so that can_driver's
+:class:`~walkassist_ros.nodes.can_sources.DriveBackend`, so that wheel_drives's
 command stream (held command, cyclic repeats, command timeout, safe state),
 its safety governor and its fault board are the same for both protocols.
 ``read()`` gives a :class:`WheelSample` once both drives delivered their TPDO
@@ -91,7 +91,7 @@ def drive_emulation_specs() -> list[ParamSpec]:
 
 
 def drives_param_specs() -> list[ParamSpec]:
-    """The ``drives.*`` parameters of can_driver (all read-only)."""
+    """The ``drives.*`` parameters of wheel_drives (all read-only)."""
     return [
         ParamSpec('drives.protocol', 'dbc', 'how the wheel drives are spoken to: dbc = the DriveR/DriveL frames of '
                   'bus.dbc; cia402 = CANopen drives with the CiA 402 profile (drives.*)', '',

@@ -1,6 +1,6 @@
 """The safety governor's node side: its parameters and its report on /diagnostics.
 
-Every node that hands torques to drives (can_driver, mock_hardware) builds a
+Every node that hands torques to drives (wheel_drives, mock_hardware) builds a
 :class:`~walkassist_ros.control.safety.SafetyGovernor` from these parameters, feeds it
 the drives' own wheel speeds and the accelerometer's forward specific force, and
 passes every command through :meth:`~walkassist_ros.control.safety.SafetyGovernor.govern`.

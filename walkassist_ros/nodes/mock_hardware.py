@@ -7,10 +7,10 @@ The walker is :class:`walkassist_ros.sim.plant.Plant` (eq. 12) with the user for
 
 Each tick (``rate`` Hz, >= 200) the mock samples the walker at t_k [s], emits the samples
 (through the faults) and integrates the plant to t_k + 1/rate with the last commanded torques
-[N m], held over the tick. Commands are checked as can_driver checks them
-(:func:`~walkassist_ros.nodes.can_driver.parse_torque_command`). With interface ``topics`` every
+[N m], held over the tick. Commands are checked as wheel_drives checks them
+(:func:`~walkassist_ros.nodes.wheel_drives.parse_torque_command`). With interface ``topics`` every
 command passes a :class:`~walkassist_ros.control.safety.SafetyGovernor` fed with the readings the
-mock emits, never the true state; with ``devices``, ``bus`` or ``cia402`` can_driver governs.
+mock emits, never the true state; with ``devices``, ``bus`` or ``cia402`` wheel_drives governs.
 The drive's watchdog (no valid command for ``command_timeout`` s) gives zero torque and the
 holding brake, tau = -``brake_gain`` w [N m].
 
@@ -50,7 +50,7 @@ from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_driver import clip, joint_state_message, parse_torque_command
+from walkassist_ros.nodes.wheel_drives import clip, joint_state_message, parse_torque_command
 from walkassist_ros.nodes.can_sources import ExecutorWaker, bus_param_specs, can_settings
 from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg, yaw_quaternion
 from walkassist_ros.nodes.cia402_drive import cia402_config, drive_emulation_specs

@@ -1,6 +1,6 @@
 """Data sources of the driver and sensor nodes: the seam between their topic side and their device side.
 
-force_sensor, slope_sensor and can_driver publish and check on the topic side;
+force_sensor, slope_sensor and wheel_drives publish and check on the topic side;
 where their data comes from is a *source* object handed to the node:
 
 - :class:`ForceSource` ``read() -> ForceSample | None``: the handle force sensor.
@@ -81,7 +81,7 @@ class ImuSource(Protocol):
 
 @runtime_checkable
 class WheelDrive(Protocol):
-    """The two wheel drives as can_driver sees them."""
+    """The two wheel drives as wheel_drives sees them."""
 
     def read(self) -> WheelSample | None:
         """The newest feedback since the previous call, or None."""

@@ -5,8 +5,8 @@ whole graph; /diagnostics and /clock are absolute as ROS expects.
 
 | topic | type | units / content | publisher | subscribers |
 |---|---|---|---|---|
-| wheel_states | sensor_msgs/JointState | names wheel_right, wheel_left; position rad, velocity rad/s, effort N m (applied) | can_driver or mock_hardware | mpc_controller, recorder |
-| wheel_torque_cmd | sensor_msgs/JointState | names as above; effort N m (commanded); position non-empty (the wheel angles, rad) = holding brake engaged, empty = released; header.stamp = stamp of the wheel_states it answers | mpc_controller | can_driver or mock_hardware |
+| wheel_states | sensor_msgs/JointState | names wheel_right, wheel_left; position rad, velocity rad/s, effort N m (applied) | wheel_drives or mock_hardware | mpc_controller, recorder |
+| wheel_torque_cmd | sensor_msgs/JointState | names as above; effort N m (commanded); position non-empty (the wheel angles, rad) = holding brake engaged, empty = released; header.stamp = stamp of the wheel_states it answers | mpc_controller | wheel_drives or mock_hardware |
 | user_force | geometry_msgs/WrenchStamped | force.x N, the push along the heading (frame base_link) | force_sensor or mock_hardware | mpc_controller |
 | imu | sensor_msgs/Imu | linear_acceleration m/s^2 (specific force, body axes), angular_velocity rad/s; orientation unknown (covariance[0] = -1) | slope_sensor or mock_hardware | mpc_controller |
 | goal_pose | geometry_msgs/PoseStamped | goal x, y m and yaw, frame odom (reliable, volatile: ros2 topic pub, RViz) | user / tests | planner |
@@ -14,7 +14,7 @@ whole graph; /diagnostics and /clock are absolute as ROS expects.
 | odom | nav_msgs/Odometry | pose on the slope (z from the map), twist v, omega; odom -> base_link | mpc_controller | planner, recorder |
 | plan | nav_msgs/Path | predicted trajectory to the current waypoint, frame odom | mpc_controller | (viewers) |
 | guidance_status | diagnostic_msgs/DiagnosticStatus | key-values: action, K_r, K_l, p, a, n, planner, waypoint, goal_reached, mode, t_f, mass, mass_estimate | mpc_controller | recorder |
-| load | geometry_msgs/InertiaStamped | inertia.m kg: the walker's effective mass the controller announces (applied from its next guidance step; control/load.py), each step | mpc_controller | can_driver or mock_hardware (the governor), recorder |
+| load | geometry_msgs/InertiaStamped | inertia.m kg: the walker's effective mass the controller announces (applied from its next guidance step; control/load.py), each step | mpc_controller | wheel_drives or mock_hardware (the governor), recorder |
 | ground_truth | nav_msgs/Odometry | the true pose on the slope and twist v, omega of the simulated walker, frame odom, child base_link, every 5th tick (parameter ground_truth) | mock_hardware | tests, benchmarks |
 | /tf | tf2_msgs/TFMessage | odom -> base_link from the odometry (REP 105), with each odom message | mpc_controller (odom.publish_tf) | RViz, robot_state_publisher users |
 | /diagnostics | diagnostic_msgs/DiagnosticArray | faults with level and reason, on change and at 1 Hz | every node | (monitors, diagnostic_aggregator) |

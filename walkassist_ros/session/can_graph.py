@@ -1,10 +1,10 @@
-"""The node graph through the CAN layer: mock_hardware on a bus, the real can_driver, force_sensor, slope_sensor.
+"""The node graph through the CAN layer: mock_hardware on a bus, the real wheel_drives, force_sensor, slope_sensor.
 
 :func:`build_can_hardware` builds, on one rclpy Context, the hardware side of the graph
 as it runs on the robot, with the mock walker in place of the devices: ``mock_hardware``
 with ``interface: bus`` (the drives and sensors answered by
 :class:`~walkassist_ros.can.emulator.WalkerEmulator` on the simulated walker, at their DBC
-rates, with the drives' watchdog) and the real ``can_driver``, ``force_sensor`` and
+rates, with the drives' watchdog) and the real ``wheel_drives``, ``force_sensor`` and
 ``slope_sensor`` with ``source: can``, all on one python-can virtual channel (each node
 its own bus instance and Notifier, as separate processes would have). graph.py's
 ``run_graph(hardware='can')`` calls it in place of the topic-level mock.
@@ -22,7 +22,7 @@ previous frame (10 ms older); the run's figures vary in the last digits, within 
 tolerances the tests state.
 
 :func:`bench_can_latency` measures the latency from a drive feedback frame to the
-torque frame it causes, through can_driver, mpc_controller (and the sensors) in one
+torque frame it causes, through wheel_drives, mpc_controller (and the sensors) in one
 process.
 """
 
@@ -73,7 +73,7 @@ class CanHardware:
     protocol: str = 'dbc'
 
     def ready(self) -> bool:
-        """The drives can be commanded: always for the DBC; CiA 402: both drives brought up by can_driver."""
+        """The drives can be commanded: always for the DBC; CiA 402: both drives brought up by wheel_drives."""
         if self.protocol != 'cia402':
             return True
         master = self.driver.can_drive.link.driver
@@ -88,13 +88,13 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
                        channel: str | None = None, rate: float = 200.0, real_time: bool = False,
                        mock_overrides: Sequence[Parameter] = (), node_overrides: Sequence[Parameter] = (),
                        sim_time: bool = True, history: bool = True, protocol: str = 'dbc') -> CanHardware:
-    """mock_hardware (interface bus, ``autostart: false``) and can_driver, force_sensor, slope_sensor on it.
+    """mock_hardware (interface bus, ``autostart: false``) and wheel_drives, force_sensor, slope_sensor on it.
 
     All on the virtual channel ``channel`` (default: :func:`unique_channel`). On simulated
     time (the mock publishes /clock; the three nodes use it and take their CAN receive
     stamps from the mock's sim time) unless ``sim_time`` is false. Call
     :meth:`CanHardware.start` once the controller has its route (and :meth:`CanHardware.ready`).
-    ``protocol`` cia402: the mock's drives are CANopen CiA 402 drives (interface cia402), can_driver
+    ``protocol`` cia402: the mock's drives are CANopen CiA 402 drives (interface cia402), wheel_drives
     their master (``drives.protocol: cia402``), the sensors ignore the CANopen ids. On an exception
     the nodes built so far are destroyed.
     """
@@ -102,7 +102,7 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         msg = f"protocol must be 'dbc' or 'cia402', got {protocol!r}"
         raise ValueError(msg)
     cia402 = protocol == 'cia402'
-    from walkassist_ros.nodes.can_driver import CanDriver
+    from walkassist_ros.nodes.wheel_drives import WheelDrives
     from walkassist_ros.nodes.force_sensor import ForceSensor
     from walkassist_ros.nodes.mock_hardware import MockHardware
     from walkassist_ros.nodes.slope_sensor import SlopeSensor
@@ -121,8 +121,8 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         common = [*bus, Parameter('source', value='can'), Parameter('use_sim_time', value=bool(sim_time)),
                   *([Parameter('bus.canopen', value=True)] if cia402 else []), *node_overrides]
         clock: Callable[[], float] | None = (lambda: mock.sim_time) if sim_time else None
-        robot = config.robot  # the governor in can_driver judges with the run's own mode and robot
-        driver = CanDriver(context=context, clock=clock, parameter_overrides=[
+        robot = config.robot  # the governor in wheel_drives judges with the run's own mode and robot
+        driver = WheelDrives(context=context, clock=clock, parameter_overrides=[
             *common, Parameter('torque_limit', value=float(config.guidance.torque_limit)),
             Parameter('mode', value=config.mode.value), Parameter('robot.mass', value=float(robot.mass)),
             Parameter('robot.wheel_radius', value=float(robot.wheel_radius)),

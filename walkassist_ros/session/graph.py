@@ -165,9 +165,9 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     started first, writes the session (every walker topic, /diagnostics and /parameter_events,
     so that a replay finds the controller's parameters) to that bag directory; its path is the
     result's ``bag``. ``hardware``: 'topics' (the mock stands in for the drivers at topic level)
-    or 'can' (the real can_driver, force_sensor and slope_sensor nodes against the mock on a
+    or 'can' (the real wheel_drives, force_sensor and slope_sensor nodes against the mock on a
     python-can virtual bus, ``channel`` or a fresh one; lock-step over the bus, slower) or 'cia402'
-    (the same with the wheel drives as CANopen CiA 402 drives, can_driver their master).
+    (the same with the wheel drives as CANopen CiA 402 drives, wheel_drives their master).
     """
     if hardware not in ('topics', 'can', 'cia402'):
         msg = f"hardware must be 'topics', 'can' or 'cia402', got {hardware!r}"

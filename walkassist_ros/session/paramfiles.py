@@ -33,7 +33,7 @@ __all__ = ['WALKER_NODES', 'check_known', 'check_sections', 'known_names', 'load
 
 
 #: The walker's nodes (their names as they run), whose sections of a parameter file are checked.
-WALKER_NODES = ('mpc_controller', 'planner', 'mock_hardware', 'recorder', 'can_driver', 'force_sensor',
+WALKER_NODES = ('mpc_controller', 'planner', 'mock_hardware', 'recorder', 'wheel_drives', 'force_sensor',
                 'slope_sensor')
 
 
@@ -59,7 +59,7 @@ def known_names(node: str = 'mpc_controller') -> frozenset[str]:
         from walkassist_ros.nodes.recorder import _specs as recorder_specs
 
         names |= {s.name for s in recorder_specs()}
-    elif node in ('can_driver', 'force_sensor', 'slope_sensor'):
+    elif node in ('wheel_drives', 'force_sensor', 'slope_sensor'):
         import importlib
 
         module = importlib.import_module(f'walkassist_ros.nodes.{node}')

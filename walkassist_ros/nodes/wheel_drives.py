@@ -1,4 +1,4 @@
-"""can_driver: the wheel drives at topic level: torque commands in, wheel states out, every torque governed.
+"""wheel_drives: the wheel drives at topic level: torque commands in, wheel states out, every torque governed.
 
 Topic side: subscribes ``wheel_torque_cmd`` (sensor_msgs/JointState, effort N m per wheel by
 name; a 2-entry ``position`` asks for the holding brake) and ``imu`` (the forward specific force
@@ -16,7 +16,7 @@ Contract:
   ``command_timeout`` [s] (0.05): zero torque and the holding brake; ``command_timeout`` stays
   at least two command cycles below ``drive_watchdog`` [s] (0.1, the drives' own watchdog).
 - While any ERROR condition of the CAN layer is active the node is in the safe state
-  (``can_driver: safe_state`` ERROR): zero torque with the holding brake, at once and then once
+  (``wheel_drives: safe_state`` ERROR): zero torque with the holding brake, at once and then once
   per command cycle.
 
 Device side (parameter ``source``): ``can`` (default without a drive object): the two drives on
@@ -25,8 +25,8 @@ the bus (:class:`~walkassist_ros.nodes.can_sources.CanWheelDrive`, ``bus.*``), o
 (:class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive`, ``drives.*``); ``external``: a
 :class:`~walkassist_ros.nodes.sources.WheelDrive` handed in (the mock's in-process drives).
 
-Timing, supervision, the safe state and the fault table: docs/can.md, "can_driver: the torque
-path" and "CiA 402 drives"; parameters: docs/nodes.md, "can_driver".
+Timing, supervision, the safe state and the fault table: docs/can.md, "wheel_drives: the torque
+path" and "CiA 402 drives"; parameters: docs/nodes.md, "wheel_drives".
 """
 
 from __future__ import annotations
@@ -65,8 +65,8 @@ from walkassist_ros.nodes.sensor_node import SampleGate
 from walkassist_ros.nodes.sources import WheelDrive, WheelSample
 from walkassist_ros.nodes.spin import run_node
 
-__all__ = ['REPEAT_GUARD', 'CanDriver', 'TorqueRequest', 'joint_state_message', 'main', 'parse_torque_command',
-           'timing_check', 'torque_command']
+__all__ = ['DEPRECATION', 'OLD_NAME', 'REPEAT_GUARD', 'TorqueRequest', 'WheelDrives', 'deprecated_main',
+           'joint_state_message', 'main', 'parse_torque_command', 'timing_check', 'torque_command']
 
 #: A held command is repeated once the last frame is this fraction of a command cycle older than the cycle
 #: (10.2 ms for the DBC's 10 ms): on simulated time in lock-step the clock stands still exactly one cycle after
@@ -210,10 +210,10 @@ def _finite(value: Any) -> bool:
         return False
 
 
-class CanDriver(Node):
+class WheelDrives(Node):
     """The wheel drives' topic side; see the module docstring."""
 
-    def __init__(self, drive: WheelDrive | None = None, *, node_name: str = 'can_driver',
+    def __init__(self, drive: WheelDrive | None = None, *, node_name: str = 'wheel_drives',
                  bus: can.BusABC | None = None, clock: Callable[[], float] | None = None, **kwargs: Any) -> None:
         """Declare the parameters (descriptors, validation), open the device side, subscribe, start the timers.
 
@@ -529,5 +529,34 @@ class CanDriver(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Console entry point: ``ros2 run walkassist_ros can_driver``."""
-    return run_node(CanDriver, args)
+    """Console entry point: ``ros2 run walkassist_ros wheel_drives``."""
+    return run_node(WheelDrives, args)
+
+
+#: The node's name before it was renamed wheel_drives (release 0.1); the deprecated alias runs under it.
+OLD_NAME = 'can_driver'
+DEPRECATION = (f'the executable {OLD_NAME} is deprecated and goes away in the next release: use '
+               f'`ros2 run walkassist_ros wheel_drives` (node name wheel_drives; parameter files with a '
+               f'{OLD_NAME}: section need it renamed). This run is the node under its old name {OLD_NAME}.')
+
+
+class _OldNamedWheelDrives(WheelDrives):
+    """WheelDrives under its old node name, so that existing parameter files and remaps still apply."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault('node_name', OLD_NAME)
+        super().__init__(*args, **kwargs)
+        self.get_logger().warning(DEPRECATION)
+
+
+_OldNamedWheelDrives.__name__ = 'CanDriver'
+
+
+def deprecated_main(args: list[str] | None = None) -> int:
+    """The old executable ``ros2 run walkassist_ros can_driver``: a deprecation warning, then the node as before."""
+    import sys
+    import warnings
+
+    warnings.warn(DEPRECATION, DeprecationWarning, stacklevel=1)
+    print(f'{OLD_NAME}: warning: {DEPRECATION}', file=sys.stderr, flush=True)
+    return run_node(_OldNamedWheelDrives, args)
