@@ -244,7 +244,7 @@ def driver_rig(channel: str, devices: Devices, request: pytest.FixtureRequest) -
     with ros() as (ctx, ex, nodes):
         probe = Probe(ctx)
         driver = WheelDrives(context=ctx, bus=bus,
-                           parameter_overrides=bus_params(channel, bus__publish_from=request.param))
+                             parameter_overrides=bus_params(channel, bus__publish_from=request.param))
         answerer = Answerer(ctx, lambda t, msg: (*LAW, False))
         nodes += [probe, driver, answerer]
         for n in nodes:

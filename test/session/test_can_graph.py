@@ -146,8 +146,9 @@ def test_s_shape_through_cia402_drives_reaches_the_goal() -> None:
     assert r.max_turn_rate == pytest.approx(sim.max_turn_rate, rel=0.05)
     assert r.user_energy == pytest.approx(sim.user_energy, rel=0.03)
     levels = {name: (lvl, msg) for name, lvl, msg in r.diagnostics}
-    for name in ('wheel_drives: drive', 'wheel_drives: command', 'wheel_drives: safe_state', 'wheel_drives: can/drive_right',
-                 'wheel_drives: can/drive_left', 'force_sensor: device', 'slope_sensor: device'):
+    for name in ('wheel_drives: drive', 'wheel_drives: command', 'wheel_drives: safe_state',
+                 'wheel_drives: can/drive_right', 'wheel_drives: can/drive_left', 'force_sensor: device',
+                 'slope_sensor: device'):
         assert levels[name][0] == 0, (name, levels[name])
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 1 and d[0] != 'mock_hardware: lock_step']
