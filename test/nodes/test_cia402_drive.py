@@ -107,7 +107,7 @@ def test_node_runs_the_drives_and_publishes_their_states(channel: str, drives: C
         probe = Probe(ctx)
         answerer = Answerer(ctx, lambda t, msg: (0.4, 0.4, False))
         driver = WheelDrives(context=ctx, parameter_overrides=params(channel, governor__standstill_speed=0.0,
-                                                                   mode='passive'))
+                                                                     mode='passive'))
         nodes += [probe, answerer, driver]
         for n in nodes:
             ex.add_node(n)
@@ -135,7 +135,8 @@ def test_drive_fault_puts_the_node_in_its_safe_state_and_recovers(channel: str, 
         drives.drive('drive_right').fault(0x3210)
         assert spin_until(ex, lambda: saw(probe, 'wheel_drives: can/drive_right', ERROR, 'fault'))
         assert spin_until(ex, lambda: saw(probe, 'wheel_drives: safe_state', ERROR, 'drive_right/device_fault'))
-        assert spin_until(ex, lambda: drives.applied().tau_r < -0.2 and last(probe, 'wheel_drives: safe_state')[0] == OK)
+        assert spin_until(ex, lambda: drives.applied().tau_r < -0.2
+                          and last(probe, 'wheel_drives: safe_state')[0] == OK)
 
 
 def test_silent_drive_and_silent_controller(channel: str, drives: Cia402Emulator) -> None:
