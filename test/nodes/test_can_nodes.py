@@ -33,7 +33,7 @@ from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
-from walkassist_ros.nodes.sources import WheelSample
+from walkassist_ros.sim.devices import WheelSample
 from walkassist_ros.session.can_graph import can_bus_parameters
 
 ERROR = DiagnosticStatus.ERROR[0]

@@ -27,8 +27,8 @@ from walkassist_ros.control.safety import GovernorParams, SafetyGovernor
 from walkassist_ros.control.terrain import terrain_from_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import quaternion_yaw, to_sec
-from walkassist_ros.nodes.mock_hardware import SimulatedWalker
 from walkassist_ros.sim.user import UserForce
+from walkassist_ros.sim.walker import SimulatedWalker
 
 
 def test_publishes_at_its_rate_on_sim_time_and_the_clock_advances() -> None:

@@ -22,7 +22,8 @@ from walkassist_ros.nodes.wheel_drives import WheelDrives, parse_torque_command,
 from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
-from walkassist_ros.nodes.sources import ForceSample, ForceSource, ImuSample, ImuSource, WheelDrive, WheelSample
+from walkassist_ros.nodes.sources import ForceSource, ImuSource, WheelDrive
+from walkassist_ros.sim.devices import ForceSample, ImuSample, WheelSample
 from walkassist_ros.sim.user import UserForce
 
 ERROR = DiagnosticStatus.ERROR[0]

@@ -62,7 +62,7 @@ from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES, FORCE, 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
 from walkassist_ros.nodes.params import ParamSpec
-from walkassist_ros.nodes.sources import ForceSample, ImuSample, WheelSample
+from walkassist_ros.sim.devices import ForceSample, ImuSample, WheelSample
 
 __all__ = [
     'BUS_INTERFACES', 'CanAttachment', 'CanForceSource', 'CanImuSource', 'CanLink', 'CanSettings', 'CanWheelDrive',

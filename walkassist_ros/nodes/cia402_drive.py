@@ -35,7 +35,7 @@ from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.params import ParamSpec
-from walkassist_ros.nodes.sources import WheelSample
+from walkassist_ros.sim.devices import WheelSample
 
 __all__ = ['DRIVE_PROTOCOLS', 'Cia402Link', 'Cia402WheelDrive', 'cia402_config', 'drive_emulation_specs',
            'drives_param_specs']

@@ -35,7 +35,8 @@ from walkassist_ros.nodes.can_sources import CanForceSource, bus_param_specs
 from walkassist_ros.nodes.checks import to_time_msg
 from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sensor_node import SensorNode
-from walkassist_ros.nodes.sources import ForceSample, ForceSource
+from walkassist_ros.nodes.sources import ForceSource
+from walkassist_ros.sim.devices import ForceSample
 from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['ForceSensor', 'main', 'wrench_message']

@@ -37,7 +37,8 @@ from walkassist_ros.nodes.can_sources import CanImuSource, bus_param_specs
 from walkassist_ros.nodes.checks import to_time_msg
 from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sensor_node import SensorNode
-from walkassist_ros.nodes.sources import ImuSample, ImuSource
+from walkassist_ros.nodes.sources import ImuSource
+from walkassist_ros.sim.devices import ImuSample
 from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['SlopeSensor', 'imu_message', 'main']

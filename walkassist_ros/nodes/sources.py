@@ -24,41 +24,11 @@ No rclpy here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-__all__ = ['ForceSample', 'ForceSource', 'ImuSample', 'ImuSource', 'WheelDrive', 'WheelSample']
+from walkassist_ros.sim.devices import ForceSample, ImuSample, WheelSample
 
-
-@dataclass(frozen=True, slots=True)
-class ForceSample:
-    """A handle-force reading: ``force`` [N] along the walker's heading (push positive)."""
-
-    stamp: float | None
-    force: float
-
-
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """A slope-sensor reading in body axes (x forward, y left, z up).
-
-    ``accel`` (fx, fy, fz) [m/s^2] is the specific force; ``gyro`` (wx, wy, wz)
-    [rad/s] the angular velocity, or None for an accelerometer-only device.
-    """
-
-    stamp: float | None
-    accel: tuple[float, float, float]
-    gyro: tuple[float, float, float] | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class WheelSample:
-    """Wheel-drive feedback, (right, left): ``position`` [rad], ``velocity`` [rad/s], ``effort`` [N m] applied."""
-
-    stamp: float | None
-    position: tuple[float, float]
-    velocity: tuple[float, float]
-    effort: tuple[float, float]
+__all__ = ['ForceSource', 'ImuSource', 'WheelDrive']
 
 
 @runtime_checkable

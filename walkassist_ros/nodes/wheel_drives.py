@@ -62,7 +62,8 @@ from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
 from walkassist_ros.nodes.governor import GOVERNOR_ROBOT_SPECS, GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
 from walkassist_ros.nodes.sensor_node import SampleGate
-from walkassist_ros.nodes.sources import WheelDrive, WheelSample
+from walkassist_ros.nodes.sources import WheelDrive
+from walkassist_ros.sim.devices import WheelSample
 from walkassist_ros.nodes.spin import run_node
 
 __all__ = ['DEPRECATION', 'OLD_NAME', 'REPEAT_GUARD', 'TorqueRequest', 'WheelDrives', 'deprecated_main',

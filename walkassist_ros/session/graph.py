@@ -172,9 +172,10 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     if hardware not in ('topics', 'can', 'cia402'):
         msg = f"hardware must be 'topics', 'can' or 'cia402', got {hardware!r}"
         raise ValueError(msg)
-    from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS, MockHardware
+    from walkassist_ros.nodes.mock_hardware import MockHardware
     from walkassist_ros.nodes.mpc_controller import MpcController
     from walkassist_ros.nodes.planner import Planner
+    from walkassist_ros.sim.walker import HISTORY_COLUMNS
 
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     config = config or load_config()
@@ -285,7 +286,7 @@ def wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None
 def _figures(sc: Scenario, config: Config, monitor: _Monitor, planner: Any, history: np.ndarray, wall: float,
              message: str) -> GraphResult:
     """The figures of ``run_walk`` from the mock's history (columns HISTORY_COLUMNS), cut at the arrival."""
-    from walkassist_ros.nodes.mock_hardware import HISTORY_COLUMNS
+    from walkassist_ros.sim.walker import HISTORY_COLUMNS
 
     robot = config.robot
     goal = sc.goal
