@@ -198,6 +198,25 @@ class MpcController(Node):
         self._guidance = Guidance(self._config)
         self._terrain = self._guidance.terrain
         self._new_load()
+        self._init_state(values)
+
+        self.diagnostics = Diagnostics(self, hardware_id='walker')
+        self._load_pose_file()
+        self._validator = install_validator(self, self._specs, cross_check=config_cross_check(),
+                                            on_change=self._on_parameters)
+        self._init_outputs(values)
+        self._init_inputs()
+        for what in ('wheel_states', 'user_force', 'imu'):
+            self.diagnostics.set(what, STALE, f'no {what} yet')
+        self.diagnostics.set('route', WARN, 'no route yet (waypoints)')
+        self.diagnostics.set('progress', OK, 'no route')
+        self._report_pose()
+        self._save_pose(clean=False)
+        self.get_logger().info(f'mpc_controller up: {self._config.mode.value} mode, period '
+                               f'{self._config.guidance.period} s')
+
+    def _init_state(self, values: dict[str, Any]) -> None:
+        """The controller's state at start: no route, the initial pose, no inputs yet."""
         self._route: tuple[Pose2D, ...] = ()
         self._odom = self._initial_odometry()
         self._output: GuidanceOutput | None = None
@@ -240,12 +259,8 @@ class MpcController(Node):
         self._error_in_period = False
         self._odom_warned = False  # the odometry status is WARN (wheel/gyro disagreement)
 
-        self.diagnostics = Diagnostics(self, hardware_id='walker')
-        self._load_pose_file()
-        self._validator = install_validator(self, self._specs, cross_check=config_cross_check(),
-                                            on_change=self._on_parameters)
-        sensors = MutuallyExclusiveCallbackGroup()
-        guidance = MutuallyExclusiveCallbackGroup()
+    def _init_outputs(self, values: dict[str, Any]) -> None:
+        """Publishers and the messages the 200 Hz outputs are filled into, and /tf if asked for."""
         self._torque_pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, topics.CONTROL_QOS)
         # the 200 Hz outputs are filled in place and published (publish serializes at once): building
@@ -270,6 +285,11 @@ class MpcController(Node):
         self._load_pub = self.create_publisher(InertiaStamped, topics.LOAD, topics.CONTROL_QOS)
         self._load_msg = InertiaStamped()
         self._load_msg.header.frame_id = self._frame_base
+
+    def _init_inputs(self) -> None:
+        """Subscriptions and timers: the sensors in one callback group, the guidance in another."""
+        sensors = MutuallyExclusiveCallbackGroup()
+        guidance = MutuallyExclusiveCallbackGroup()
         # force and imu first: an executor that finds all three ready takes them in this order, so a
         # sample's torque uses the force and slope of the same instant
         guard = self._guarded
@@ -294,14 +314,6 @@ class MpcController(Node):
         self._step_timer.cancel()
         self._watchdog = self.create_timer(self._watchdog_period(), guard('watchdog', self._on_watchdog),
                                            callback_group=sensors)
-        for what in ('wheel_states', 'user_force', 'imu'):
-            self.diagnostics.set(what, STALE, f'no {what} yet')
-        self.diagnostics.set('route', WARN, 'no route yet (waypoints)')
-        self.diagnostics.set('progress', OK, 'no route')
-        self._report_pose()
-        self._save_pose(clean=False)
-        self.get_logger().info(f'mpc_controller up: {self._config.mode.value} mode, period '
-                               f'{self._config.guidance.period} s')
 
     # -- parameters --------------------------------------------------------------------------
 
