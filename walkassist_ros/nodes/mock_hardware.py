@@ -357,6 +357,30 @@ class MockHardware(Node):
         self._truth_msg = Odometry()
         self._truth_msg.header.frame_id = topics.FRAME_ODOM
         self._truth_msg.child_frame_id = topics.FRAME_BASE
+        self._init_interface(values, bus)
+        self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
+        self._gyro_variance = max(values['sensors.gyro_noise'] ** 2, 1e-6)
+        self._started = False
+        self._enabled = bool(values['autostart'])
+        self._awaiting: tuple[int, int] | None = None
+        self._await_since = 0.0
+        self._next_due = 0.0
+        self._last_clock_kick = 0.0
+        self._ready_since: float | None = None
+        #: Counters for tests and diagnostics.
+        self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0, 'clock_jumps': 0}
+        self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
+        self._diag.set('faults', OK, 'none active')
+        if self._governor_report is not None:
+            self._governor_report.report()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        period = self.walker.dt if self._real_time else (_LOCK_STEP_POLL if self._lock_step else 0.0)
+        if self._bus_mode and self._lock_step:
+            period = self.walker.dt  # paces the ticks at wall-clock speed while no answer is awaited
+        self._timer = self.create_timer(period, self._on_timer, clock=steady)
+
+    def _init_interface(self, values: Mapping[str, Any], bus: can.BusABC | None) -> None:
+        """The interface the mock answers on: in-process devices, the CAN bus, or the topics."""
         self._pubs: dict[str, Any] = {}
         self._slots: dict[str, _Slot] = {}
         self._cmd_sub = None
@@ -389,26 +413,6 @@ class MockHardware(Node):
                                                      topics.CONTROL_QOS)
             # the controller's announced load: the governor's envelope is for it (never beyond its payload)
             self._load_sub = self.create_subscription(InertiaStamped, topics.LOAD, self._on_load, topics.CONTROL_QOS)
-        self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
-        self._gyro_variance = max(values['sensors.gyro_noise'] ** 2, 1e-6)
-        self._started = False
-        self._enabled = bool(values['autostart'])
-        self._awaiting: tuple[int, int] | None = None
-        self._await_since = 0.0
-        self._next_due = 0.0
-        self._last_clock_kick = 0.0
-        self._ready_since: float | None = None
-        #: Counters for tests and diagnostics.
-        self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0, 'clock_jumps': 0}
-        self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
-        self._diag.set('faults', OK, 'none active')
-        if self._governor_report is not None:
-            self._governor_report.report()
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        period = self.walker.dt if self._real_time else (_LOCK_STEP_POLL if self._lock_step else 0.0)
-        if self._bus_mode and self._lock_step:
-            period = self.walker.dt  # paces the ticks at wall-clock speed while no answer is awaited
-        self._timer = self.create_timer(period, self._on_timer, clock=steady)
 
     # -- bus interface --------------------------------------------------------------------------
     def _setup_bus(self, values: Mapping[str, Any], bus: can.BusABC | None) -> None:
