@@ -42,7 +42,6 @@ PENDING = {
     'walkassist_ros/bag/convert.py:convert',
     'walkassist_ros/bench/graph.py:bench_latency',
     'walkassist_ros/session/play.py:play',
-    'walkassist_ros/nodes/wheel_drives.py:__init__',
 }
 
 

@@ -244,26 +244,7 @@ class WheelDrives(Node):
         self._diag = Diagnostics(self, hardware_id='wheel_drives', period=None)  # _timer_tick: 1 Hz
         self._governor: SafetyGovernor = governor_from_values(self._p, self._p['torque_limit'])
         self._gov_report = GovernorReport(self._diag, self._governor)
-        self._can_drive: DriveBackend | None = None
-        self._can: CanAttachment | None = None
-        if can_source:
-            if drive is not None:
-                msg = 'parameter source is can but a WheelDrive object was handed to the node (use external)'
-                raise ParameterError(msg)
-            settings = can_settings(self._p, DRIVES)
-            if cia402:
-                # a simulated clock does not move with the wall: the SYNC thread polls it
-                sim = clock is not None or bool(self.get_parameter('use_sim_time').value)
-                config = cia402_config(self._p, rpdo_deadline=self._p['drive_watchdog'],
-                                       poll_period=0.001 if sim else None,
-                                       backoff_initial=self._p['bus.backoff_initial'],
-                                       backoff_max=self._p['bus.backoff_max'])
-                self._can_drive = Cia402WheelDrive(settings.bus, config, bus=bus, clock=self._time,
-                                                   reopen_period=settings.reopen_period)
-            else:
-                self._can_drive = CanWheelDrive(settings, bus=bus, clock=self._time)
-            drive = self._can_drive
-            self._cycle = self._can_drive.cycle
+        drive = self._open_drive(drive, bus, clock, can_source, cia402)
         self._repeat_period = self._cycle * (1.0 + REPEAT_GUARD)
         self._drive = drive
         self._pub = self.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
@@ -302,6 +283,31 @@ class WheelDrives(Node):
                                       self._cb_lock, publish_from=self._p['bus.publish_from'])
         with self._cb_lock:
             self._output(self._time())
+
+    def _open_drive(self, drive: WheelDrive | None, bus: can.BusABC | None, clock: Callable[[], float] | None,
+                    can_source: bool, cia402: bool) -> WheelDrive | None:
+        """The device side: the DBC or CiA 402 drives on the bus (``source: can``), or ``drive`` as handed in."""
+        self._can_drive: DriveBackend | None = None
+        self._can: CanAttachment | None = None
+        if can_source:
+            if drive is not None:
+                msg = 'parameter source is can but a WheelDrive object was handed to the node (use external)'
+                raise ParameterError(msg)
+            settings = can_settings(self._p, DRIVES)
+            if cia402:
+                # a simulated clock does not move with the wall: the SYNC thread polls it
+                sim = clock is not None or bool(self.get_parameter('use_sim_time').value)
+                config = cia402_config(self._p, rpdo_deadline=self._p['drive_watchdog'],
+                                       poll_period=0.001 if sim else None,
+                                       backoff_initial=self._p['bus.backoff_initial'],
+                                       backoff_max=self._p['bus.backoff_max'])
+                self._can_drive = Cia402WheelDrive(settings.bus, config, bus=bus, clock=self._time,
+                                                   reopen_period=settings.reopen_period)
+            else:
+                self._can_drive = CanWheelDrive(settings, bus=bus, clock=self._time)
+            self._cycle = self._can_drive.cycle
+            return self._can_drive
+        return drive
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
