@@ -173,8 +173,6 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         msg = f"hardware must be 'topics', 'can' or 'cia402', got {hardware!r}"
         raise ValueError(msg)
     from walkassist_ros.nodes.mock_hardware import MockHardware
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import Planner
     from walkassist_ros.sim.walker import HISTORY_COLUMNS
 
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
@@ -190,17 +188,8 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
     try:
         ex = make_executor(executor, ctx)
         if record is not None:
-            from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
-
-            recorder = Recorder(context=ctx, parameter_overrides=[
-                Parameter('output', value=str(record)), Parameter('overwrite', value=bool(record_overwrite)),
-                Parameter('topics', value=list(DEFAULT_TOPICS)), sim_time,
-                Parameter('publish_time', value='receive' if executor == 'events' else 'source')])
+            recorder = _start_recorder(ctx, ex, record, record_overwrite, executor, sim_time)
             nodes.append(recorder)
-            ex.add_node(recorder)
-            deadline = time.perf_counter() + 10.0
-            while '/parameter_events' not in recorder.received and time.perf_counter() < deadline:
-                ex.spin_once(timeout_sec=0.05)
         hw = None
         if hardware in ('can', 'cia402'):
             from walkassist_ros.session.can_graph import build_can_hardware
@@ -208,24 +197,15 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             hw = build_can_hardware(ctx, config, sc.start, channel=channel, rate=rate, real_time=real_time,
                                     mock_overrides=mock_overrides, protocol='cia402' if hardware == 'cia402' else 'dbc')
             mock = hw.mock
-            for node in hw.nodes:
-                nodes.append(node)
-                ex.add_node(node)
         else:
             mock = MockHardware(context=ctx, parameter_overrides=[
                 *parameters_of(config, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta,
                                rate=float(rate), real_time=bool(real_time), history=True),
                 *mock_overrides])
-            nodes.append(mock)
-            ex.add_node(mock)
-        controller = MpcController(context=ctx, parameter_overrides=parameters_of(
-            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
-            odom__decimation=5, async_step=False, pose_file='') + [sim_time, *controller_overrides])
-        planner = Planner(context=ctx, parameter_overrides=parameters_of(
-            config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
-            start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
-            + [sim_time])
-        monitor = _Monitor(context=ctx, parameter_overrides=[sim_time])
+        for node in hw.nodes if hw is not None else [mock]:
+            nodes.append(node)
+            ex.add_node(node)
+        controller, planner, monitor = _guidance_nodes(ctx, config, sc, sim_time, controller_overrides)
         for node in (controller, planner, monitor):
             nodes.append(node)
             ex.add_node(node)
@@ -233,29 +213,8 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         # the route first (the planner plans from the fixed start pose), then the walk starts at t = 0
         wait_for_route(controller, ex)
         if hw is not None:
-            settle = time.perf_counter() + 0.05  # /clock = start_time reaches every node before t_0
-            while time.perf_counter() < settle:
-                ex.spin_once(timeout_sec=0.01)
-            ready_by = time.perf_counter() + 10.0  # CiA 402: the drives brought up (SDO) before t_0
-            while not hw.ready() and time.perf_counter() < ready_by:
-                ex.spin_once(timeout_sec=0.01)
-            hw.start()
-        message = 'timeout'
-        while time.perf_counter() - wall0 < timeout:
-            ex.spin_once(timeout_sec=0.1)
-            if until is not None:
-                if mock.walk_time >= until:
-                    message = f'stopped at walk time {until:.3f} s'
-                    break
-            elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
-                message = 'goal reached'
-                break
-            elif monitor.progress_error is not None and mock.sim_time >= monitor.progress_error[1] + STALL_HOLD:
-                text, t_err, since = monitor.progress_error
-                warned = monitor.progress_warned if monitor.progress_warned is not None else t_err
-                message = (f'{text} (no progress since t = {since:.2f} s; progress monitor: WARN at t = '
-                           f'{warned:.2f} s, ERROR at t = {t_err:.2f} s)')
-                break
+            _start_can_hardware(ex, hw)
+        message = _walk(ex, mock, monitor, wall0, timeout, until)
         wall = time.perf_counter() - wall0
         history = np.asarray(mock.history or [], dtype=float).reshape(-1, len(HISTORY_COLUMNS))
         result = _figures(sc, config, monitor, planner, history, wall, message)
@@ -271,6 +230,66 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _guidance_nodes(ctx: rclpy.context.Context, config: Config, sc: Scenario, sim_time: Parameter,
+                    controller_overrides: Sequence[Parameter]) -> tuple[Any, Any, Any]:
+    """mpc_controller (from the scenario's start), the planner (its goal from the fixed start) and the monitor."""
+    from walkassist_ros.nodes.mpc_controller import MpcController
+    from walkassist_ros.nodes.planner import Planner
+
+    controller = MpcController(context=ctx, parameter_overrides=parameters_of(
+        config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
+        odom__decimation=5, async_step=False, pose_file='') + [sim_time, *controller_overrides])
+    planner = Planner(context=ctx, parameter_overrides=parameters_of(
+        config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
+        start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
+        + [sim_time])
+    return controller, planner, _Monitor(context=ctx, parameter_overrides=[sim_time])
+
+
+def _start_recorder(ctx: rclpy.context.Context, ex: Executor, record: str | os.PathLike[str], overwrite: bool,
+                    executor: str, sim_time: Parameter) -> Any:
+    """The recorder, on ``ex``, recording once it sees /parameter_events (so a replay finds the parameters)."""
+    from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
+
+    recorder = Recorder(context=ctx, parameter_overrides=[
+        Parameter('output', value=str(record)), Parameter('overwrite', value=bool(overwrite)),
+        Parameter('topics', value=list(DEFAULT_TOPICS)), sim_time,
+        Parameter('publish_time', value='receive' if executor == 'events' else 'source')])
+    ex.add_node(recorder)
+    deadline = time.perf_counter() + 10.0
+    while '/parameter_events' not in recorder.received and time.perf_counter() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    return recorder
+
+
+def _start_can_hardware(ex: Executor, hw: Any) -> None:
+    """Start the mock on the bus once /clock reached every node and (CiA 402) the drives are up."""
+    settle = time.perf_counter() + 0.05  # /clock = start_time reaches every node before t_0
+    while time.perf_counter() < settle:
+        ex.spin_once(timeout_sec=0.01)
+    ready_by = time.perf_counter() + 10.0  # CiA 402: the drives brought up (SDO) before t_0
+    while not hw.ready() and time.perf_counter() < ready_by:
+        ex.spin_once(timeout_sec=0.01)
+    hw.start()
+
+
+def _walk(ex: Executor, mock: Any, monitor: Any, wall0: float, timeout: float, until: float | None) -> str:
+    """Spin until the planned arrival, walk time ``until`` [s], the monitor's stop or ``timeout`` [s, wall]."""
+    while time.perf_counter() - wall0 < timeout:
+        ex.spin_once(timeout_sec=0.1)
+        if until is not None:
+            if mock.walk_time >= until:
+                return f'stopped at walk time {until:.3f} s'
+        elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
+            return 'goal reached'
+        elif monitor.progress_error is not None and mock.sim_time >= monitor.progress_error[1] + STALL_HOLD:
+            text, t_err, since = monitor.progress_error
+            warned = monitor.progress_warned if monitor.progress_warned is not None else t_err
+            return (f'{text} (no progress since t = {since:.2f} s; progress monitor: WARN at t = '
+                    f'{warned:.2f} s, ERROR at t = {t_err:.2f} s)')
+    return 'timeout'
 
 
 def wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None:
