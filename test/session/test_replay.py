@@ -90,6 +90,23 @@ def test_changed_parameter_changes_the_commands(session: Path, tmp_path: Path) -
     assert 'first diverg' in result.format() and not result.identical
 
 
+def test_a_slow_machine_gives_the_same_bytes(session: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A wall clock that races (a loaded machine) changes no byte: /diagnostics' rate limit stands still too."""
+    import types
+
+    from walkassist_ros.nodes import diagnostics
+    from walkassist_ros.session.replay import replay
+
+    params = tmp_path / 'slow.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    guidance:\n      v_bar: 0.1\n', encoding='utf-8')
+    quick = replay(session, params, tmp_path / 'quick')
+    wall = iter(range(10**9))
+    monkeypatch.setattr(diagnostics, 'time', types.SimpleNamespace(monotonic=lambda: float(next(wall))))
+    slow = replay(session, params, tmp_path / 'slow')
+    assert next(wall) > 0  # the racing clock was used for the node's Diagnostics
+    assert messages(slow.out) == messages(quick.out)
+
+
 def test_missing_topic_is_named(session: Path, tmp_path: Path) -> None:
     """A bag without imu is refused with an error naming the topic and its type."""
     from walkassist_ros.session.replay import ReplayError, replay

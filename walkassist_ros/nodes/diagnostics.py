@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -53,7 +53,9 @@ class Diagnostics:
     are not: a change of level publishes at once, a change of message at the same level only
     if the last publication is ``min_interval`` [s, wall] old, else it goes out with the next
     ``set`` or ``publish`` after that; such a change is also logged at most once per
-    ``log_interval`` [s, wall] per status (level changes are always logged).
+    ``log_interval`` [s, wall] per status (level changes are always logged). Both wall
+    intervals are measured with :attr:`clock` (``time.monotonic``, s); a replay sets a clock
+    that stands still, so that its /diagnostics do not depend on the machine's speed.
     """
 
     def __init__(self, node: Node, hardware_id: str = '', *, min_interval: float = 0.1,
@@ -68,6 +70,8 @@ class Diagnostics:
         self._last_publish = -math.inf
         self._pending = False
         self._logged: dict[str, float] = {}
+        #: The wall clock of the rate and log limits, s.
+        self.clock: Callable[[], float] = time.monotonic
         #: Publications made and changes that waited for the rate limit.
         self.published = 0
         self.deferred = 0
@@ -91,7 +95,7 @@ class Diagnostics:
         old = self._state.get(what)
         self._state[what] = (level, message, dict(values) if values else None)
         changed = old is None or old[0] != level or old[1] != message
-        now = time.monotonic()
+        now = self.clock()
         if changed:
             if old is None or old[0] != level or now - self._last_publish >= self._min_interval:
                 self.publish()
@@ -137,6 +141,6 @@ class Diagnostics:
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = self.statuses()
         self._pub.publish(msg)
-        self._last_publish = time.monotonic()
+        self._last_publish = self.clock()
         self._pending = False
         self.published += 1

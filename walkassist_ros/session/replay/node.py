@@ -297,11 +297,16 @@ class ControllerSession:
 
         The step budget (guidance.step_budget, on time.perf_counter) guards the live walker's
         control period; in a replay it would make the output depend on how busy this machine
-        is, and a replay must give the same bytes for the same bag and parameters.
+        is, and a replay must give the same bytes for the same bag and parameters. The
+        controller's /diagnostics rate limit (``Diagnostics.clock``, wall s) stands still too.
         """
         guidance = getattr(self.node, '_guidance', None)
         if guidance is not None and hasattr(guidance, 'clock'):
             guidance.clock = still_clock
+        # the same for the rate limit of /diagnostics (a change published at once or deferred)
+        diagnostics = getattr(self.node, 'diagnostics', None)
+        if diagnostics is not None and hasattr(diagnostics, 'clock'):
+            diagnostics.clock = still_clock
 
     def set_parameter(self, name: str, value: Any) -> None:
         """A recorded run-time parameter change."""
