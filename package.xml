@@ -33,6 +33,8 @@
   <!-- python-can-remote (bus.interface remote only) has no rosdep key: pip install python-can-remote -->
   <!-- canopen 2.4 or newer (drives.protocol cia402: the CiA 402 drive backend), pip-only like cantools -->
   <exec_depend>python3-canopen-pip</exec_depend>
+  <!-- distributed 2024.1 or newer (Dask: walkassist replay --cluster, the fleet replay on many machines), pip-only -->
+  <exec_depend>python3-distributed-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>

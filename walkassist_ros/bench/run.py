@@ -10,7 +10,8 @@ SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated dri
 ``can_latency`` (feedback frame to torque frame through the CAN and ROS nodes), ``graph_can``
 (the S-shaped run through the CAN nodes), ``bag``
 (the recorder's writer), ``recorder`` (the recorder node against a publisher
-process at 20,000 msg/s), ``replay`` (a recorded session through the controller). Medians and
+process at 20,000 msg/s), ``replay`` (a recorded session through the controller), ``fleet`` (8 session
+bags x 2 parameter files replayed on 1 worker and on 2: the speed-up). Medians and
 percentiles come from this one run; the machine's load is what it is, so compare ratios measured
 together.
 """
@@ -157,6 +158,13 @@ def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
     return run(repeat=repeat)
 
 
+def bench_fleet(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """Fleet replay of 8 session bags x 2 parameter files on 1 worker and on 2: wall times and their ratio."""
+    from walkassist_ros.bench.fleet import bench_fleet as run
+
+    return run()
+
+
 SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'guidance': bench_guidance,
     'latency': bench_latency,
@@ -169,6 +177,7 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'recorder': bench_recorder,
     'reader': bench_reader,
     'replay': bench_replay,
+    'fleet': bench_fleet,
 }
 
 

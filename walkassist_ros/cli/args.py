@@ -80,6 +80,27 @@ SEED = number_type('a seed', 0, 2**32 - 1, integer=True)
 COUNTS = number_type('encoder counts per revolution', 0, 10**7, integer=True)
 
 
+WORKERS = number_type('a count of worker processes', 1, 1024, integer=True)
+
+def domains_type(text: str) -> tuple[int, ...]:
+    """An argparse type: ``FIRST-LAST`` (or one id), ROS_DOMAIN_IDs in [0, 101]."""
+    from walkassist_ros.session.fleet import parse_domains
+
+    try:
+        return parse_domains(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def cluster_type(text: str) -> str:
+    """An argparse type: a Dask scheduler address, ``tcp://host:port`` (or ``tls://``, ``inproc://``)."""
+    scheme, sep, rest = text.partition('://')
+    if not sep or scheme not in ('tcp', 'tls', 'inproc', 'ucx', 'ws', 'wss') or not rest:
+        msg = f'a Dask scheduler address is SCHEME://HOST:PORT, e.g. tcp://10.0.0.5:8786, got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return text
+
+
 def force_noise_type(text: str) -> float:
     """An argparse type: the force sensor's noise, a fraction of F in [0, 1)."""
     try:

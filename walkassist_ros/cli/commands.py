@@ -31,9 +31,13 @@ from walkassist_ros.cli.args import (
     SEED,
     TIMEOUT,
     TOLERANCE,
+    WORKERS,
     CliError,
     Parser,
     UsageError,
+    check_parent,
+    cluster_type,
+    domains_type,
     figure_dir,
     force_noise_type,
     new_file,
@@ -396,13 +400,21 @@ def _progress(what: str) -> Any:
     return report
 
 
+def _fleet_mode(args: argparse.Namespace) -> bool:
+    """True if ``walkassist replay`` was given many bags, many parameter files or a fleet option."""
+    return (len(args.bag) > 1 or len(args.params or []) > 1 or args.workers is not None
+            or args.cluster is not None or args.summary is not None)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     """Replay a recorded session through the mpc_controller node; write a bag; compare the commands."""
     from walkassist_ros.session.replay import replay
 
-    result = replay(args.bag, args.params, args.out, overwrite=args.overwrite, transport=args.transport,
-                    tolerance=args.tolerance, progress=None if args.quiet else _progress('replay'),
-                    quiet=not args.verbose, order=args.order)
+    if _fleet_mode(args):
+        return cmd_fleet(args)
+    result = replay(args.bag[0], args.params[0] if args.params else None, args.out, overwrite=args.overwrite,
+                    transport=args.transport, tolerance=args.tolerance,
+                    progress=None if args.quiet else _progress('replay'), quiet=not args.verbose, order=args.order)
     if args.json:
         out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport, 'order': result.order,
                'inputs': result.inputs, 'outputs': result.outputs, 'session_s': result.sim_duration,
@@ -413,6 +425,54 @@ def cmd_replay(args: argparse.Namespace) -> int:
     else:
         print(result.format())
     return 0
+
+
+def _fleet_progress() -> Any:
+    """The fleet's progress bar on stderr: redrawn in place on a TTY, else one line per finished pair."""
+    from walkassist_ros.session.fleet import progress_bar
+
+    tty = sys.stderr.isatty()
+
+    def report(done: int, total: int, row: Any) -> None:
+        bar = progress_bar(done, total)
+        if tty:
+            print(f'\rreplay: {bar}', end='\n' if done >= total else '', file=sys.stderr, flush=True)
+        else:
+            status = 'ok' if row.ok else f'FAILED {row.error}'
+            print(f'replay: {bar} ({Path(row.bag).name}, {Path(row.params).name}: {status})', file=sys.stderr,
+                  flush=True)
+    return report
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    """Replay every (bag, parameter file) pair in parallel; print the summary; exit 1 if a pair failed."""
+    from walkassist_ros.session.fleet import SUMMARY_FILES, run_fleet
+
+    if args.workers is not None and args.cluster is not None:
+        raise CliError('--workers and --cluster exclude each other (a cluster has its own workers)')
+    if args.summary is not None:
+        if args.summary.exists() and not args.summary.is_dir():
+            raise CliError(f'--summary {args.summary}: is a file; --summary names a directory')
+        existing = [f for f in SUMMARY_FILES if (args.summary / f).exists()]
+        if existing and not args.overwrite:
+            raise CliError(f'--summary {args.summary}: holds {", ".join(existing)} already; '
+                           'pass --overwrite to replace them')
+        check_parent(args.summary / SUMMARY_FILES[0], '--summary')
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise CliError(f'--out {args.out}: is a file; with many pairs --out names the directory of the replayed bags')
+    result = run_fleet(args.bag, args.params or [None], out_dir=args.out, workers=args.workers,
+                       cluster=args.cluster, domains=args.domains,
+                       progress=None if args.quiet else _fleet_progress(), overwrite=args.overwrite,
+                       transport=args.transport, tolerance=args.tolerance, order=args.order)
+    if args.summary is not None:
+        written = result.write(args.summary)
+        if not args.quiet:
+            print(f'replay: summary in {", ".join(str(p) for p in written)}', file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.to_json(), default=_json_default))
+    else:
+        print(result.format())
+    return 1 if result.failed else 0
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -527,7 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument('--repeat', type=REPEAT, default=3, help='closed-loop runs per scenario')
     bench.add_argument('--only', default='', metavar='SECTIONS',
                        help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, recorder, '
-                            'replay (default: all)')
+                            'replay, fleet (default: all)')
     bench.set_defaults(func=cmd_bench, mode=None)
 
     bag = add('bag', help='inspect, check, repair and convert rosbag2 bags')
@@ -570,12 +630,25 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd', help='chunk compression')
     rec.set_defaults(func=cmd_record)
 
-    rep = add('replay', help='replay a recorded session through the mpc_controller node; compare')
-    rep.add_argument('bag', type=Path, help='bag directory, .mcap or .db3 file (recorded inputs: wheel_states, '
-                     'user_force, imu, waypoints)')
-    rep.add_argument('--params', type=Path, default=None, metavar='YAML',
-                     help='controller parameters (ROS 2 parameter file; overrides what the bag recorded)')
-    rep.add_argument('--out', type=Path, default=None, metavar='BAG', help='output bag (default: BAG_replay)')
+    rep = add('replay', help='replay recorded sessions through the mpc_controller node; compare (many bags and '
+              'parameter files: every pair, in parallel)')
+    rep.add_argument('bag', type=Path, nargs='+', help='bag directory, .mcap or .db3 file (recorded inputs: '
+                     'wheel_states, user_force, imu, waypoints); several: a fleet replay')
+    rep.add_argument('--params', type=Path, action='append', default=None, metavar='YAML',
+                     help='controller parameters (ROS 2 parameter file; overrides what the bag recorded); '
+                     'repeat it for a fleet replay of every bag with every file')
+    rep.add_argument('--out', type=Path, default=None, metavar='BAG',
+                     help='output bag (default: BAG_replay); fleet replay: the directory to keep the replayed '
+                     'bags in (default: not kept)')
+    rep.add_argument('--workers', type=WORKERS, default=None, metavar='N',
+                     help='fleet replay on a process pool of N workers (default: the CPU count)')
+    rep.add_argument('--cluster', type=cluster_type, default=None, metavar='ADDRESS',
+                     help='fleet replay on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786)')
+    rep.add_argument('--summary', type=Path, default=None, metavar='DIR',
+                     help='fleet replay: write summary.csv, summary.json and distribution.png into DIR')
+    rep.add_argument('--domains', type=domains_type, default=None, metavar='FIRST-LAST',
+                     help='fleet replay: the ROS_DOMAIN_IDs the workers claim, one per running pair and machine '
+                     '(default: $WALKASSIST_FLEET_DOMAINS, else 1-101)')
     rep.add_argument('--overwrite', action='store_true', help='replace an existing output bag')
     rep.add_argument('--transport', choices=('direct', 'topics'), default='direct',
                      help='hand the inputs to the subscriptions directly (fastest) or over DDS (lock-step)')
@@ -654,7 +727,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as err:
         text = str(err)
     except BagError as err:  # a bag that cannot be read is named; an output that cannot be written names itself
-        text = _name_bag(str(err), getattr(args, 'bag', None)) if isinstance(err, ReaderError) else str(err)
+        bag = getattr(args, 'bag', None)
+        if isinstance(bag, list):  # replay's bags: one names itself, several are named by their error
+            bag = bag[0] if len(bag) == 1 else None
+        text = _name_bag(str(err), bag) if isinstance(err, ReaderError) else str(err)
     except ControlError as err:
         text = str(err)
     except OSError as err:  # a file the command was given: named; any other OSError is unexpected
