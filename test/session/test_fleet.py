@@ -100,7 +100,7 @@ def test_pool_dask_and_one_at_a_time_agree(bags: list[Path], params: list[Path],
 
 
 def test_a_corrupt_bag_and_a_bad_parameter_file_are_rows(bags: list[Path], params: list[Path], on_pool: Any,
-                                                          pool: Any, tmp_path: Path) -> None:
+                                                         pool: Any, tmp_path: Path) -> None:
     """A corrupt bag and a refused parameter file fail in their rows with their error; the other pairs still run."""
     from walkassist_ros.session.fleet import run_fleet
 
@@ -115,6 +115,7 @@ def test_a_corrupt_bag_and_a_bad_parameter_file_are_rows(bags: list[Path], param
         for p in (params[0].name, 'bad.yaml'):
             row = by_pair[(name, p)]
             assert not row.ok and row.error.startswith('ReaderError') and 'corrupt.mcap' in row.error
+            assert row.commands is row.max_diff_nm is row.session_s is row.final_error_m is None
     for bag in bags:
         row = by_pair[(bag.name, 'bad.yaml')]
         assert not row.ok and 'ParameterError' in row.error and 'v_bar' in row.error
@@ -198,7 +199,7 @@ def test_unreachable_cluster_is_a_clear_error() -> None:
 
 def test_cli_round_trip(bags: list[Path], params: list[Path], on_pool: Any, cluster: Any, tmp_path: Path,
                         capsys: pytest.CaptureFixture[str]) -> None:
-    """walkassist replay BAG... --params A --params B: the table, the bar, the files; a failed pair exits 1."""
+    """The command `walkassist replay BAG... --params A --params B`: the table, bar, files; a failed pair exits 1."""
     from walkassist_ros.cli.commands import main
     from walkassist_ros.session.fleet import read_summary_csv
 

@@ -82,6 +82,7 @@ COUNTS = number_type('encoder counts per revolution', 0, 10**7, integer=True)
 
 WORKERS = number_type('a count of worker processes', 1, 1024, integer=True)
 
+
 def domains_type(text: str) -> tuple[int, ...]:
     """An argparse type: ``FIRST-LAST`` (or one id), ROS_DOMAIN_IDs in [0, 101]."""
     from walkassist_ros.session.fleet import parse_domains

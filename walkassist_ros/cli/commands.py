@@ -463,7 +463,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     result = run_fleet(args.bag, args.params or [None], out_dir=args.out, workers=args.workers,
                        cluster=args.cluster, domains=args.domains,
                        progress=None if args.quiet else _fleet_progress(), overwrite=args.overwrite,
-                       transport=args.transport, tolerance=args.tolerance, order=args.order)
+                       transport=args.transport, tolerance=args.tolerance, order=args.order, quiet=not args.verbose)
     if args.summary is not None:
         written = result.write(args.summary)
         if not args.quiet:

@@ -25,6 +25,7 @@ import contextlib
 import csv
 import errno
 import json
+import logging
 import math
 import multiprocessing
 import os
@@ -36,8 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ['DEFAULT_DOMAINS', 'DOMAINS_ENV', 'default_domains', 'parse_domains', 'SUMMARY_FILES', 'FleetResult', 'PairResult', 'PairTask', 'claim_domain', 'cluster_executor',
-           'progress_bar', 'process_pool', 'run_fleet', 'run_pair']
+__all__ = ['DEFAULT_DOMAINS', 'DOMAINS_ENV', 'SUMMARY_FILES', 'FleetResult', 'PairResult', 'PairTask', 'claim_domain',
+           'cluster_executor', 'default_domains', 'parse_domains', 'progress_bar', 'process_pool', 'run_fleet',
+           'run_pair']
 
 #: ROS_DOMAIN_IDs a fleet replay claims from by default (0 is left to the robots).
 DEFAULT_DOMAINS: tuple[int, ...] = tuple(range(1, 102))
@@ -78,22 +80,25 @@ class PairTask:
     domains: tuple[int, ...] = DEFAULT_DOMAINS
     #: Keyword arguments of replay() (transport, order, tolerance, overwrite).
     options: dict[str, Any] = field(default_factory=dict)
+    #: Keep the package's warnings (e.g. the progress monitor's) off the worker's stderr: errors only.
+    quiet: bool = True
 
 
 @dataclass
 class PairResult:
-    """What one pair's replay gave (a row of the summary); ``error`` is set and ``ok`` False if it failed."""
+    """What one pair's replay gave (a row of the summary); if it failed: ``ok`` False, ``error``, no figures."""
 
     index: int
     bag: str
     params: str
     ok: bool
     error: str = ''
-    #: Recorded torque commands, and those whose replayed value differs (beyond the tolerance, or the hold).
-    commands: int = 0
-    commands_differ: int = 0
+    #: Recorded torque commands, and those whose replayed value differs (beyond the tolerance, or the hold);
+    #: None (as every figure) when the bag recorded none or the pair failed.
+    commands: int | None = None
+    commands_differ: int | None = None
     #: Largest difference of a matched torque command, N m; of the odom position, m; of the gains, N m s/rad.
-    max_diff_nm: float = 0.0
+    max_diff_nm: float | None = None
     odom_max_diff_m: float | None = None
     gains_max_diff: float | None = None
     #: Every recorded command, position and gain was replayed and matched within the tolerance.
@@ -103,7 +108,7 @@ class PairResult:
     #: The user's work on the walker, integral of F v dt [J] (recorded force, replayed odom speed).
     user_energy_j: float | None = None
     #: Span of the session's log times, s; wall time of the task on its worker, s.
-    session_s: float = 0.0
+    session_s: float | None = None
     wall_s: float = 0.0
     domain_id: int | None = None
     host: str = ''
@@ -131,8 +136,8 @@ def pair_result(task: PairTask, result: Any) -> PairResult:
     final, energy = _goal_and_energy(result.out, result.t0_ns)
     return PairResult(
         index=task.index, bag=task.bag, params=_label(task.params), ok=True,
-        commands=cmd.recorded if cmd else 0, commands_differ=cmd.diverged if cmd else 0,
-        max_diff_nm=cmd.max_diff if cmd else 0.0, odom_max_diff_m=odom.max_diff if odom else None,
+        commands=cmd.recorded if cmd else None, commands_differ=cmd.diverged if cmd else None,
+        max_diff_nm=cmd.max_diff if cmd else None, odom_max_diff_m=odom.max_diff if odom else None,
         gains_max_diff=gains.max_diff if gains else None, identical=result.identical, final_error_m=final,
         user_energy_j=energy, session_s=result.sim_duration)
 
@@ -259,6 +264,10 @@ def run_pair(task: PairTask) -> PairResult:
     host, pid = socket.gethostname(), os.getpid()
     domain: int | None = None
     tmp: str | None = None
+    logger = logging.getLogger('walkassist_ros')
+    level = logger.level
+    if task.quiet:
+        logger.setLevel(logging.ERROR)
     try:
         with claim_domain(task.domains) as domain, \
                 _environment({'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}):
@@ -267,13 +276,14 @@ def run_pair(task: PairTask) -> PairResult:
             if task.out is None:
                 tmp = tempfile.mkdtemp(prefix='walkassist_fleet_')
             out = task.out if task.out is not None else Path(tmp) / 'replay'
-            result = replay(task.bag, task.params, out, **task.options)
+            result = replay(task.bag, task.params, out, quiet=task.quiet, **task.options)
             row = pair_result(task, result)
             row.out = task.out
     except Exception as err:  # a pair's failure is its row; the fleet goes on
         row = PairResult(index=task.index, bag=task.bag, params=_label(task.params), ok=False,
                          error=_error_text(err))
     finally:
+        logger.setLevel(level)
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     row.wall_s = time.perf_counter() - t0
@@ -345,9 +355,9 @@ class FleetResult:
         for r in self.rows:
             status = 'identical' if r.ok and r.identical else ('ok' if r.ok else f'FAILED {r.error}')
             lines.append(f'{Path(r.bag).name:<{bag_w}} {Path(r.params).name:<{par_w}} '
-                         f'{(f"{r.commands_differ}/{r.commands}" if r.ok else "-"):>13} '
-                         f'{num(r.max_diff_nm if r.ok else None, ".4g"):>12} {num(r.final_error_m, ".3f"):>11} '
-                         f'{num(r.user_energy_j, ".2f"):>9} {num(r.session_s if r.ok else None, ".2f"):>9} '
+                         f'{(f"{r.commands_differ}/{r.commands}" if r.commands is not None else "-"):>13} '
+                         f'{num(r.max_diff_nm, ".4g"):>12} {num(r.final_error_m, ".3f"):>11} '
+                         f'{num(r.user_energy_j, ".2f"):>9} {num(r.session_s, ".2f"):>9} '
                          f'{r.wall_s:>7.2f}  {status}')
         lines.append(f'{len(self.rows)} pairs ({len(self.failed)} failed) in {self.wall_s:.2f} s on {self.executor}')
         return '\n'.join(lines)
@@ -380,7 +390,7 @@ def read_summary_csv(path: str | os.PathLike[str]) -> list[dict[str, str]]:
 
 
 def _agg() -> tuple[Any, Any]:
-    """matplotlib's Figure and Agg canvas classes (no pyplot, no display; as sim/plots.py draws)."""
+    """The Figure and Agg canvas classes of matplotlib (no pyplot, no display; as sim/plots.py draws)."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -396,16 +406,20 @@ def _finite(value: Any) -> Any:
 
 
 def plot_distribution(rows: Sequence[PairResult], path: str | os.PathLike[str]) -> Path:
-    """A PNG: per parameter file, the largest torque difference [N m] and the differing commands over the bags."""
+    """A PNG: per parameter file, box plots over the bags: largest torque difference [N m], commands that differ [%]."""
     figure_cls, canvas_cls = _agg()
     ok = [r for r in rows if r.ok]
     labels = sorted({r.params for r in ok})
     fig = figure_cls(figsize=(10, 4))
     canvas_cls(fig)
-    for k, (key, title) in enumerate((('max_diff_nm', 'largest torque difference [N m]'),
-                                      ('commands_differ', 'torque commands that differ'))):
+
+    def share(r: PairResult) -> float | None:
+        return 100.0 * r.commands_differ / r.commands if r.commands and r.commands_differ is not None else None
+
+    for k, (value, title) in enumerate(((lambda r: r.max_diff_nm, 'largest torque difference [N m]'),
+                                        (share, 'torque commands that differ [% of the bag]'))):
         ax = fig.add_subplot(1, 2, k + 1)
-        data = [[float(getattr(r, key)) for r in ok if r.params == p] for p in labels]
+        data = [[float(v) for r in ok if r.params == p and (v := value(r)) is not None] for p in labels]
         if data:
             ax.boxplot(data, showfliers=False)
             for j, values in enumerate(data):
@@ -422,7 +436,7 @@ def plot_distribution(rows: Sequence[PairResult], path: str | os.PathLike[str]) 
 
 def fleet_tasks(bags: Sequence[str | os.PathLike[str]], params: Sequence[str | os.PathLike[str] | None] = (None,),
                 out_dir: str | os.PathLike[str] | None = None, *, domains: Sequence[int] = DEFAULT_DOMAINS,
-                **options: Any) -> list[PairTask]:
+                quiet: bool = True, **options: Any) -> list[PairTask]:
     """One task per (bag, parameter file), bag-major; the replayed bags in ``out_dir`` (None: not kept)."""
     params = list(params) or [None]
     tasks = []
@@ -435,7 +449,7 @@ def fleet_tasks(bags: Sequence[str | os.PathLike[str]], params: Sequence[str | o
                 pstem = Path(p).stem if p is not None else 'recorded'
                 out = str(Path(out_dir) / f'{i:04d}_{stem}_{pstem}')
             tasks.append(PairTask(index=i, bag=str(b), params=None if p is None else str(p), out=out,
-                                  domains=tuple(domains), options=dict(options)))
+                                  domains=tuple(domains), options=dict(options), quiet=quiet))
     return tasks
 
 
