@@ -243,3 +243,18 @@ def test_default_domains_from_the_environment(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setenv('WALKASSIST_FLEET_DOMAINS', '70-300')
     with pytest.raises(ReplayError, match='WALKASSIST_FLEET_DOMAINS: domains must be FIRST-LAST'):
         default_domains()
+
+
+def test_tasks_carry_absolute_paths(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every pair is a task, bag-major, with absolute paths (a Dask worker has its own working directory)."""
+    from walkassist_ros.session.fleet import fleet_tasks
+
+    monkeypatch.chdir(tmp_path)
+    tasks = fleet_tasks(['s1', 'runs/s2.mcap'], [None, 'p.yaml'], 'out', domains=DOMAINS, tolerance=1e-3)
+    assert [(t.index, t.bag, t.params, t.out) for t in tasks] == [
+        (0, str(tmp_path / 's1'), None, str(tmp_path / 'out' / '0000_s1_recorded')),
+        (1, str(tmp_path / 's1'), str(tmp_path / 'p.yaml'), str(tmp_path / 'out' / '0001_s1_p')),
+        (2, str(tmp_path / 'runs' / 's2.mcap'), None, str(tmp_path / 'out' / '0002_s2_recorded')),
+        (3, str(tmp_path / 'runs' / 's2.mcap'), str(tmp_path / 'p.yaml'), str(tmp_path / 'out' / '0003_s2_p'))]
+    assert all(t.options == {'tolerance': 1e-3} and t.domains == tuple(DOMAINS) and t.quiet for t in tasks)
+    assert fleet_tasks(['s1'], [], None)[0].out is None

@@ -33,9 +33,10 @@ def bench_fleet(copies: int = 4, worker_counts: tuple[int, ...] = (1, 2),
     """Wall time [s] of the fleet replay of ``2 * copies`` bags x 2 parameter files per worker count, and the ratio.
 
     ``domains``: the ROS_DOMAIN_IDs the workers claim (default: the fleet's default range).
-    Returns the bags, pairs, per worker count the wall time, the sum of the pairs' own wall
-    times and the load average before and after, and ``speedup`` (first count's wall time
-    over the last's).
+    Returns the bags, pairs, per worker count the wall time, the sums of the pairs' own wall
+    and CPU times, the cores they kept busy on average (CPU over wall; below the worker count:
+    the pairs waited for a core another process held) and the load average before and after,
+    and ``speedup`` (first count's wall time over the last's).
     """
     tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_fleet_'))
     try:
@@ -65,7 +66,9 @@ def bench_fleet(copies: int = 4, worker_counts: tuple[int, ...] = (1, 2),
                 msg = f'fleet bench: {len(result.failed)} pairs failed, first: {result.failed[0].error}'
                 raise RuntimeError(msg)
             outcomes.append([r.outcome() for r in result.rows])
+            cpu = sum(r.cpu_s for r in result.rows)
             runs[f'workers_{n}'] = {'wall_s': wall, 'pairs_wall_s_sum': sum(r.wall_s for r in result.rows),
+                                    'pairs_cpu_s_sum': cpu, 'cores_used': cpu / wall,
                                     'load_before': load_before, 'load_after': _load()}
         first, last = runs[f'workers_{worker_counts[0]}'], runs[f'workers_{worker_counts[-1]}']
         return {

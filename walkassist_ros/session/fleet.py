@@ -54,8 +54,8 @@ SUMMARY_FILES: tuple[str, ...] = ('summary.csv', 'summary.json', 'distribution.p
 #: Columns of the summary (CSV order).
 COLUMNS: tuple[str, ...] = (
     'index', 'bag', 'params', 'ok', 'error', 'commands', 'commands_differ', 'max_diff_nm', 'odom_max_diff_m',
-    'gains_max_diff', 'identical', 'final_error_m', 'user_energy_j', 'session_s', 'wall_s', 'domain_id', 'host',
-    'pid')
+    'gains_max_diff', 'identical', 'final_error_m', 'user_energy_j', 'session_s', 'wall_s', 'cpu_s', 'domain_id',
+    'host', 'pid')
 #: Columns that do not depend on where or when a pair ran (compared across executors).
 OUTCOME: tuple[str, ...] = (
     'bag', 'params', 'ok', 'error', 'commands', 'commands_differ', 'max_diff_nm', 'odom_max_diff_m',
@@ -110,6 +110,8 @@ class PairResult:
     #: Span of the session's log times, s; wall time of the task on its worker, s.
     session_s: float | None = None
     wall_s: float = 0.0
+    #: CPU time of the task's process over the task, s (wall_s beyond it: waiting for a core or the disk).
+    cpu_s: float = 0.0
     domain_id: int | None = None
     host: str = ''
     pid: int = 0
@@ -260,7 +262,7 @@ def run_pair(task: PairTask) -> PairResult:
     """
     import socket
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     host, pid = socket.gethostname(), os.getpid()
     domain: int | None = None
     tmp: str | None = None
@@ -286,7 +288,7 @@ def run_pair(task: PairTask) -> PairResult:
         logger.setLevel(level)
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-    row.wall_s = time.perf_counter() - t0
+    row.wall_s, row.cpu_s = time.perf_counter() - t0, time.process_time() - c0
     row.domain_id, row.host, row.pid = domain, host, pid
     return row
 
@@ -437,7 +439,11 @@ def plot_distribution(rows: Sequence[PairResult], path: str | os.PathLike[str]) 
 def fleet_tasks(bags: Sequence[str | os.PathLike[str]], params: Sequence[str | os.PathLike[str] | None] = (None,),
                 out_dir: str | os.PathLike[str] | None = None, *, domains: Sequence[int] = DEFAULT_DOMAINS,
                 quiet: bool = True, **options: Any) -> list[PairTask]:
-    """One task per (bag, parameter file), bag-major; the replayed bags in ``out_dir`` (None: not kept)."""
+    """One task per (bag, parameter file), bag-major, absolute paths; the replayed bags in ``out_dir`` (None: not kept).
+
+    The paths are made absolute here, so that a worker with another working directory (a Dask
+    worker) finds the same files.
+    """
     params = list(params) or [None]
     tasks = []
     for b in bags:
@@ -448,7 +454,8 @@ def fleet_tasks(bags: Sequence[str | os.PathLike[str]], params: Sequence[str | o
                 stem = Path(b).stem if Path(b).suffix == '.mcap' else Path(b).name
                 pstem = Path(p).stem if p is not None else 'recorded'
                 out = str(Path(out_dir) / f'{i:04d}_{stem}_{pstem}')
-            tasks.append(PairTask(index=i, bag=str(b), params=None if p is None else str(p), out=out,
+            tasks.append(PairTask(index=i, bag=os.path.abspath(b), params=None if p is None else os.path.abspath(p),
+                                  out=None if out is None else os.path.abspath(out),
                                   domains=tuple(domains), options=dict(options), quiet=quiet))
     return tasks
 
@@ -458,16 +465,21 @@ def run_tasks(tasks: Sequence[PairTask], executor: cf.Executor,
     """Run ``tasks`` on ``executor``; every task gives a row (an executor failure too), in task order."""
     futures = {executor.submit(run_pair, t): t for t in tasks}
     rows: dict[int, PairResult] = {}
-    for fut in cf.as_completed(futures):
-        task = futures[fut]
-        try:
-            row = fut.result()
-        except Exception as err:  # the worker died, the task could not be sent: still a row
-            row = PairResult(index=task.index, bag=task.bag, params=_label(task.params), ok=False,
-                             error=_error_text(err))
-        rows[task.index] = row
-        if progress is not None:
-            progress(len(rows), len(tasks), row)
+    try:
+        for fut in cf.as_completed(futures):
+            task = futures[fut]
+            try:
+                row = fut.result()
+            except Exception as err:  # the worker died, the task could not be sent: still a row
+                row = PairResult(index=task.index, bag=task.bag, params=_label(task.params), ok=False,
+                                 error=_error_text(err))
+            rows[task.index] = row
+            if progress is not None:
+                progress(len(rows), len(tasks), row)
+    except BaseException:  # Ctrl-C: the pairs not started yet are dropped, not waited for
+        for fut in futures:
+            fut.cancel()
+        raise
     return [rows[t.index] for t in tasks]
 
 
