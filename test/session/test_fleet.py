@@ -99,6 +99,16 @@ def test_pool_dask_and_one_at_a_time_agree(bags: list[Path], params: list[Path],
     assert {r.domain_id for r in on_pool.rows + on_dask.rows} <= set(DOMAINS)
 
 
+def test_over_dds_each_worker_on_its_domain(bags: list[Path], params: list[Path], on_pool: Any, pool: Any) -> None:
+    """With the topics transport (the inputs over DDS) two workers at once give the rows of the direct one."""
+    from walkassist_ros.session.fleet import run_fleet
+
+    over_dds = run_fleet(bags, params, executor=pool, domains=DOMAINS, transport='topics')
+    assert not over_dds.failed
+    assert [r.outcome() for r in over_dds.rows] == [r.outcome() for r in on_pool.rows]
+    assert {r.domain_id for r in over_dds.rows} <= set(DOMAINS)
+
+
 def test_a_corrupt_bag_and_a_bad_parameter_file_are_rows(bags: list[Path], params: list[Path], on_pool: Any,
                                                          pool: Any, tmp_path: Path) -> None:
     """A corrupt bag and a refused parameter file fail in their rows with their error; the other pairs still run."""
