@@ -156,7 +156,7 @@ def test_summary_csv_json_and_plot(on_pool: Any, tmp_path: Path) -> None:
 
 def test_claimed_domains_are_exclusive_on_a_machine() -> None:
     """A held ROS_DOMAIN_ID is not handed out again until released; none free within the wait is an error."""
-    from walkassist_ros.session.fleet import claim_domain
+    from walkassist_ros.session.fleet_domains import claim_domain
     from walkassist_ros.session.replay import ReplayError
 
     with claim_domain(DOMAINS) as first:
@@ -243,7 +243,7 @@ def test_cli_round_trip(bags: list[Path], params: list[Path], on_pool: Any, clus
 
 def test_default_domains_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     """$WALKASSIST_FLEET_DOMAINS sets the default range; a malformed one is an error naming the variable."""
-    from walkassist_ros.session.fleet import DEFAULT_DOMAINS, default_domains
+    from walkassist_ros.session.fleet_domains import DEFAULT_DOMAINS, default_domains
     from walkassist_ros.session.replay import ReplayError
 
     monkeypatch.delenv('WALKASSIST_FLEET_DOMAINS', raising=False)

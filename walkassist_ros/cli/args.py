@@ -85,7 +85,7 @@ WORKERS = number_type('a count of worker processes', 1, 1024, integer=True)
 
 def domains_type(text: str) -> tuple[int, ...]:
     """An argparse type: ``FIRST-LAST`` (or one id), ROS_DOMAIN_IDs in [0, 101]."""
-    from walkassist_ros.session.fleet import parse_domains
+    from walkassist_ros.session.fleet_domains import parse_domains
 
     try:
         return parse_domains(text)
