@@ -24,7 +24,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- python-can 4.1 or newer; docs/ros.md says which Ubuntu 24.04's python3-can is and how to get another -->
+  <!-- python-can 4.3 or newer: the README, "On the robot PC", says which Ubuntu 24.04's python3-can is -->
   <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- pip-only packages with rosdep keys: cantools, and mcap with its zstandard and lz4 -->
@@ -33,7 +33,7 @@
   <!-- python-can-remote (bus.interface remote only) has no rosdep key: pip install python-can-remote -->
   <!-- canopen 2.4 or newer (drives.protocol cia402: the CiA 402 drive backend), pip-only like cantools -->
   <exec_depend>python3-canopen-pip</exec_depend>
-  <!-- distributed 2024.1 or newer (Dask: walkassist replay --cluster, the fleet replay on many machines), pip-only -->
+  <!-- distributed 2024.1 or newer (Dask: the fleet replay of walkassist replay on many machines), pip-only -->
   <exec_depend>python3-distributed-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
