@@ -41,6 +41,9 @@ __all__ = ['AT_GOAL_HEADING', 'LOG_COLUMNS', 'PAPER', 'POSE_SOURCES', 'SCENARIOS
 
 log = logging.getLogger(__name__)
 
+#: Interval [s] of the load estimator's samples in the simulated walk: the wheel-state rate of the node.
+LOAD_SAMPLE_PERIOD = 0.005
+
 LOG_COLUMNS = ('t', 'x', 'y', 'z', 'theta', 'v', 'omega', 'tau_r', 'tau_l', 'K_r', 'K_l', 'F')
 #: After the progress monitor's ERROR the run goes on until the walker has stood held this long [s] ...
 STALL_HOLD = 1.0
@@ -241,6 +244,7 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     load_force = ForceSensor(opts.force_noise, opts.seed + 6)
     mass_log: list[tuple[float, float, float]] = []
     applied = [robot]  # the model with the mass applied this period
+    next_estimate = [0.0]
 
     def torques(t: float, s: PlantState) -> tuple[float, float]:
         out = schedule_out[0]
@@ -267,8 +271,9 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
         estimator.add(t, load_force.read(opts.user(t)), f_x, tau[0], tau[1], s.v)
 
     def record(t: float, s: PlantState) -> None:
-        if estimator is not None and schedule_out:
-            estimate(t, s)
+        if estimator is not None and schedule_out and t + 1e-12 >= next_estimate[0]:
+            estimate(t, s)  # at the node's wheel-state rate (200 Hz), as mpc_controller samples it
+            next_estimate[0] = t + LOAD_SAMPLE_PERIOD
         # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
         if not s.locked:
             push = net_push(opts.user(t), s.theta, plant.slope(s.y), applied[0], mode)
