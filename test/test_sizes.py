@@ -38,9 +38,7 @@ PENDING = {
     'walkassist_ros/bench/can.py:bench_can_latency',
     'walkassist_ros/session/series.py:session_log',
     'walkassist_ros/session/replay/loop.py:run_loop',
-    'walkassist_ros/bag/convert.py:convert',
     'walkassist_ros/bench/graph.py:bench_latency',
-    'walkassist_ros/session/play.py:play',
 }
 
 

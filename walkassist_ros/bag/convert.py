@@ -17,6 +17,7 @@ everywhere.
 
 from __future__ import annotations
 
+import heapq
 import os
 import sqlite3
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ import yaml
 from .errors import BagError, ReaderError, WriterError
 from .metadata import dump_yaml, safe_load
 from .msgdefs import message_definition, normalize_type
+from .recover import _merged, _metadata_text, _Topic, _write_text
 from .storage_mcap import McapWriter
 from .writer import LIBRARY, bag_file_name, prepare_directory
 
@@ -126,8 +128,6 @@ def _definitions(db: sqlite3.Connection) -> dict[str, tuple[str, str]]:
 def convert(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *,
             overwrite: bool = False) -> ConvertResult:
     """Write the sqlite3 bag at ``path`` as an MCAP bag ``out`` (default ``<bag>_mcap``); see the module docstring."""
-    from .recover import _merged, _Topic
-
     source = Path(path)
     bag, files, meta = sqlite_files(source)
     out_dir = Path(out) if out is not None else (
@@ -137,65 +137,15 @@ def convert(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
         raise WriterError(msg)
     dbs = [_connect(f) for f in files]
     try:
-        topics: dict[str, _Topic] = {}
-        order: list[tuple[int, int]] = []  # (db index, topic id) -> channel
-        definitions: dict[str, tuple[str, str]] = {}
-        rows: dict[tuple[int, int], str] = {}
-        for k, db in enumerate(dbs):
-            definitions.update(_definitions(db))
-            cols = [r[1] for r in db.execute('PRAGMA table_info(topics)')]
-            has_hash = 'type_description_hash' in cols
-            query = ('SELECT id, name, type, serialization_format, offered_qos_profiles'
-                     + (', type_description_hash' if has_hash else '') + ' FROM topics ORDER BY id')
-            for row in db.execute(query):
-                tid, name, msgtype, fmt, qos = row[:5]
-                digest = str(row[5] or '') if has_hash else ''
-                rows[(k, tid)] = str(name)
-                order.append((k, tid))
-                if name not in topics:
-                    topics[name] = _Topic(str(name), str(msgtype), str(fmt), str(qos or ''), digest)
+        topics, rows, definitions = _read_topics(dbs)
         prepare_directory(out_dir, overwrite)
         target = out_dir / bag_file_name(out_dir)
-        without: list[str] = []
-        count, start, end = 0, 0, 0
         tmp = target.with_name(f'.{target.name}.converting')
         try:
             with tmp.open('wb') as fh:
                 writer = McapWriter(fh, library=LIBRARY, flush_interval=float('inf'))
-                schema_ids: dict[str, int] = {}
-                channel_ids: dict[str, int] = {}
-                for name, t in topics.items():
-                    if t.type not in schema_ids:
-                        encoding, text = definitions.get(t.type, ('ros2msg', ''))
-                        if not text:
-                            try:
-                                text = message_definition(normalize_type(t.type))
-                            except BagError:
-                                text = ''
-                        if text:
-                            schema_ids[t.type] = writer.add_schema(t.type, encoding or 'ros2msg', text.encode())
-                        else:
-                            schema_ids[t.type] = 0
-                            without.append(t.type)
-                    channel_ids[name] = writer.add_channel(name, t.encoding, schema_ids[t.type],
-                                                           {'offered_qos_profiles': t.qos, 'topic_type_hash': t.hash})
-                streams = [db.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id')
-                           for db in dbs]
-                import heapq
-
-                merged = heapq.merge(*[((ts, k, tid, data) for tid, ts, data in cur) for k, cur in enumerate(streams)],
-                                     key=lambda r: r[0])
-                for ts, k, tid, data in merged:
-                    name = rows.get((k, tid))
-                    if name is None:
-                        continue  # a message of no topic: rosbag2 could not read it either
-                    ts = int(ts)
-                    writer.add_message(channel_ids[name], ts, bytes(data), ts)
-                    topics[name].count += 1
-                    if count == 0:
-                        start = ts
-                    end = max(end, ts)
-                    count += 1
+                channel_ids, without = _channels(writer, topics, definitions)
+                count, start, end = _copy_messages(writer, dbs, rows, topics, channel_ids)
                 merged_meta = _merged(_sqlite_meta(meta), list(topics.values()), count, start, end, target.name,
                                       out_dir)
                 writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(merged_meta)})
@@ -214,10 +164,74 @@ def convert(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = N
     finally:
         for db in dbs:
             db.close()
-    from .recover import _metadata_text, _write_text
-
     _write_text(out_dir / 'metadata.yaml', _metadata_text(merged_meta))
     return ConvertResult(source, out_dir, target, count, len(topics), without)
+
+
+def _read_topics(dbs: list[sqlite3.Connection]) -> tuple[dict[str, _Topic], dict[tuple[int, int], str],
+                                                         dict[str, tuple[str, str]]]:
+    """The topics of every file (first definition of a name wins), (file, topic id) -> name, the definitions."""
+    topics: dict[str, _Topic] = {}
+    definitions: dict[str, tuple[str, str]] = {}
+    rows: dict[tuple[int, int], str] = {}
+    for k, db in enumerate(dbs):
+        definitions.update(_definitions(db))
+        cols = [r[1] for r in db.execute('PRAGMA table_info(topics)')]
+        has_hash = 'type_description_hash' in cols
+        query = ('SELECT id, name, type, serialization_format, offered_qos_profiles'
+                 + (', type_description_hash' if has_hash else '') + ' FROM topics ORDER BY id')
+        for row in db.execute(query):
+            tid, name, msgtype, fmt, qos = row[:5]
+            digest = str(row[5] or '') if has_hash else ''
+            rows[(k, tid)] = str(name)
+            if name not in topics:
+                topics[name] = _Topic(str(name), str(msgtype), str(fmt), str(qos or ''), digest)
+    return topics, rows, definitions
+
+
+def _channels(writer: McapWriter, topics: dict[str, _Topic],
+              definitions: dict[str, tuple[str, str]]) -> tuple[dict[str, int], list[str]]:
+    """A schema per type (the bag's definition, else the installed one) and a channel per topic; types without."""
+    schema_ids: dict[str, int] = {}
+    channel_ids: dict[str, int] = {}
+    without: list[str] = []
+    for name, t in topics.items():
+        if t.type not in schema_ids:
+            encoding, text = definitions.get(t.type, ('ros2msg', ''))
+            if not text:
+                try:
+                    text = message_definition(normalize_type(t.type))
+                except BagError:
+                    text = ''
+            if text:
+                schema_ids[t.type] = writer.add_schema(t.type, encoding or 'ros2msg', text.encode())
+            else:
+                schema_ids[t.type] = 0
+                without.append(t.type)
+        channel_ids[name] = writer.add_channel(name, t.encoding, schema_ids[t.type],
+                                               {'offered_qos_profiles': t.qos, 'topic_type_hash': t.hash})
+    return channel_ids, without
+
+
+def _copy_messages(writer: McapWriter, dbs: list[sqlite3.Connection], rows: dict[tuple[int, int], str],
+                   topics: dict[str, _Topic], channel_ids: dict[str, int]) -> tuple[int, int, int]:
+    """Every message of every file in timestamp order; (count, first and last log time [ns])."""
+    streams = [db.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id') for db in dbs]
+    merged = heapq.merge(*[((ts, k, tid, data) for tid, ts, data in cur) for k, cur in enumerate(streams)],
+                         key=lambda r: r[0])
+    count, start, end = 0, 0, 0
+    for ts, k, tid, data in merged:
+        name = rows.get((k, tid))
+        if name is None:
+            continue  # a message of no topic: rosbag2 could not read it either
+        ts = int(ts)
+        writer.add_message(channel_ids[name], ts, bytes(data), ts)
+        topics[name].count += 1
+        if count == 0:
+            start = ts
+        end = max(end, ts)
+        count += 1
+    return count, start, end
 
 
 def _sqlite_meta(meta: dict[str, Any] | None) -> dict[str, Any] | None:

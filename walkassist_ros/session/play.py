@@ -100,61 +100,76 @@ def play(bag: str | os.PathLike[str], *, rate: float = 1.0, topics: Iterable[str
         try:
             node = Node('walkassist_player', context=context, start_parameter_services=False,
                         use_global_arguments=False)
-            pubs = {}
-            for name in names:
-                info = reader.topics[name]
-                pubs[name] = node.create_publisher(message_class(info.type), name, _qos(info.offered_qos_profiles))
-            clock_pub = None
-            if clock:
-                from rclpy.qos import QoSProfile
-                from rosgraph_msgs.msg import Clock
-                clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
-            total = sum(reader.topics[n].message_count for n in names)
+            pubs, clock_pub = _publishers(node, reader, names, clock)
             if start_delay > 0:
                 time.sleep(start_delay)
-            wall0 = time.perf_counter()
-            first: int | None = None
-            last = 0
-            last_clock = -1
-            next_clock = 0
-            period_ns = int(1e9 / clock_rate) if clock_rate > 0 else 0
-            done = 0
-            step = max(1, total // 100)
-            for m in reader.messages(names):
-                if first is None:
-                    first = next_clock = m.log_time_ns
-                if clock_pub is not None and period_ns:
-                    # /clock at least every period of bag time, up to this message
-                    while next_clock < m.log_time_ns:
-                        _wait_until(wall0 + (next_clock - first) * 1e-9 / rate)
-                        clock_pub.publish(Clock(clock=_time_msg(next_clock)))
-                        result.clock_messages += 1
-                        last_clock = next_clock
-                        next_clock += period_ns
-                _wait_until(wall0 + (m.log_time_ns - first) * 1e-9 / rate)
-                if clock_pub is not None and m.log_time_ns > last_clock:
-                    clock_pub.publish(Clock(clock=_time_msg(m.log_time_ns)))
-                    result.clock_messages += 1
-                    last_clock = m.log_time_ns
-                    next_clock = m.log_time_ns + period_ns
-                pubs[m.topic].publish(m.data)
-                result.published[m.topic] = result.published.get(m.topic, 0) + 1
-                last = m.log_time_ns
-                done += 1
-                if progress is not None and done % step == 0:
-                    progress(done, total)
-                if should_stop is not None and should_stop():
-                    break
-            result.wall_time = time.perf_counter() - wall0
-            result.bag_duration = (last - first) * 1e-9 if first is not None else 0.0
-            if progress is not None:
-                progress(total, total)
+            _play_messages(reader, names, pubs, clock_pub, rate, clock_rate, progress, should_stop, result)
         finally:
             if node is not None:
                 node.destroy_node()
             if own:
                 rclpy.try_shutdown(context=context)
     return result
+
+
+def _publishers(node: Any, reader: Reader, names: list[str], clock: bool) -> tuple[dict[str, Any], Any]:
+    """A publisher per topic with the recorded QoS, and /clock's if asked for (None otherwise)."""
+    pubs = {}
+    for name in names:
+        info = reader.topics[name]
+        pubs[name] = node.create_publisher(message_class(info.type), name, _qos(info.offered_qos_profiles))
+    clock_pub = None
+    if clock:
+        from rclpy.qos import QoSProfile
+        from rosgraph_msgs.msg import Clock
+        clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10))
+    return pubs, clock_pub
+
+
+def _play_messages(reader: Reader, names: list[str], pubs: dict[str, Any], clock_pub: Any, rate: float,
+                   clock_rate: float, progress: ProgressFn | None, should_stop: Callable[[], bool] | None,
+                   result: PlayResult) -> None:
+    """Publish the messages at ``rate`` x their pace, /clock at least every 1 / clock_rate s of bag time."""
+    from rosgraph_msgs.msg import Clock
+
+    total = sum(reader.topics[n].message_count for n in names)
+    wall0 = time.perf_counter()
+    first: int | None = None
+    last = 0
+    last_clock = -1
+    next_clock = 0
+    period_ns = int(1e9 / clock_rate) if clock_rate > 0 else 0
+    done = 0
+    step = max(1, total // 100)
+    for m in reader.messages(names):
+        if first is None:
+            first = next_clock = m.log_time_ns
+        if clock_pub is not None and period_ns:
+            # /clock at least every period of bag time, up to this message
+            while next_clock < m.log_time_ns:
+                _wait_until(wall0 + (next_clock - first) * 1e-9 / rate)
+                clock_pub.publish(Clock(clock=_time_msg(next_clock)))
+                result.clock_messages += 1
+                last_clock = next_clock
+                next_clock += period_ns
+        _wait_until(wall0 + (m.log_time_ns - first) * 1e-9 / rate)
+        if clock_pub is not None and m.log_time_ns > last_clock:
+            clock_pub.publish(Clock(clock=_time_msg(m.log_time_ns)))
+            result.clock_messages += 1
+            last_clock = m.log_time_ns
+            next_clock = m.log_time_ns + period_ns
+        pubs[m.topic].publish(m.data)
+        result.published[m.topic] = result.published.get(m.topic, 0) + 1
+        last = m.log_time_ns
+        done += 1
+        if progress is not None and done % step == 0:
+            progress(done, total)
+        if should_stop is not None and should_stop():
+            break
+    result.wall_time = time.perf_counter() - wall0
+    result.bag_duration = (last - first) * 1e-9 if first is not None else 0.0
+    if progress is not None:
+        progress(total, total)
 
 
 def _wait_until(deadline: float) -> None:
