@@ -178,6 +178,63 @@ def _integrate_wheels(ts: np.ndarray, w: np.ndarray, config: Any, pose0: tuple[f
     return {'x': x, 'y': y, 'z': z, 'theta': th, 'v': v, 'omega': om}
 
 
+@dataclass
+class _Rows:
+    """What a session's messages give the plot, as read: stamped rows per quantity."""
+
+    odom: list[tuple[int, float, float, float, float, float, float]] = field(default_factory=list)
+    wheels: list[tuple[int, float, float]] = field(default_factory=list)
+    torque: list[tuple[int, float, float]] = field(default_factory=list)
+    gains: list[tuple[int, float, float]] = field(default_factory=list)
+    force: list[tuple[int, float]] = field(default_factory=list)
+    waypoints: list[tuple[float, float, float]] = field(default_factory=list)
+    pose0: dict[str, float] = field(default_factory=dict)
+
+
+def _read_rows(reader: Reader, found: dict[str, str], progress: ProgressFn | None) -> _Rows:
+    """Read the found topics of the session once, in log-time order."""
+    by_topic = {v: k for k, v in found.items()}
+    total = sum(reader.topics[t].message_count for t in found.values())
+    rows = _Rows()
+    done = 0
+    step = max(1, total // 100)
+    for m in reader.messages(found.values()):
+        name = by_topic[m.topic]
+        msg = reader.deserialize(m)
+        if name == 'odom':
+            p = msg.pose.pose
+            rows.odom.append((stamp_ns(msg.header.stamp), p.position.x, p.position.y, p.position.z,
+                              _yaw(p.orientation), msg.twist.twist.linear.x, msg.twist.twist.angular.z))
+        elif name == 'wheel_states':
+            if len(msg.velocity) >= 2:
+                rows.wheels.append((stamp_ns(msg.header.stamp), msg.velocity[0], msg.velocity[1]))
+        elif name == 'wheel_torque_cmd':
+            if len(msg.effort) >= 2:
+                rows.torque.append((stamp_ns(msg.header.stamp), msg.effort[0], msg.effort[1]))
+        elif name == 'guidance_status':
+            kv = {k.key: k.value for k in msg.values}
+            try:  # at the log time: the status's 't' has 6 significant digits only
+                rows.gains.append((m.log_time_ns, float(kv['K_r']), float(kv['K_l'])))
+            except (KeyError, ValueError):
+                pass
+        elif name == 'user_force':
+            rows.force.append((stamp_ns(msg.header.stamp), msg.wrench.force.x))
+        elif name == 'waypoints':
+            rows.waypoints = [(ps.pose.position.x, ps.pose.position.y, _yaw(ps.pose.orientation)) for ps in msg.poses]
+        elif name == '/parameter_events' and msg.node.endswith('mpc_controller'):
+            from rclpy.parameter import parameter_value_to_python
+
+            for p in msg.new_parameters:
+                if p.name.startswith('initial_pose.'):
+                    rows.pose0[p.name] = float(parameter_value_to_python(p.value))
+        done += 1
+        if progress is not None and done % step == 0:
+            progress(done, total)
+    if progress is not None:
+        progress(total, total)
+    return rows
+
+
 def session_log(path: str | os.PathLike[str], *, config: Any = None, progress: ProgressFn | None = None,
                 t0_ns: int | None = None) -> SessionLog:
     """The plot arrays of the session in bag ``path`` (see the module docstring).
@@ -196,55 +253,11 @@ def session_log(path: str | os.PathLike[str], *, config: Any = None, progress: P
             msg = (f'{reader.path}: no topic odom (nav_msgs/msg/Odometry) or wheel_states '
                    f'(sensor_msgs/msg/JointState) to draw the path from; the bag has: {have}')
             raise ReaderError(msg)
-        by_topic = {v: k for k, v in found.items()}
-        total = sum(reader.topics[t].message_count for t in found.values())
-        odom: list[tuple[int, float, float, float, float, float, float]] = []
-        wheels: list[tuple[int, float, float]] = []
-        torque: list[tuple[int, float, float]] = []
-        gains: list[tuple[int, float, float]] = []
-        force: list[tuple[int, float]] = []
-        waypoints: list[tuple[float, float, float]] = []
-        pose0: dict[str, float] = {}
-        done = 0
-        step = max(1, total // 100)
-        for m in reader.messages(found.values()):
-            name = by_topic[m.topic]
-            msg = reader.deserialize(m)
-            if name == 'odom':
-                p = msg.pose.pose
-                odom.append((stamp_ns(msg.header.stamp), p.position.x, p.position.y, p.position.z,
-                             _yaw(p.orientation), msg.twist.twist.linear.x, msg.twist.twist.angular.z))
-            elif name == 'wheel_states':
-                if len(msg.velocity) >= 2:
-                    wheels.append((stamp_ns(msg.header.stamp), msg.velocity[0], msg.velocity[1]))
-            elif name == 'wheel_torque_cmd':
-                if len(msg.effort) >= 2:
-                    torque.append((stamp_ns(msg.header.stamp), msg.effort[0], msg.effort[1]))
-            elif name == 'guidance_status':
-                kv = {k.key: k.value for k in msg.values}
-                try:  # at the log time: the status's 't' has 6 significant digits only
-                    gains.append((m.log_time_ns, float(kv['K_r']), float(kv['K_l'])))
-                except (KeyError, ValueError):
-                    pass
-            elif name == 'user_force':
-                force.append((stamp_ns(msg.header.stamp), msg.wrench.force.x))
-            elif name == 'waypoints':
-                waypoints = [(ps.pose.position.x, ps.pose.position.y, _yaw(ps.pose.orientation)) for ps in msg.poses]
-            elif name == '/parameter_events' and msg.node.endswith('mpc_controller'):
-                from rclpy.parameter import parameter_value_to_python
-
-                for p in msg.new_parameters:
-                    if p.name.startswith('initial_pose.'):
-                        pose0[p.name] = float(parameter_value_to_python(p.value))
-            done += 1
-            if progress is not None and done % step == 0:
-                progress(done, total)
-        if progress is not None:
-            progress(total, total)
+        rows = _read_rows(reader, found, progress)
     if t0_ns is None:
-        t0_ns = min(wheels)[0] if wheels else min(odom)[0]
-    if odom:
-        a = np.asarray(odom, dtype=float)
+        t0_ns = min(rows.wheels)[0] if rows.wheels else min(rows.odom)[0]
+    if rows.odom:
+        a = np.asarray(rows.odom, dtype=float)
         a = a[np.argsort(a[:, 0], kind='stable')]
         t_ns = a[:, 0]
         log = {'x': a[:, 1], 'y': a[:, 2], 'z': a[:, 3], 'theta': a[:, 4], 'v': a[:, 5], 'omega': a[:, 6]}
@@ -252,24 +265,24 @@ def session_log(path: str | os.PathLike[str], *, config: Any = None, progress: P
     else:
         from walkassist_ros.control.params import load_config
 
-        w = np.asarray(sorted(wheels), dtype=float)
+        w = np.asarray(sorted(rows.wheels), dtype=float)
         t_ns = w[:, 0]
-        start = (pose0.get('initial_pose.x', 0.0), pose0.get('initial_pose.y', 0.0),
-                 pose0.get('initial_pose.theta', math.pi / 2))
+        start = (rows.pose0.get('initial_pose.x', 0.0), rows.pose0.get('initial_pose.y', 0.0),
+                 rows.pose0.get('initial_pose.theta', math.pi / 2))
         log = _integrate_wheels((t_ns - t0_ns) * 1e-9, w[:, 1:], config or load_config(), start)
         source = 'wheel_states (integrated)'
     t = (t_ns - t0_ns) * 1e-9
     log['t'] = t
-    if torque:
-        q = np.asarray(torque, dtype=float)
+    if rows.torque:
+        q = np.asarray(rows.torque, dtype=float)
         log['tau_r'] = _hold((q[:, 0] - t0_ns) * 1e-9, q[:, 1], t)
         log['tau_l'] = _hold((q[:, 0] - t0_ns) * 1e-9, q[:, 2], t)
-    if gains:
-        g = np.asarray(gains, dtype=float)
+    if rows.gains:
+        g = np.asarray(rows.gains, dtype=float)
         tg = (g[:, 0] - t0_ns) * 1e-9
         log['K_r'] = _hold(tg, g[:, 1], t)
         log['K_l'] = _hold(tg, g[:, 2], t)
-    if force:
-        f = np.asarray(sorted(force), dtype=float)
+    if rows.force:
+        f = np.asarray(sorted(rows.force), dtype=float)
         log['F'] = np.interp(t, (f[:, 0] - t0_ns) * 1e-9, f[:, 1])
-    return SessionLog(log=log, waypoints=waypoints, t0_ns=int(t0_ns), pose_source=source, topics=found)
+    return SessionLog(log=log, waypoints=rows.waypoints, t0_ns=int(t0_ns), pose_source=source, topics=found)
