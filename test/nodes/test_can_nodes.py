@@ -335,7 +335,7 @@ def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors
             return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
         def canopen_nodes() -> None:
-            """The two nodes talk on their own, as other devices on a bus do, while the graph spins."""
+            """The two nodes talk on their own at 100 Hz, as CANopen devices on a bus do, while the graph spins."""
             for k in range(300):
                 for node in (1, 2):
                     other.send(m(0x700 + node, b'\x05'))
@@ -343,7 +343,7 @@ def test_canopen_nodes_on_the_bus_neither_hold_the_walker_nor_make_length_errors
                 if k % 50 == 0:
                     other.send(m(0x000, b'\x01\x00'))
                     other.send(m(0x080, b''))
-                time.sleep(0.001)
+                time.sleep(0.01)
 
         sender = threading.Thread(target=canopen_nodes, daemon=True)
         sender.start()
