@@ -220,3 +220,12 @@ def test_the_reader_bench_reads_the_same_bytes_with_all_three(walker_bag: Callab
         assert out['messages'] == reader.message_count
         assert out['bytes'] == sum(len(m.data) for m in reader.messages())
     assert out['ours_s_median'] > 0 and out['mcap_over_ours'] > 0
+
+
+def test_the_writer_bench_writes_the_same_messages_with_both_writers() -> None:
+    """The MCAP writer benchmark times ours and mcap's only when both files read back to the same messages."""
+    from walkassist_ros.bench.bag import bench_mcap_writers
+
+    out = bench_mcap_writers(messages=500, repeat=1)
+    assert out['messages'] == 500
+    assert out['ours_messages_per_s'] > 0 and out['mcap_messages_per_s'] > 0 and out['mcap_over_ours'] > 0

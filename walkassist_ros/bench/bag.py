@@ -9,7 +9,7 @@ from typing import Any
 
 from walkassist_ros.bag.writer import Writer
 
-__all__ = ['bench_recorder', 'bench_writer', 'walker_samples']
+__all__ = ['bench_mcap_writers', 'bench_reader', 'bench_recorder', 'bench_writer', 'walker_samples']
 
 
 def walker_samples() -> list[tuple[str, str, bytes]]:
@@ -204,4 +204,75 @@ def bench_reader(bag: str | Path, repeat: int = 5) -> dict[str, Any]:
         'messages': count, 'bytes': sizes['ours'], 'repeat': repeat,
         'ours_s_median': med['ours'], 'mcap_s_median': med['mcap'], 'rosbags_s_median': med['rosbags'],
         'mcap_over_ours': med['mcap'] / med['ours'], 'rosbags_over_ours': med['rosbags'] / med['ours'],
+    }
+
+
+def bench_mcap_writers(messages: int = 200_000, repeat: int = 3, flush_interval: float = 0.5) -> dict[str, Any]:
+    """Write the same walker records with our MCAP writer and with the mcap library's, side by side.
+
+    Both get the same schemas, channels and ``messages`` messages (round robin over the
+    walker's types, 50 us apart in log time), zstd chunks of 1 MiB, and a chunk closed
+    every ``flush_interval`` [s] of wall time as the recorder needs for crash safety
+    (ours by itself, mcap's by a call of its ``flush()``); the file is finished inside the
+    timed part. Medians of ``repeat`` runs [s], messages/s and the ratio (above 1: ours is
+    faster). Both files are read back with mcap's reader and must hold the same messages.
+    """
+    import statistics
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as LibraryWriter
+
+    from walkassist_ros.bag.storage_mcap import McapWriter
+
+    samples = walker_samples()
+    n = len(samples)
+
+    def ours(fh: Any) -> None:
+        writer = McapWriter(fh, library='bench', compression='zstd', flush_interval=flush_interval)
+        for topic, msgtype, _ in samples:
+            writer.add_channel(topic, 'cdr', writer.add_schema(msgtype, 'ros2msg', b''), {})
+        t = 1_000_000_000
+        for i in range(messages):
+            writer.add_message(i % n + 1, t, samples[i % n][2], t)
+            t += 50_000
+        writer.finish()
+
+    def library(fh: Any) -> None:
+        writer = LibraryWriter(fh, compression=CompressionType.ZSTD)
+        writer.start('ros2', 'bench')
+        for topic, msgtype, _ in samples:
+            writer.register_channel(topic, 'cdr', writer.register_schema(msgtype, 'ros2msg', b''), {})
+        t = 1_000_000_000
+        opened = time.monotonic()
+        for i in range(messages):
+            writer.add_message(i % n + 1, t, samples[i % n][2], t)
+            t += 50_000
+            if time.monotonic() - opened >= flush_interval:
+                writer.flush()
+                opened = time.monotonic()
+        writer.finish()
+
+    times: dict[str, list[float]] = {'ours': [], 'mcap': []}
+    content: dict[str, list[tuple[int, int, bytes]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(repeat):
+            for name, fn in (('ours', ours), ('mcap', library)):
+                path = Path(tmp) / f'{name}.mcap'
+                with path.open('wb') as fh:
+                    t0 = time.perf_counter()
+                    fn(fh)
+                    times[name].append(time.perf_counter() - t0)
+                if k == 0:
+                    with path.open('rb') as fh:
+                        content[name] = [(m.channel_id, m.log_time, m.data)
+                                         for _, _, m in make_reader(fh).iter_messages(log_time_order=False)]
+    if content['ours'] != content['mcap']:
+        msg = 'the two writers wrote different messages'
+        raise AssertionError(msg)
+    med = {name: statistics.median(v) for name, v in times.items()}
+    return {
+        'messages': messages, 'repeat': repeat, 'flush_interval': flush_interval,
+        'ours_messages_per_s': messages / med['ours'], 'mcap_messages_per_s': messages / med['mcap'],
+        'mcap_over_ours': med['mcap'] / med['ours'],
     }

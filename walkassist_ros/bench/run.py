@@ -123,10 +123,10 @@ def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
-    """Messages per second the bag writer takes, for the walker's message types."""
-    from walkassist_ros.bench.bag import bench_writer
+    """Messages per second the bag writer takes, for the walker's message types; our MCAP writer beside mcap's."""
+    from walkassist_ros.bench.bag import bench_mcap_writers, bench_writer
 
-    return bench_writer()
+    return {**bench_writer(), 'mcap_writers': bench_mcap_writers(repeat=repeat)}
 
 
 def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
