@@ -25,8 +25,6 @@ ONE_THING = {
 
 #: Not split yet (issue 11): files over FILE_LINES and functions over FUNCTION_LINES.
 PENDING = {
-    'walkassist_ros/nodes/wheel_drives.py',
-    'walkassist_ros/nodes/can_sources.py',
     'walkassist_ros/nodes/mock_hardware.py',
     'walkassist_ros/nodes/mpc_controller.py',
     'walkassist_ros/can/driver.py',

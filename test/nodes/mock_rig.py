@@ -22,9 +22,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.wheel_drives import torque_command
 from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.mock_hardware import MockHardware
+from walkassist_ros.nodes.wheel_messages import torque_command
 
 __all__ = ['DT', 'Answerer', 'Probe', 'mock', 'ros', 'spin_until']
 

@@ -19,8 +19,8 @@ from sensor_msgs.msg import JointState
 
 from walkassist_ros.control.params import load_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.wheel_drives import torque_command
 from walkassist_ros.nodes.checks import to_sec, to_time_msg, yaw_quaternion
+from walkassist_ros.nodes.wheel_messages import torque_command
 
 GOVERNOR = 'mock_hardware: governor'
 

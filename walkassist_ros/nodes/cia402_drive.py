@@ -3,7 +3,8 @@
 :class:`Cia402WheelDrive` is to :class:`~walkassist_ros.can.cia402.Cia402Master`
 what :class:`~walkassist_ros.nodes.can_sources.CanWheelDrive` is to the DBC's
 :class:`~walkassist_ros.can.driver.WalkerBus`: both are a
-:class:`~walkassist_ros.nodes.can_sources.DriveBackend`, so that wheel_drives's
+:class:`~walkassist_ros.nodes.bus_link.DriveBackend` on a
+:class:`~walkassist_ros.nodes.bus_link.BusLink`, so that wheel_drives's
 command stream (held command, cyclic repeats, command timeout, safe state),
 its safety governor and its fault board are the same for both protocols.
 ``read()`` gives a :class:`WheelSample` once both drives delivered their TPDO
@@ -18,8 +19,6 @@ No rclpy here except the parameter specs.
 
 from __future__ import annotations
 
-import math
-import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -29,13 +28,12 @@ import can
 
 from walkassist_ros.can.bus import BusParams
 from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
-from walkassist_ros.can.cia402_profile import Units, default_eds
-from walkassist_ros.can.driver import BUS, Fault, Level, WheelReading
+from walkassist_ros.can.cia402_profile import Units, default_eds, load_eds
+from walkassist_ros.can.driver import WheelReading
 from walkassist_ros.can.errors import CanLayerError
-from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT
 from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.nodes.bus_link import BusLink, DriveBackend, OnUpdate
 from walkassist_ros.nodes.params import ParamSpec
-from walkassist_ros.sim.devices import WheelSample
 
 __all__ = ['DRIVE_PROTOCOLS', 'Cia402Link', 'Cia402WheelDrive', 'cia402_config', 'drive_emulation_specs',
            'drives_param_specs']
@@ -158,174 +156,46 @@ def cia402_config(values: Mapping[str, Any], *, rpdo_deadline: float, poll_perio
         raise ParameterError(msg) from err
 
 
-class _Latest:
-    """The newest valid reading per drive, taken by the reader (thread-safe)."""
+class Cia402Link(BusLink[Cia402Master]):
+    """The node's bus and CiA 402 master; see :class:`~walkassist_ros.nodes.bus_link.BusLink`.
 
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._items: dict[str, WheelReading] = {}
-
-    def put(self, device: str, reading: WheelReading) -> None:
-        with self._lock:
-            if reading.valid:
-                self._items[device] = reading
-            else:
-                self._items.pop(device, None)
-
-    def take(self) -> tuple[WheelReading, WheelReading] | None:
-        with self._lock:
-            if DRIVE_RIGHT not in self._items or DRIVE_LEFT not in self._items:
-                return None
-            return self._items.pop(DRIVE_RIGHT), self._items.pop(DRIVE_LEFT)
-
-
-class Cia402Link:
-    """The node's bus and CiA 402 master: the same face as :class:`~walkassist_ros.nodes.can_sources.CanLink`.
-
-    ``bus`` handed in is used as is (and not shut down by :meth:`close`); else the bus is
-    opened from ``bus_params``, retried every ``reopen_period`` s (wall) while that fails.
     The EDS is loaded at once (ParameterError if it is bad).
     """
 
     def __init__(self, bus_params: BusParams, config: Cia402Config, *, bus: can.BusABC | None = None,
                  clock: Callable[[], float] = time.monotonic, reopen_period: float = 1.0,
-                 on_update: Callable[[str, WheelReading], None] | None = None) -> None:
+                 on_update: OnUpdate | None = None) -> None:
         """Check the EDS, try to open the bus and start the master."""
-        from walkassist_ros.can.cia402_profile import load_eds
-
         try:
             for nid in config.node_ids:
                 load_eds(config.eds, nid)
         except CanLayerError as err:
             msg = f'parameter drives.eds: {err}'
             raise ParameterError(msg) from err
-        self.bus_params = bus_params
         self.config = config
-        self.clock = clock
-        self.reopen_period = reopen_period
-        self.wake: Callable[[], None] | None = None
-        self._on_update = on_update
-        self._given = bus
-        self._bus: can.BusABC | None = None
-        self.driver: Cia402Master | None = None
-        self._lock = threading.Lock()
-        self._pending: list[Fault] = []
-        self._next_open = -math.inf
-        self._open_failed = False
-        self._closed = False
-        self.try_open()
+        super().__init__(bus_params, reopen_period=reopen_period, bus=bus, clock=clock, on_update=on_update)
 
-    @property
-    def is_open(self) -> bool:
-        """The bus is open and the master running."""
-        return self.driver is not None
-
-    def try_open(self) -> bool:
-        """Open the bus and start the master if not yet done and the retry is due; True if open."""
-        if self.driver is not None or self._closed:
-            return self.driver is not None
-        wall = time.monotonic()
-        if wall < self._next_open:
-            return False
-        self._next_open = wall + self.reopen_period
-        try:
-            bus = self._given if self._given is not None else self.bus_params.open()
-        except CanLayerError as err:
-            if not self._open_failed:
-                self._open_failed = True
-                self._queue(Fault(self.clock(), BUS, 'open', Level.ERROR, f'{err}; retrying every '
-                                  f'{self.reopen_period:.3g} s', True))
-            return False
-        self._bus = bus
-        self.driver = Cia402Master(bus, self.config, clock=self.clock, on_update=self._updated)
-        if self._open_failed:
-            self._open_failed = False
-            b = self.bus_params
-            self._queue(Fault(self.clock(), BUS, 'open', Level.OK, f'recovered: bus {b.interface}:{b.channel} open',
-                              False))
-        return True
-
-    def _queue(self, fault: Fault) -> None:
-        with self._lock:
-            self._pending.append(fault)
-        self._kick()
-
-    def _kick(self) -> None:
-        wake = self.wake
-        if wake is not None:
-            try:
-                wake()
-            except Exception:  # noqa: BLE001 - the node is being destroyed
-                pass
-
-    def _updated(self, device: str, reading: WheelReading) -> None:
-        if self._on_update is not None:
-            self._on_update(device, reading)
-        if reading.valid:
-            self._kick()
-
-    def drain(self) -> list[Fault]:
-        """Every fault report since the previous call (open failures, then the master's), oldest first."""
-        with self._lock:
-            out, self._pending = self._pending, []
-        if self.driver is not None:
-            out += self.driver.drain_faults()
-        return out
-
-    def healthy(self) -> bool:
-        """The bus is open and no ERROR condition is active."""
-        drv = self.driver
-        return drv is not None and drv.healthy()
-
-    def close(self) -> None:
-        """Stop the master; shut the bus down if this link opened it."""
-        self._closed = True
-        self.wake = None
-        drv, self.driver = self.driver, None
-        if drv is not None:
-            drv.stop()
-        bus, self._bus = self._bus, None
-        if bus is not None and bus is not self._given:
-            try:
-                bus.shutdown()
-            except Exception:  # noqa: BLE001, S110 - best effort at shutdown
-                pass
+    def _start(self, bus: can.BusABC) -> Cia402Master:
+        return Cia402Master(bus, self.config, clock=self.clock, on_update=self._updated)
 
 
-class Cia402WheelDrive:
-    """The two CiA 402 drives as a DriveBackend: TPDO pairs in, RPDOs out (see the module doc)."""
+class Cia402WheelDrive(DriveBackend):
+    """The two CiA 402 drives as a DriveBackend: TPDO pairs in, RPDOs out (see the module doc).
+
+    ``command()``: both RPDOs [N m at the wheels]; ``hold``: quick stop and the holding brake.
+    """
+
+    link: Cia402Link
 
     def __init__(self, bus_params: BusParams, config: Cia402Config, *, bus: can.BusABC | None = None,
                  clock: Callable[[], float] = time.monotonic, reopen_period: float = 1.0) -> None:
         """See :class:`Cia402Link`."""
-        self._latest = _Latest()
+        super().__init__()
         self.link = Cia402Link(bus_params, config, bus=bus, clock=clock, reopen_period=reopen_period,
                                on_update=self._latest.put)
         #: The command cycle [s]: the SYNC period.
         self.cycle = config.sync_period
-        #: Time [s, link clock] of the last command that went out, -inf before.
-        self.last_sent = -math.inf
-        #: Commands handed to the bus / not (bus not open, a drive not brought up, send failure).
-        self.counts = {'sent': 0, 'not_sent': 0}
 
-    def read(self) -> WheelSample | None:
-        """Both wheels' newest valid readings (position rad, velocity rad/s, effort N m) once both are new."""
-        got = self._latest.take()
-        if got is None:
-            return None
-        r, l = got  # noqa: E741
-        return WheelSample(max(r.stamp, l.stamp), (r.position, l.position), (r.velocity, l.velocity),
-                           (r.torque, l.torque))
-
-    def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
-        """Both RPDOs [N m at the wheels]; ``hold``: quick stop and the holding brake. Never raises."""
-        drv = self.link.driver
-        if drv is None or not drv.send_torque(tau_r, tau_l, hold):
-            self.counts['not_sent'] += 1
-            return
-        self.last_sent = self.link.clock()
-        self.counts['sent'] += 1
-
-    def close(self) -> None:
-        """Stop the master (and shut the bus down if the link opened it)."""
-        self.link.close()
+    def _effort(self, right: WheelReading, left: WheelReading) -> tuple[float, float]:
+        """The torque actual 0x6077 at the wheels [N m]."""
+        return right.torque, left.torque

@@ -31,13 +31,14 @@ from geometry_msgs.msg import WrenchStamped
 
 from walkassist_ros.can.protocol import FORCE
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanForceSource, bus_param_specs
+from walkassist_ros.nodes.bus_params import bus_param_specs
+from walkassist_ros.nodes.can_sources import CanForceSource
 from walkassist_ros.nodes.checks import to_time_msg
 from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sensor_node import SensorNode
 from walkassist_ros.nodes.sources import ForceSource
-from walkassist_ros.sim.devices import ForceSample
 from walkassist_ros.nodes.spin import run_node
+from walkassist_ros.sim.devices import ForceSample
 
 __all__ = ['ForceSensor', 'main', 'wrench_message']
 

@@ -8,7 +8,7 @@ The walker is :class:`walkassist_ros.sim.plant.Plant` (eq. 12) with the user for
 Each tick (``rate`` Hz, >= 200) the mock samples the walker at t_k [s], emits the samples
 (through the faults) and integrates the plant to t_k + 1/rate with the last commanded torques
 [N m], held over the tick. Commands are checked as wheel_drives checks them
-(:func:`~walkassist_ros.nodes.wheel_drives.parse_torque_command`). With interface ``topics`` every
+(:func:`~walkassist_ros.nodes.wheel_messages.parse_torque_command`). With interface ``topics`` every
 command passes a :class:`~walkassist_ros.control.safety.SafetyGovernor` fed with the readings the
 mock emits, never the true state; with ``devices``, ``bus`` or ``cia402`` wheel_drives governs.
 The drive's watchdog (no valid command for ``command_timeout`` s) gives zero torque and the
@@ -50,7 +50,8 @@ from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.control.terrain import terrain_from_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import ExecutorWaker, bus_param_specs, can_settings
+from walkassist_ros.nodes.bus_attachment import ExecutorWaker
+from walkassist_ros.nodes.bus_params import bus_param_specs, can_settings
 from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg, yaw_quaternion
 from walkassist_ros.nodes.cia402_drive import cia402_config, drive_emulation_specs
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
@@ -66,7 +67,7 @@ from walkassist_ros.nodes.params import (
 )
 from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.spin import run_node
-from walkassist_ros.nodes.wheel_drives import joint_state_message, parse_torque_command
+from walkassist_ros.nodes.wheel_messages import joint_state_message, parse_torque_command
 from walkassist_ros.sim.devices import STREAMS, ForceSample, ImuSample, Sample, WheelSample
 from walkassist_ros.sim.faults import DelayLine, Dropout, NaNValues, StreamFaults, StuckEncoder, Window
 from walkassist_ros.sim.plant import PlantState

@@ -22,7 +22,8 @@ from rclpy.node import Node
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanAttachment, can_settings
+from walkassist_ros.nodes.bus_attachment import CanAttachment, close_device_side
+from walkassist_ros.nodes.bus_params import can_settings
 from walkassist_ros.nodes.checks import now_sec
 from walkassist_ros.nodes.diagnostics import ERROR, OK, Diagnostics
 from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
@@ -129,10 +130,7 @@ class SensorNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
-        if self._can is not None:
-            self._can.close()  # no more wake-ups (a late frame's does nothing), then the link stops
-        elif self._can_source is not None:
-            self._can_source.close()
+        close_device_side(self._can, self._can_source)
         super().destroy_node()
 
     def check(self, sample: Any) -> str | None:

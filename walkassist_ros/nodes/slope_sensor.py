@@ -33,13 +33,14 @@ from sensor_msgs.msg import Imu
 
 from walkassist_ros.can.protocol import SLOPE
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import CanImuSource, bus_param_specs
+from walkassist_ros.nodes.bus_params import bus_param_specs
+from walkassist_ros.nodes.can_sources import CanImuSource
 from walkassist_ros.nodes.checks import to_time_msg
 from walkassist_ros.nodes.params import ParamSpec
 from walkassist_ros.nodes.sensor_node import SensorNode
 from walkassist_ros.nodes.sources import ImuSource
-from walkassist_ros.sim.devices import ImuSample
 from walkassist_ros.nodes.spin import run_node
+from walkassist_ros.sim.devices import ImuSample
 
 __all__ = ['SlopeSensor', 'imu_message', 'main']
 

@@ -34,11 +34,9 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import can
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import InertiaStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
@@ -48,14 +46,10 @@ from walkassist_ros.can.protocol import DRIVES, Protocol, default_dbc
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.can_sources import (
-    CanAttachment,
-    CanWheelDrive,
-    DriveBackend,
-    bus_param_specs,
-    can_settings,
-    command_cycle,
-)
+from walkassist_ros.nodes.bus_attachment import CanAttachment, close_device_side
+from walkassist_ros.nodes.bus_link import DriveBackend
+from walkassist_ros.nodes.bus_params import bus_param_specs, can_settings
+from walkassist_ros.nodes.can_sources import CanWheelDrive, command_cycle
 from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
@@ -63,81 +57,16 @@ from walkassist_ros.nodes.governor import GOVERNOR_ROBOT_SPECS, GOVERNOR_SPECS, 
 from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
 from walkassist_ros.nodes.sensor_node import SampleGate
 from walkassist_ros.nodes.sources import WheelDrive
-from walkassist_ros.sim.devices import WheelSample
 from walkassist_ros.nodes.spin import run_node
+from walkassist_ros.nodes.wheel_messages import TorqueRequest, joint_state_message, parse_torque_command
+from walkassist_ros.sim.devices import WheelSample
 
-__all__ = ['DEPRECATION', 'OLD_NAME', 'REPEAT_GUARD', 'TorqueRequest', 'WheelDrives', 'deprecated_main',
-           'joint_state_message', 'main', 'parse_torque_command', 'timing_check', 'torque_command']
+__all__ = ['DEPRECATION', 'OLD_NAME', 'REPEAT_GUARD', 'WheelDrives', 'deprecated_main', 'main', 'timing_check']
 
 #: A held command is repeated once the last frame is this fraction of a command cycle older than the cycle
 #: (10.2 ms for the DBC's 10 ms): on simulated time in lock-step the clock stands still exactly one cycle after
 #: the last command while the mock awaits the controller's answer, and a repeat then would race that answer.
 REPEAT_GUARD = 0.02
-
-
-@dataclass(frozen=True, slots=True)
-class TorqueRequest:
-    """A checked torque command: tau_r, tau_l [N m], holding brake wanted, stamp [s]."""
-
-    tau_r: float
-    tau_l: float
-    hold: bool
-    stamp: float
-
-
-def torque_command(stamp: TimeMsg | float, tau_r: float, tau_l: float, hold: bool = False) -> JointState:
-    """The ``wheel_torque_cmd`` message: efforts [N m] by wheel name; ``hold`` asks for the holding brake.
-
-    The holding brake is signalled by a 2-entry ``position`` (zeros: no target angle is implied).
-    """
-    msg = JointState()
-    msg.header.stamp = stamp if isinstance(stamp, TimeMsg) else to_time_msg(stamp)
-    msg.name = list(topics.WHEEL_NAMES)
-    msg.effort = [float(tau_r), float(tau_l)]
-    msg.position = [0.0, 0.0] if hold else []
-    return msg
-
-
-def parse_torque_command(msg: JointState) -> TorqueRequest | str:
-    """Check a ``wheel_torque_cmd``: a :class:`TorqueRequest`, or the reason it is refused.
-
-    Both wheel names must be present (in any order), with one finite effort each;
-    ``position`` is empty (torque) or has one entry per name (holding brake).
-    """
-    names = list(msg.name)
-    effort = list(msg.effort)
-    if len(effort) != len(names):
-        return f'{len(effort)} efforts for {len(names)} names'
-    if len(set(names)) != len(names):
-        return f'duplicate joint names {names}'
-    index = {}
-    for wheel in topics.WHEEL_NAMES:
-        if wheel not in names:
-            return f'joint {wheel} missing (names {names})'
-        index[wheel] = names.index(wheel)
-    if len(msg.position) not in (0, len(names)):
-        return f'position must be empty (torque) or have {len(names)} entries (hold), got {len(msg.position)}'
-    tau = [float(effort[index[w]]) for w in topics.WHEEL_NAMES]
-    for wheel, value in zip(topics.WHEEL_NAMES, tau):
-        if not math.isfinite(value):
-            return f'effort of {wheel} is not finite ({value!r})'
-    return TorqueRequest(tau[0], tau[1], len(msg.position) > 0, to_sec(msg.header.stamp))
-
-
-def joint_state_message(sample: WheelSample, stamp: TimeMsg) -> JointState:
-    """The ``wheel_states`` message of a drive sample (no checks)."""
-    msg = JointState()
-    msg.header.stamp = stamp
-    msg.name = list(topics.WHEEL_NAMES)
-    msg.position = [float(v) for v in sample.position]
-    msg.velocity = [float(v) for v in sample.velocity]
-    msg.effort = [float(v) for v in sample.effort]
-    return msg
-
-
-def clip(value: float, limit: float) -> float:
-    """``value`` limited to [-limit, limit]."""
-    return max(-limit, min(limit, value))
 
 
 def _specs(external: bool = False) -> list[ParamSpec]:
@@ -311,10 +240,7 @@ class WheelDrives(Node):
 
     def destroy_node(self) -> None:
         """Stop the CAN side (Notifier, the bus if the node opened it), then destroy the node."""
-        if self._can is not None:
-            self._can.close()  # no more wake-ups (a late frame's does nothing), then the link stops
-        elif self._can_drive is not None:
-            self._can_drive.close()
+        close_device_side(self._can, self._can_drive)
         super().destroy_node()
 
     def _on_params(self, changed: dict[str, Any]) -> None:
