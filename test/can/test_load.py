@@ -68,7 +68,7 @@ def test_cia402_bus_load_at_the_default_rates() -> None:
 
 def test_cia402_load_follows_the_sync_period() -> None:
     """Halving the SYNC period doubles the PDO share (the budget check is the caller's to read)."""
-    from walkassist_ros.can.cia402 import Cia402Config
+    from walkassist_ros.can.cia402_config import Cia402Config
     from walkassist_ros.can.load import cia402_bus_load
 
     slow, fast = cia402_bus_load(Cia402Config()), cia402_bus_load(Cia402Config(sync_period=0.005))

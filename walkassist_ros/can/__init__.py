@@ -12,25 +12,15 @@ from walkassist_ros.can.bus import (
     open_bus,
     remote_available,
 )
-from walkassist_ros.can.driver import (
-    BUS,
-    DriverConfig,
-    Fault,
-    ForceReading,
-    Level,
-    SlopeReading,
-    WalkerBus,
-    WheelFeedback,
-    WheelReading,
-    classify_error_frame,
-    error_frame,
-)
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
 from walkassist_ros.can.emulator import (
     AppliedTorques,
     Command,
     EmulatorFaults,
     WalkerEmulator,
 )
+from walkassist_ros.can.error_frames import classify_error_frame, error_frame
 from walkassist_ros.can.errors import (
     CanLayerError,
     CanLayerInitializationError,
@@ -48,6 +38,7 @@ from walkassist_ros.can.errors import (
     SignalRangeError,
     UnknownFrameError,
 )
+from walkassist_ros.can.faults import BUS, Fault, Level
 from walkassist_ros.can.load import bus_load, frame_bits
 from walkassist_ros.can.protocol import (
     DEFAULT_DBC,
@@ -67,6 +58,7 @@ from walkassist_ros.can.protocol import (
     RollingCounter,
     SlopeLayout,
 )
+from walkassist_ros.can.readings import ForceReading, SlopeReading, WheelFeedback, WheelReading
 
 __all__ = [
     'BUS', 'DEFAULT_DBC', 'DEVICES', 'DRIVES', 'DRIVE_LEFT', 'DRIVE_RIGHT', 'FORCE', 'SLOPE',

@@ -1,23 +1,12 @@
-"""The walker's bus driver: torque commands out; wheel feedback, handle force and slope in; faults reported.
+"""The walker's DBC bus driver: torque commands out; wheel feedback, handle force and slope in; faults reported.
 
 :class:`WalkerBus` takes a ``can.BusABC`` from outside (socketcan, virtual,
 remote: see :mod:`walkassist_ros.can.bus`) and receives through a
 ``can.Notifier``. It keeps the latest checked value of every device with its
 receive time, watches each device's frames for silence, reads bus faults from
-error frames (python-can's ``bus.state`` is not reliable on socketcan), and
-turns every problem into a *condition*:
-
-* a condition is keyed by (source, kind, frame); source is a device name or
-  ``'bus'``; its level follows diagnostic_msgs (WARN 1, ERROR 2);
-* it is reported when it begins (:class:`Fault` with ``active=True``), again at
-  most once per ``report_interval`` while it keeps occurring (with the count),
-  and when it clears (``active=False``), through the ``on_fault`` callback and
-  the :attr:`WalkerBus.faults` queue;
-* it clears only after the evidence of health has lasted its back-off: e.g. a
-  device that timed out must deliver good frames for ``backoff`` seconds
-  before its readings count as valid again. The back-off starts at
-  ``backoff_initial`` and doubles (up to ``backoff_max``) each time the same
-  condition returns within ``backoff_max`` of clearing.
+error frames (:mod:`walkassist_ros.can.error_frames`), and turns every problem
+into a condition of :mod:`walkassist_ros.can.faults` (begin, repeat, clear
+after a back-off; the ``on_fault`` callback and the :attr:`WalkerBus.faults` queue).
 
 An ERROR condition of a device makes that device's readings invalid (except
 the drive *status* conditions below, which say what the drive does, not that
@@ -35,14 +24,8 @@ than ``status_grace`` (``brake_engaged``), heartbeat states other than the
 layout's operational ones, e.g. Boot, SafeStop (``state``): ERROR; ``TorqueLimited``
 (``torque_limited``): WARN; Fault* bits and the heartbeat state Fault stay
 ``device_fault`` (ERROR, readings invalid), heartbeat silence a ``timeout``.
-
-Position plausibility: a feedback frame whose position moved further than
-its velocity allows over the frame interval (``1.5 max(|w_prev|, |w|) dt +
-position_tolerance``, dt the larger of the receive interval and the frames
-counted times the DBC cycle) is refused (``implausible``, ERROR). After
-``position_rebase_frames`` such frames that agree with each other (an
-encoder that restarted elsewhere) the position is re-based: the unwrapped
-position goes on from where it was, without the jump.
+A feedback position its velocity cannot explain is refused (``implausible``,
+ERROR; :mod:`walkassist_ros.can.wheel_position`).
 
 Commands: a hold request goes out as zero torque with ``Hold=1``, and every
 torque goes out on the DBC's raw grid rounded toward zero, so that no frame
@@ -54,20 +37,16 @@ from __future__ import annotations
 import logging
 import math
 import queue
-import threading
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from enum import IntEnum
-from typing import Any, Self
+from collections.abc import Callable
+from typing import Any
 
 import can
 
-from walkassist_ros.can.errors import (
-    CanLayerInitializationError,
-    CanLayerOperationError,
-    FrameError,
-)
+from walkassist_ros.can.driver_config import DriverConfig
+from walkassist_ros.can.error_frames import classify_error_frame, error_frame, is_canopen_id
+from walkassist_ros.can.errors import CanLayerOperationError, FrameError
+from walkassist_ros.can.faults import BUS, Fault, FaultTracker, Level
 from walkassist_ros.can.protocol import (
     DEVICES,
     DRIVE_LEFT,
@@ -76,446 +55,28 @@ from walkassist_ros.can.protocol import (
     FORCE,
     SLOPE,
     CounterCheck,
-    FrameSpec,
     Protocol,
     RollingCounter,
 )
+from walkassist_ros.can.readings import ForceReading, Reading, SlopeReading, WheelFeedback, WheelReading
+from walkassist_ros.can.streams import Stream, Wheel
+from walkassist_ros.can.wheel_position import PositionCheck
+from walkassist_ros.can.worker import BusWorker, CallbackListener
 
+#: The driver's API: WalkerBus, and the types of its arguments, readings and reports (defined in
+#: driver_config, readings, faults, error_frames).
 __all__ = [
-    'BUS', 'DriverConfig', 'Fault', 'FaultTracker', 'ForceReading', 'Level', 'Reading', 'SlopeReading', 'WalkerBus',
-    'WheelFeedback', 'WheelReading', 'classify_error_frame', 'error_frame', 'is_canopen_id',
+    'BUS', 'DriverConfig', 'Fault', 'ForceReading', 'Level', 'Reading', 'SlopeReading', 'WalkerBus',
+    'WheelFeedback', 'WheelReading', 'classify_error_frame', 'error_frame',
 ]
 
 log = logging.getLogger(__name__)
-
-#: The source name of bus-wide conditions.
-BUS = 'bus'
-
-# SocketCAN error frame classes (linux/can/error.h), in the arbitration id.
-CAN_ERR_TX_TIMEOUT = 0x001
-CAN_ERR_LOSTARB = 0x002
-CAN_ERR_CRTL = 0x004
-CAN_ERR_PROT = 0x008
-CAN_ERR_TRX = 0x010
-CAN_ERR_ACK = 0x020
-CAN_ERR_BUSOFF = 0x040
-CAN_ERR_BUSERROR = 0x080
-CAN_ERR_RESTARTED = 0x100
-# Controller status, data[1] when CAN_ERR_CRTL is set.
-CAN_ERR_CRTL_RX_OVERFLOW = 0x01
-CAN_ERR_CRTL_TX_OVERFLOW = 0x02
-CAN_ERR_CRTL_RX_WARNING = 0x04
-CAN_ERR_CRTL_TX_WARNING = 0x08
-CAN_ERR_CRTL_RX_PASSIVE = 0x10
-CAN_ERR_CRTL_TX_PASSIVE = 0x20
-CAN_ERR_CRTL_ACTIVE = 0x40
-
-
-class Level(IntEnum):
-    """Fault levels, the values of diagnostic_msgs/DiagnosticStatus."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-    STALE = 3
-
-
-@dataclass(frozen=True, slots=True)
-class Fault:
-    """One report: a condition began or occurs again (``active``), or cleared (``not active``, level OK)."""
-
-    time: float
-    source: str
-    kind: str
-    level: Level
-    message: str
-    active: bool
-    frame: str = ''
-    #: Occurrences folded into this report (since the previous one).
-    count: int = 1
-
-
-@dataclass(frozen=True, slots=True)
-class WheelReading:
-    """One wheel's latest feedback: position [rad] (unwrapped), velocity [rad/s], raw counts; status bits."""
-
-    position: float
-    velocity: float
-    counts: int
-    #: Receive time on the driver's clock [s]; NaN if none yet.
-    stamp: float
-    valid: bool
-    #: Why the reading is invalid ('' when valid).
-    reason: str
-    status: Mapping[str, int] = field(default_factory=dict)
-    #: The drive's heartbeat state (VAL_ name; CiA 402: the state machine's state), None before its first heartbeat.
-    state: str | None = None
-    #: The torque [N m] the drive reports it applies (CiA 402: 0x6077), NaN where the drive does not report it.
-    torque: float = math.nan
-
-
-@dataclass(frozen=True, slots=True)
-class WheelFeedback:
-    """Both wheels."""
-
-    right: WheelReading
-    left: WheelReading
-
-    @property
-    def valid(self) -> bool:
-        """Both wheels valid."""
-        return self.right.valid and self.left.valid
-
-
-@dataclass(frozen=True, slots=True)
-class ForceReading:
-    """The handle force [N] along the heading, positive forward."""
-
-    force: float
-    stamp: float
-    valid: bool
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class SlopeReading:
-    """The slope sensor's specific force [m/s^2] in body axes."""
-
-    ax: float
-    ay: float
-    az: float
-    stamp: float
-    valid: bool
-    reason: str
-
-
-Reading = WheelReading | ForceReading | SlopeReading
-
-
-@dataclass(frozen=True)
-class DriverConfig:
-    """Parameters of :class:`WalkerBus` (times in s)."""
-
-    #: Encoder counts per wheel revolution (the drive's feedback Position signal).
-    counts_per_rev: int = 4096
-    #: A frame stream is silent after this many of its DBC cycle times.
-    timeout_cycles: float = 5.0
-    #: Timeout of a frame whose DBC gives no cycle time.
-    default_timeout: float = 0.1
-    #: Per-frame timeouts by DBC frame name, overriding the above.
-    timeouts: Mapping[str, float] = field(default_factory=dict)
-    backoff_initial: float = 0.1
-    backoff_factor: float = 2.0
-    backoff_max: float = 5.0
-    #: A condition that keeps occurring is reported again at most this often.
-    report_interval: float = 1.0
-    #: Period of the internal monitor thread that checks timeouts; None: the caller calls check().
-    monitor_period: float | None = 0.01
-    #: Timeout of one bus.send().
-    send_timeout: float = 0.005
-    #: Which devices this instance listens to and watches (a sensor node may take one).
-    devices: tuple[str, ...] = DEVICES
-    #: Size of the fault queue; the oldest report is dropped when full.
-    queue_size: int = 1000
-    #: Time [s] a drive may take to follow a command (release its brake) before its status counts against it.
-    status_grace: float = 0.03
-    #: Position change [rad] a feedback frame may show beyond what its velocity explains.
-    position_tolerance: float = 0.05
-    #: Consecutive implausible but mutually consistent positions after which the position is re-based.
-    position_rebase_frames: int = 3
-    #: The bus also carries CANopen (CiA 402 drives): ids of its predefined connection set that the DBC does
-    #: not define are ignored instead of reported as unknown.
-    ignore_canopen: bool = False
-
-    def __post_init__(self) -> None:
-        """Validate."""
-        def pos(name: str, v: float) -> None:
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                msg = f'CAN driver parameter {name} must be a positive finite number, got {v!r}'
-                raise CanLayerInitializationError(msg)
-        pos('counts_per_rev', self.counts_per_rev)
-        pos('timeout_cycles', self.timeout_cycles)
-        pos('default_timeout', self.default_timeout)
-        pos('backoff_initial', self.backoff_initial)
-        pos('backoff_max', self.backoff_max)
-        pos('report_interval', self.report_interval)
-        pos('send_timeout', self.send_timeout)
-        pos('status_grace', self.status_grace)
-        pos('position_tolerance', self.position_tolerance)
-        if not (isinstance(self.position_rebase_frames, int) and 1 <= self.position_rebase_frames <= 1000):
-            msg = f'CAN driver parameter position_rebase_frames must be an integer in [1, 1000], ' \
-                  f'got {self.position_rebase_frames!r}'
-            raise CanLayerInitializationError(msg)
-        for k, v in self.timeouts.items():
-            pos(f'timeouts[{k!r}]', v)
-        if self.monitor_period is not None:
-            pos('monitor_period', self.monitor_period)
-        if not (math.isfinite(self.backoff_factor) and self.backoff_factor >= 1.0):
-            msg = f'CAN driver parameter backoff_factor must be >= 1, got {self.backoff_factor!r}'
-            raise CanLayerInitializationError(msg)
-        if self.backoff_max < self.backoff_initial:
-            msg = 'CAN driver parameter backoff_max must be >= backoff_initial'
-            raise CanLayerInitializationError(msg)
-        bad = [d for d in self.devices if d not in DEVICES]
-        if bad or not self.devices:
-            msg = f'CAN driver devices must be a non-empty subset of {DEVICES}, got {self.devices!r}'
-            raise CanLayerInitializationError(msg)
-
-
-def error_frame(*, bus_off: bool = False, passive: bool = False, warning: bool = False,
-                protocol: bool = False, ack: bool = False, restarted: bool = False,
-                active: bool = False) -> can.Message:
-    """A SocketCAN-style error frame (class bits in the id, controller status in data[1])."""
-    cls = 0
-    ctrl = 0
-    if bus_off:
-        cls |= CAN_ERR_BUSOFF
-    if passive:
-        cls |= CAN_ERR_CRTL
-        ctrl |= CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE
-    if warning:
-        cls |= CAN_ERR_CRTL
-        ctrl |= CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING
-    if active:
-        cls |= CAN_ERR_CRTL
-        ctrl |= CAN_ERR_CRTL_ACTIVE
-    if protocol:
-        cls |= CAN_ERR_PROT
-    if ack:
-        cls |= CAN_ERR_ACK
-    if restarted:
-        cls |= CAN_ERR_RESTARTED
-    data = bytearray(8)
-    data[1] = ctrl
-    return can.Message(arbitration_id=cls, is_error_frame=True, is_extended_id=False, dlc=8, data=bytes(data))
-
-
-def classify_error_frame(msg: can.Message) -> list[tuple[str, Level, str]]:
-    """(kind, level, description) of the conditions an error frame reports.
-
-    kind is ``bus_off`` or ``error_passive`` (ERROR), ``bus_error`` (WARN:
-    error warning, protocol, ACK, lost arbitration, transceiver, overflow,
-    timeout), or ``restarted`` / ``error_active`` (OK: the controller
-    recovered; not a condition).
-    """
-    cls = msg.arbitration_id
-    d = bytes(msg.data) + bytes(8)
-    ctrl = d[1] if cls & CAN_ERR_CRTL else 0
-    out: list[tuple[str, Level, str]] = []
-    if cls & CAN_ERR_BUSOFF:
-        out.append(('bus_off', Level.ERROR, 'bus-off: the CAN controller left the bus'))
-    if ctrl & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
-        out.append(('error_passive', Level.ERROR, f'error passive (controller status 0x{ctrl:02X})'))
-    parts = []
-    if ctrl & (CAN_ERR_CRTL_RX_WARNING | CAN_ERR_CRTL_TX_WARNING):
-        parts.append('error warning')
-    if ctrl & (CAN_ERR_CRTL_RX_OVERFLOW | CAN_ERR_CRTL_TX_OVERFLOW):
-        parts.append('controller buffer overflow')
-    for bit, name in ((CAN_ERR_TX_TIMEOUT, 'TX timeout'), (CAN_ERR_LOSTARB, 'lost arbitration'),
-                      (CAN_ERR_PROT, 'protocol violation'), (CAN_ERR_TRX, 'transceiver'),
-                      (CAN_ERR_ACK, 'no ACK'), (CAN_ERR_BUSERROR, 'bus error')):
-        if cls & bit:
-            parts.append(name)
-    if parts:
-        out.append(('bus_error', Level.WARN, 'error frame: ' + ', '.join(parts)))
-    if cls & CAN_ERR_RESTARTED:
-        out.append(('restarted', Level.OK, 'controller restarted'))
-    if ctrl & CAN_ERR_CRTL_ACTIVE:
-        out.append(('error_active', Level.OK, 'controller back to error active'))
-    if not out:
-        out.append(('bus_error', Level.WARN, f'error frame with class 0x{cls:X}'))
-    return out
-
-
-def is_canopen_id(can_id: int, extended: bool = False) -> bool:
-    """Whether a standard id belongs to CANopen's predefined connection set (NMT, SYNC, EMCY, TIME, PDO, SDO, ...)."""
-    if extended:
-        return False
-    return (can_id in (0x000, 0x080, 0x100, 0x7E4, 0x7E5) or 0x081 <= can_id <= 0x0FF or 0x181 <= can_id <= 0x67F
-            or 0x701 <= can_id <= 0x77F)
-
-
-# ----------------------------------------------------------------------------- internals
-
-@dataclass
-class _Condition:
-    source: str
-    kind: str
-    frame: str
-    level: Level
-    message: str
-    since: float
-    backoff: float
-    #: Time from which health has been seen without the problem recurring (None: still failing).
-    good_since: float | None = None
-    last_report: float = 0.0
-    unreported: int = 0
-    #: Evidence clears it after 0 s instead of the back-off (the back-off acts elsewhere).
-    immediate: bool = False
-    #: An ERROR makes the source's readings invalid (False: a drive status, the measurement itself is good).
-    invalidates: bool = True
-
-
-@dataclass
-class _Stream:
-    spec: FrameSpec
-    device: str
-    role: str
-    timeout: float
-    last_rx: float | None = None
-    values: dict[str, float] | None = None
-
-
-@dataclass
-class _Wheel:
-    counts: int = 0
-    raw: int | None = None
-    velocity: float = math.nan
-    status: dict[str, int] = field(default_factory=dict)
-    state: str | None = None
-    #: Counter of the last accepted feedback frame.
-    counter: int | None = None
-    #: The last refused (implausible) frame: raw counts, velocity, receive time, counter; and how many agree.
-    suspect: tuple[int, float, float, int | None] | None = None
-    suspects: int = 0
-
 
 #: Drive status conditions: ERROR (WARN for torque_limited) without making the readings invalid.
 STATUS_KINDS = ('disabled', 'watchdog_tripped', 'brake_engaged', 'torque_limited', 'state')
 
 
-class _Listener(can.Listener):
-    """The Notifier's listener: hands frames to the driver and swallows everything."""
-
-    def __init__(self, driver: WalkerBus) -> None:
-        self._driver = driver
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._driver._receive(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._driver._receive_error(exc)
-
-    def stop(self) -> None:
-        pass
-
-
-class FaultTracker:
-    """The condition model of the module doc (begin, repeat at most once per report interval, clear after back-off).
-
-    Shared by the drive backends (:class:`WalkerBus`, and the CiA 402 master of
-    :mod:`walkassist_ros.can.cia402`). A subclass sets ``config`` (``backoff_initial``,
-    ``backoff_factor``, ``backoff_max``, ``report_interval`` [s]), ``on_fault``, ``faults``
-    (a queue), ``stats`` (with ``faults_dropped``) and calls :meth:`_init_tracker`.
-    """
-
-    config: Any
-    on_fault: Callable[[Fault], None] | None
-    faults: queue.Queue[Fault]
-    stats: dict[str, int]
-
-    def _init_tracker(self) -> None:
-        self._lock = threading.RLock()
-        self._flush_lock = threading.Lock()
-        self._pending: list[Fault] = []
-        self._conditions: dict[tuple[str, str, str], _Condition] = {}
-        self._history: dict[tuple[str, str, str], tuple[float, float]] = {}
-
-    # ----------------------------------------------------------------- conditions
-
-    def _occur(self, now: float, source: str, kind: str, level: Level, message: str, frame: str = '',
-               *, quiet_clears: bool = False, immediate: bool = False, invalidates: bool = True) -> _Condition:
-        """The problem (source, kind, frame) happened now: begin or repeat its condition."""
-        key = (source, kind, frame)
-        c = self._conditions.get(key)
-        if c is None:
-            backoff = self.config.backoff_initial
-            hist = self._history.get(key)
-            if hist is not None and now - hist[1] < self.config.backoff_max:
-                backoff = min(self.config.backoff_max, hist[0] * self.config.backoff_factor)
-            c = _Condition(source, kind, frame, level, message, now, backoff, immediate=immediate,
-                           invalidates=invalidates)
-            self._conditions[key] = c
-            c.last_report = now
-            self._pending.append(Fault(now, source, kind, level, message, True, frame, 1))
-        else:
-            c.message = message
-            c.level = max(c.level, level)
-            c.unreported += 1
-            if now - c.last_report >= self.config.report_interval:
-                self._pending.append(Fault(now, source, kind, c.level, message, True, frame, c.unreported))
-                c.last_report = now
-                c.unreported = 0
-        c.good_since = now if quiet_clears else None
-        return c
-
-    def _evidence(self, now: float, pred: Callable[[_Condition], bool]) -> None:
-        """Health seen now for every condition ``pred`` selects."""
-        for c in self._conditions.values():
-            if c.good_since is None and pred(c):
-                c.good_since = now
-
-    def _settle(self, now: float) -> None:
-        """Clear the conditions whose evidence of health has lasted their back-off."""
-        done = [k for k, c in self._conditions.items()
-                if c.good_since is not None and now - c.good_since >= (0.0 if c.immediate else c.backoff)]
-        for key in done:
-            c = self._conditions.pop(key)
-            self._history[key] = (c.backoff, now)
-            msg = f'recovered: {c.message} (lasted {now - c.since:.3f} s, back-off {c.backoff:.3g} s)'
-            self._pending.append(Fault(now, c.source, c.kind, Level.OK, msg, False, c.frame, 0))
-
-    def _flush(self) -> None:
-        """Hand the pending reports to the queue and the callback, in order, one thread at a time (without the lock)."""
-        with self._flush_lock:
-            with self._lock:
-                pending, self._pending = self._pending, []
-            self._dispatch(pending)
-
-    def _dispatch(self, pending: list[Fault]) -> None:
-        for f in pending:
-            if f.active:
-                log.warning('CAN fault %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
-            else:
-                log.info('CAN %s/%s %s: %s', f.source, f.kind, f.frame, f.message)
-            while True:
-                try:
-                    self.faults.put_nowait(f)
-                    break
-                except queue.Full:
-                    try:
-                        self.faults.get_nowait()
-                        self.stats['faults_dropped'] += 1
-                    except queue.Empty:
-                        pass
-            if self.on_fault is not None:
-                try:
-                    self.on_fault(f)
-                except Exception:
-                    log.exception('CAN on_fault callback failed')
-
-    def active_faults(self) -> list[Fault]:
-        """The conditions in force now, as reports (for a periodic /diagnostics status)."""
-        with self._lock:
-            return [Fault(c.since, c.source, c.kind, c.level, c.message, True, c.frame, 1)
-                    for c in self._conditions.values()]
-
-    def healthy(self) -> bool:
-        """No ERROR condition anywhere (bus, send path, every watched device)."""
-        with self._lock:
-            return not any(c.level >= Level.ERROR for c in self._conditions.values())
-
-    def drain_faults(self) -> list[Fault]:
-        """Every report queued since the last drain."""
-        out = []
-        while True:
-            try:
-                out.append(self.faults.get_nowait())
-            except queue.Empty:
-                return out
-
-
-class WalkerBus(FaultTracker):
+class WalkerBus(FaultTracker, BusWorker):
     """Driver of the walker's CAN bus. Thread-safe; see the module doc for the fault model.
 
     ``on_fault(fault)`` and ``on_update(device, reading)`` run on the
@@ -545,11 +106,10 @@ class WalkerBus(FaultTracker):
         self.last_command: tuple[float, float, bool, float] | None = None
         self._counters_rx = CounterCheck()
         self._counters_tx = RollingCounter()
-        self._retry_at = -math.inf
         self._started_at = clock()
-        self._streams: dict[tuple[int, bool], _Stream] = {}
-        self._by_device: dict[str, list[_Stream]] = {d: [] for d in self.config.devices}
-        self._wheels = {d: _Wheel() for d in DRIVES}
+        self._streams: dict[tuple[int, bool], Stream] = {}
+        self._by_device: dict[str, list[Stream]] = {d: [] for d in self.config.devices}
+        self._wheels = {d: Wheel() for d in DRIVES}
         #: Per drive: since when [s] the command frames that went out have asked no hold (None: hold asked, or
         #: nothing sent yet, when a drive holds by itself).
         self._released_at: dict[str, float | None] = dict.fromkeys(DRIVES)
@@ -564,7 +124,7 @@ class WalkerBus(FaultTracker):
                 if timeout is None:
                     timeout = (self.config.timeout_cycles * spec.cycle_time if spec.cycle_time
                                else self.config.default_timeout)
-                st = _Stream(spec, dev, role, timeout)
+                st = Stream(spec, dev, role, timeout)
                 self._streams[(spec.frame_id, spec.is_extended)] = st
                 self._by_device[dev].append(st)
         # Frames of the database that this instance does not watch are ignored silently.
@@ -574,9 +134,8 @@ class WalkerBus(FaultTracker):
         self._commands = {d: self.protocol.frame(lay.drive(d).command) for d in DRIVES}
         self.stats: dict[str, int] = {'rx': 0, 'rx_valid': 0, 'rx_dropped': 0, 'error_frames': 0,
                                       'tx': 0, 'tx_failed': 0, 'faults_dropped': 0}
-        self._notifier: can.Notifier | None = None
-        self._monitor: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._position = PositionCheck(lay, self.config, self._rad_per_count)
+        self._init_worker()
         if start:
             self.start()
 
@@ -588,60 +147,19 @@ class WalkerBus(FaultTracker):
             return
         self._stop.clear()
         self._started_at = self.clock()
-        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.02)
+        self._listen([CallbackListener(self._receive, self._receive_error)])
         if self.config.monitor_period is not None:
-            self._monitor = threading.Thread(target=self._monitor_loop, name='WalkerBus monitor', daemon=True)
-            self._monitor.start()
+            self._start_ticking(self.check, self.config.monitor_period, 'WalkerBus monitor')
 
     def stop(self) -> None:
         """Stop receiving and monitoring (the bus itself is not shut down)."""
-        self._stop.set()
-        if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)
-            self._notifier = None
-        if self._monitor is not None:
-            self._monitor.join(1.0)
-            self._monitor = None
-
-    close = stop
-
-    def __enter__(self) -> Self:
-        """Context manager: started on construction, stopped on exit."""
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop."""
-        self.stop()
-
-    def _monitor_loop(self) -> None:
-        period = self.config.monitor_period or 0.01
-        while not self._stop.wait(period):
-            try:
-                self.check()
-            except Exception:
-                log.exception('CAN driver monitor failed')
+        self._stop_worker()
 
     # ----------------------------------------------------------------- receive path
 
     def _receive(self, msg: can.Message) -> None:
         """Listener entry: never raises."""
-        update: tuple[str, Reading] | None = None
-        try:
-            with self._lock:
-                update = self._handle(msg, self.clock())
-        except Exception as exc:  # noqa: BLE001 - the receive path must never raise
-            try:
-                with self._lock:
-                    self._occur(self.clock(), BUS, 'internal', Level.ERROR,
-                                f'receive path failed on a frame: {type(exc).__name__}: {exc}')
-            except Exception:
-                log.exception('CAN driver receive path failed')
-        self._flush()
-        if update is not None and self.on_update is not None:
-            try:
-                self.on_update(*update)
-            except Exception:
-                log.exception('CAN on_update callback failed')
+        self._receive_guarded(self._handle, msg)
 
     def _receive_error(self, exc: Exception) -> None:
         """The bus's recv() raised (e.g. a remote server went away): report, and do not spin."""
@@ -688,7 +206,9 @@ class WalkerBus(FaultTracker):
         name = dec.spec.name
         values = dec.values
         if st.role == 'feedback':
-            why = self._implausible(st, dec, now)
+            why, rebased = self._position.check(self._wheels[dev], st, dec, now)
+            if rebased is not None:
+                self._occur(now, dev, 'implausible', Level.ERROR, rebased, name)
             if why is not None:
                 self.stats['rx_dropped'] += 1
                 self._occur(now, dev, 'implausible', Level.ERROR, why, name)
@@ -719,7 +239,7 @@ class WalkerBus(FaultTracker):
                                        and not (faults and c.kind == 'device_fault'))
                        or (c.source == BUS and c.kind in ('bus_off', 'error_passive', 'bus_error', 'receive')))
         if st.role == 'feedback':
-            self._accept_feedback(st, dec, now)
+            self._position.accept(self._wheels[dev], st, dec)
             self._supervise(dev, dec, now)
         self._settle(now)
         if st.role == 'feedback':
@@ -728,77 +248,6 @@ class WalkerBus(FaultTracker):
             return dev, (self._force_reading(now) if dev == FORCE else self._slope_reading(now))
         return None
 
-    def _position_delta(self, spec: FrameSpec, signal: str, raw: int, ref: int) -> int:
-        """Counts from ``ref`` to ``raw`` of a wrapping position signal (the shorter way round)."""
-        mod = 1 << spec.message.get_signal_by_name(signal).length
-        delta = (raw - ref) % mod
-        return delta - mod if delta >= mod // 2 else delta
-
-    def _plausible(self, st: _Stream, dec: Any, raw: int, velocity: float, ref: tuple[int, float, float, int | None],
-                   now: float) -> tuple[bool, float, float]:
-        """Whether the move from ``ref`` (raw, velocity, receive time, counter) to this frame fits the velocities.
-
-        Returns (plausible, move [rad], allowed [rad]).
-        """
-        d = self.protocol.layout.drive(st.device)
-        ref_raw, ref_v, ref_t, ref_counter = ref
-        move = self._position_delta(dec.spec, d.position, raw, ref_raw) * self._rad_per_count
-        cycle = st.spec.cycle_time or self.config.default_timeout / self.config.timeout_cycles
-        frames = 1
-        if dec.counter is not None and ref_counter is not None:
-            frames = (dec.counter - ref_counter) % st.spec.counter_modulus or st.spec.counter_modulus
-        dt = max(frames * cycle, now - ref_t)
-        allowed = 1.5 * max(abs(ref_v), abs(velocity)) * dt + self.config.position_tolerance
-        return abs(move) <= allowed, move, allowed
-
-    def _implausible(self, st: _Stream, dec: Any, now: float) -> str | None:
-        """Why a feedback frame's position cannot be right given the velocities (None: plausible, or no reference).
-
-        Re-bases after ``position_rebase_frames`` refused frames that agree with each other.
-        """
-        w = self._wheels[st.device]
-        if w.raw is None or st.last_rx is None or now - st.last_rx > st.timeout:
-            w.suspect, w.suspects = None, 0
-            return None  # no recent reference: the first frame (after silence) sets it
-        d = self.protocol.layout.drive(st.device)
-        raw = int(dec.values[d.position])
-        velocity = float(dec.values[d.velocity])
-        ok, move, allowed = self._plausible(st, dec, raw, velocity, (w.raw, w.velocity, st.last_rx, w.counter), now)
-        if ok:
-            w.suspect, w.suspects = None, 0
-            return None
-        agree = w.suspect is not None and self._plausible(st, dec, raw, velocity, w.suspect, now)[0]
-        w.suspects = w.suspects + 1 if agree else 1
-        last_suspect = w.suspect
-        w.suspect = (raw, velocity, now, dec.counter)
-        if w.suspects >= self.config.position_rebase_frames and last_suspect is not None:
-            # a lasting offset (an encoder that restarted elsewhere): go on from here without the jump
-            w.counts += self._position_delta(dec.spec, d.position, raw, last_suspect[0]) - \
-                self._position_delta(dec.spec, d.position, raw, w.raw)
-            self._occur(now, st.device, 'implausible', Level.ERROR,
-                        f'{st.device}: position offset by {move:.4g} rad for {w.suspects} frames of '
-                        f'{dec.spec.name}: re-based (the unwrapped position goes on without the jump)',
-                        dec.spec.name)
-            w.suspect, w.suspects = None, 0
-            return None
-        return (f'{st.device}: position moved {move:.4g} rad in one {dec.spec.name} frame while the velocity '
-                f'allows {allowed:.3g} rad: frame refused as implausible')
-
-    def _accept_feedback(self, st: _Stream, dec: Any, now: float) -> None:
-        """Store an accepted feedback frame: unwrap the position, keep velocity, status, counter."""
-        d = self.protocol.layout.drive(st.device)
-        w = self._wheels[st.device]
-        values = dec.values
-        raw = int(values[d.position])
-        if w.raw is None:
-            w.counts = raw
-        else:
-            w.counts += self._position_delta(dec.spec, d.position, raw, w.raw)
-        w.raw = raw
-        w.counter = dec.counter
-        w.velocity = float(values[d.velocity])
-        w.status = {s: int(values[s]) for s in (d.enabled, d.brake, d.watchdog, d.torque_limited) if s in values}
-        w.status.update({s: int(values[s]) for s in dec.spec.fault_signals})
 
     def _supervise(self, dev: str, dec: Any, now: float) -> None:
         """The drive's status bits against what it was asked: a condition per unexpected status."""
@@ -848,7 +297,7 @@ class WalkerBus(FaultTracker):
 
     # ----------------------------------------------------------------- readings
 
-    def _invalid_reason(self, device: str, stream: _Stream | None, now: float) -> str:
+    def _invalid_reason(self, device: str, stream: Stream | None, now: float) -> str:
         for kind in ('bus_off', 'error_passive'):
             c = self._conditions.get((BUS, kind, ''))
             if c is not None:
@@ -862,7 +311,7 @@ class WalkerBus(FaultTracker):
             return f'{device} data stale ({now - stream.last_rx:.3f} s old)'
         return ''
 
-    def _primary(self, device: str) -> _Stream | None:
+    def _primary(self, device: str) -> Stream | None:
         for st in self._by_device.get(device, ()):
             if st.role in ('feedback', 'data'):
                 return st
@@ -976,15 +425,9 @@ class WalkerBus(FaultTracker):
                 cmds.append((dev, t, h))
             if bad:
                 cmds = [(dev, 0.0, True) for dev, _, _ in cmds]
-                self._occur(now, 'command', 'non_finite', Level.ERROR,
-                            f'non-finite torque command ({tau_r!r}, {tau_l!r}): sent zero torque and the holding brake')
-            else:
-                self._evidence(now, lambda c: c.source == 'command' and c.kind == 'non_finite')
-            if clamped:
-                self._occur(now, 'command', 'range', Level.WARN,
-                            f'torque command ({tau_r!r}, {tau_l!r}) outside the DBC range: limited')
-            else:
-                self._evidence(now, lambda c: c.source == 'command' and c.kind == 'range')
+            self._command_checks(
+                now, bad, f'non-finite torque command ({tau_r!r}, {tau_l!r}): sent zero torque and the holding brake',
+                clamped, f'torque command ({tau_r!r}, {tau_l!r}) outside the DBC range: limited')
             if (BUS, 'bus_off', '') in self._conditions or now < self._retry_at:
                 pass
             else:
@@ -1007,16 +450,9 @@ class WalkerBus(FaultTracker):
             try:
                 self.bus.send(msg, timeout=self.config.send_timeout)
             except Exception as exc:  # noqa: BLE001 - can.CanOperationError (ENOBUFS), CanTimeoutError, OSError, ...
-                self.stats['tx_failed'] += 1
-                key = (BUS, 'send_failed', '')
-                c = self._conditions.get(key)
-                if c is not None:
-                    c.backoff = min(self.config.backoff_max, c.backoff * self.config.backoff_factor)
                 errno = getattr(exc, 'error_code', None) or getattr(exc, 'errno', None)
-                text = f'send of {spec.name} failed: {type(exc).__name__}: {exc}' + (
-                    f' (errno {errno})' if errno else '')
-                c = self._occur(now, BUS, 'send_failed', Level.ERROR, text, immediate=True)
-                self._retry_at = now + c.backoff
+                self._send_failed(now, f'send of {spec.name} failed: {type(exc).__name__}: {exc}' + (
+                    f' (errno {errno})' if errno else ''))
                 return False
             self.stats['tx'] += 1
             self._counters_tx.advance(spec)

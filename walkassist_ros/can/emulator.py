@@ -28,11 +28,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Self
 
 import can
 
-from walkassist_ros.can.driver import error_frame
+from walkassist_ros.can.error_frames import error_frame
 from walkassist_ros.can.errors import CanLayerInitializationError, FrameError
 from walkassist_ros.can.protocol import (
     DEVICES,
@@ -45,6 +44,7 @@ from walkassist_ros.can.protocol import (
     Protocol,
     RollingCounter,
 )
+from walkassist_ros.can.worker import BusWorker, CallbackListener
 
 __all__ = ['AppliedTorques', 'Command', 'EmulatorFaults', 'WalkerEmulator', 'WheelsFn', 'encoder_counts']
 
@@ -138,22 +138,7 @@ def encoder_counts(angle: float, counts_per_rev: int) -> int:
     return math.floor(angle / (2.0 * math.pi) * counts_per_rev + _COUNT_EPS)
 
 
-class _Listener(can.Listener):
-    def __init__(self, emu: WalkerEmulator) -> None:
-        self._emu = emu
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._emu._receive(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        log.warning('emulator bus receive failed: %s', exc)
-        time.sleep(0.05)
-
-    def stop(self) -> None:
-        pass
-
-
-class WalkerEmulator:
+class WalkerEmulator(BusWorker):
     """The drives and sensors of the walker on ``bus``; see the module doc."""
 
     def __init__(self, bus: can.BusABC, protocol: Protocol | None = None, *,
@@ -203,13 +188,15 @@ class WalkerEmulator:
                 spec = self.protocol.frame(hb)
                 table = spec.choices.get(lay.drive(dev).state, {})
                 self._state_values[dev] = {v: k for k, v in table.items()}
-        self._notifier: can.Notifier | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._init_worker()
         if listen:
-            self._notifier = can.Notifier(bus, [_Listener(self)], timeout=0.02)
+            self._listen([CallbackListener(self._receive, self._receive_error)])
 
     # ----------------------------------------------------------------- commands in
+
+    def _receive_error(self, exc: Exception) -> None:
+        log.warning('emulator bus receive failed: %s', exc)
+        self._stop.wait(0.05)
 
     def _receive(self, msg: can.Message) -> None:
         try:
@@ -371,43 +358,11 @@ class WalkerEmulator:
         return sent
 
     def send_error_frame(self, **kind: bool) -> None:
-        """Put an error frame on the bus (:func:`walkassist_ros.can.driver.error_frame` flags)."""
+        """Put an error frame on the bus (:func:`walkassist_ros.can.error_frames.error_frame` flags)."""
         self.bus.send(error_frame(**kind))
 
     # ----------------------------------------------------------------- own thread
 
     def start(self, period: float = 0.001) -> None:
         """Tick from a thread of its own every ``period`` s on the emulator's clock."""
-        if self._thread is not None:
-            return
-        self._stop.clear()
-
-        def loop() -> None:
-            while not self._stop.wait(period):
-                try:
-                    self.tick()
-                except Exception:
-                    log.exception('emulator tick failed')
-
-        self._thread = threading.Thread(target=loop, name='WalkerEmulator', daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop ticking and listening (the bus itself is not shut down)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(1.0)
-            self._thread = None
-        if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)
-            self._notifier = None
-
-    close = stop
-
-    def __enter__(self) -> Self:
-        """Context manager."""
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        """Stop."""
-        self.stop()
+        self._start_ticking(self.tick, period, 'WalkerEmulator')

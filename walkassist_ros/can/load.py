@@ -77,7 +77,7 @@ def cia402_bus_load(config: Any = None, protocol: Protocol | None = None, bitrat
     master's heartbeat; and the DBC's sensor frames (HandleForce, SlopeSensor), which share the
     bus. SDO (bring-up only) and EMCY (on events) are left out. Same shape as :func:`bus_load`.
     """
-    from walkassist_ros.can.cia402 import Cia402Config
+    from walkassist_ros.can.cia402_config import Cia402Config
     from walkassist_ros.can.protocol import FORCE, SLOPE
 
     cfg = config or Cia402Config()

@@ -40,8 +40,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.can.driver import error_frame
 from walkassist_ros.can.emulator import Command, EmulatorFaults, WalkerEmulator
+from walkassist_ros.can.error_frames import error_frame
 from walkassist_ros.can.errors import CanLayerError
 from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
