@@ -9,8 +9,10 @@ from dataclasses import dataclass, field
 
 import can
 
-from walkassist_ros.can.driver import DriverConfig, Fault, WalkerBus
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
 from walkassist_ros.can.emulator import Command, WalkerEmulator
+from walkassist_ros.can.faults import Fault
 from walkassist_ros.can.protocol import Protocol
 
 

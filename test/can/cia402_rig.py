@@ -15,10 +15,12 @@ from typing import Any, Self
 import can
 from can_rig import wait_for
 
-from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
-from walkassist_ros.can.cia402_emulator import Cia402Command, Cia402Emulator
+from walkassist_ros.can.cia402 import Cia402Master
+from walkassist_ros.can.cia402_config import Cia402Config
+from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.cia402_profile import State
-from walkassist_ros.can.driver import Fault, Level
+from walkassist_ros.can.emulated_drive import Cia402Command
+from walkassist_ros.can.faults import Fault, Level
 
 __all__ = ['Rig', 'wait_for']
 

@@ -21,7 +21,8 @@ from walkassist_ros.can.bus import (
     open_bus,
     remote_available,
 )
-from walkassist_ros.can.driver import DriverConfig, WalkerBus
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
 from walkassist_ros.can.errors import CanLayerInitializationError
 from walkassist_ros.can.protocol import Protocol
 

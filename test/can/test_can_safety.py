@@ -17,7 +17,9 @@ import pytest
 from can_rig import FakeClock, wait_for
 from dbc_frames import DBC, Frames
 
-from walkassist_ros.can.driver import DriverConfig, Fault, Level, WalkerBus
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
+from walkassist_ros.can.faults import Fault, Level
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, FORCE, Protocol
 
 

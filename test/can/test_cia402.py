@@ -13,8 +13,8 @@ import can
 import pytest
 from cia402_rig import Rig, fast, settle
 
-from walkassist_ros.can.cia402 import Cia402Config, Cia402Master
-from walkassist_ros.can.cia402_emulator import EMCY_HEARTBEAT
+from walkassist_ros.can.cia402 import Cia402Master
+from walkassist_ros.can.cia402_config import Cia402Config
 from walkassist_ros.can.cia402_profile import (
     CST,
     PROFILE_TORQUE,
@@ -25,6 +25,7 @@ from walkassist_ros.can.cia402_profile import (
     load_eds,
     state_of,
 )
+from walkassist_ros.can.emulated_drive import EMCY_HEARTBEAT
 from walkassist_ros.can.errors import CanLayerInitializationError, EdsError
 
 R, L = 'drive_right', 'drive_left'

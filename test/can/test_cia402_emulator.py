@@ -11,8 +11,9 @@ import canopen
 import pytest
 from can_rig import wait_for
 
-from walkassist_ros.can.cia402_emulator import EMCY_HEARTBEAT, Cia402Emulator
+from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.cia402_profile import State, default_eds
+from walkassist_ros.can.emulated_drive import EMCY_HEARTBEAT
 
 
 @pytest.fixture

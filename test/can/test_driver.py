@@ -13,19 +13,16 @@ import pytest
 from can.interfaces.virtual import VirtualBus
 from can_rig import FakeClock, Rig, finite, wait_for
 
-from walkassist_ros.can.driver import (
-    DriverConfig,
-    Level,
-    WalkerBus,
-    WheelReading,
-    classify_error_frame,
-    error_frame,
-)
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
+from walkassist_ros.can.error_frames import classify_error_frame, error_frame
 from walkassist_ros.can.errors import (
     CanLayerInitializationError,
     CanLayerOperationError,
 )
+from walkassist_ros.can.faults import Level
 from walkassist_ros.can.protocol import Protocol
+from walkassist_ros.can.readings import WheelReading
 
 TWO_PI = 2.0 * math.pi
 

@@ -10,7 +10,8 @@ import can
 import pytest
 from can_rig import FakeClock, Rig, wait_for
 
-from walkassist_ros.can.driver import DriverConfig, WalkerBus
+from walkassist_ros.can.driver import WalkerBus
+from walkassist_ros.can.driver_config import DriverConfig
 from walkassist_ros.can.emulator import Command, WalkerEmulator
 from walkassist_ros.can.errors import CanLayerInitializationError
 from walkassist_ros.can.protocol import Protocol
