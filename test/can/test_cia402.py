@@ -7,6 +7,7 @@ condition, which value; none asserts how fast (docs/can.md, "CiA 402").
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -29,6 +30,24 @@ from walkassist_ros.can.emulated_drive import EMCY_HEARTBEAT
 from walkassist_ros.can.errors import CanLayerInitializationError, EdsError
 
 R, L = 'drive_right', 'drive_left'
+
+
+@pytest.fixture
+def rig(bus_pair: tuple[can.BusABC, can.BusABC]) -> Iterator[Rig]:
+    """The rig with short back-offs, both drives brought up and enabled at 0.1 N m."""
+    with Rig(bus_pair, fast()) as running:
+        running.torques = (0.1, 0.1)
+        assert settle(running.enabled)
+        yield running
+
+
+@pytest.fixture
+def pushing(bus_pair: tuple[can.BusABC, can.BusABC]) -> Iterator[Rig]:
+    """The rig with the default configuration, both drives enabled at 0.5 N m."""
+    with Rig(bus_pair) as running:
+        running.torques = (0.5, 0.5)
+        assert settle(running.enabled)
+        yield running
 
 
 # ----------------------------------------------------------------------------- pure functions
@@ -143,18 +162,15 @@ def test_bring_up_from_every_state(bus_pair: tuple[can.BusABC, can.BusABC], star
         assert (a.hold_r, a.hold_l) == (False, False)
 
 
-def test_hold_is_quick_stop_with_the_brake_and_release_reenables(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_hold_is_quick_stop_with_the_brake_and_release_reenables(pushing: Rig) -> None:
     """The hold puts both drives in Quick Stop Active (no torque, brake closed); releasing enables them again."""
-    with Rig(bus_pair) as rig:
-        rig.torques = (0.5, 0.5)
-        assert settle(rig.enabled)
-        rig.hold = True
-        assert settle(lambda: rig.states() == (State.QUICK_STOP_ACTIVE, State.QUICK_STOP_ACTIVE))
-        a = rig.emu.applied()
-        assert a.locked and a.torques == (0.0, 0.0)
-        rig.hold = False
-        assert settle(rig.enabled)
-        assert not rig.errors()
+    pushing.hold = True
+    assert settle(lambda: pushing.states() == (State.QUICK_STOP_ACTIVE, State.QUICK_STOP_ACTIVE))
+    a = pushing.emu.applied()
+    assert a.locked and a.torques == (0.0, 0.0)
+    pushing.hold = False
+    assert settle(pushing.enabled)
+    assert not pushing.errors()
 
 
 def test_profile_torque_fallback(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
@@ -211,80 +227,67 @@ def test_drive_that_refuses_or_drops_the_safe_reaction(bus_pair: tuple[can.BusAB
         assert not rig.master.configured(R)
 
 
-def test_reboot_is_brought_up_again(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_reboot_is_brought_up_again(rig: Rig) -> None:
     """A drive that reboots (boot-up message, defaults back) is configured again and re-enabled."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.drive(R).boot()
-        assert settle(lambda: rig.master.stats['bring_ups'] >= 3)
-        assert settle(rig.enabled)
-        assert rig.emu.drive(R)._raw(0x6007) == 3
+    rig.emu.drive(R).boot()
+    assert settle(lambda: rig.master.stats['bring_ups'] >= 3)
+    assert settle(rig.enabled)
+    assert rig.emu.drive(R)._raw(0x6007) == 3
 
 
 # ----------------------------------------------------------------------------- supervision
 
-def test_heartbeat_loss(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_heartbeat_loss(rig: Rig) -> None:
     """No heartbeat from a drive: ERROR heartbeat (its readings invalid); back after the back-off when it returns."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[L].no_heartbeat = True
-        assert settle(lambda: rig.active(L, 'heartbeat') is not None)
-        assert 'heartbeat lost' in rig.active(L, 'heartbeat').message
-        assert not rig.master.wheel(L).valid
-        rig.emu.faults[L].no_heartbeat = False
-        assert settle(lambda: rig.active(L, 'heartbeat') is None)
-        assert settle(lambda: rig.master.wheel(L).valid)
+    rig.emu.faults[L].no_heartbeat = True
+    assert settle(lambda: rig.active(L, 'heartbeat') is not None)
+    assert 'heartbeat lost' in rig.active(L, 'heartbeat').message
+    assert not rig.master.wheel(L).valid
+    rig.emu.faults[L].no_heartbeat = False
+    assert settle(lambda: rig.active(L, 'heartbeat') is None)
+    assert settle(lambda: rig.master.wheel(L).valid)
 
 
-def test_silent_drive(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_silent_drive(rig: Rig) -> None:
     """A drive that says nothing any more: TPDO watchdog and heartbeat both ERROR, readings invalid."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[R].silent = True
-        assert settle(lambda: rig.active(R, 'timeout') is not None and rig.active(R, 'heartbeat') is not None)
-        assert 'no TPDO pair' in rig.active(R, 'timeout').message
-        assert not rig.master.wheel(R).valid
-        assert rig.master.wheel(L).valid
+    rig.emu.faults[R].silent = True
+    assert settle(lambda: rig.active(R, 'timeout') is not None and rig.active(R, 'heartbeat') is not None)
+    assert 'no TPDO pair' in rig.active(R, 'timeout').message
+    assert not rig.master.wheel(R).valid
+    assert rig.master.wheel(L).valid
 
 
-def test_short_pdo_is_dropped(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_short_pdo_is_dropped(rig: Rig) -> None:
     """A TPDO one byte short is refused (ERROR format, readings invalid), not decoded."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[R].short_tpdo = True
-        assert settle(lambda: rig.active(R, 'format') is not None)
-        assert 'TPDO1 has 4 bytes, expected 5' in rig.active(R, 'format').message
-        assert settle(lambda: rig.active(R, 'timeout') is not None)  # no complete pair any more
-        rig.emu.faults[R].short_tpdo = False
-        assert settle(lambda: not rig.errors())
+    rig.emu.faults[R].short_tpdo = True
+    assert settle(lambda: rig.active(R, 'format') is not None)
+    assert 'TPDO1 has 4 bytes, expected 5' in rig.active(R, 'format').message
+    assert settle(lambda: rig.active(R, 'timeout') is not None)  # no complete pair any more
+    rig.emu.faults[R].short_tpdo = False
+    assert settle(lambda: not rig.errors())
 
 
-def test_undefined_statusword_is_dropped(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
-    """A statusword that is no CiA 402 state is an ERROR and its TPDO is dropped."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[L].bad_statusword = True
-        assert settle(lambda: rig.active(L, 'format') is not None)
-        assert 'no CiA 402 state' in rig.active(L, 'format').message
+@pytest.mark.parametrize(('device', 'fault', 'value', 'kind', 'text'), [
+    (L, 'bad_statusword', True, 'format', 'no CiA 402 state'),
+    (R, 'mode_display', 8, 'mode', 'mode display 8'),
+], ids=['undefined_statusword', 'mode_display'])
+def test_undefined_statusword_or_mode_display_is_an_error(rig: Rig, device: str, fault: str, value: object,
+                                                           kind: str, text: str) -> None:
+    """A statusword that is no CiA 402 state (its TPDO dropped), or a mode display other than the mode set: ERROR."""
+    setattr(rig.emu.faults[device], fault, value)
+    assert settle(lambda: rig.active(device, kind) is not None)
+    assert text in rig.active(device, kind).message
 
 
-def test_warning_and_internal_limit_bits(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_warning_and_internal_limit_bits(rig: Rig) -> None:
     """The warning bit and internal limit active are WARN conditions; they clear when the bits do."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[R].warning = True
-        rig.emu.faults[R].internal_limit = True
-        assert settle(lambda: rig.active(R, 'warning') is not None and rig.active(R, 'torque_limited') is not None)
-        assert rig.active(R, 'warning').level == 1 and not rig.errors()
-        rig.emu.faults[R].warning = False
-        rig.emu.faults[R].internal_limit = False
-        assert settle(lambda: rig.active(R, 'warning') is None and rig.active(R, 'torque_limited') is None)
+    rig.emu.faults[R].warning = True
+    rig.emu.faults[R].internal_limit = True
+    assert settle(lambda: rig.active(R, 'warning') is not None and rig.active(R, 'torque_limited') is not None)
+    assert rig.active(R, 'warning').level == 1 and not rig.errors()
+    rig.emu.faults[R].warning = False
+    rig.emu.faults[R].internal_limit = False
+    assert settle(lambda: rig.active(R, 'warning') is None and rig.active(R, 'torque_limited') is None)
 
 
 def test_refused_transition(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
@@ -303,26 +306,13 @@ def test_refused_transition(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
         assert settle(lambda: rig.active(R, 'refused') is None)
 
 
-def test_drive_leaving_operation_enabled_by_itself(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_drive_leaving_operation_enabled_by_itself(rig: Rig) -> None:
     """Statusword flips to Switch On Disabled while enabling was asked: ERROR disabled; the master re-enables."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        with rig.emu.drive(L).lock:
-            rig.emu.drive(L).state = State.SWITCH_ON_DISABLED
-        assert settle(lambda: any(f.source == L and f.kind == 'disabled' and f.active for f in rig.faults))
-        assert settle(rig.enabled)
-        assert settle(lambda: rig.active(L, 'disabled') is None)
-
-
-def test_mode_display_other_than_the_mode(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
-    """The mode display changing under the master (another mode than CST) is an ERROR."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.faults[R].mode_display = 8
-        assert settle(lambda: rig.active(R, 'mode') is not None)
-        assert 'mode display 8' in rig.active(R, 'mode').message
+    with rig.emu.drive(L).lock:
+        rig.emu.drive(L).state = State.SWITCH_ON_DISABLED
+    assert settle(lambda: any(f.source == L and f.kind == 'disabled' and f.active for f in rig.faults))
+    assert settle(rig.enabled)
+    assert settle(lambda: rig.active(L, 'disabled') is None)
 
 
 def test_drive_fault_and_its_reset(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
@@ -351,52 +341,40 @@ def test_persistent_fault_gives_up(bus_pair: tuple[can.BusABC, can.BusABC]) -> N
         assert rig.emu.applied().hold_l and rig.emu.applied().tau_l == 0.0
 
 
-def test_emcy_heartbeat_code_reported(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_emcy_heartbeat_code_reported(rig: Rig) -> None:
     """An EMCY is reported with its code and class."""
-    with Rig(bus_pair, fast()) as rig:
-        rig.torques = (0.1, 0.1)
-        assert settle(rig.enabled)
-        rig.emu.drive(R)._emcy(EMCY_HEARTBEAT, 0x10)
-        assert settle(lambda: rig.active(R, 'emcy') is not None)
-        assert 'monitoring / communication' in rig.active(R, 'emcy').message
+    rig.emu.drive(R)._emcy(EMCY_HEARTBEAT, 0x10)
+    assert settle(lambda: rig.active(R, 'emcy') is not None)
+    assert 'monitoring / communication' in rig.active(R, 'emcy').message
 
 
-def test_non_finite_torque_holds(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_non_finite_torque_holds(pushing: Rig) -> None:
     """A NaN torque: ERROR and the hold for both drives (quick stop, brake), never a push."""
-    with Rig(bus_pair) as rig:
-        rig.torques = (0.5, 0.5)
-        assert settle(rig.enabled)
-        rig.torques = (math.nan, 0.5)
-        assert settle(lambda: rig.states() == (State.QUICK_STOP_ACTIVE, State.QUICK_STOP_ACTIVE))
-        assert rig.active('command', 'non_finite') is not None
-        assert rig.emu.applied().locked
+    pushing.torques = (math.nan, 0.5)
+    assert settle(lambda: pushing.states() == (State.QUICK_STOP_ACTIVE, State.QUICK_STOP_ACTIVE))
+    assert pushing.active('command', 'non_finite') is not None
+    assert pushing.emu.applied().locked
 
 
 # ----------------------------------------------------------------------------- the master goes silent
 
-def test_silent_master_quick_stops_the_drives(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_silent_master_quick_stops_the_drives(pushing: Rig) -> None:
     """The master stops (no SYNC, RPDO or heartbeat): the drives quick-stop by 0x6007 and close the brake."""
-    with Rig(bus_pair) as rig:
-        rig.torques = (0.5, 0.5)
-        assert settle(rig.enabled)
-        rig.stop()  # the master, its commands and everything else from it
-        rig.emu.start(0.002)  # the drives keep running
-        assert settle(lambda: all(d.state == State.QUICK_STOP_ACTIVE for d in rig.emu.drives.values()))
-        a = rig.emu.applied()
-        assert a.locked and a.torques == (0.0, 0.0) and a.watchdog_r and a.watchdog_l
-        rig.emu.stop()
+    pushing.stop()  # the master, its commands and everything else from it
+    pushing.emu.start(0.002)  # the drives keep running
+    assert settle(lambda: all(d.state == State.QUICK_STOP_ACTIVE for d in pushing.emu.drives.values()))
+    a = pushing.emu.applied()
+    assert a.locked and a.torques == (0.0, 0.0) and a.watchdog_r and a.watchdog_l
+    pushing.emu.stop()
 
 
-def test_commands_stop_but_heartbeat_goes_on(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+def test_commands_stop_but_heartbeat_goes_on(pushing: Rig) -> None:
     """The RPDOs stop while SYNC and heartbeat go on: the RPDO deadline quick-stops the drives."""
-    with Rig(bus_pair) as rig:
-        rig.torques = (0.5, 0.5)
-        assert settle(rig.enabled)
-        rig.commanding = False
-        assert settle(lambda: all(d.state == State.QUICK_STOP_ACTIVE for d in rig.emu.drives.values()))
-        assert 'no RPDO' in rig.emu.drive(R).aborted
-        rig.commanding = True  # the master back: it enables them again
-        assert settle(rig.enabled)
+    pushing.commanding = False
+    assert settle(lambda: all(d.state == State.QUICK_STOP_ACTIVE for d in pushing.emu.drives.values()))
+    assert 'no RPDO' in pushing.emu.drive(R).aborted
+    pushing.commanding = True  # the master back: it enables them again
+    assert settle(pushing.enabled)
 
 
 # ----------------------------------------------------------------------------- units on the bus
