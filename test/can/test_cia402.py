@@ -272,7 +272,7 @@ def test_short_pdo_is_dropped(rig: Rig) -> None:
     (R, 'mode_display', 8, 'mode', 'mode display 8'),
 ], ids=['undefined_statusword', 'mode_display'])
 def test_undefined_statusword_or_mode_display_is_an_error(rig: Rig, device: str, fault: str, value: object,
-                                                           kind: str, text: str) -> None:
+                                                          kind: str, text: str) -> None:
     """A statusword that is no CiA 402 state (its TPDO dropped), or a mode display other than the mode set: ERROR."""
     setattr(rig.emu.faults[device], fault, value)
     assert settle(lambda: rig.active(device, kind) is not None)

@@ -263,7 +263,6 @@ class Cia402Master(Cia402Receiver, BusWorker):
                 wait = max(0.0, min(due - self.clock(), hb_due - self.clock(), 0.01))
             self._stop.wait(wait)
 
-
     def _send(self, cob_id: int, data: bytes, what: str) -> bool:
         msg = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
         try:
@@ -404,4 +403,3 @@ class Cia402Master(Cia402Receiver, BusWorker):
                 return CW_FAULT_RESET, None
             return CW_DISABLE_VOLTAGE, None
         return controlword_toward(axis.state, not hold, cfg.quick_stop_option)
-

@@ -126,7 +126,6 @@ class Cia402Config:
         return self.tpdo_timeout_cycles * self.sync_period
 
 
-
 def with_units(config: Cia402Config, **changes: Any) -> Cia402Config:
     """A copy of ``config`` with unit fields changed (``counts_per_rev``, ``gear_ratio``, ``velocity_unit``)."""
     return dataclasses.replace(config, units=dataclasses.replace(config.units, **changes))

@@ -153,4 +153,3 @@ class Cia402Emulator(BusWorker):
     def drive(self, device: str) -> EmulatedDrive:
         """One drive."""
         return self.drives[device]
-

@@ -93,7 +93,6 @@ class Axis:
     last_emcy: int | None = None
 
 
-
 class Cia402Receiver(FaultTracker):
     """The receive path of :class:`~walkassist_ros.can.cia402.Cia402Master` (with the lock, on python-can's thread)."""
 

@@ -94,7 +94,7 @@ class SdoClient:
                 raise BringUpError(msg)
 
     def map_pdo(self, pdo: Any, layout: tuple[tuple[int, int], ...], comm: int, mapping: int,
-                 event_timer: int | None) -> None:
+                event_timer: int | None) -> None:
         """Map ``layout`` into a PDO (synchronous, trans_type 1), save it by SDO, read the map back."""
         pdo.clear()
         pdo.cob_id = pdo.predefined_cob_id

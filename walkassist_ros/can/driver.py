@@ -248,7 +248,6 @@ class WalkerBus(FaultTracker, BusWorker):
             return dev, (self._force_reading(now) if dev == FORCE else self._slope_reading(now))
         return None
 
-
     def _supervise(self, dev: str, dec: Any, now: float) -> None:
         """The drive's status bits against what it was asked: a condition per unexpected status."""
         d = self.protocol.layout.drive(dev)

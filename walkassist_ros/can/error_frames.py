@@ -104,4 +104,3 @@ def is_canopen_id(can_id: int, extended: bool = False) -> bool:
         return False
     return (can_id in (0x000, 0x080, 0x100, 0x7E4, 0x7E5) or 0x081 <= can_id <= 0x0FF or 0x181 <= can_id <= 0x67F
             or 0x701 <= can_id <= 0x77F)
-

@@ -60,7 +60,7 @@ class BusWorker:
         self._stop = threading.Event()
 
     def _listen(self, listeners: Iterable[can.Listener], network: Any = None) -> None:
-        """Receive on the bus with ``listeners`` (of a ``canopen.Network`` given as ``network``: it gets the Notifier)."""
+        """Receive on the bus with ``listeners`` (a ``canopen.Network``'s, given as ``network``, gets the Notifier)."""
         self._notifier = can.Notifier(self.bus, list(listeners), timeout=NOTIFIER_TIMEOUT)
         self._network = network
         if network is not None:
