@@ -27,9 +27,6 @@ ONE_THING = {
 PENDING = {
     'walkassist_ros/nodes/mock_hardware.py',
     'walkassist_ros/nodes/mpc_controller.py',
-    'walkassist_ros/can/driver.py',
-    'walkassist_ros/can/cia402.py',
-    'walkassist_ros/can/cia402_emulator.py',
     'walkassist_ros/cli/commands.py',
     'walkassist_ros/sim/walk.py:run_walk',
     'walkassist_ros/cli/commands.py:build_parser',
