@@ -196,7 +196,7 @@ def _crash_and_restart(tmp_path: FsPath, moved: float) -> tuple[tuple[float, flo
     record = json.loads(pose_file.read_text())
     assert record['clean'] is False
     before = (record['x'], record['y'], record['theta'])
-    first.ctl._pose_file = ''  # noqa: SLF001 - what a killed process cannot do: mark the file clean
+    first.ctl._poses.path = ''  # noqa: SLF001 - what a killed process cannot do: mark the file clean
     t = first.t
     gen.close()
     second = _harness(params)

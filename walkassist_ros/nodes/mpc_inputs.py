@@ -1,0 +1,237 @@
+"""mpc_controller's inputs: each sensor message checked (finite, in range, fresh), the slope estimate, the route.
+
+:class:`SensorInputs` is a mixin of :class:`~walkassist_ros.nodes.mpc_controller.MpcController`:
+its callbacks keep the state that the torque callback reads (the force [N], the slope [rad],
+the validity of each input), so they share the node's attributes rather than passing them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import Imu, JointState
+
+from walkassist_ros.control.errors import PlanningError
+from walkassist_ros.control.guidance import Guidance
+from walkassist_ros.control.odometry import WheelGyroOdometry
+from walkassist_ros.control.params import Config
+from walkassist_ros.control.path import Pose2D
+from walkassist_ros.control.slope import SlopeEstimator
+from walkassist_ros.control.terrain import Terrain
+from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.checks import check_finite, check_fresh, now_sec, quaternion_yaw, to_sec
+from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
+
+__all__ = ['SensorInputs']
+
+#: Wheel-speed change [rad/s] always plausible between samples (quantised speeds), beside limits.max_wheel_accel.
+_SPEED_SLACK = 0.5
+
+
+class SensorInputs:
+    """The input callbacks and checks of the controller node (a mixin: see the module docstring)."""
+
+    # the node's state these methods keep (set in MpcController._init_state and _apply_node_values)
+    diagnostics: Diagnostics
+    _lock: threading.Lock
+    _config: Config
+    _guidance: Guidance
+    _terrain: Terrain
+    _odom: WheelGyroOdometry
+    _slope: SlopeEstimator
+    _route: tuple[Pose2D, ...]
+    _next_step: float
+    _timer_since: float | None
+    _force: float
+    _force_stamp: float | None
+    _force_ok: bool
+    _force_reason: str
+    _alpha: float
+    _imu_stamp: float | None
+    _fx_raw: float
+    _fx_lagged: float | None
+    _fx_t: float
+    _acc: float | None
+    _imu_ok: bool
+    _imu_reason: str
+    _wheel_ok: bool
+    _wheel_reason: str
+    _accel_tau: float
+    _max_age_wheel: float
+    _max_age_force: float
+    _max_age_imu: float
+    _max_wheel_speed: float
+    _max_wheel_accel: float
+    _max_force: float
+    _max_specific_force: float
+    _max_future: float
+
+    def _init_input_state(self) -> None:
+        """No input yet: no force, the slope of the terrain map, every input invalid."""
+        self._force = 0.0
+        self._force_stamp: float | None = None
+        self._force_ok = False
+        self._force_reason = 'no user_force yet'
+        self._alpha = self._map_slope(self._odom.y)
+        self._imu_stamp: float | None = None
+        self._fx_raw = math.nan  # the latest imu forward specific force [m/s^2] (for the load estimate)
+        self._fx_lagged: float | None = None  # f_x through the v_dot estimate's filter [m/s^2]
+        self._fx_t = -math.inf
+        self._acc: float | None = None  # the latest finite difference of the speed [m/s^2] (None: none yet)
+        self._imu_ok = False
+        self._imu_reason = 'no imu yet'
+        self._wheel_ok = False
+        self._wheel_reason = 'no wheel_states yet'
+
+    def _map_slope(self, y: float) -> float:
+        return math.atan(self._terrain.eval_scalar(y)[1])
+
+    def _on_force(self, msg: WrenchStamped) -> None:
+        f = msg.wrench.force.x
+        now = now_sec(self)
+        reason = check_finite('user_force', (f, msg.wrench.force.y, msg.wrench.force.z))
+        if reason is None and abs(f) > self._max_force:
+            reason = f'user_force: beyond +-{self._max_force:.6g} N'
+        if reason is None:
+            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force, self._max_future)
+        with self._lock:
+            if reason is None:
+                self._force = f
+                self._force_stamp = to_sec(msg.header.stamp)
+            self._set_force_state(reason is None, reason or 'ok')
+
+    def _set_force_state(self, ok: bool, reason: str) -> None:
+        """Track the force validity; on a change to bad, re-step at once so braking starts now."""
+        was = self._force_ok
+        self._force_ok, self._force_reason = ok, reason
+        if was != ok:
+            self._next_step = -math.inf  # the next sample re-runs the step: released now / pushing again
+        if ok:
+            if not was:
+                self.diagnostics.set('user_force', OK, 'fresh')
+        else:
+            self.diagnostics.set('user_force', ERROR, f'{reason}: handles treated as released')
+
+    def _on_imu(self, msg: Imu) -> None:
+        a = msg.linear_acceleration
+        now = now_sec(self)
+        reason = check_finite('imu', (a.x, a.y, a.z))
+        if reason is None:
+            mag = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
+            if mag > self._max_specific_force or a.z <= 0.0:
+                reason = (f'imu: specific force out of range (magnitude above {self._max_specific_force:.3g} m/s^2 '
+                          'or not upwards)')
+        if reason is None:
+            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
+        with self._lock:
+            if reason is None:
+                if not self._imu_ok:
+                    self._slope.reset()
+                    self._fx_lagged = None
+                self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
+                self._fx_raw = a.x
+                self._imu_stamp = to_sec(msg.header.stamp)
+                if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
+                    self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
+                if not self._imu_ok:
+                    self.diagnostics.set('imu', OK, 'fresh')
+                self._imu_ok, self._imu_reason = True, 'ok'
+            else:
+                self._set_imu_bad(reason)
+
+    def _update_slope(self, t: float, fx: float, fy: float, fz: float, acc: float | None) -> None:
+        """An imu reading at t [s] (specific force [m/s^2]) into the slope estimate, with the freshest v_dot.
+
+        The accelerometer reads the walker's own acceleration at once, the v_dot estimate
+        (finite differences of the wheel speeds through a first-order filter of accel_filter)
+        with the filter's lag: f_x goes through the same filter, so that the two cancel in
+        f_x - v_dot (else the start of a push reads as a slope and gravity compensation pushes).
+        Until the wheel speeds give a finite difference ``acc`` [m/s^2] (None) the slope is the
+        terrain map's. The estimate (re)starts at the first reading with one: from the raw
+        reading and ``acc`` when the walker moves; from the map when it stands, the part of f_x
+        that the map does not explain seeding v_dot (a push that has just begun shows in the
+        accelerometer before the wheel speeds show it); the filters then converge on the measurement.
+        """
+        o = self._odom
+        if acc is None:
+            self._alpha = self._map_slope(o.y)
+            return
+        if self._fx_lagged is None or not t > self._fx_t:
+            self._fx_lagged, self._fx_t = fx, t
+            self._slope.reset()
+            standing = abs(o.v) < self._config.guidance.standstill_speed
+            o.v_dot = fx - self._config.robot.gravity * math.sin(o.theta) * math.sin(self._map_slope(o.y)) \
+                if standing else acc
+            self._alpha = self._slope.update(t, fx, fy, fz, o.theta, o.v_dot, o.v, o.omega)
+            return
+        dt = t - self._fx_t
+        self._fx_lagged += (dt / (self._accel_tau + dt) if self._accel_tau > 0 else 1.0) * (fx - self._fx_lagged)
+        self._fx_t = t
+        self._alpha = self._slope.update(t, self._fx_lagged, fy, fz, o.theta, o.v_dot, o.v, o.omega)
+
+    def _set_imu_bad(self, reason: str) -> None:
+        self._imu_ok, self._imu_reason = False, reason
+        self.diagnostics.set('imu', ERROR, f'{reason}: active torque ramps out, fixed brake gain')
+
+    def _on_waypoints(self, msg: Path) -> None:
+        route = []
+        for pose in msg.poses:
+            p, q = pose.pose.position, pose.pose.orientation
+            route.append(Pose2D(p.x, p.y, quaternion_yaw(q.x, q.y, q.z, q.w)))
+        with self._lock:
+            try:
+                self._guidance.set_route(route)
+            except PlanningError as err:
+                self.diagnostics.set('route', ERROR, f'route refused: {err}')
+                return
+            self._route = tuple(route)
+            self._next_step = -math.inf
+            self._timer_since = None  # the period timer counts its 1.5 periods from its next tick
+        if route:
+            self.diagnostics.set('route', OK, f'{len(route)} waypoints, goal ({route[-1].x:.3f}, {route[-1].y:.3f}, '
+                                              f'{route[-1].theta:.3f})')
+        else:
+            self.diagnostics.set('route', WARN, 'empty route: idle')
+
+    def _check_wheels(self, msg: JointState, now: float) -> str | None:
+        if len(msg.velocity) < 2:
+            return f'wheel_states: {len(msg.velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
+        if msg.name and list(msg.name[:2]) != list(topics.WHEEL_NAMES):
+            return f'wheel_states: names {list(msg.name)}, expected {list(topics.WHEEL_NAMES)}'
+        reason = check_finite('wheel_states velocity', msg.velocity[:2])
+        if reason is None and len(msg.position) >= 2:
+            reason = check_finite('wheel_states position', msg.position[:2])
+        if reason is None:
+            fastest = max(abs(msg.velocity[0]), abs(msg.velocity[1]))
+            if fastest > self._max_wheel_speed:
+                reason = f'wheel_states: wheel speed beyond {self._max_wheel_speed:.6g} rad/s'
+        if reason is None:
+            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel, self._max_future)
+        return reason
+
+    def _implausible(self, msg: JointState, stamp: float) -> str | None:
+        """A speed change faster than limits.max_wheel_accel since the last accepted sample, or None."""
+        o = self._odom
+        dt = stamp - o.stamp
+        if not math.isfinite(dt) or dt <= 0.0:
+            return None
+        jump = max(abs(msg.velocity[0] - o.wheel_speeds[0]), abs(msg.velocity[1] - o.wheel_speeds[1]))
+        if jump > self._max_wheel_accel * dt + _SPEED_SLACK:
+            return f'wheel_states: implausible speed change (faster than {self._max_wheel_accel:.6g} rad/s^2)'
+        return None
+
+    def _wheel_fault(self, reason: str, now: float) -> None:
+        if self._wheel_ok or self._wheel_reason != reason:
+            self.diagnostics.set('wheel_states', ERROR, f'{reason}: active torque ramps out, fixed brake gain, hold')
+        self._wheel_ok, self._wheel_reason = False, reason
+
+    def _check_force_age(self, now: float) -> None:
+        if self._force_ok and self._force_stamp is not None and now - self._force_stamp > self._max_age_force:
+            self._set_force_state(False, f'user_force: stale (older than {self._max_age_force:.3f} s)')
+
+    def _check_imu_age(self, now: float) -> None:
+        if self._imu_ok and self._imu_stamp is not None and now - self._imu_stamp > self._max_age_imu:
+            self._set_imu_bad(f'imu: stale (older than {self._max_age_imu:.3f} s)')
