@@ -1,10 +1,16 @@
-"""What the walker's devices emit: a handle-force reading, a slope-sensor reading, the wheel drives' feedback."""
+"""What the walker's devices emit: a handle-force reading, a slope-sensor reading, the wheel drives' feedback.
+
+:class:`Slot` and :class:`SlotDrive` serve them in process (the mock's ``interface: devices``).
+"""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ['STREAMS', 'WHEELS', 'ForceSample', 'ImuSample', 'Sample', 'WheelSample']
+__all__ = ['STREAMS', 'WHEELS', 'ForceSample', 'ImuSample', 'Sample', 'Slot', 'SlotDrive', 'WheelSample']
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,3 +50,40 @@ Sample = ForceSample | ImuSample | WheelSample
 STREAMS: tuple[str, ...] = ('user_force', 'imu', 'wheel_states')
 #: The wheels, right then left, named as their joints in wheel_states.
 WHEELS: tuple[str, str] = ('wheel_right', 'wheel_left')
+
+
+class Slot:
+    """The newest sample of a device, taken by its reader (thread-safe): a ForceSource or an ImuSource."""
+
+    def __init__(self, lock: threading.Lock) -> None:
+        """``lock``: shared by the slots of one walker."""
+        self._lock = lock
+        self._item: Any = None
+
+    def put(self, item: Any) -> None:
+        """The device emits ``item`` (a sample), replacing one not taken yet."""
+        with self._lock:
+            self._item = item
+
+    def read(self) -> Any:
+        """The newest sample since the previous call, or None."""
+        with self._lock:
+            item, self._item = self._item, None
+        return item
+
+
+class SlotDrive:
+    """The wheel drives as a :class:`~walkassist_ros.nodes.sources.WheelDrive`: feedback from a slot, commands on."""
+
+    def __init__(self, slot: Slot, apply: Callable[[float, float, bool], None]) -> None:
+        """``slot``: the drives' feedback; ``apply(tau_r, tau_l, hold)``: a command [N m] to the walker."""
+        self._slot = slot
+        self._apply = apply
+
+    def read(self) -> WheelSample | None:
+        """The newest feedback since the previous call, or None."""
+        return self._slot.read()
+
+    def command(self, tau_r: float, tau_l: float, hold: bool) -> None:
+        """Torques [N m] and the holding-brake request, applied from the current tick on."""
+        self._apply(tau_r, tau_l, hold)
