@@ -27,8 +27,6 @@ ONE_THING = {
 PENDING = {
     'walkassist_ros/nodes/wheel_drives.py',
     'walkassist_ros/nodes/can_sources.py',
-    'walkassist_ros/nodes/mock_hardware.py',
-    'walkassist_ros/nodes/mpc_controller.py',
     'walkassist_ros/can/driver.py',
     'walkassist_ros/can/cia402.py',
     'walkassist_ros/can/cia402_emulator.py',

@@ -89,4 +89,5 @@ class SendTap:
         self._sent.add(msg.arbitration_id)
 
     def __getattr__(self, name: str) -> Any:
+        """Everything else is the real bus's."""
         return getattr(self._bus, name)
