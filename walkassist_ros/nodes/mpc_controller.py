@@ -196,7 +196,7 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         self._watchdog = self.create_timer(watchdog_period(self._values), guard('watchdog', self._on_watchdog),
                                            callback_group=sensors)
 
-    # -- parameters --------------------------------------------------------------------------
+    # -- the load estimate (nodes/mpc_load.py) ---------------------------------------------------
 
     def _new_load(self) -> None:
         """A load estimate for the current Config (nodes/mpc_load.py), at the model's mass."""
