@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -33,7 +34,9 @@ class _Odom:
 def _store(path: Path, trusted: bool = True) -> tuple[PoseStore, list[tuple[float, float, float]], _Diagnostics]:
     poses: list[tuple[float, float, float]] = []
     diag = _Diagnostics()
-    store = PoseStore(str(path), trusted, _Odom(), lambda x, y, th: poses.append((x, y, th)), diag)  # type: ignore[arg-type]
+    odom: Any = _Odom()
+    diagnostics: Any = diag
+    store = PoseStore(str(path), trusted, odom, lambda x, y, th: poses.append((x, y, th)), diagnostics)
     return store, poses, diag
 
 
