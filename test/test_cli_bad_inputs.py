@@ -380,7 +380,7 @@ def test_recorder_script_with_a_bad_topic(tmp_path: Path) -> None:
 def test_unexpected_error_is_one_line_with_the_hint(monkeypatch: pytest.MonkeyPatch,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     """An unexpected exception: one line with --verbose for the traceback, exit 1; with --verbose the traceback."""
-    import walkassist_ros.cli.commands as cli
+    import walkassist_ros.cli.sim as cli
 
     def broken(*_: Any, **__: Any) -> Any:
         raise KeyError('surprise')

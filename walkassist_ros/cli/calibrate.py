@@ -102,8 +102,8 @@ def _plant(args: argparse.Namespace) -> Any:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from walkassist_ros.session.calibrate import write_session
     from walkassist_ros.cli.args import CliError
+    from walkassist_ros.session.calibrate import write_session
     from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
 
     if args.simulate.exists() and not args.overwrite:
@@ -150,9 +150,9 @@ def _routes(args: argparse.Namespace) -> int:
 
 
 def _estimate(args: argparse.Namespace) -> int:
-    from walkassist_ros.session.calibrate import bag_equations, pose_bag_equations, write_parameter_file
     from walkassist_ros.cli.args import CliError, check_parent
     from walkassist_ros.control.calibration import calibrate
+    from walkassist_ros.session.calibrate import bag_equations, pose_bag_equations, write_parameter_file
     from walkassist_ros.session.paramfiles import load_config
 
     if args.out is not None:
