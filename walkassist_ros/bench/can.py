@@ -16,6 +16,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from walkassist_ros.bench.paced import latency_stats, split_latencies
 from walkassist_ros.can.emulator import Command, WalkerEmulator
 from walkassist_ros.can.load import bus_load
 from walkassist_ros.can.protocol import (
@@ -30,6 +31,86 @@ from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.session.can_graph import can_bus_parameters, unique_channel
 from walkassist_ros.sim.walk import SCENARIOS
 from walkassist_ros.stats import summary
+
+
+class _TorqueWatch:
+    """The torque frames of one tick: when both drives' frames were in (perf_counter [s]) and the later bus stamp [s]."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.got = threading.Event()
+        self.t_cmd = 0.0
+        self.t_bus = 0.0
+        self._answered: set[str] = set()
+        self._frame_times: dict[str, float] = {}
+
+    def reset(self) -> None:
+        """A new tick: no frame of it seen yet."""
+        with self.lock:
+            self._answered.clear()
+            self.got.clear()
+
+    def on_command(self, cmd: Command) -> None:
+        """The emulator's receive thread holds a torque frame of ``cmd.device``."""
+        with self.lock:
+            self._answered.add(cmd.device)
+            self._frame_times[cmd.device] = cmd.frame_time
+            if all(d in self._answered for d in DRIVES) and not self.got.is_set():
+                self.t_cmd = time.perf_counter()
+                self.t_bus = max(self._frame_times[d] for d in DRIVES)
+                self.got.set()
+
+
+def _add_can_nodes(nodes: list[Node], ctx: rclpy.Context, config: Config, channel: str) -> Any:
+    """Append wheel_drives, force_sensor, slope_sensor (on the virtual bus ``channel``), mpc_controller, planner.
+
+    The S-shaped route; returns the controller. ``nodes`` holds every node made, also if one fails.
+    """
+    from walkassist_ros.nodes.force_sensor import ForceSensor
+    from walkassist_ros.nodes.mpc_controller import MpcController
+    from walkassist_ros.nodes.planner import Planner
+    from walkassist_ros.nodes.slope_sensor import SlopeSensor
+    from walkassist_ros.nodes.spin import parameters_of
+    from walkassist_ros.nodes.wheel_drives import WheelDrives
+
+    sc = SCENARIOS['s_shape']
+    bus_params = can_bus_parameters('virtual', channel)
+    nodes.append(WheelDrives(context=ctx, parameter_overrides=[
+        *bus_params, Parameter('torque_limit', value=float(config.guidance.torque_limit))]))
+    nodes.append(ForceSensor(context=ctx, parameter_overrides=bus_params))
+    nodes.append(SlopeSensor(context=ctx, parameter_overrides=bus_params))
+    controller = MpcController(context=ctx, parameter_overrides=parameters_of(
+        config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
+        pose_file=''))
+    nodes.append(controller)
+    nodes.append(Planner(context=ctx, parameter_overrides=parameters_of(
+        config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
+        start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)))
+    return controller
+
+
+def _play(emu: WalkerEmulator, watch: _TorqueWatch, controller: Any, samples: int, period: float, w: float,
+          angle: list[float]) -> tuple[list[tuple[float, bool]], list[tuple[float, bool]]]:
+    """The devices: one exchange per ``period`` s of wall time; end-to-end and bus latencies [ms], with stepped."""
+    lat: list[tuple[float, bool]] = []
+    bus_lat: list[tuple[float, bool]] = []
+    steps = 0
+    t_next = time.perf_counter() + 0.3
+    for k in range(samples + 20):
+        while (d := t_next - time.perf_counter()) > 0:
+            time.sleep(min(d, 0.001))
+        t_next += period
+        angle[0] += w * period
+        watch.reset()
+        t0 = time.perf_counter()
+        emu.tick(time.monotonic())
+        if watch.got.wait(period * 0.9) and k >= 20:  # the first 20: warm-up (the drivers' startup back-off)
+            before, steps = steps, controller._step_count  # noqa: SLF001
+            stepped = before != steps
+            lat.append(((watch.t_cmd - t0) * 1e3, stepped))
+            fed = max(emu.sent_at[(d, 'feedback')] for d in DRIVES)
+            bus_lat.append(((watch.t_bus - fed) * 1e3, stepped))
+    return lat, bus_lat
 
 
 def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Config | None = None,
@@ -56,22 +137,13 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     after; None: Python's 5 ms). The frames cross two Notifier threads; measured, 0.5 ms changed
     the tail little (docs/nodes.md, "CAN").
     """
-    import sys
+    from walkassist_ros.nodes.spin import make_executor
+    from walkassist_ros.session.graph import wait_for_route
 
     old_switch = sys.getswitchinterval()
     if switch_interval is not None:
         sys.setswitchinterval(switch_interval)
-    from walkassist_ros.bench.graph import latency_stats, split_latencies
-    from walkassist_ros.nodes.wheel_drives import WheelDrives
-    from walkassist_ros.nodes.force_sensor import ForceSensor
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import Planner
-    from walkassist_ros.nodes.slope_sensor import SlopeSensor
-    from walkassist_ros.nodes.spin import make_executor, parameters_of
-    from walkassist_ros.session.graph import wait_for_route
-
     config = config or load_config()
-    sc = SCENARIOS['s_shape']
     channel = unique_channel('bench')
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
@@ -80,77 +152,29 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     dev_bus = can.Bus(interface='virtual', channel=channel, ignore_config=True)
     emu: WalkerEmulator | None = None
     try:
-        bus_params = can_bus_parameters('virtual', channel)
-        driver = WheelDrives(context=ctx, parameter_overrides=[
-            *bus_params, Parameter('torque_limit', value=float(config.guidance.torque_limit))])
-        nodes.append(driver)
-        nodes.append(ForceSensor(context=ctx, parameter_overrides=bus_params))
-        nodes.append(SlopeSensor(context=ctx, parameter_overrides=bus_params))
-        controller = MpcController(context=ctx, parameter_overrides=parameters_of(
-            config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
-            pose_file=''))
-        nodes.append(controller)
-        nodes.append(Planner(context=ctx, parameter_overrides=parameters_of(
-            config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
-            start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)))
+        controller = _add_can_nodes(nodes, ctx, config, channel)
         ex = make_executor(executor, ctx)
         for node in nodes:
             ex.add_node(node)
         wait_for_route(controller, ex)
-
         w = 0.3 / config.robot.wheel_radius
         angle = [0.0]
-        answered: set[str] = set()
-        got = threading.Event()
-        t_cmd = [0.0]
-        t_bus = [0.0]
-        lock = threading.Lock()
-
-        frame_times: dict[str, float] = {}
-
-        def on_command(cmd: Command) -> None:
-            with lock:
-                answered.add(cmd.device)
-                frame_times[cmd.device] = cmd.frame_time
-                if all(d in answered for d in DRIVES) and not got.is_set():
-                    t_cmd[0] = time.perf_counter()
-                    t_bus[0] = max(frame_times[d] for d in DRIVES)
-                    got.set()
-
+        watch = _TorqueWatch()
         emu = WalkerEmulator(dev_bus, Protocol.load(), wheels=lambda: ((angle[0], w), (angle[0], w)),
                              force=lambda: 10.0, specific_force=lambda: (0.0, 0.0, config.robot.gravity),
-                             on_command=on_command)
-        lat: list[tuple[float, bool]] = []
-        bus_lat: list[tuple[float, bool]] = []
-        done = threading.Event()
-        steps = [0]
-
-        def play() -> None:
-            """The devices: one exchange per ``period`` s of wall time."""
-            t_next = time.perf_counter() + 0.3
-            for k in range(samples + 20):
-                while (d := t_next - time.perf_counter()) > 0:
-                    time.sleep(min(d, 0.001))
-                t_next += period
-                angle[0] += w * period
-                with lock:
-                    answered.clear()
-                    got.clear()
-                t0 = time.perf_counter()
-                emu.tick(time.monotonic())
-                if got.wait(period * 0.9) and k >= 20:  # the first 20: warm-up (the drivers' startup back-off)
-                    before, steps[0] = steps[0], controller._step_count  # noqa: SLF001
-                    stepped = before != steps[0]
-                    lat.append(((t_cmd[0] - t0) * 1e3, stepped))
-                    fed = max(emu.sent_at[(d, 'feedback')] for d in DRIVES)
-                    bus_lat.append(((t_bus[0] - fed) * 1e3, stepped))
-            done.set()
-
-        thread = threading.Thread(target=play, name='bench devices', daemon=True)
+                             on_command=watch.on_command)
+        devices = emu
+        played: list[tuple[list[tuple[float, bool]], list[tuple[float, bool]]]] = []
+        thread = threading.Thread(target=lambda: played.append(_play(devices, watch, controller, samples, period,
+                                                                     w, angle)), name='bench devices', daemon=True)
         thread.start()
-        while not done.is_set():
+        while thread.is_alive():
             ex.spin_once(timeout_sec=0.05)
         thread.join()
+        if not played:
+            msg = 'the bench devices thread failed (its traceback is above)'
+            raise RuntimeError(msg)
+        lat, bus_lat = played[0]
         a, s = split_latencies(lat)
         ba, bs = split_latencies(bus_lat)
         return {'executor': executor, 'period_s': period, 'switch_interval_s': sys.getswitchinterval(),
@@ -289,7 +313,6 @@ def bench_cia402(seconds: float = 3.0) -> dict[str, Any]:
 
     from walkassist_ros.can.cia402 import Cia402Master
     from walkassist_ros.can.cia402_emulator import Cia402Emulator
-
     from walkassist_ros.can.load import cia402_bus_load
 
     load = cia402_bus_load()

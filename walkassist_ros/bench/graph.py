@@ -4,37 +4,30 @@ from __future__ import annotations
 
 import math
 import os
-import threading
-import time
-from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
+from walkassist_ros.bench.paced import StampClock, run_paced
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS
-from walkassist_ros.stats import summary
 
 
-def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
-    """All latencies [ms], and those of the samples that started a guidance step."""
-    return np.asarray([x for x, _ in lat]), np.asarray([x for x, step in lat if step])
-
-
-def latency_stats(v: np.ndarray) -> dict[str, float]:
-    """count, p50, p99, max of latencies [ms]."""
-    if not len(v):
-        return {'count': 0}
-    s = summary(v)
-    return {'count': s['count'], 'p50': s['p50'], 'p99': s['p99'], 'max': s['max']}
+def _wheel_state(stamp: Any, k: int, w: float) -> JointState:
+    """The k-th wheel state of a walk at wheel speed ``w`` [rad/s] (the right wheel rippling by 5 %)."""
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = list(topics.WHEEL_NAMES)
+    m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
+    m.position = [0.0, 0.0]
+    return m
 
 
 def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',
@@ -44,7 +37,8 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
     A driver node publishes wheel_states (with force and imu) from its own thread at ``rate``
     Hz of wall time on the system clock, a 0.3 m/s walk along the S-shaped route; the
     controller, on ``executor`` in the main thread, answers each with a torque command.
-    Returns p50/p99/max over all samples and over the samples that ran a guidance step.
+    Returns p50/p99/max over all samples and over the samples that ran a guidance step
+    (the harness of bench/paced.py, as the echo floor of bench/echo.py).
     """
     from walkassist_ros.control.guidance import Guidance
     from walkassist_ros.nodes.mpc_controller import MpcController
@@ -62,68 +56,44 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             pose_file=''))
         driver = Node('bench_driver', context=ctx)
         nodes = [controller, driver]
-        sent: dict[int, float] = {}
-        lat: list[tuple[float, bool]] = []
+        clock = StampClock()
         steps_before = [0]
         pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
         pub_i = driver.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
 
-        def on_cmd(msg: JointState) -> None:
-            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            t0 = sent.pop(key, None)
-            if t0 is not None:
-                stepped = controller._step_count != steps_before[0]  # noqa: SLF001
-                steps_before[0] = controller._step_count  # noqa: SLF001
-                lat.append(((time.perf_counter() - t0) * 1e3, stepped))
+        def stepped() -> bool:
+            before, steps_before[0] = steps_before[0], controller._step_count  # noqa: SLF001
+            return before != steps_before[0]
 
-        driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_cmd, topics.CONTROL_QOS)
+        driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD,
+                                   lambda msg: clock.answered(msg.header.stamp, stepped), topics.CONTROL_QOS)
         g = Guidance(config)
         path = g.plan_route(sc.start, sc.goal)
         controller._on_waypoints(route_message(path, driver.get_clock().now().to_msg(),  # noqa: SLF001
                                                lambda y: g.terrain.eval_scalar(y)[0]))
         w = 0.3 / config.robot.wheel_radius
-        period = 1.0 / rate
         ex = make_executor(executor, ctx)
         for node in nodes:
             ex.add_node(node)
-        done = threading.Event()
 
-        def drive() -> None:
-            """The driver's own thread publishes at ``rate`` Hz of wall time, like a drive would."""
-            t_next = time.perf_counter() + 0.2
-            for k in range(samples):
-                while (d := t_next - time.perf_counter()) > 0:
-                    time.sleep(min(d, 0.001))
-                t_next += period
-                stamp = driver.get_clock().now().to_msg()
-                f = WrenchStamped()
-                f.header.stamp = stamp
-                f.wrench.force.x = 10.0
-                pub_f.publish(f)
-                i = Imu()
-                i.header.stamp = stamp
-                i.linear_acceleration.z = config.robot.gravity
-                i.orientation_covariance[0] = -1.0
-                pub_i.publish(i)
-                m = JointState()
-                m.header.stamp = stamp
-                m.name = list(topics.WHEEL_NAMES)
-                m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
-                m.position = [0.0, 0.0]
-                sent[stamp.sec * 1_000_000_000 + stamp.nanosec] = time.perf_counter()
-                pub_w.publish(m)
-            time.sleep(0.3)
-            done.set()
+        def send(k: int) -> None:
+            stamp = driver.get_clock().now().to_msg()
+            f = WrenchStamped()
+            f.header.stamp = stamp
+            f.wrench.force.x = 10.0
+            pub_f.publish(f)
+            i = Imu()
+            i.header.stamp = stamp
+            i.linear_acceleration.z = config.robot.gravity
+            i.orientation_covariance[0] = -1.0
+            pub_i.publish(i)
+            m = _wheel_state(stamp, k, w)
+            clock.sent(stamp)
+            pub_w.publish(m)
 
-        thread = threading.Thread(target=drive, daemon=True)
-        thread.start()
-        while not done.is_set():
-            ex.spin_once(timeout_sec=0.05)
-        thread.join()
-        a, s = split_latencies(lat)
-        return {'executor': executor, 'rate_hz': rate, 'all_ms': latency_stats(a),
-                'with_guidance_step_ms': latency_stats(s), 'answered': int(len(a)), 'sent': samples}
+        run_paced(ex, samples, rate, send)
+        return {'executor': executor, 'rate_hz': rate, **clock.figures(samples)}
     finally:
         if ex is not None:
             ex.shutdown()
