@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any
 
@@ -12,22 +11,12 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.bench.paced import StampClock, run_paced
+from walkassist_ros.bench.paced import StampClock, run_paced, wheel_state
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS
-
-
-def _wheel_state(stamp: Any, k: int, w: float) -> JointState:
-    """The k-th wheel state of a walk at wheel speed ``w`` [rad/s] (the right wheel rippling by 5 %)."""
-    m = JointState()
-    m.header.stamp = stamp
-    m.name = list(topics.WHEEL_NAMES)
-    m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
-    m.position = [0.0, 0.0]
-    return m
 
 
 def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'events',
@@ -88,7 +77,7 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             i.linear_acceleration.z = config.robot.gravity
             i.orientation_covariance[0] = -1.0
             pub_i.publish(i)
-            m = _wheel_state(stamp, k, w)
+            m = wheel_state(stamp, k, w)
             clock.sent(stamp)
             pub_w.publish(m)
 

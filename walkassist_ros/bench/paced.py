@@ -10,6 +10,7 @@ compare.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -17,10 +18,12 @@ from typing import Any
 
 import numpy as np
 from rclpy.executors import Executor
+from sensor_msgs.msg import JointState
 
+from walkassist_ros.nodes import topics
 from walkassist_ros.stats import summary
 
-__all__ = ['StampClock', 'latency_stats', 'run_paced', 'split_latencies']
+__all__ = ['StampClock', 'latency_stats', 'run_paced', 'split_latencies', 'wheel_state']
 
 
 def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
@@ -34,6 +37,16 @@ def latency_stats(v: np.ndarray) -> dict[str, float]:
         return {'count': 0}
     s = summary(v)
     return {'count': s['count'], 'p50': s['p50'], 'p99': s['p99'], 'max': s['max']}
+
+
+def wheel_state(stamp: Any, k: int, w: float) -> JointState:
+    """The k-th wheel state the sender publishes: both wheels at ``w`` [rad/s], the right one rippling by 5 %."""
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = list(topics.WHEEL_NAMES)
+    m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
+    m.position = [0.0, 0.0]
+    return m
 
 
 def _key(stamp: Any) -> int:

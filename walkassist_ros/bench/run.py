@@ -1,8 +1,9 @@
 """`walkassist bench`: every speed goal of the project measured in one run, as JSON.
 
 Sections (``--only`` picks some): ``guidance`` (the MPC step per call over
-both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
-to torque command through the controller node, in one process), ``graph``
+both scenarios, and whole closed-loop simulations), ``echo`` (the floor: a trivial
+rclpy node echoing JointState, same executor, harness and clock as ``latency``), ``latency``
+(wheel state to torque command through the controller node, in one process), ``graph``
 (the node graph's S-shaped run on simulated time, topic-level mock),
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
 a virtual bus), ``cia402`` (the bus load with CiA 402 drives at the default rates, bring-up,
@@ -13,7 +14,8 @@ SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated dri
 process at 20,000 msg/s), ``replay`` (a recorded session through the controller), ``fleet`` (8 session
 bags x 2 parameter files replayed on 1 worker and on 2: the speed-up). Medians and
 percentiles come from this one run; the machine's load is what it is, so compare ratios measured
-together.
+together. ``latency`` and ``can_latency`` also report their p50 and p99 as ratios to the echo
+floor's p99 of the same run (``ratio_to_echo_p99``); asking for either runs ``echo`` before it.
 """
 
 from __future__ import annotations
@@ -28,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
 from walkassist_ros.control.params import Config
 from walkassist_ros.sim.walk import SCENARIOS, run_walk
 from walkassist_ros.stats import summary
 
-__all__ = ['SECTIONS', 'run_bench']
+__all__ = ['SECTIONS', 'run_bench', 'with_echo']
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +79,13 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
                       'real_time_factor': result.duration / wall, 'goal_reached': bool(result.goal_reached)}
     return {'guidance_step_ms': _stats(steps), 'guidance_step_back_to_back_ms': _stats(back_to_back),
             'closed_loop': runs, 'repeat': repeat}
+
+
+def bench_echo(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The echo floor: JointState in, JointState out through a trivial node, 2,000 samples at 200 Hz [ms]."""
+    from walkassist_ros.bench.echo import bench_echo as run
+
+    return run(2000, 200.0, executor='events')
 
 
 def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
@@ -167,6 +177,7 @@ def bench_fleet(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'guidance': bench_guidance,
+    'echo': bench_echo,
     'latency': bench_latency,
     'graph': bench_graph,
     'can': bench_can,
@@ -181,18 +192,30 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
 }
 
 
+def with_echo(sections: list[str]) -> list[str]:
+    """``sections`` in order, with ``echo`` (once) just before the first section that reports ratios to it."""
+    if not any(s in RATIO_FIGURES for s in sections):
+        return list(sections)
+    rest = [s for s in sections if s != 'echo']
+    first = next(i for i, s in enumerate(rest) if s in RATIO_FIGURES)
+    return [*rest[:first], 'echo', *rest[first:]]
+
+
 def run_bench(config: Config, sections: list[str], repeat: int = 3) -> dict[str, Any]:
-    """Run the named sections; a section that fails reports its error instead of figures."""
+    """Run the named sections (and ``echo`` for the ratios, :func:`with_echo`); a failing one reports its error."""
     out: dict[str, Any] = {
         'machine': {'python': sys.version.split()[0], 'numpy': np.__version__, 'cpu': platform.processor() or
                     platform.machine(), 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
     }
-    for name in sections:
+    for name in with_echo(sections):
         t0 = time.perf_counter()
         try:
             out[name] = SECTIONS[name](config, repeat)
         except Exception as err:  # a benchmark must report, not crash the others
             log.exception('bench section %s failed', name)
             out[name] = {'error': f'{type(err).__name__}: {err}'}
+        ratios = echo_ratios(name, out[name], out.get('echo', {}))
+        if ratios is not None:
+            out[name]['ratio_to_echo_p99'] = ratios
         print(f'walkassist bench: {name} took {time.perf_counter() - t0:.1f} s', file=sys.stderr)
     return out

@@ -32,6 +32,7 @@ def add_parsers(add: Adder) -> None:
     bench.add_argument('--params', type=Path, default=None, help=PARAMS_HELP)
     bench.add_argument('--repeat', type=REPEAT, default=3, help='closed-loop runs per scenario')
     bench.add_argument('--only', default='', metavar='SECTIONS',
-                       help='comma-separated: guidance, latency, graph, can, can_latency, graph_can, bag, recorder, '
-                            'replay, fleet (default: all)')
+                       help='comma-separated: guidance, echo, latency, graph, can, cia402, can_latency, graph_can, '
+                            'bag, recorder, reader, replay, fleet (default: all); latency and can_latency run echo '
+                            'first, for their ratios to its p99')
     bench.set_defaults(func=cmd_bench, mode=None)
