@@ -33,7 +33,7 @@ def test_echo_is_a_section_before_latency() -> None:
     (['guidance', 'bag'], ['guidance', 'bag']),
 ])
 def test_latency_sections_bring_the_echo_floor(asked: list[str], run: list[str]) -> None:
-    """latency and can_latency run `echo` once, before the first of them; other sections are left as asked."""
+    """Sections latency and can_latency run `echo` once, before the first of them; other sections are left as asked."""
     assert with_echo(asked) == run
 
 

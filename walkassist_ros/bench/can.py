@@ -34,9 +34,10 @@ from walkassist_ros.stats import summary
 
 
 class _TorqueWatch:
-    """The torque frames of one tick: when both drives' frames were in (perf_counter [s]) and the later bus stamp [s]."""
+    """One tick's torque frames: when both drives' frames were in (perf_counter [s]), the later bus stamp [s]."""
 
     def __init__(self) -> None:
+        """No tick yet."""
         self.lock = threading.Lock()
         self.got = threading.Event()
         self.t_cmd = 0.0

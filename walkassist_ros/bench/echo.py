@@ -34,6 +34,7 @@ class EchoNode(Node):
     """Publishes every JointState of wheel_states unchanged on wheel_torque_cmd (control QoS both ways)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        """Subscribe wheel_states, publish wheel_torque_cmd (``kwargs``: Node's, e.g. ``context``)."""
         super().__init__('bench_echo', **kwargs)
         self._pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, topics.CONTROL_QOS)
         self.create_subscription(JointState, topics.WHEEL_STATES, self._pub.publish, topics.CONTROL_QOS)

@@ -58,6 +58,7 @@ class StampClock:
     """The send times (perf_counter [s]) of messages by their header stamp, and the latencies [ms] of their answers."""
 
     def __init__(self) -> None:
+        """Nothing sent yet."""
         self._sent: dict[int, float] = {}
         self.latencies: list[tuple[float, bool]] = []
 

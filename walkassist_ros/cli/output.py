@@ -11,6 +11,7 @@ __all__ = ['json_default', 'not_reached', 'progress_reporter']
 
 
 def json_default(o: object) -> Any:
+    """``json.dumps``'s ``default``: numpy scalars as Python values; anything else is a TypeError."""
     if isinstance(o, (np.bool_,)):
         return bool(o)
     if isinstance(o, np.generic):
@@ -37,5 +38,6 @@ def progress_reporter(what: str) -> Any:
 
 
 def not_reached(command: str, message: str) -> int:
+    """Say on stderr that ``command`` did not reach its goal; exit code 1."""
     print(f'walkassist {command}: goal not reached: {message}', file=sys.stderr)
     return 1

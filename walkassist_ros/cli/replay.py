@@ -29,7 +29,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return cmd_fleet(args)
     result = replay(args.bag[0], args.params[0] if args.params else None, args.out, overwrite=args.overwrite,
                     transport=args.transport, tolerance=args.tolerance,
-                    progress=None if args.quiet else progress_reporter('replay'), quiet=not args.verbose, order=args.order)
+                    progress=None if args.quiet else progress_reporter('replay'), quiet=not args.verbose,
+                    order=args.order)
     if args.json:
         out = {'bag': str(result.bag), 'out': str(result.out), 'transport': result.transport, 'order': result.order,
                'inputs': result.inputs, 'outputs': result.outputs, 'session_s': result.sim_duration,
