@@ -25,12 +25,8 @@ ONE_THING = {
 
 #: Not split yet (issue 11): files over FILE_LINES and functions over FUNCTION_LINES.
 PENDING = {
-    'walkassist_ros/cli/commands.py',
     'walkassist_ros/sim/walk.py:run_walk',
-    'walkassist_ros/cli/commands.py:build_parser',
-    'walkassist_ros/bench/can.py:bench_can_latency',
     'walkassist_ros/session/replay/loop.py:run_loop',
-    'walkassist_ros/bench/graph.py:bench_latency',
 }
 
 
