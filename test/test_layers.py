@@ -124,3 +124,111 @@ def test_the_checker_finds_an_upward_import(tmp_path: Path, bad: str) -> None:
             test_no_import_goes_up_the_stack()
     finally:
         planted.unlink()
+
+
+#: Third-party packages whose import is slow or that a part of the package may not need; a function-local
+#: import of one of the package's own modules is there to keep one of these out of the importer's start-up.
+HEAVY = frozenset({'rclpy', 'scipy', 'matplotlib', 'distributed', 'dask', 'canopen', 'cantools', 'can', 'mcap',
+                   'rosbags', 'yaml'})
+
+#: Function-local imports not split off yet (the list only shrinks).
+LOCAL_PENDING = {
+    'walkassist_ros.bag.encode', 'walkassist_ros.bench.can', 'walkassist_ros.can.cia402_profile',
+    'walkassist_ros.can.load', 'walkassist_ros.session.can_graph', 'walkassist_ros.session.replay.params',
+    'walkassist_ros.session.replay.run',
+}
+
+
+def _top_and_local(path: Path) -> tuple[set[str], list[tuple[str, ast.ImportFrom | ast.Import]]]:
+    """Modules ``path`` imports at module level (TYPE_CHECKING blocks aside) and its function-local imports."""
+    top: set[str] = set()
+    local: list[tuple[str, ast.ImportFrom | ast.Import]] = []
+
+    def visit(body: list[ast.stmt]) -> None:
+        for st in body:
+            if isinstance(st, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                local.extend((st.name, n) for n in ast.walk(st) if isinstance(n, (ast.Import, ast.ImportFrom)))
+            elif isinstance(st, ast.ClassDef):
+                visit(st.body)
+            elif isinstance(st, ast.If) and 'TYPE_CHECKING' in ast.unparse(st.test):
+                continue
+            elif isinstance(st, (ast.Import, ast.ImportFrom)):
+                top.update(_names(path, st))
+            elif isinstance(st, (ast.If, ast.Try, ast.With)):
+                for part in ('body', 'orelse', 'finalbody'):
+                    visit(getattr(st, part, []))
+                for handler in getattr(st, 'handlers', []):
+                    visit(handler.body)
+
+    visit(ast.parse(path.read_text(encoding='utf-8')).body)
+    return top, local
+
+
+def _names(path: Path, node: ast.Import | ast.ImportFrom) -> set[str]:
+    """The modules one import statement of ``path`` imports (third-party ones too)."""
+    if isinstance(node, ast.Import):
+        return {a.name for a in node.names}
+    mod = _module(path)
+    package = mod if path.name == '__init__.py' else mod.rpartition('.')[0]
+    if node.level:
+        base = package.split('.')[:len(package.split('.')) - node.level + 1]
+        name = '.'.join([*base, node.module] if node.module else base)
+    else:
+        name = node.module or ''
+    out = {name}
+    for a in node.names:
+        sub = ROOT.parent / Path(*name.split('.'), a.name)
+        if sub.with_suffix('.py').is_file() or (sub / '__init__.py').is_file():
+            out.add(f'{name}.{a.name}')
+    return out
+
+
+def _heavy(names: set[str], tops: dict[str, set[str]]) -> set[str]:
+    """The HEAVY packages that importing ``names`` loads, through the package's module-level imports."""
+    seen: set[str] = set()
+    todo = list(names)
+    while todo:
+        parts = todo.pop().split('.')
+        for i in range(1, len(parts) + 1):
+            name = '.'.join(parts[:i])
+            if name not in seen:
+                seen.add(name)
+                todo.extend(tops.get(name, ()))
+    return {n.split('.')[0] for n in seen} & HEAVY
+
+
+def _needless_local_imports() -> dict[str, list[str]]:
+    parsed = {_module(p): (p, *_top_and_local(p)) for p in sorted(ROOT.rglob('*.py'))}
+    tops = {m: top for m, (_, top, _) in parsed.items()}
+    out: dict[str, list[str]] = {}
+    for m, (path, top, local) in parsed.items():
+        have = _heavy(top | {m}, tops)
+        for fn, node in local:
+            targets = _names(path, node)
+            if any(t.split('.')[0] == 'walkassist_ros' for t in targets) and not _heavy(targets, tops) - have:
+                out.setdefault(m, []).append(f'{m}.{fn}: {ast.unparse(node)}')
+    return out
+
+
+def test_function_local_imports_only_defer_a_heavy_dependency() -> None:
+    """An import of the package's own modules inside a function keeps a HEAVY package out of start-up, or it is hoisted.
+
+    The module graph has no cycle counting function-local imports (above), so none is there to dodge one; this
+    checks none is there for no reason at all.
+    """
+    found = _needless_local_imports()
+    stale = sorted(LOCAL_PENDING - set(found))
+    assert not stale, f'no longer pending, remove from LOCAL_PENDING: {stale}'
+    needless = [line for m, lines in sorted(found.items()) if m not in LOCAL_PENDING for line in lines]
+    assert not needless, 'hoist these imports to module level:\n' + '\n'.join(needless)
+
+
+def test_the_local_import_checker_finds_a_needless_one() -> None:
+    """A planted function-local import of a light module of the package is found (the checker can fail)."""
+    planted = ROOT / 'control' / '_planted_for_test.py'
+    planted.write_text('def f():\n    from walkassist_ros.control import errors\n    return errors\n', encoding='utf-8')
+    try:
+        with pytest.raises(AssertionError, match='_planted_for_test.f'):
+            test_function_local_imports_only_defer_a_heavy_dependency()
+    finally:
+        planted.unlink()

@@ -51,7 +51,7 @@ def test_ratios_of_the_can_latency_figures() -> None:
 
 
 def test_latency_with_the_echo_floor_of_the_same_run() -> None:
-    """`--only latency` also runs echo: 2,000 samples sent, sane figures, and latency's p50/p99 as ratios to echo's p99."""
+    """`--only latency` also runs echo: 2,000 samples sent, sane figures, latency p50/p99 over echo's p99."""
     out = run_bench(load_config(), ['latency'])
     echo = out['echo']
     assert 'error' not in echo, echo

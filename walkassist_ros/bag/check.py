@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from walkassist_ros.bag.errors import ReaderError
+from walkassist_ros.bag.metadata import parse_metadata
 from walkassist_ros.bag.scan import FileScan, Problem, scan_file
 
 __all__ = ['BagCheck', 'check_bag', 'metadata_problems']
@@ -70,8 +71,6 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], Path | None]:
 
 def check_bag(path: str | os.PathLike[str]) -> BagCheck:
     """Read every chunk and message of the bag at ``path``, check CRCs, sizes, indexes and metadata.yaml."""
-    from .metadata import parse_metadata
-
     bag, mcaps, meta_file = _bag_files(Path(path))
     out = BagCheck(Path(path))
     meta = None

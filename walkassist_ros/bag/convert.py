@@ -29,7 +29,7 @@ import yaml
 from .errors import BagError, ReaderError, WriterError
 from .metadata import dump_yaml, safe_load
 from .msgdefs import message_definition, normalize_type
-from .recover import _merged, _metadata_text, _Topic, _write_text
+from .recover import _merged, _metadata_text, _shape_ok, _Topic, _write_text
 from .storage_mcap import McapWriter
 from .writer import LIBRARY, bag_file_name, prepare_directory
 
@@ -236,8 +236,6 @@ def _copy_messages(writer: McapWriter, dbs: list[sqlite3.Connection], rows: dict
 
 def _sqlite_meta(meta: dict[str, Any] | None) -> dict[str, Any] | None:
     """The original metadata with the storage changed to mcap (None stays None: rebuilt)."""
-    from .recover import _shape_ok
-
     if meta is None or not _shape_ok(meta):
         return None
     out = dict(meta)

@@ -7,7 +7,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from walkassist_ros.bag.reader import Reader
+from walkassist_ros.bag.storage_mcap import McapWriter
 from walkassist_ros.bag.writer import Writer
+from walkassist_ros.nodes.recorder import Recorder
 
 __all__ = ['bench_mcap_writers', 'bench_reader', 'bench_recorder', 'bench_writer', 'walker_samples']
 
@@ -118,8 +121,6 @@ def bench_recorder(rate: float = 20_000.0, seconds: float = 3.0, timeout: float 
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from walkassist_ros.nodes.recorder import Recorder
-
     count = int(rate * seconds)
     with tempfile.TemporaryDirectory() as tmp:
         context = rclpy.context.Context()
@@ -166,8 +167,6 @@ def bench_reader(bag: str | Path, repeat: int = 5) -> dict[str, Any]:
 
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
-
-    from walkassist_ros.bag.reader import Reader
 
     path = Path(bag)
     files = sorted(path.glob('*.mcap')) if path.is_dir() else [path]
@@ -222,8 +221,6 @@ def bench_mcap_writers(messages: int = 200_000, repeat: int = 3, flush_interval:
     from mcap.reader import make_reader
     from mcap.writer import CompressionType
     from mcap.writer import Writer as LibraryWriter
-
-    from walkassist_ros.bag.storage_mcap import McapWriter
 
     samples = walker_samples()
     n = len(samples)

@@ -12,8 +12,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.bench.paced import StampClock, run_paced, wheel_state
+from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.mpc_controller import MpcController
+from walkassist_ros.nodes.planner import route_message
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS
@@ -29,10 +32,6 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
     Returns p50/p99/max over all samples and over the samples that ran a guidance step
     (the harness of bench/paced.py, as the echo floor of bench/echo.py).
     """
-    from walkassist_ros.control.guidance import Guidance
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import route_message
-
     config = config or load_config()
     sc = SCENARIOS['s_shape']
     ctx = rclpy.Context()

@@ -30,8 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.bench import echo, graph
 from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
+from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config
+from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS, run_walk
 from walkassist_ros.stats import summary
 
@@ -52,8 +55,6 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
     ``guidance_step_back_to_back_ms`` steps a fresh Guidance over the same measurements one
     after the other (warm caches), the figure comparable with the paper's planning time.
     """
-    from walkassist_ros.control.guidance import Guidance
-
     steps: list[float] = []
     back_to_back: list[float] = []
     runs: dict[str, Any] = {}
@@ -83,29 +84,21 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_echo(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The echo floor: JointState in, JointState out through a trivial node, 2,000 samples at 200 Hz [ms]."""
-    from walkassist_ros.bench.echo import bench_echo as run
-
-    return run(2000, 200.0, executor='events')
+    return echo.bench_echo(2000, 200.0, executor='events')
 
 
 def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Wheel state to torque command through the mpc_controller node [ms], also while guidance steps run."""
-    from walkassist_ros.bench.graph import bench_latency as run
-
-    return run(executor='events', config=config)
+    return graph.bench_latency(executor='events', config=config)
 
 
 def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run of the node graph on simulated time: wall time and real-time factor."""
-    from walkassist_ros.bench.graph import bench_graph as run
-
-    return run('s_shape', executor='events', config=config)
+    return graph.bench_graph('s_shape', executor='events', config=config)
 
 
 def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run through the CAN nodes and the mock on a virtual bus: wall time and real-time factor."""
-    from walkassist_ros.session.graph import run_graph
-
     res = run_graph('s_shape', config, executor='events', hardware='can')
     return {'scenario': 's_shape', 'hardware': 'can', 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
             'real_time_factor': res.real_time_factor, 'goal_reached': res.goal_reached}

@@ -8,6 +8,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
+from walkassist_ros.session.fleet_domains import parse_domains
+
 #: The figure files of --plot and plot --out.
 FIGURES = ('path.png', 'states.png', 'torques.png')
 
@@ -85,8 +87,6 @@ WORKERS = number_type('a count of worker processes', 1, 1024, integer=True)
 
 def domains_type(text: str) -> tuple[int, ...]:
     """An argparse type: ``FIRST-LAST`` (or one id), ROS_DOMAIN_IDs in [0, 101]."""
-    from walkassist_ros.session.fleet_domains import parse_domains
-
     try:
         return parse_domains(text)
     except ValueError as err:

@@ -22,6 +22,19 @@ import math
 from pathlib import Path
 from typing import Any
 
+from walkassist_ros.cli.args import SEED, CliError, check_parent, number_type, pose_type, topic_type
+from walkassist_ros.control.calibration import calibrate
+from walkassist_ros.session.calibrate import (
+    bag_equations,
+    check_routes,
+    odometry_sensors,
+    pose_bag_equations,
+    write_parameter_file,
+    write_session,
+)
+from walkassist_ros.session.paramfiles import load_config
+from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
+
 __all__ = ['add_parser', 'cmd_calibrate']
 
 
@@ -39,8 +52,6 @@ def _pair(text: str) -> tuple[float, float]:
 
 def add_parser(add: Any) -> argparse.ArgumentParser:
     """Add the ``calibrate`` sub-command through the CLI's ``add(name, **kwargs)``."""
-    from walkassist_ros.cli.args import SEED, number_type, pose_type, topic_type
-
     scale = number_type('a scale factor', 0.5, 2.0)
     cal = add('calibrate', help='wheel radius and half track from sessions with known ground truth -> parameter file')
     cal.add_argument('bags', nargs='*', type=Path, metavar='BAG',
@@ -94,7 +105,6 @@ def add_parser(add: Any) -> argparse.ArgumentParser:
 
 
 def _plant(args: argparse.Namespace) -> Any:
-    from walkassist_ros.session.paramfiles import load_config
 
     robot = load_config(args.plant_params).robot
     return dataclasses.replace(robot, wheel_radius=robot.wheel_radius * args.wheel_radius_scale,
@@ -102,9 +112,6 @@ def _plant(args: argparse.Namespace) -> Any:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from walkassist_ros.cli.args import CliError
-    from walkassist_ros.session.calibrate import write_session
-    from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
 
     if args.simulate.exists() and not args.overwrite:
         raise CliError(f'--simulate {args.simulate}: exists; pass --overwrite to replace it')
@@ -127,8 +134,6 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _routes(args: argparse.Namespace) -> int:
-    from walkassist_ros.session.calibrate import check_routes, odometry_sensors
-    from walkassist_ros.session.paramfiles import load_config
 
     model = load_config(args.params)
     sensors = odometry_sensors(args.params, gyro_noise=args.gyro_noise, use_gyro=not args.no_gyro)
@@ -150,10 +155,6 @@ def _routes(args: argparse.Namespace) -> int:
 
 
 def _estimate(args: argparse.Namespace) -> int:
-    from walkassist_ros.cli.args import CliError, check_parent
-    from walkassist_ros.control.calibration import calibrate
-    from walkassist_ros.session.calibrate import bag_equations, pose_bag_equations, write_parameter_file
-    from walkassist_ros.session.paramfiles import load_config
 
     if args.out is not None:
         if args.out.is_dir():
@@ -204,8 +205,6 @@ def _estimate(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``walkassist calibrate``: estimate (BAG...), --simulate or --routes (see the module docstring)."""
-    from walkassist_ros.cli.args import CliError
-
     uses = [bool(args.bags), args.simulate is not None, args.routes]
     if sum(uses) != 1:
         raise CliError('calibrate: give session bags to calibrate from, or --simulate BAG, or --routes (one of them)')

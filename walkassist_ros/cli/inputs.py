@@ -9,6 +9,8 @@ from typing import Any
 
 from walkassist_ros.cli.args import pose_type
 from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.control.path import Pose2D
+from walkassist_ros.session.paramfiles import load_config, load_plant, route_from_file
 from walkassist_ros.sim.walk import SCENARIOS, Scenario
 
 __all__ = ['PARAMS_HELP', 'PLANT_HELP', 'Adder', 'add_route_options', 'config_of', 'load_params', 'plant_of',
@@ -24,8 +26,6 @@ PLANT_HELP = ('mock_hardware parameter file of the simulated walker (plant.robot
 
 def load_params(path: Path | None) -> Config:
     """The library Config from a ROS 2 parameter file (ROS's parser and rules; default config/walkassist.yaml)."""
-    from walkassist_ros.session.paramfiles import load_config
-
     return load_config(path)
 
 
@@ -41,16 +41,12 @@ def plant_of(args: argparse.Namespace, config: Config) -> Any:
     """The simulated walker of ``--plant-params`` (None: the controller's model)."""
     if getattr(args, 'plant_params', None) is None:
         return None
-    from walkassist_ros.session.paramfiles import load_plant
 
     return load_plant(args.plant_params, config)
 
 
 def scenario_of(args: argparse.Namespace) -> Scenario:
     """The named scenario with the route of the parameter file's planner section, then --start and --goal."""
-    from walkassist_ros.control.path import Pose2D
-    from walkassist_ros.session.paramfiles import route_from_file
-
     base = SCENARIOS[args.scenario]
     start, goal = route_from_file(args.params)
     start = args.start or start

@@ -11,6 +11,7 @@ from typing import Any
 from walkassist_ros.cli.args import TOLERANCE, WORKERS, CliError, check_parent, cluster_type, domains_type
 from walkassist_ros.cli.inputs import Adder
 from walkassist_ros.cli.output import json_default, progress_reporter
+from walkassist_ros.session.fleet import SUMMARY_FILES, progress_bar, run_fleet
 
 __all__ = ['add_parsers', 'cmd_fleet', 'cmd_replay']
 
@@ -45,8 +46,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _fleet_progress() -> Any:
     """The fleet's progress bar on stderr: redrawn in place on a TTY, else one line per finished pair."""
-    from walkassist_ros.session.fleet import progress_bar
-
     tty = sys.stderr.isatty()
 
     def report(done: int, total: int, row: Any) -> None:
@@ -62,8 +61,6 @@ def _fleet_progress() -> Any:
 
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Replay every (bag, parameter file) pair in parallel; print the summary; exit 1 if a pair failed."""
-    from walkassist_ros.session.fleet import SUMMARY_FILES, run_fleet
-
     if args.workers is not None and args.cluster is not None:
         raise CliError('--workers and --cluster exclude each other (a cluster has its own workers)')
     if args.summary is not None:

@@ -22,6 +22,10 @@ from walkassist_ros.cli.inputs import (
 )
 from walkassist_ros.cli.output import json_default, not_reached
 from walkassist_ros.control.params import Config, Mode
+from walkassist_ros.control.terrain import terrain_from_config
+from walkassist_ros.session.calibrate import odometry_sensors
+from walkassist_ros.sim.plots import write_figures
+from walkassist_ros.sim.trials import TRIAL_ROUTES, mass_factors, run_trials, trials_table
 from walkassist_ros.sim.walk import LOG_COLUMNS, PAPER, POSE_SOURCES, SCENARIOS, SimOptions, SimResult, run_walk
 
 __all__ = ['add_parsers', 'cmd_sim', 'cmd_trials', 'result_table', 'write_log']
@@ -114,7 +118,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     opts = SimOptions(force_noise=args.force_noise, seed=args.seed, encoder_counts=args.encoder_counts,
                       accel_noise=args.accel_noise, **({'user': plant.user} if plant is not None else {}))
     if args.pose == 'odometry':
-        from walkassist_ros.session.calibrate import odometry_sensors
 
         opts = dataclasses.replace(opts, pose='odometry',
                                    odometry=odometry_sensors(args.params, gyro_noise=args.gyro_noise))
@@ -123,8 +126,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.log:
         write_log(result, Path(args.log))
     if args.plot:
-        from walkassist_ros.control.terrain import terrain_from_config
-        from walkassist_ros.sim.plots import write_figures
 
         terrain = terrain_from_config(config.terrain, config.base_dir)
         waypoints = [(w.x, w.y, w.theta) for w in result.path.waypoints]
@@ -148,7 +149,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _mass_factors(text: str) -> tuple[float, ...]:
-    from walkassist_ros.sim.trials import mass_factors
 
     try:
         return mass_factors(text)
@@ -158,8 +158,6 @@ def _mass_factors(text: str) -> tuple[float, ...]:
 
 def cmd_trials(args: argparse.Namespace) -> int:
     """The hold-out routes with the plant's mass off the model's: a table (or JSON); exit 1 if one is not reached."""
-    from walkassist_ros.sim.trials import TRIAL_ROUTES, run_trials, trials_table
-
     routes = args.routes.split(',') if args.routes else ['s_shape', 'turn_around', *(f'random_{k}' for k in range(5))]
     unknown = [r for r in routes if r not in TRIAL_ROUTES]
     if unknown:

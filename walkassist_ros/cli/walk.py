@@ -18,6 +18,7 @@ from walkassist_ros.cli.inputs import (
 )
 from walkassist_ros.cli.output import json_default, not_reached
 from walkassist_ros.control.params import Mode
+from walkassist_ros.session.paramfiles import plant_values
 from walkassist_ros.sim.walk import SCENARIOS, SimOptions, at_goal, run_walk
 
 __all__ = ['add_parsers', 'cmd_walk']
@@ -44,8 +45,6 @@ def cmd_walk(args: argparse.Namespace) -> int:
     overrides = []
     if plant is not None:
         from rclpy.parameter import Parameter
-
-        from walkassist_ros.session.paramfiles import plant_values
 
         overrides = [Parameter(k, value=v) for k, v in plant_values(args.plant_params).items()]
     result = run_graph(scenario, config, real_time=args.real_time, executor=args.executor,

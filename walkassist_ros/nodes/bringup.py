@@ -26,7 +26,7 @@ from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.spin import spin_nodes
+from walkassist_ros.nodes.spin import make_executor, spin_nodes
 
 __all__ = ['DEFAULT_NODES', 'NODES', 'build_nodes', 'main', 'parse_args']
 
@@ -93,8 +93,6 @@ def build_nodes(names: Sequence[str], context: rclpy.context.Context | None = No
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point: start the chosen nodes on one executor until Ctrl-C."""
     import sys
-
-    from walkassist_ros.nodes.spin import make_executor
 
     argv = list(sys.argv if args is None else args)
     ours = parse_args(remove_ros_args(argv)[1:])

@@ -18,6 +18,7 @@ from rclpy.parameter import Parameter
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
 from walkassist_ros.nodes.params import config_param_specs
+from walkassist_ros.rosparams import parse_file
 
 __all__ = ['EXECUTORS', 'make_executor', 'parameters_of', 'run_node', 'spin_nodes']
 
@@ -110,7 +111,6 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None,
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     for i, arg in enumerate(ros_args[:-1]):
         if arg == '--params-file':  # parsed here first: rcl would log a second line about it
-            from walkassist_ros.rosparams import parse_file
 
             try:
                 parse_file(ros_args[i + 1])

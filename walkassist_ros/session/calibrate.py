@@ -31,8 +31,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from walkassist_ros.control.calibration import Calibration, Equations, pose_equations, track_equations
+from walkassist_ros.control.calibration import Calibration, Equations, pose_equations, track_equations, unwrap_positions
 from walkassist_ros.control.errors import CalibrationError
+from walkassist_ros.control.params import DEFAULT_CONFIG
+from walkassist_ros.rosparams import node_parameters, parse_file
+from walkassist_ros.sim.odometry import OdometrySensors
 
 __all__ = ['TRUTH_TYPES', 'SessionData', 'bag_equations', 'calibrated_parameters', 'pose_bag_equations',
            'read_session', 'write_parameter_file', 'write_session']
@@ -162,8 +165,6 @@ def pose_bag_equations(path: str | os.PathLike[str], start: tuple[float, float, 
                        end: tuple[float, float, float], model_radius: float, model_half_track: float, *,
                        distance_std: float, turn_std: float) -> Equations:
     """The rows of a bag whose start and end poses (x [m], y [m], theta [rad]) were measured on the floor."""
-    from walkassist_ros.control.calibration import unwrap_positions
-
     s = read_session(path, None)
     order = np.argsort(s.wheel_t, kind='stable')
     t = s.wheel_t[order]
@@ -270,9 +271,6 @@ def write_parameter_file(calibration: Calibration, path: str | os.PathLike[str],
     that sets them and in ``/**``, odom.wheel_radius_std and odom.half_track_std in a
     ``mpc_controller`` section. A relative terrain.file of the base stays relative to the base.
     """
-    from walkassist_ros.control.params import DEFAULT_CONFIG
-    from walkassist_ros.rosparams import parse_file
-
     base = Path(base) if base is not None else DEFAULT_CONFIG
     out = Path(path)
     sections = [(name, dict(values)) for name, values in parse_file(base)]
@@ -314,8 +312,6 @@ def odometry_sensors(path: str | os.PathLike[str] | None, *, gyro_noise: float =
     [rad/s] per reading of the simulated gyro; ``use_gyro`` overrides odom.gyro.
     """
     from walkassist_ros.nodes.mpc_controller import NODE_SPECS
-    from walkassist_ros.rosparams import node_parameters, parse_file
-    from walkassist_ros.sim.odometry import OdometrySensors
 
     values = {s.name: s.default for s in NODE_SPECS}
     if path is not None:

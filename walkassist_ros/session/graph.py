@@ -36,12 +36,16 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from walkassist_ros.control.params import Config, Mode, load_config
+from walkassist_ros.control.params import DEFAULT_CONFIG, Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import quaternion_yaw, to_sec
+from walkassist_ros.nodes.mpc_controller import MpcController
+from walkassist_ros.nodes.planner import Planner
 from walkassist_ros.nodes.spin import make_executor, parameters_of
-from walkassist_ros.sim.walk import SCENARIOS, STALL_HOLD, Scenario
+from walkassist_ros.session.can_graph import build_can_hardware
+from walkassist_ros.sim.walk import PAPER, SCENARIOS, STALL_HOLD, Scenario
+from walkassist_ros.sim.walker import HISTORY_COLUMNS
 
 __all__ = ['GraphResult', 'run_graph', 'wait_for_route']
 
@@ -173,7 +177,6 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
         msg = f"hardware must be 'topics', 'can' or 'cia402', got {hardware!r}"
         raise ValueError(msg)
     from walkassist_ros.nodes.mock_hardware import MockHardware
-    from walkassist_ros.sim.walker import HISTORY_COLUMNS
 
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     config = config or load_config()
@@ -192,7 +195,6 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
             nodes.append(recorder)
         hw = None
         if hardware in ('can', 'cia402'):
-            from walkassist_ros.session.can_graph import build_can_hardware
 
             hw = build_can_hardware(ctx, config, sc.start, channel=channel, rate=rate, real_time=real_time,
                                     mock_overrides=mock_overrides, protocol='cia402' if hardware == 'cia402' else 'dbc')
@@ -235,9 +237,6 @@ def run_graph(scenario: str | Scenario = 's_shape', config: Config | None = None
 def _guidance_nodes(ctx: rclpy.context.Context, config: Config, sc: Scenario, sim_time: Parameter,
                     controller_overrides: Sequence[Parameter]) -> tuple[Any, Any, Any]:
     """mpc_controller (from the scenario's start), the planner (its goal from the fixed start) and the monitor."""
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import Planner
-
     controller = MpcController(context=ctx, parameter_overrides=parameters_of(
         config, initial_pose__x=sc.start.x, initial_pose__y=sc.start.y, initial_pose__theta=sc.start.theta,
         odom__decimation=5, async_step=False, pose_file='') + [sim_time, *controller_overrides])
@@ -305,8 +304,6 @@ def wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None
 def _figures(sc: Scenario, config: Config, monitor: _Monitor, planner: Any, history: np.ndarray, wall: float,
              message: str) -> GraphResult:
     """The figures of ``run_walk`` from the mock's history (columns HISTORY_COLUMNS), cut at the arrival."""
-    from walkassist_ros.sim.walker import HISTORY_COLUMNS
-
     robot = config.robot
     goal = sc.goal
     col = {name: k for k, name in enumerate(HISTORY_COLUMNS)}
@@ -368,14 +365,11 @@ def _trapz(y: np.ndarray, x: np.ndarray) -> float:
 
 def default_config_path() -> Path:
     """The package's parameter file."""
-    from walkassist_ros.control.params import DEFAULT_CONFIG
     return DEFAULT_CONFIG
 
 
 def result_table(result: GraphResult, sim: Any = None) -> str:
     """The graph's figures beside ``walkassist sim``'s (a SimResult, optional) and the paper's, as text."""
-    from walkassist_ros.sim.walk import PAPER
-
     paper = PAPER.get(result.scenario, {})
     pe = paper.get('final_error') or (None, None, None)
     se = sim.final_error if sim is not None else {'x': None, 'y': None, 'theta': None}

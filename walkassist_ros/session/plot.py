@@ -14,6 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from walkassist_ros.control.params import load_config
+from walkassist_ros.sim.plots import write_figures
+
 from .series import SessionLog, session_log
 
 __all__ = ['plot_bag']
@@ -29,9 +32,7 @@ def plot_bag(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
     shades the path figure and the wheel geometry when wheel_states must be integrated.
     Returns the files (path, states, torques) and the session logs drawn.
     """
-    from walkassist_ros.control.params import load_config
     from walkassist_ros.control.terrain import terrain_from_config
-    from walkassist_ros.sim.plots import write_figures
 
     config = config or load_config()
     main = session_log(bag, config=config, progress=progress)

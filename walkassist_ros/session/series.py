@@ -33,6 +33,7 @@ from walkassist_ros.bag.errors import ReaderError
 from walkassist_ros.bag.metadata import TopicInfo
 from walkassist_ros.bag.msgdefs import normalize_type
 from walkassist_ros.bag.reader import Reader
+from walkassist_ros.control.params import load_config
 
 __all__ = ['CONTRACT_TYPES', 'SessionLog', 'find_topics', 'session_log', 'stamp_ns']
 
@@ -263,7 +264,6 @@ def session_log(path: str | os.PathLike[str], *, config: Any = None, progress: P
         log = {'x': a[:, 1], 'y': a[:, 2], 'z': a[:, 3], 'theta': a[:, 4], 'v': a[:, 5], 'omega': a[:, 6]}
         source = 'odom'
     else:
-        from walkassist_ros.control.params import load_config
 
         w = np.asarray(sorted(rows.wheels), dtype=float)
         t_ns = w[:, 0]
