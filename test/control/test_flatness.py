@@ -12,6 +12,7 @@ from walkassist_ros.control.flatness import (
     boundary_conditions,
     brake_gains,
     flat_state,
+    index_terms,
     passive_index,
     wheel_speeds,
 )
@@ -149,3 +150,30 @@ def test_plan_gains_and_plant_land_on_the_planned_pose(mode: Mode) -> None:
     assert s.y == pytest.approx(goal.y, abs=1e-7)
     assert s.theta == pytest.approx(goal.theta, abs=1e-7)
     assert s.v == pytest.approx(0.3, abs=1e-7)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bit for bit: the same shape and the same bytes (NaNs, signed zeros and all)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize('mode', [Mode.ACTIVE, Mode.PASSIVE])
+def test_index_terms_are_the_reference_numbers_bit_for_bit(mode: Mode) -> None:
+    """index_terms gives K, p, v and |omega| of flat_state -> brake_gains -> passive_index, bit for bit."""
+    t = np.linspace(0.0, 12.0, 26)
+    rows = [_trajectory().eval(t * s) for s in (1.0, 0.5, 0.9)]
+    stack = {k: np.stack([getattr(r, k) for r in rows]) for k in ('y1d', 'y1dd', 'y1ddd', 'y2', 'y2d', 'y2dd', 'y2ddd')}
+    stack['y1d'][1, 3] = 0.0  # a standstill sample (v = 0, the floored division) and a non-finite one
+    stack['y2d'][1, 3] = 0.0
+    stack['y2dd'][2, 5] = np.nan
+    args = [stack[k] for k in ('y1d', 'y1dd', 'y1ddd', 'y2', 'y2d', 'y2dd', 'y2ddd')]
+    for force in (10.0, 2.0):
+        fs = flat_state(*args, SLOPE)
+        g = brake_gains(fs, force, ROBOT, mode)
+        p = passive_index(g, force, ROBOT)
+        with np.errstate(all='ignore'):
+            k, p_min, v_max, w_max = index_terms(*args, SLOPE, force, ROBOT, mode, 20)
+        assert _same(k[0], g.K_r) and _same(k[1], g.K_l)
+        assert _same(p_min, p.min(axis=-1))
+        assert _same(v_max, fs.v[..., 20:].max(axis=-1)) and _same(w_max, np.abs(fs.omega[..., 20:]).max(axis=-1))

@@ -8,11 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from walkassist_ros.control import gains as gains_module
+from walkassist_ros.control.flatness import brake_gains, flat_state, passive_index
 from walkassist_ros.control.gains import evaluate_candidates, select_trajectory
 from walkassist_ros.control.params import GuidanceParams, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
-from walkassist_ros.control.terrain import FlatGround
-from walkassist_ros.control.trajectory import plan_constant_speed
+from walkassist_ros.control.terrain import CubicSlope, FlatGround
+from walkassist_ros.control.trajectory import TimeTransform, _chain, plan_constant_speed
 
 ROBOT = RobotParams()
 FLAT = FlatGround()
@@ -91,3 +93,31 @@ def test_gains_are_non_negative_and_finite() -> None:
         sel = select_trajectory(_plan(v), 10.0, TIMES, FLAT, ROBOT, GuidanceParams(), Mode.ACTIVE)
         assert np.isfinite(sel.K_r).all() and np.isfinite(sel.K_l).all()
         assert (sel.K_r >= 0).all() and (sel.K_l >= 0).all()
+
+
+def _reference(base, a, times, force, terrain, mode, gamma, v_from):  # noqa: ANN001, ANN202
+    """evaluate_candidates as the formulas read: the plans' outputs, flat_state, brake_gains, passive_index."""
+    if a is gains_module._ONE:
+        out = base.eval(times[None, :])
+    else:
+        u, ud, udd, uddd = TimeTransform(a[:, None], gamma).eval(times[None, :])
+        out = _chain(base, np.minimum(u, base.tf), ud, udd, uddd)
+    fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
+    g = brake_gains(fs, force, ROBOT, mode)
+    p = passive_index(g, force, ROBOT)
+    return (p.min(axis=-1), fs.v[..., v_from:].max(axis=-1), np.abs(fs.omega[..., v_from:]).max(axis=-1), g.K_r,
+            g.K_l)
+
+
+@pytest.mark.parametrize('mode', [Mode.ACTIVE, Mode.PASSIVE])
+def test_evaluate_candidates_is_the_reference_evaluation(mode: Mode) -> None:
+    """The constant plan and a batch of time-transformed ones give the reference's numbers bit for bit."""
+    slope = CubicSlope.fit(0.0, 0.0, 0.02, 3.0, 0.15, 0.3)
+    base = plan_constant_speed(0.0, 0.0, math.pi / 2, 0.31, 0.05, Pose2D(1.0, 3.0, math.pi / 2), slope)
+    for times in (TIMES, np.linspace(0.0, 0.1, 26), np.linspace(0.0, base.tf, 40)):
+        for a in (gains_module._ONE, 0.98 ** np.arange(1.0, 9.0), 1.02 ** np.arange(9.0, 41.0)):
+            for _ in range(2):  # the second time from the times' cache
+                ev = evaluate_candidates(base, a, times, 10.0, slope, ROBOT, mode, 1.0, len(times) - 3)
+                want = _reference(base, a, times, 10.0, slope, mode, 1.0, len(times) - 3)
+                for got, ref in zip((ev.p, ev.v, ev.omega, ev.K_r, ev.K_l), want):
+                    assert got.shape == ref.shape and got.tobytes() == ref.tobytes()

@@ -151,3 +151,71 @@ def test_release_during_the_final_approach_brakes() -> None:
     assert out.action is Action.RELEASED and not out.goal_reached
     again = g.step(_m(t=0.1, y=0.03, v=0.25))
     assert again.action is Action.GUIDE and again.message != 'final approach'
+
+
+def test_with_progress_is_replace() -> None:
+    """_with_progress carries every field of the output, as dataclasses.replace does."""
+    import dataclasses
+
+    from walkassist_ros.control.guidance import GuidanceOutput, _with_progress
+    from walkassist_ros.control.progress import Level, Verdict
+
+    values = {'t': 1.5, 'action': Action.GUIDE, 'schedule': GainSchedule(brake=0.5, hold=True), 'waypoint_index': 2,
+              'goal_reached': True, 'arrival_time': 3.25, 'p': 0.2, 'a': 0.9, 'n': 4, 'planner': 'decelerate',
+              't_f': 2.5, 'saturated': True, 'message': 'm', 'overrun': True, 'progress': Verdict()}
+    assert set(values) == {f.name for f in dataclasses.fields(GuidanceOutput)}
+    out = GuidanceOutput(**values)  # type: ignore[arg-type]
+    verdict = Verdict(Level.WARN, 'stall', 'x', 1.5, 0.5)
+    assert _with_progress(out, verdict) == dataclasses.replace(out, progress=verdict)
+
+
+@pytest.mark.parametrize('value', [0.0, -2.5, 3, True, math.inf, -math.inf, math.nan, 1e308, None, '1', np.float64(2.0)])
+@pytest.mark.parametrize('field', ['t', 'x', 'v', 'slope', 'z', 'mass'])
+def test_invalid_fields_fast_check_agrees_with_the_definition(field: str, value: object) -> None:
+    """The common-case check of Measurement.invalid_fields names the fields the definition names."""
+    fields = {'t': 1e308, 'x': 1e308, 'y': 0.0, 'theta': 0.5, 'v': 0.2, 'omega': 0.0, 'force': 10.0, 'slope': 0.1,
+              'z': 0.0, 'mass': 30.0}
+    if value is None and field not in ('z', 'mass'):
+        return
+    fields[field] = value  # the sum of t and x overflows: finite numbers still pass
+    m = Measurement(**fields)  # type: ignore[arg-type]
+
+    def finite(v: object) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    want = [n for n in ('t', 'x', 'y', 'theta', 'v', 'omega', 'force', 'slope') if not finite(fields[n])]
+    if fields['z'] is not None and not finite(fields['z']):
+        want.append('z')
+    if fields['mass'] is not None and not (finite(fields['mass']) and fields['mass'] > 0):  # type: ignore[operator]
+        want.append('mass')
+    assert m.invalid_fields() == want
+
+
+def test_check_finite_bound_and_evaluation() -> None:
+    """A plan whose predicted path overflows fails, one with big but finite numbers passes, bad gains fail."""
+    from walkassist_ros.control.guidance import GuidanceOutput, _check_finite, _path_bounded
+    from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, TimeTransform
+
+    def output(a1: list[float], k: tuple[float, ...] = (0.1, 0.2), scale: float | None = None) -> GuidanceOutput:
+        traj: QuinticTrajectory | ScaledTrajectory = QuinticTrajectory(np.array(a1), np.zeros(6), 2.0)
+        if scale is not None:
+            traj = ScaledTrajectory(traj, TimeTransform(scale, 1.0))
+        piece = PlanPiece(10.0, 10.25, k, k, traj, 10.0)
+        return GuidanceOutput(10.0, Action.GUIDE, GainSchedule((piece,)), 0, p=0.2, t_f=2.0)
+
+    ordinary = output([0.0, 0.3, 0.01, 0.0, 0.0, 0.0])
+    assert _path_bounded(ordinary.schedule.pieces[0])
+    _check_finite(ordinary)
+    big = output([0.0, 0.0, 0.0, 0.0, 0.0, 1e298])  # beyond the bound, finite when evaluated: passes
+    assert not _path_bounded(big.schedule.pieces[0])
+    assert not _path_bounded(output([0.0, 0.0, 0.0, 0.0, 0.0, 1e298], scale=0.5).schedule.pieces[0])
+    _check_finite(big)
+    with np.errstate(all='ignore'):
+        overflowing = (output([0.0, 0.0, 0.0, 0.0, 0.0, 1e307]), output([0.0, 0.0, 0.0, 0.0, 0.0, 1e307], scale=0.5),
+                       output([math.nan, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        for huge in overflowing:
+            with pytest.raises(PlanningError, match='predicted path'):
+                _check_finite(huge)
+    for k in ((0.1, math.nan), (math.inf, 0.1), (0.1, 2e12), (-2e12, 0.1)):
+        with pytest.raises(PlanningError, match='gains that are not finite'):
+            _check_finite(output([0.0, 0.3, 0.0, 0.0, 0.0, 0.0], k))

@@ -525,3 +525,11 @@ def test_grade_is_the_first_derivative(terrain: Terrain) -> None:
     """grade(y) equals eval(y)[1]."""
     y = np.linspace(-1.0, 8.0, 37).reshape(37)
     np.testing.assert_allclose(terrain.grade(y), terrain.eval(y)[1], atol=1e-15)
+
+
+def test_cubic_derivatives_are_the_numbers_of_eval() -> None:
+    """CubicSlope.derivatives gives eval's z', z'', z''' bit for bit (the guidance step uses it, eqs. 17-20)."""
+    slope = CubicSlope.fit(0.5, 0.01, 0.05, 4.0, 0.29, 0.02)
+    y = np.linspace(-1.0, 6.0, 29).reshape(1, 29)
+    for want, got in zip(slope.eval(y)[1:], slope.derivatives(y)):
+        assert want.shape == got.shape and want.tobytes() == got.tobytes()

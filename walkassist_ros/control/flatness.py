@@ -35,6 +35,7 @@ __all__ = [
     'boundary_conditions',
     'brake_gains',
     'flat_state',
+    'index_terms',
     'passive_index',
     'wheel_speeds',
 ]
@@ -235,3 +236,63 @@ def passive_index(gains: Gains, force: float, robot: RobotParams) -> NDArray:
     """
     brake_r = gains.K_r * np.abs(gains.w_r)
     return np.minimum(brake_r, gains.K_l * np.abs(gains.w_l)) * (1.0 / (force * robot.wheel_radius))
+
+
+#: Row signs that turn (total, diff) into (total + diff, total - diff): x + (-y) is x - y exactly in IEEE 754.
+_SIGNS = np.array([1.0, -1.0])[:, None, None]
+
+
+def index_terms(
+    y1d: NDArray, y1dd: NDArray, y1ddd: NDArray, y2: NDArray, y2d: NDArray, y2dd: NDArray, y2ddd: NDArray,
+    terrain: Terrain, force: float, robot: RobotParams, mode: Mode, v_from: int = 0,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """K (eq. 20), p (eq. 29), v and omega (eq. 19) of candidate plans, the numbers of the functions above.
+
+    The inputs are (B, S) arrays: B candidate plans at S times, their flat outputs'
+    derivatives as for :func:`flat_state` (units there). Returns K [N m s/rad] as a
+    (2, B, S) array (K_r, K_l), the worst index p (minimum over the S samples), the
+    largest v [m/s] and |omega| [rad/s] over the samples from ``v_from`` on, each (B,).
+    Every number is the one :func:`flat_state`, :func:`brake_gains` (clipped) and
+    :func:`passive_index` give, operation for operation (test_flatness compares them
+    bit for bit); what :class:`FlatState` and :class:`Gains` hold besides is not
+    computed, and the right and left wheels share their array operations, which is what
+    makes this the one the guidance step uses (some 80 array operations in place of 130).
+    """
+    terms = getattr(terrain, 'derivatives', None)
+    z1, z2, z3 = terms(y2) if terms is not None else terrain.eval(y2)[1:]
+    sec2 = 1.0 + z1 * z1
+    inv_sec2 = 1.0 / sec2
+    sigma = np.sqrt(sec2)
+    y2d2 = y2d * y2d
+    alpha_d = z2 * y2d * inv_sec2
+    ad2 = alpha_d * alpha_d
+    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
+    z1ad = z1 * alpha_d
+    s_d = sigma * y2d
+    s_dd = sigma * (y2dd + y2d * z1ad)
+    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
+    v = np.sqrt(y1d * y1d + s_d * s_d)
+    inv_v = 1.0 / np.maximum(v, _TINY_SPEED)
+    ct = y1d * inv_v
+    st = s_d * inv_v
+    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
+    v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
+    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    # brake_gains: A^-1 ([v_dot, omega_dot] - B), both wheels at once
+    m, r, b = robot.mass, robot.wheel_radius, robot.half_track
+    i33 = robot.inertia_33
+    b1 = force / m
+    if mode is Mode.PASSIVE:
+        b1 = b1 - robot.gravity * st * (z1 / sigma)
+    minus_b2 = alpha_d * st * (alpha_d * ct * ((robot.inertia_11 - robot.inertia_22) / i33)
+                               + omega * (robot.inertia_13 / i33))
+    total = (b1 - v_dot) * (m * r)
+    diff = (omega_dot + minus_b2) * (-i33 * r / b)
+    p_lr = 0.5 * (total + diff * _SIGNS)
+    w_lr = (v + (b * omega) * _SIGNS) * (1.0 / r)
+    abs_w = np.abs(w_lr)
+    k_lr = np.maximum(p_lr / np.where(abs_w >= SINGULAR_WHEEL_SPEED, w_lr, np.inf), 0.0)
+    # passive_index
+    brake = k_lr * abs_w
+    p = np.minimum(brake[0], brake[1]) * (1.0 / (force * robot.wheel_radius))
+    return k_lr, p.min(axis=-1), v[..., v_from:].max(axis=-1), np.abs(omega[..., v_from:]).max(axis=-1)

@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from walkassist_ros.control.flatness import brake_gains, flat_state, passive_index
-from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, StepBudget, TimeTransform, _chain
+from walkassist_ros.control.flatness import index_terms
+from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, StepBudget, TimeTransform, _powers_of
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -85,18 +85,70 @@ def evaluate_candidates(
     The transformed plan is held at the end of the base plan once u(t)
     passes t_f. p is the minimum over all times; v and |omega| the maximum
     over ``times[v_from:]`` (the speed at t = 0 is the measured one, which no
-    time transform changes, since u'(0) = 1).
+    time transform changes, since u'(0) = 1). The numbers are those of
+    ``base.eval`` or of eq. (28) (:class:`ScaledTrajectory`), then of
+    :func:`~walkassist_ros.control.flatness.flat_state`, ``brake_gains`` and
+    ``passive_index``, computed by :func:`~walkassist_ros.control.flatness.index_terms`;
+    what depends on ``times`` alone (their powers, e^(-t/gamma)) is computed once.
     """
     if a is _ONE:
-        out = base.eval(times[None, :])
+        rows = (_time_powers(times) @ base.D).transpose(2, 0, 1).copy()  # (8, 1, S): x, x', x'', x''', y, ...
+        y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd = rows[1], rows[2], rows[3], rows[4], rows[5], rows[6], rows[7]
     else:
-        u, ud, udd, uddd = TimeTransform(a[:, None], gamma).eval(times[None, :])
-        out = _chain(base, np.minimum(u, base.tf), ud, udd, uddd)
-    fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
-    gains = brake_gains(fs, force, robot, mode)
-    p = passive_index(gains, force, robot)
-    return Evaluation(p.min(axis=-1), fs.v[..., v_from:].max(axis=-1), np.abs(fs.omega[..., v_from:]).max(axis=-1),
-                      gains.K_r, gains.K_l)
+        t = times[None, :]
+        e, one_e = _time_exp(times, gamma)
+        a_col = a[:, None]
+        one_a = 1.0 - a_col  # eqs. (26)-(27), as TimeTransform.eval
+        u = gamma * one_a * one_e + a_col * t
+        ud = one_a * e + a_col
+        udd = -one_a / gamma * e
+        uddd = one_a / (gamma * gamma) * e
+        # eq. (28), as trajectory._chain, on the rows (8, N, S) of the base plan's outputs at u
+        rows = (_powers_of(np.minimum(u, base.tf)) @ base.D).transpose(2, 0, 1).copy()
+        d1, d2, d3 = rows[1::4], rows[2::4], rows[3::4]
+        ud2 = ud * ud
+        y1d, y2d = d1 * ud
+        y1dd, y2dd = d2 * ud2 + d1 * udd
+        y1ddd, y2ddd = d3 * (ud2 * ud) + d2 * (3.0 * ud * udd) + d1 * uddd
+        y2 = rows[4]
+    k, p, v, omega = index_terms(y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd, terrain, force, robot, mode, v_from)
+    return Evaluation(p, v, omega, k[0], k[1])
+
+
+#: What depends on the evaluation times alone, by their bytes: powers t^0..t^5 (1, S, 6); e^(-t/gamma), 1 - it.
+_TIME_POWERS: dict[bytes, NDArray] = {}
+_TIME_EXP: dict[tuple[bytes, float], tuple[NDArray, NDArray]] = {}
+#: Entries kept at most in each (the guidance asks for a handful of time grids).
+_TIME_CACHE_SIZE = 64
+
+
+def _time_powers(times: NDArray) -> NDArray:
+    """_powers_of(times[None, :]) (1, S, 6), computed once per times [s]."""
+    t = np.asarray(times, dtype=float)
+    key = t.tobytes()
+    hit = _TIME_POWERS.get(key)
+    if hit is None:
+        if len(_TIME_POWERS) >= _TIME_CACHE_SIZE:
+            _TIME_POWERS.clear()
+        hit = _TIME_POWERS[key] = _powers_of(t[None, :])
+        hit.setflags(write=False)
+    return hit
+
+
+def _time_exp(times: NDArray, gamma: float) -> tuple[NDArray, NDArray]:
+    """e = exp(-t / gamma) and 1 - e (1, S) as TimeTransform.eval has them, once per times [s] and gamma [s]."""
+    t = np.asarray(times, dtype=float)
+    key = (t.tobytes(), gamma)
+    hit = _TIME_EXP.get(key)
+    if hit is None:
+        if len(_TIME_EXP) >= _TIME_CACHE_SIZE:
+            _TIME_EXP.clear()
+        e = np.exp(-t[None, :] / gamma)
+        one_e = 1.0 - e
+        e.setflags(write=False)
+        one_e.setflags(write=False)
+        hit = _TIME_EXP[key] = (e, one_e)
+    return hit
 
 
 def _batches(max_iterations: int, samples: int) -> list[tuple[int, int]]:

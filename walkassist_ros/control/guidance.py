@@ -135,6 +135,13 @@ class Measurement:
 
     def invalid_fields(self) -> list[str]:
         """Names of the fields that are not finite numbers (a mass must be positive too)."""
+        if (type(self.t) is float and type(self.x) is float and type(self.y) is float  # noqa: E721 - exact types
+                and type(self.theta) is float and type(self.v) is float and type(self.omega) is float
+                and type(self.force) is float and type(self.slope) is float
+                and math.isfinite(self.t + self.x + self.y + self.theta + self.v + self.omega + self.force + self.slope)
+                and (self.z is None or (type(self.z) is float and math.isfinite(self.z)))
+                and (self.mass is None or (type(self.mass) is float and math.isfinite(self.mass) and self.mass > 0.0))):
+            return []  # the common case, in a few operations: floats whose sum is finite are all finite
         names = ('t', 'x', 'y', 'theta', 'v', 'omega', 'force', 'slope')
         bad = [n for n in names if not _finite(getattr(self, n))]
         if self.z is not None and not _finite(self.z):
@@ -400,7 +407,7 @@ class Guidance:
             if verdict.replan:
                 self._replan(m, verdict)
             if verdict.level is not Level.ERROR or self.config.progress.on_error != 'stop':
-                return dataclasses.replace(out, progress=verdict)
+                return _with_progress(out, verdict)
             stopped = verdict
         return self._stalled(m, stopped)
 
@@ -421,7 +428,7 @@ class Guidance:
             out = self._brake(m, Action.STALLED, verdict.message, hold=True)
         else:
             out = GuidanceOutput(m.t, Action.STALLED, self._stop_schedule(m), self.index, message=verdict.message)
-        return dataclasses.replace(out, progress=verdict)
+        return _with_progress(out, verdict)
 
     def _step(self, m: Measurement) -> GuidanceOutput:
         budget = StepBudget(min(self.params.step_budget, self.params.period), self.clock)
@@ -460,8 +467,7 @@ class Guidance:
             return GuidanceOutput(m.t, Action.START, GainSchedule(), self.index,
                                   message='starting: K = 0 below v_tol')
         try:
-            with np.errstate(all='ignore'):  # extreme input: the checks below catch what is not finite
-                return self._guide(m, budget)
+            return self._guide(m, budget)
         except StepOverrun as err:
             text = (f'guidance step cut short after {err.elapsed * 1e3:.3f} ms (budget {p.step_budget * 1e3:g} ms, '
                     f'in the {err.where}): braking')
@@ -521,6 +527,7 @@ class Guidance:
         z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
         return CubicSlope.fit(m.y, z_now, m.slope, w.y, z_w, math.atan(z1_w))
 
+    @np.errstate(all='ignore')  # extreme input: the checks of _check_finite catch what is not finite
     def _guide(self, m: Measurement, budget: StepBudget) -> GuidanceOutput:
         dt = self.params.period
         limit = self.params.max_route_length
@@ -624,11 +631,62 @@ class Guidance:
         return PlanPiece(start, end, tuple(g.K_r.tolist()), tuple(g.K_l.tolist()), sel.trajectory, origin)
 
 
+def _with_progress(out: GuidanceOutput, verdict: Verdict) -> GuidanceOutput:
+    """``dataclasses.replace(out, progress=verdict)``, field by field (a quarter of its time)."""
+    return GuidanceOutput(out.t, out.action, out.schedule, out.waypoint_index, out.goal_reached, out.arrival_time,
+                          out.p, out.a, out.n, out.planner, out.t_f, out.saturated, out.message, out.overrun, verdict)
+
+
+def _gains_ok(k: tuple[float, ...]) -> bool:
+    """Whether every gain is finite and |K| <= MAX_GAIN: a sum of floats is finite only if they all are."""
+    return math.isfinite(sum(k)) and max(k) <= MAX_GAIN and min(k) >= -MAX_GAIN
+
+
+#: Below this bound [m, m/s] the predicted path's numbers, and their hypot, are finite with room to spare.
+_FINITE_BOUND = 1e300
+
+
+def _quintic_bound(coefficients: list[float], span: float) -> float:
+    """A bound of |y(t)| and |y'(t)| over |t| <= span [s] for y = sum a_k t^k, a_0..a_5 (k |a_k| t^(k-1) <= 5 ...)."""
+    scale = max(span, 1.0)
+    total = 0.0
+    power = 1.0
+    for c in coefficients:
+        total += abs(c) * power
+        power *= scale
+    return 5.0 * total
+
+
+def _path_bounded(piece: PlanPiece) -> bool:
+    """Whether a bound shows the piece's predicted path (:meth:`GuidanceOutput.predicted`) finite without evaluating it.
+
+    The path samples t in [max(start - origin, 0), t_f]; x, y [m] and their rates [m/s] are
+    bounded by the coefficients' bound over that span (for a :class:`ScaledTrajectory`, over
+    the span of u, with u' between 1 and a). False means: evaluate it.
+    """
+    traj = piece.trajectory
+    if traj is None:
+        return True
+    start = max(piece.start - piece.origin, 0.0)
+    tf = traj.tf
+    if not (math.isfinite(piece.origin + start) and math.isfinite(piece.origin + tf) and 0.0 <= start <= tf):
+        return False
+    factor = 1.0
+    if isinstance(traj, ScaledTrajectory):
+        a, gamma = float(np.asarray(traj.transform.a)), traj.transform.gamma
+        if not (0.0 < a < math.inf and 0.0 < gamma < math.inf):
+            return False
+        tf = (gamma * (1.0 - a) * (1.0 - math.exp(-tf / gamma)) + a * tf) * (1.0 + 1e-6) + 1e-9  # u(t_f), eq. (27)
+        factor = max(1.0, a)
+        traj = traj.base
+    bound = max(_quintic_bound(traj.a1.tolist(), tf), _quintic_bound(traj.a2.tolist(), tf)) * factor
+    return bound < _FINITE_BOUND
+
+
 def _check_finite(out: GuidanceOutput) -> None:
     """Raise PlanningError unless the plan's gains (|K| <= MAX_GAIN), numbers and predicted path are finite."""
     for piece in out.schedule.pieces:
-        k = np.asarray((piece.K_r, piece.K_l), dtype=float)
-        if not (np.isfinite(k).all() and np.abs(k).max() <= MAX_GAIN):
+        if not (_gains_ok(piece.K_r) and _gains_ok(piece.K_l)):
             msg = (f'the plan from t = {piece.start:.3f} s has gains that are not finite or beyond {MAX_GAIN:g} '
                    f'N m s/rad')
             raise PlanningError(msg)
@@ -636,6 +694,9 @@ def _check_finite(out: GuidanceOutput) -> None:
     if not all(math.isfinite(v) for v in numbers):
         msg = f'the plan is not finite (p = {out.p}, a = {out.a}, t_f = {out.t_f} s, arrival {out.arrival_time} s)'
         raise PlanningError(msg)
+    first = next((p for p in out.schedule.pieces if p.trajectory is not None), None)
+    if first is not None and _path_bounded(first):
+        return
     if not all(np.isfinite(v).all() for v in out.predicted().values()):
         msg = 'the predicted path of the plan is not finite'
         raise PlanningError(msg)

@@ -288,6 +288,12 @@ class CubicSlope:
             return tuple(np.asarray(v) for v in out)  # type: ignore[return-value]
         return out
 
+    def derivatives(self, y: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return (z' [1], z'' [1/m], z''' [1/m^2]) at y [m], :meth:`eval`'s numbers without z (eqs. 17-20)."""
+        t = np.asarray(y, dtype=np.float64) - self._y_ref
+        d2, d3 = self._d2, self._d3
+        return ((t * (3.0 * d3)) + 2.0 * d2) * t + self._d1, t * (6.0 * d3) + 2.0 * d2, t * 0.0 + 6.0 * d3
+
     def eval_scalar(self, y: float) -> TerrainScalars:
         """Return (z [m], z' [1], z'' [1/m], z''' [1/m^2]) at one y [m] as floats."""
         t = y - self._y_ref
