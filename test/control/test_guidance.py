@@ -169,7 +169,8 @@ def test_with_progress_is_replace() -> None:
     assert _with_progress(out, verdict) == dataclasses.replace(out, progress=verdict)
 
 
-@pytest.mark.parametrize('value', [0.0, -2.5, 3, True, math.inf, -math.inf, math.nan, 1e308, None, '1', np.float64(2.0)])
+@pytest.mark.parametrize('value', [0.0, -2.5, 3, True, math.inf, -math.inf, math.nan, 1e308, None, '1',
+                                   np.float64(2.0)])
 @pytest.mark.parametrize('field', ['t', 'x', 'v', 'slope', 'z', 'mass'])
 def test_invalid_fields_fast_check_agrees_with_the_definition(field: str, value: object) -> None:
     """The common-case check of Measurement.invalid_fields names the fields the definition names."""

@@ -136,7 +136,7 @@ def _time_powers(times: NDArray) -> NDArray:
 
 
 def _time_exp(times: NDArray, gamma: float) -> tuple[NDArray, NDArray]:
-    """e = exp(-t / gamma) and 1 - e (1, S) as TimeTransform.eval has them, once per times [s] and gamma [s]."""
+    """The exponential e = exp(-t / gamma) and 1 - e (1, S) of TimeTransform.eval, once per times and gamma [s]."""
     t = np.asarray(times, dtype=float)
     key = (t.tobytes(), gamma)
     hit = _TIME_EXP.get(key)
