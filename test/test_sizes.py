@@ -33,7 +33,6 @@ PENDING = {
     'walkassist_ros/can/cia402.py',
     'walkassist_ros/can/cia402_emulator.py',
     'walkassist_ros/cli/commands.py',
-    'walkassist_ros/sim/walk.py:run_walk',
     'walkassist_ros/cli/commands.py:build_parser',
     'walkassist_ros/bench/can.py:bench_can_latency',
     'walkassist_ros/session/replay/loop.py:run_loop',

@@ -202,195 +202,233 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     law (13) uses it at the integrator's rate.
     """
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
-    config = config or Config()
-    opts = options or SimOptions()
-    robot, params, mode = config.robot, config.guidance, config.mode
-    terrain = terrain or terrain_from_config(config.terrain, config.base_dir)
-    true_robot = plant_robot or robot
-    true_terrain = plant_terrain or terrain
-    guidance = Guidance(config, terrain)
-    path = guidance.plan_route(sc.start, sc.goal)
-    z0 = true_terrain.eval_scalar(sc.start.y)[0]
-    plant = Plant(true_robot, true_terrain, opts.user, PlantState(sc.start.x, sc.start.y, z0, sc.start.theta),
-                  step=opts.step)
-    force_sensor = ForceSensor(opts.force_noise, opts.seed)
-    accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 1)
-    enc_r, enc_l = Encoder(opts.encoder_counts), Encoder(opts.encoder_counts)
-    r, b = robot.wheel_radius, robot.half_track
-    t_max = opts.t_max if opts.t_max is not None else 20.0 + 4.0 * path.length / params.v_tol * 0.1 + 60.0
-    dt = params.period
-    log_dt = 1.0 / opts.log_rate
-    rows: list[tuple[float, ...]] = []
-    step_ns: list[int] = []
-    outputs: list[GuidanceOutput] = []
-    measurements: list[Measurement] = []
-    schedule_out: list[GuidanceOutput] = []
-    held_since: float | None = None
-    verdict: Verdict | None = None
-    warned: float | None = None
-    arrival: float | None = None
-    next_log = [0.0]
-    next_encoder = [0.0]
-    wheel_meas = [0.0, 0.0]
-    last_cmd = [0.0, 0.0, 0.0, 0.0]
-    v_dot_est = 0.0
-    odo = None
-    if opts.pose == 'odometry':
-        odo = SimOdometry(plant, node_odometry_params(config, opts.odometry), terrain, opts.odometry,
-                          sc.start.x, sc.start.y, sc.start.theta)
-    estimator = LoadEstimator(config.load, robot) if config.load.enabled else None
-    announced = AnnouncedMass(robot.mass, 0.5 * dt)
-    load_accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 5)
-    load_force = ForceSensor(opts.force_noise, opts.seed + 6)
-    mass_log: list[tuple[float, float, float]] = []
-    applied = [robot]  # the model with the mass applied this period
-    next_estimate = [0.0]
+    walk = _Walk(sc, config or Config(), options or SimOptions(), terrain, plant_robot, plant_terrain)
+    walk.run()
+    return walk.result()
 
-    def torques(t: float, s: PlantState) -> tuple[float, float]:
-        out = schedule_out[0]
+
+class _Walk:
+    """One closed loop of :func:`run_walk`: the plant, its sensors, the load estimate, the guidance and the log."""
+
+    def __init__(self, sc: Scenario, config: Config, opts: SimOptions, terrain: Terrain | None,
+                 plant_robot: RobotParams | None, plant_terrain: Terrain | None) -> None:
+        """Plan the route and set up the plant [SI units] and the sensors at the scenario's start."""
+        self.sc, self.config, self.opts = sc, config, opts
+        robot, params = config.robot, config.guidance
+        self.robot, self.params, self.mode = robot, params, config.mode
+        self.terrain = terrain = terrain or terrain_from_config(config.terrain, config.base_dir)
+        self.plant_terrain = plant_terrain
+        self.true_robot = plant_robot or robot
+        self.true_terrain = plant_terrain or terrain
+        self.guidance = Guidance(config, terrain)
+        self.path = self.guidance.plan_route(sc.start, sc.goal)
+        self.z0 = self.true_terrain.eval_scalar(sc.start.y)[0]
+        self.plant = Plant(self.true_robot, self.true_terrain, opts.user,
+                           PlantState(sc.start.x, sc.start.y, self.z0, sc.start.theta), step=opts.step)
+        self.force_sensor = ForceSensor(opts.force_noise, opts.seed)
+        self.accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 1)
+        self.enc_r, self.enc_l = Encoder(opts.encoder_counts), Encoder(opts.encoder_counts)
+        self.t_max = (opts.t_max if opts.t_max is not None
+                      else 20.0 + 4.0 * self.path.length / params.v_tol * 0.1 + 60.0)
+        self.log_dt = 1.0 / opts.log_rate
+        self.rows: list[tuple[float, ...]] = []
+        self.step_ns: list[int] = []
+        self.outputs: list[GuidanceOutput] = []
+        self.measurements: list[Measurement] = []
+        self.out: GuidanceOutput | None = None  # the output whose schedule the law applies
+        self.held_since: float | None = None
+        self.verdict: Verdict | None = None
+        self.warned: float | None = None
+        self.arrival: float | None = None
+        self.next_log = 0.0
+        self.next_encoder = 0.0
+        self.wheel_meas = (0.0, 0.0)
+        self.last_cmd = (0.0, 0.0, 0.0, 0.0)
+        self.v_dot_est = 0.0
+        self.odo = None
+        if opts.pose == 'odometry':
+            self.odo = SimOdometry(self.plant, node_odometry_params(config, opts.odometry), terrain, opts.odometry,
+                                   sc.start.x, sc.start.y, sc.start.theta)
+        self.estimator = LoadEstimator(config.load, robot) if config.load.enabled else None
+        self.announced = AnnouncedMass(robot.mass, 0.5 * params.period)
+        self.load_accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 5)
+        self.load_force = ForceSensor(opts.force_noise, opts.seed + 6)
+        self.mass_log: list[tuple[float, float, float]] = []
+        self.applied = robot  # the model with the mass applied this period
+        self.next_estimate = 0.0
+        self.t = 0.0
+
+    def torques(self, t: float, s: PlantState) -> tuple[float, float]:
+        """Law (13) at (t, s) [s, SI state] with the schedule's gains and the wheels' true speeds [N m]."""
+        out = self.out
+        assert out is not None
         k_r, k_l = out.schedule.gains(t)
-        alpha = plant.slope(s.y)
-        w_r, w_l = plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
-        heading = s.theta if odo is None else odo.odometry.theta  # the node's law: the odometry's heading
-        cmd = torque_law(k_r, k_l, w_r, w_l, heading, alpha, applied[0], mode, hold=out.schedule.hold,
-                         hold_gain=params.hold_gain, torque_limit=params.torque_limit)
-        last_cmd[:] = (cmd.tau_r, cmd.tau_l, k_r, k_l)
+        alpha = self.plant.slope(s.y)
+        w_r, w_l = self.plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
+        heading = s.theta if self.odo is None else self.odo.odometry.theta  # the node's law: the odometry's heading
+        p = self.params
+        cmd = torque_law(k_r, k_l, w_r, w_l, heading, alpha, self.applied, self.mode, hold=out.schedule.hold,
+                         hold_gain=p.hold_gain, torque_limit=p.torque_limit)
+        self.last_cmd = (cmd.tau_r, cmd.tau_l, k_r, k_l)
         return cmd.tau_r, cmd.tau_l
 
-    def estimate(t: float, s: PlantState) -> None:
-        # the load estimator's sample at the integrator's rate: the torques applied at (t, s), the
-        # accelerometer's forward specific force for the resulting acceleration, the measured push
+    def estimate(self, t: float, s: PlantState) -> None:
+        """The load estimator's sample at (t, s): the torques applied, the accelerometer, the measured push."""
+        estimator = self.estimator
+        assert estimator is not None
         if s.locked:
             estimator.add(t, 0.0, 0.0, 0.0, 0.0, 0.0, held=True)
             return
-        logged = last_cmd[:]
-        tau = torques(t, s)
-        last_cmd[:] = logged  # the log keeps the torques the integrator applied
-        v_dot = plant.accelerations(t, s, *tau)[0]
-        f_x = load_accel.read(plant.slope(s.y), s.theta, v_dot, s.v, s.omega)[0]
-        estimator.add(t, load_force.read(opts.user(t)), f_x, tau[0], tau[1], s.v)
+        logged = self.last_cmd
+        tau = self.torques(t, s)
+        self.last_cmd = logged  # the log keeps the torques the integrator applied
+        v_dot = self.plant.accelerations(t, s, *tau)[0]
+        f_x = self.load_accel.read(self.plant.slope(s.y), s.theta, v_dot, s.v, s.omega)[0]
+        estimator.add(t, self.load_force.read(self.opts.user(t)), f_x, tau[0], tau[1], s.v)
 
-    def record(t: float, s: PlantState) -> None:
-        if estimator is not None and schedule_out and t + 1e-12 >= next_estimate[0]:
-            estimate(t, s)  # at the node's wheel-state rate (200 Hz), as mpc_controller samples it
-            next_estimate[0] = t + LOAD_SAMPLE_PERIOD
+    def record(self, t: float, s: PlantState) -> None:
+        """After each integrator step: the load sample, the holding brake, the log, the encoders, the odometry."""
+        opts, plant = self.opts, self.plant
+        if self.estimator is not None and self.out is not None and t + 1e-12 >= self.next_estimate:
+            self.estimate(t, s)  # at the node's wheel-state rate (200 Hz), as mpc_controller samples it
+            self.next_estimate = t + LOAD_SAMPLE_PERIOD
         # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
         if not s.locked:
-            push = net_push(opts.user(t), s.theta, plant.slope(s.y), applied[0], mode)
-            if needs_hold(s.v, push, params.standstill_speed, params.force_tol):
+            push = net_push(opts.user(t), s.theta, plant.slope(s.y), self.applied, self.mode)
+            if needs_hold(s.v, push, self.params.standstill_speed, self.params.force_tol):
                 plant.lock()
-        if t + 1e-12 >= next_log[0]:
-            rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *last_cmd, opts.user(t)))
-            next_log[0] += log_dt
-        if opts.encoder_counts and t + 1e-12 >= next_encoder[0]:
+        if t + 1e-12 >= self.next_log:
+            self.rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *self.last_cmd, opts.user(t)))
+            self.next_log += self.log_dt
+        if opts.encoder_counts and t + 1e-12 >= self.next_encoder:
             # the drives estimate wheel speed from their counts at 100 Hz
             phi_r, phi_l = plant.wheel_angles()
             true_r, true_l = plant.wheel_speeds()
-            wheel_meas[:] = (enc_r.read(phi_r, true_r, t)[1], enc_l.read(phi_l, true_l, t)[1])
-            next_encoder[0] += 0.01
-        if odo is not None:
-            odo.sample(t)
+            self.wheel_meas = (self.enc_r.read(phi_r, true_r, t)[1], self.enc_l.read(phi_l, true_l, t)[1])
+            self.next_encoder += 0.01
+        if self.odo is not None:
+            self.odo.sample(t)
 
-    t = 0.0
-    message = ''
-    if at_goal(sc.start, sc.goal, params.waypoint_tolerance):
-        arrival = 0.0  # the start is the goal: reached at once
-        t_max = 0.0
-        record(0.0, plant.state)
-    while t < t_max:
-        s = plant.state
+    def measure(self, t: float) -> Measurement:
+        """What the guidance is given at t [s]: the pose, the speeds, the slope, the push and the mass."""
+        s, plant, robot, opts = self.plant.state, self.plant, self.robot, self.opts
+        r, b = robot.wheel_radius, robot.half_track
         # sensors: ideal pose, encoder speeds, accelerometer slope, noisy force
-        w_r, w_l = wheel_meas if opts.encoder_counts else plant.wheel_speeds()
+        w_r, w_l = self.wheel_meas if opts.encoder_counts else plant.wheel_speeds()
         v_meas, w_meas = r * (w_r + w_l) / 2.0, r * (w_r - w_l) / (2.0 * b)
         alpha_true = plant.slope(s.y)
-        f = accel.read(alpha_true, s.theta, v_dot_est, s.v, s.omega)
-        mass = announced.step(t, estimator.used()) if estimator is not None else robot.mass
-        applied[0] = guidance.robot_with(mass)
-        mass_log.append((t, estimator.mass if estimator is not None else robot.mass, mass))
-        if odo is None:
-            alpha_meas = slope_from_specific_force(*f, s.theta, v_dot_est, s.v, s.omega)
-            m = Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, force_sensor.read(opts.user(t)), alpha_meas,
-                            terrain.eval_scalar(s.y)[0] if plant_terrain is not None else s.z, mass)
-        else:  # the node's measurement: the odometry's pose and twist
-            odo.read(t)
-            o = odo.odometry
-            alpha_meas = slope_from_specific_force(*f, o.theta, v_dot_est, o.v, o.omega)
-            m = Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force_sensor.read(opts.user(t)), alpha_meas, o.z,
-                            mass)
-        measurements.append(m)
+        f = self.accel.read(alpha_true, s.theta, self.v_dot_est, s.v, s.omega)
+        estimator = self.estimator
+        mass = self.announced.step(t, estimator.used()) if estimator is not None else robot.mass
+        self.applied = self.guidance.robot_with(mass)
+        self.mass_log.append((t, estimator.mass if estimator is not None else robot.mass, mass))
+        if self.odo is None:
+            alpha_meas = slope_from_specific_force(*f, s.theta, self.v_dot_est, s.v, s.omega)
+            return Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, self.force_sensor.read(opts.user(t)), alpha_meas,
+                               self.terrain.eval_scalar(s.y)[0] if self.plant_terrain is not None else s.z, mass)
+        self.odo.read(t)  # the node's measurement: the odometry's pose and twist
+        o = self.odo.odometry
+        alpha_meas = slope_from_specific_force(*f, o.theta, self.v_dot_est, o.v, o.omega)
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, self.force_sensor.read(opts.user(t)), alpha_meas, o.z,
+                           mass)
+
+    def run(self) -> None:
+        """Guidance steps and plant periods until the arrival, a stop or the time limit."""
+        if at_goal(self.sc.start, self.sc.goal, self.params.waypoint_tolerance):
+            self.arrival = 0.0  # the start is the goal: reached at once
+            self.t_max = 0.0
+            self.record(0.0, self.plant.state)
+        while self.t < self.t_max and self.period():
+            pass
+
+    def period(self) -> bool:
+        """One guidance step at self.t [s] and the plant over its period; False when the run ends."""
+        t, plant, params = self.t, self.plant, self.params
+        s = plant.state
+        m = self.measure(t)
+        self.measurements.append(m)
         t0 = time.perf_counter_ns()
-        out = guidance.step(m)
-        step_ns.append(time.perf_counter_ns() - t0)
-        outputs.append(out)
-        schedule_out[:] = [out]
+        out = self.guidance.step(m)
+        self.step_ns.append(time.perf_counter_ns() - t0)
+        self.outputs.append(out)
+        self.out = out
         if out.schedule.hold and abs(s.v) < params.standstill_speed:
             plant.lock()
         elif s.locked and not out.schedule.hold:
             plant.unlock()
+        if not self._goes_on(t, out):
+            return False
+        span = params.period
+        if out.arrival_time is not None and out.arrival_time - t <= params.period * 1.3 + 1e-9:
+            span = out.arrival_time - t
+            self.arrival = out.arrival_time
+        v_before = s.v
+        if self.rows == []:
+            self.record(t, s)
+        plant.advance(span, self.torques, self.record)
+        self.v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
+        self.t = plant.t
+        return not (self.arrival is not None and self.t >= self.arrival - 1e-9)
+
+    def _goes_on(self, t: float, out: GuidanceOutput) -> bool:
+        """The progress monitor's verdict and the goal after the step at t [s]: False when the run ends."""
         level = out.progress.level if out.progress is not None else Level.OK
-        if level >= Level.WARN and warned is None:
-            warned = t
-        if level is Level.ERROR and verdict is None:
-            verdict = out.progress
-            if config.progress.on_error != 'stop':
-                break
+        if level >= Level.WARN and self.warned is None:
+            self.warned = t
+        if level is Level.ERROR and self.verdict is None:
+            self.verdict = out.progress
+            if self.config.progress.on_error != 'stop':
+                return False
+        verdict = self.verdict
         if verdict is not None:
             # stopped: the walker brakes to a standstill and holds; end once it has stood held a while
-            held_since = (held_since if held_since is not None else t) if plant.state.locked else None
-            if (held_since is not None and t - held_since >= STALL_HOLD) or t - verdict.t >= STALL_TAIL:
-                break
-        if out.action is Action.GOAL:
-            break
-        span = dt
-        if out.arrival_time is not None and out.arrival_time - t <= dt * 1.3 + 1e-9:
-            span = out.arrival_time - t
-            arrival = out.arrival_time
-        v_before = s.v
-        if rows == []:
-            record(t, s)
-        plant.advance(span, torques, record)
-        v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
-        t = plant.t
-        if arrival is not None and t >= arrival - 1e-9:
-            break
-    s = plant.state
-    goal = sc.goal
-    goal_reached = arrival is not None and t >= arrival - 1e-9
-    err = {'x': s.x - goal.x, 'y': s.y - goal.y, 'theta': _wrap(s.theta - goal.theta)}
-    believed = None
-    if odo is not None:
-        odo.read(t)
-        bx, by, bth = odo.pose()
-        believed = {'x': bx - goal.x, 'y': by - goal.y, 'theta': _wrap(bth - goal.theta)}
-    cols = np.asarray(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
-    series = {name: cols[:, k] for k, name in enumerate(LOG_COLUMNS)}
-    path_length = float(_trapz(np.abs(series['v']), series['t']))
-    duration = float(t)
-    z_end = true_terrain.eval_scalar(s.y)[0]
-    gravity_energy = true_robot.mass * true_robot.gravity * (z_end - z0)
-    stalled = verdict is not None and not goal_reached
-    if stalled and verdict is not None:
-        message = (f'{verdict.message} (no progress since t = {verdict.since:.2f} s; progress monitor: WARN at '
-                   f't = {warned:.2f} s, ERROR at t = {verdict.t:.2f} s)')
-    if not goal_reached and not message:
-        message = f'time limit {t_max:.0f} s reached'
-    if goal_reached:
-        message = 'goal reached'
-    ks = np.concatenate([series['K_r'], series['K_l']]) if len(series['t']) else np.zeros(1)
-    return SimResult(
-        scenario=sc.name, mode=mode.value, path=path, goal_reached=goal_reached, stalled=stalled,
-        final_error=err, duration=duration, path_length=path_length,
-        mean_speed=path_length / duration if duration > 0 else 0.0,
-        max_turn_rate=float(np.max(np.abs(series['omega']))) if len(series['t']) else 0.0,
-        user_energy=s.user_work,
-        user_energy_brakes_only=(s.user_work + s.gravity_work) if mode is Mode.ACTIVE else s.user_work,
-        gravity_energy=gravity_energy, min_gain=float(ks.min()),
-        torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
-        mpc_step_ms=_stats_ms(step_ns), message=message, log=series, outputs=outputs,
-        step_times_ms=[n / 1e6 for n in step_ns], measurements=measurements, mass_log=mass_log,
-        believed_error=believed, odometry=odo.summary() if odo is not None else None,
-        progress=verdict, progress_warned=warned, progress_error=verdict.t if verdict is not None else None,
-    )
+            self.held_since = (self.held_since if self.held_since is not None else t) if self.plant.state.locked \
+                else None
+            if (self.held_since is not None and t - self.held_since >= STALL_HOLD) or t - verdict.t >= STALL_TAIL:
+                return False
+        return out.action is not Action.GOAL
+
+    def result(self) -> SimResult:
+        """The figures of the run [SI units] and its time series."""
+        t, s, goal, sc = self.t, self.plant.state, self.sc.goal, self.sc
+        true_robot, mode, verdict, warned = self.true_robot, self.mode, self.verdict, self.warned
+        goal_reached = self.arrival is not None and t >= self.arrival - 1e-9
+        err = {'x': s.x - goal.x, 'y': s.y - goal.y, 'theta': _wrap(s.theta - goal.theta)}
+        believed = None
+        if self.odo is not None:
+            self.odo.read(t)
+            bx, by, bth = self.odo.pose()
+            believed = {'x': bx - goal.x, 'y': by - goal.y, 'theta': _wrap(bth - goal.theta)}
+        cols = np.asarray(self.rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+        series = {name: cols[:, k] for k, name in enumerate(LOG_COLUMNS)}
+        path_length = float(_trapz(np.abs(series['v']), series['t']))
+        duration = float(t)
+        z_end = self.true_terrain.eval_scalar(s.y)[0]
+        gravity_energy = true_robot.mass * true_robot.gravity * (z_end - self.z0)
+        stalled = verdict is not None and not goal_reached
+        message = ''
+        if stalled and verdict is not None:
+            message = (f'{verdict.message} (no progress since t = {verdict.since:.2f} s; progress monitor: WARN at '
+                       f't = {warned:.2f} s, ERROR at t = {verdict.t:.2f} s)')
+        if not goal_reached and not message:
+            message = f'time limit {self.t_max:.0f} s reached'
+        if goal_reached:
+            message = 'goal reached'
+        ks = np.concatenate([series['K_r'], series['K_l']]) if len(series['t']) else np.zeros(1)
+        return SimResult(
+            scenario=sc.name, mode=mode.value, path=self.path, goal_reached=goal_reached, stalled=stalled,
+            final_error=err, duration=duration, path_length=path_length,
+            mean_speed=path_length / duration if duration > 0 else 0.0,
+            max_turn_rate=float(np.max(np.abs(series['omega']))) if len(series['t']) else 0.0,
+            user_energy=s.user_work,
+            user_energy_brakes_only=(s.user_work + s.gravity_work) if mode is Mode.ACTIVE else s.user_work,
+            gravity_energy=gravity_energy, min_gain=float(ks.min()),
+            torque_sign_ok=_torque_signs_ok(series, true_robot, mode),
+            mpc_step_ms=_stats_ms(self.step_ns), message=message, log=series, outputs=self.outputs,
+            step_times_ms=[n / 1e6 for n in self.step_ns], measurements=self.measurements, mass_log=self.mass_log,
+            believed_error=believed, odometry=self.odo.summary() if self.odo is not None else None,
+            progress=verdict, progress_warned=warned, progress_error=verdict.t if verdict is not None else None,
+        )
 
 
 #: Largest heading difference [rad] at which a start counts as the goal (with the position within
