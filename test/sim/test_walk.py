@@ -143,3 +143,31 @@ def test_plant_mass_is_the_plant_s_not_the_model_s() -> None:
     rise = heavy.log['z'][-1] - heavy.log['z'][0]
     assert heavy.gravity_energy == pytest.approx(39.0 * config.robot.gravity * rise, rel=1e-3)
     assert heavy.log['z'][-1] < nominal.log['z'][-1] - 0.05  # the model's gravity compensation is short
+
+
+def test_stage_torques_integrate_as_the_state_callback() -> None:
+    """Plant.advance with ``at`` gives the states of the (t, state) callback bit for bit, through a lock too."""
+    slope = SigmoidSlope()
+
+    def law(t: float, y: float, theta: float, v: float, omega: float, z1: float) -> tuple[float, float]:
+        return -0.4 * (v + 0.2 * omega) + 0.1 * math.sin(t) + 0.05 * math.atan(z1), -0.3 * v + 0.02 * theta + y * 1e-3
+
+    def torques(t: float, s: PlantState) -> tuple[float, float]:
+        return law(t, s.y, s.theta, s.v, s.omega, slope.eval_scalar(s.y)[1])
+
+    runs = []
+    for at in (None, law):
+        plant = Plant(RobotParams(), slope, lambda t: 12.0 + math.sin(t), PlantState(y=2.0, theta=1.2, v=0.2))
+        seen: list[tuple[float, ...]] = []
+
+        def on_step(t: float, s: PlantState, plant: Plant = plant, seen: list[tuple[float, ...]] = seen) -> None:
+            seen.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, s.user_work, s.gravity_work, s.distance, s.locked))
+            if len(seen) == 100:
+                plant.lock()
+            elif len(seen) == 150:
+                plant.unlock()
+
+        plant.advance(1.0, torques, on_step, at=at)
+        plant.advance(0.0051, torques, on_step, at=at)  # a shortened last step
+        runs.append(repr(seen))
+    assert runs[0] == runs[1]

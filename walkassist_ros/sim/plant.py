@@ -25,10 +25,12 @@ from walkassist_ros.control.params import RobotParams
 if TYPE_CHECKING:
     from walkassist_ros.control.terrain import Terrain
 
-__all__ = ['Plant', 'PlantState', 'TorqueFn']
+__all__ = ['Plant', 'PlantState', 'StageTorqueFn', 'TorqueFn']
 
 #: A torque callback: (t [s], state) -> (tau_r, tau_l) [N m].
 TorqueFn = Callable[[float, 'PlantState'], tuple[float, float]]
+#: The same from (t [s], y [m], theta [rad], v [m/s], omega [rad/s], z'(y) [1]) (:meth:`Plant.advance`).
+StageTorqueFn = Callable[[float, float, float, float, float, float], tuple[float, float]]
 
 
 @dataclass(slots=True)
@@ -71,10 +73,28 @@ class Plant:
         self._k_w = r.half_track / (r.inertia_33 * r.wheel_radius)
         self._c_11 = (r.inertia_11 - r.inertia_22) / r.inertia_33
         self._c_13 = r.inertia_13 / r.inertia_33
+        # the terrain at the last y asked for, and its slope angle: a step asks for it at the same
+        # y (the same float object) in the derivatives, the torque callback and the sensors
+        self._at: tuple[Terrain | None, float | None, tuple[float, float, float, float]] = (None, None, (0.0,) * 4)
+        self._alpha_at: tuple[Terrain | None, float | None, float] = (None, None, 0.0)
+
+    def _terrain_at(self, y: float) -> tuple[float, float, float, float]:
+        """terrain.eval_scalar(y): z [m], z' [1], z'' [1/m], z''' [1/m^2], kept for the last y [m]."""
+        terrain, last, value = self._at
+        if y is last and terrain is self.terrain:
+            return value
+        value = self.terrain.eval_scalar(y)
+        self._at = (self.terrain, y, value)
+        return value
 
     def slope(self, y: float) -> float:
         """Slope angle alpha = atan z'(y) [rad] at world y [m]."""
-        return math.atan(self.terrain.eval_scalar(y)[1])
+        terrain, last, alpha = self._alpha_at
+        if y is last and terrain is self.terrain:
+            return alpha
+        alpha = math.atan(self._terrain_at(y)[1])
+        self._alpha_at = (self.terrain, y, alpha)
+        return alpha
 
     def accelerations(self, t: float, s: PlantState, tau_r: float, tau_l: float) -> tuple[float, float]:
         """v_dot [m/s^2] and omega_dot [rad/s^2] of eq. (12) for given torques [N m]."""
@@ -82,7 +102,7 @@ class Plant:
         return d[4], d[5]
 
     def _deriv(self, t: float, s: PlantState, torques: TorqueFn) -> tuple[float, ...]:
-        _, z1, z2, _ = self.terrain.eval_scalar(s.y)
+        _, z1, z2, _ = self._terrain_at(s.y)
         sec = math.sqrt(1.0 + z1 * z1)
         cos_a, sin_a = 1.0 / sec, z1 / sec
         st, ct = math.sin(s.theta), math.cos(s.theta)
@@ -100,12 +120,21 @@ class Plant:
         return (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, self.robot.mass * g * z_dot, v)
 
     def advance(self, duration: float, torques: TorqueFn,
-                on_step: Callable[[float, PlantState], None] | None = None) -> None:
-        """Integrate eq. (12) over ``duration`` [s] (RK4; the last step is shortened to land on time)."""
+                on_step: Callable[[float, PlantState], None] | None = None, *,
+                at: StageTorqueFn | None = None) -> None:
+        """Integrate eq. (12) over ``duration`` [s] (RK4; the last step is shortened to land on time).
+
+        ``at``: the torques of ``torques`` as a function of (t [s], y [m], theta [rad], v [m/s],
+        omega [rad/s], z'(y) [1] of this plant's terrain), which must give what ``torques`` gives
+        for a state with these values; with it an unlocked step builds no state for its stages.
+        """
         end = self.t + duration
         while self.t < end - 1e-12:
             h = min(self.h, end - self.t)
-            self._rk4(h, torques)
+            if at is not None and not self.state.locked:
+                self._rk4_at(h, at)
+            else:
+                self._rk4(h, torques)
             if on_step is not None:
                 on_step(self.t, self.state)
 
@@ -120,6 +149,42 @@ class Plant:
                                 s.omega + d[5], s.user_work + d[6], s.gravity_work + d[7], s.locked,
                                 s.distance + d[8])
         self.t = t + h
+
+    def _rk4_at(self, h: float, at: StageTorqueFn) -> None:
+        """:meth:`_rk4` of an unlocked state with the torques ``at``: the same numbers, operation for operation."""
+        s, t = self.state, self.t
+        y, th, v, w = s.y, s.theta, s.v, s.omega
+        half = 0.5 * h
+        stage, terrain = self._stage, self.terrain.eval_scalar
+        k1 = stage(t, y, th, v, w, at, self._terrain_at(y))  # the sensors asked for this y after the last step
+        y2 = y + half * k1[1]
+        k2 = stage(t + 0.5 * h, y2, th + half * k1[3], v + half * k1[4], w + half * k1[5], at, terrain(y2))
+        y3 = y + half * k2[1]
+        k3 = stage(t + 0.5 * h, y3, th + half * k2[3], v + half * k2[4], w + half * k2[5], at, terrain(y3))
+        y4 = y + h * k3[1]
+        k4 = stage(t + h, y4, th + h * k3[3], v + h * k3[4], w + h * k3[5], at, terrain(y4))
+        d = [(a + 2.0 * b + 2.0 * c + e) * (h / 6.0) for a, b, c, e in zip(k1, k2, k3, k4)]
+        self.state = PlantState(s.x + d[0], y + d[1], s.z + d[2], th + d[3], v + d[4], w + d[5],
+                                s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
+        self.t = t + h
+
+    def _stage(self, t: float, y: float, theta: float, v: float, w: float, at: StageTorqueFn,
+               z: tuple[float, float, float, float]) -> tuple[float, ...]:
+        """:meth:`_deriv` of an unlocked state (y, theta, v, omega) with the torques ``at``; z: the terrain at y."""
+        _, z1, z2, _ = z
+        sec = math.sqrt(1.0 + z1 * z1)
+        cos_a, sin_a = 1.0 / sec, z1 / sec
+        st, ct = math.sin(theta), math.cos(theta)
+        y_dot = v * st * cos_a
+        f = self.force(t)
+        robot = self.robot
+        g = robot.gravity
+        z_dot = v * st * sin_a
+        tau_r, tau_l = at(t, y, theta, v, w, z1)
+        alpha_d = z2 / (1.0 + z1 * z1) * y_dot
+        v_dot = (tau_r + tau_l) * self._k_v + f / robot.mass - g * st * sin_a
+        w_dot = (tau_r - tau_l) * self._k_w - alpha_d * alpha_d * ct * st * self._c_11 - alpha_d * st * w * self._c_13
+        return (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, robot.mass * g * z_dot, v)
 
     def lock(self) -> None:
         """Engage the holding brake on a standing walker: the wheels stop."""

@@ -207,6 +207,26 @@ def run_walk(scenario: Scenario | str, config: Config | None = None, options: Si
     return walk.result()
 
 
+class _LastForce:
+    """The user's force F(t) [N], kept for the last t [s]: the RK4 stages 2 and 3 and the sensors ask again."""
+
+    __slots__ = ('force', 't', 'value')
+
+    def __init__(self, force: UserForce) -> None:
+        """Wrap ``force``."""
+        self.force = force
+        self.t = math.nan
+        self.value = 0.0
+
+    def __call__(self, t: float) -> float:
+        """F(t) [N] at t [s]."""
+        if t == self.t and t != 0.0:  # (0.0 and -0.0 are equal: asked anew)
+            return self.value
+        self.value = value = self.force(t)
+        self.t = t
+        return value
+
+
 class _Walk:
     """One closed loop of :func:`run_walk`: the plant, its sensors, the load estimate, the guidance and the log."""
 
@@ -219,11 +239,13 @@ class _Walk:
         self.terrain = terrain = terrain or terrain_from_config(config.terrain, config.base_dir)
         self.plant_terrain = plant_terrain
         self.true_robot = plant_robot or robot
+        self.wheels = (self.true_robot.wheel_radius, self.true_robot.half_track)  # the plant's wheels [m]
         self.true_terrain = plant_terrain or terrain
         self.guidance = Guidance(config, terrain)
         self.path = self.guidance.plan_route(sc.start, sc.goal)
         self.z0 = self.true_terrain.eval_scalar(sc.start.y)[0]
-        self.plant = Plant(self.true_robot, self.true_terrain, opts.user,
+        self.user = _LastForce(opts.user)
+        self.plant = Plant(self.true_robot, self.true_terrain, self.user,
                            PlantState(sc.start.x, sc.start.y, self.z0, sc.start.theta), step=opts.step)
         self.force_sensor = ForceSensor(opts.force_noise, opts.seed)
         self.accel = Accelerometer(opts.accel_noise, robot.gravity, opts.seed + 1)
@@ -236,6 +258,7 @@ class _Walk:
         self.outputs: list[GuidanceOutput] = []
         self.measurements: list[Measurement] = []
         self.out: GuidanceOutput | None = None  # the output whose schedule the law applies
+        self.gains_at: tuple[float, tuple[float, float]] = (math.nan, (0.0, 0.0))  # its gains at a t [s]
         self.held_since: float | None = None
         self.verdict: Verdict | None = None
         self.warned: float | None = None
@@ -260,12 +283,21 @@ class _Walk:
 
     def torques(self, t: float, s: PlantState) -> tuple[float, float]:
         """Law (13) at (t, s) [s, SI state] with the schedule's gains and the wheels' true speeds [N m]."""
+        return self.torques_at(t, s.y, s.theta, s.v, s.omega, self.plant.terrain.eval_scalar(s.y)[1])
+
+    def torques_at(self, t: float, y: float, theta: float, v: float, omega: float, z1: float) -> tuple[float, float]:
+        """:meth:`torques` at t [s] of a state y [m], theta [rad], v [m/s], omega [rad/s], z'(y) [1] (Plant.advance)."""
         out = self.out
         assert out is not None
-        k_r, k_l = out.schedule.gains(t)
-        alpha = self.plant.slope(s.y)
-        w_r, w_l = self.plant.wheel_speeds(s)  # the wheels' true speeds: the drives measure them
-        heading = s.theta if self.odo is None else self.odo.odometry.theta  # the node's law: the odometry's heading
+        if t == self.gains_at[0]:  # the RK4 stages 2 and 3, and the load sample, ask twice
+            k_r, k_l = self.gains_at[1]
+        else:
+            k_r, k_l = out.schedule.gains(t)
+            self.gains_at = (t, (k_r, k_l))
+        alpha = math.atan(z1)  # plant.slope(y)
+        r, b = self.wheels
+        w_r, w_l = (v + b * omega) / r, (v - b * omega) / r  # the wheels' true speeds: the drives measure them
+        heading = theta if self.odo is None else self.odo.odometry.theta  # the node's law: the odometry's heading
         p = self.params
         cmd = torque_law(k_r, k_l, w_r, w_l, heading, alpha, self.applied, self.mode, hold=out.schedule.hold,
                          hold_gain=p.hold_gain, torque_limit=p.torque_limit)
@@ -284,7 +316,7 @@ class _Walk:
         self.last_cmd = logged  # the log keeps the torques the integrator applied
         v_dot = self.plant.accelerations(t, s, *tau)[0]
         f_x = self.load_accel.read(self.plant.slope(s.y), s.theta, v_dot, s.v, s.omega)[0]
-        estimator.add(t, self.load_force.read(self.opts.user(t)), f_x, tau[0], tau[1], s.v)
+        estimator.add(t, self.load_force.read(self.user(t)), f_x, tau[0], tau[1], s.v)
 
     def record(self, t: float, s: PlantState) -> None:
         """After each integrator step: the load sample, the holding brake, the log, the encoders, the odometry."""
@@ -294,11 +326,11 @@ class _Walk:
             self.next_estimate = t + LOAD_SAMPLE_PERIOD
         # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
         if not s.locked:
-            push = net_push(opts.user(t), s.theta, plant.slope(s.y), self.applied, self.mode)
+            push = net_push(self.user(t), s.theta, plant.slope(s.y), self.applied, self.mode)
             if needs_hold(s.v, push, self.params.standstill_speed, self.params.force_tol):
                 plant.lock()
         if t + 1e-12 >= self.next_log:
-            self.rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *self.last_cmd, opts.user(t)))
+            self.rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *self.last_cmd, self.user(t)))
             self.next_log += self.log_dt
         if opts.encoder_counts and t + 1e-12 >= self.next_encoder:
             # the drives estimate wheel speed from their counts at 100 Hz
@@ -324,12 +356,12 @@ class _Walk:
         self.mass_log.append((t, estimator.mass if estimator is not None else robot.mass, mass))
         if self.odo is None:
             alpha_meas = slope_from_specific_force(*f, s.theta, self.v_dot_est, s.v, s.omega)
-            return Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, self.force_sensor.read(opts.user(t)), alpha_meas,
+            return Measurement(t, s.x, s.y, s.theta, v_meas, w_meas, self.force_sensor.read(self.user(t)), alpha_meas,
                                self.terrain.eval_scalar(s.y)[0] if self.plant_terrain is not None else s.z, mass)
         self.odo.read(t)  # the node's measurement: the odometry's pose and twist
         o = self.odo.odometry
         alpha_meas = slope_from_specific_force(*f, o.theta, self.v_dot_est, o.v, o.omega)
-        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, self.force_sensor.read(opts.user(t)), alpha_meas, o.z,
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, self.force_sensor.read(self.user(t)), alpha_meas, o.z,
                            mass)
 
     def run(self) -> None:
@@ -352,6 +384,7 @@ class _Walk:
         self.step_ns.append(time.perf_counter_ns() - t0)
         self.outputs.append(out)
         self.out = out
+        self.gains_at = (math.nan, (0.0, 0.0))
         if out.schedule.hold and abs(s.v) < params.standstill_speed:
             plant.lock()
         elif s.locked and not out.schedule.hold:
@@ -365,7 +398,7 @@ class _Walk:
         v_before = s.v
         if self.rows == []:
             self.record(t, s)
-        plant.advance(span, self.torques, self.record)
+        plant.advance(span, self.torques, self.record, at=self.torques_at)
         self.v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
         self.t = plant.t
         return not (self.arrival is not None and self.t >= self.arrival - 1e-9)
