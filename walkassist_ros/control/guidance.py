@@ -285,6 +285,9 @@ class Guidance:
         self.index = 0
         self.goal_reached = False
         self._committed: GuidanceOutput | None = None
+        #: The unit normal (cos, sin) [1] of each route waypoint's planar heading, on _normals_terrain.
+        self._normals: dict[int, tuple[float, float]] = {}
+        self._normals_terrain: Terrain | None = None
         dt = self.params.period
         self._period_times = np.linspace(0.0, dt, self.params.period_samples)
         prepare_speed_cost(self.params.cost_samples)  # not in a step: no budget check can cut it short
@@ -356,6 +359,7 @@ class Guidance:
         waypoints = tuple(waypoints)
         self._check_route(waypoints)
         self.route = waypoints
+        self._normals = {}
         if self.path is not None and self.path.waypoints != self.route:
             self.path = None
         self.index = 0
@@ -508,24 +512,30 @@ class Guidance:
         return GuidanceOutput(m.t if _finite(m.t) else math.nan, action, schedule, self.index,
                               goal_reached=self.goal_reached, message=message, overrun=overrun)
 
-    def _along(self, w: Pose2D, x: float, y: float) -> float:
-        """Distance [m] from (x, y) to the line through w normal to its planar heading (negative: past it)."""
-        z1 = self.terrain.eval_scalar(w.y)[1]
-        phi = math.atan2(math.sin(w.theta) / math.sqrt(1.0 + z1 * z1), math.cos(w.theta))
-        return (w.x - x) * math.cos(phi) + (w.y - y) * math.sin(phi)
+    def _along(self, index: int, x: float, y: float) -> float:
+        """Distance [m] from (x, y) to the line through waypoint ``index`` normal to its planar heading (< 0: past)."""
+        w = self.route[index]
+        normal = self._normals.get(index) if self._normals_terrain is self.terrain else None
+        if normal is None:  # the same for every step to this waypoint: computed once per route and terrain
+            if self._normals_terrain is not self.terrain:
+                self._normals, self._normals_terrain = {}, self.terrain
+            z1 = self.terrain.eval_scalar(w.y)[1]
+            phi = math.atan2(math.sin(w.theta) / math.sqrt(1.0 + z1 * z1), math.cos(w.theta))
+            normal = self._normals[index] = (math.cos(phi), math.sin(phi))
+        return (w.x - x) * normal[0] + (w.y - y) * normal[1]
 
     def _advance(self, m: Measurement) -> None:
         last = len(self.route) - 1
         reach = max(self.params.waypoint_tolerance, COMMIT_FRACTION * self.params.period * max(m.v, 0.0))
-        while self.index < last and self._along(self.route[self.index], m.x, m.y) <= reach:
+        while self.index < last and self._along(self.index, m.x, m.y) <= reach:
             log.debug('waypoint %d reached at t = %.3f s', self.index, m.t)
             self.index += 1
 
-    def _slope_model(self, m: Measurement, w: Pose2D) -> Terrain:
-        """The predictive slope of eqs. (30)-(31) from the walker to the waypoint."""
-        z_now = m.z if m.z is not None else self.terrain.eval_scalar(m.y)[0]
+    def _slope_model(self, y: float, z: float | None, slope: float, w: Pose2D) -> Terrain:
+        """The predictive slope of eqs. (30)-(31) from the walker at y [m], height z [m], slope [rad] to w."""
+        z_now = z if z is not None else self.terrain.eval_scalar(y)[0]
         z_w, z1_w, _, _ = self.terrain.eval_scalar(w.y)
-        return CubicSlope.fit(m.y, z_now, m.slope, w.y, z_w, math.atan(z1_w))
+        return CubicSlope.fit(y, z_now, slope, w.y, z_w, math.atan(z1_w))
 
     @np.errstate(all='ignore')  # extreme input: the checks of _check_finite catch what is not finite
     def _guide(self, m: Measurement, budget: StepBudget) -> GuidanceOutput:
@@ -549,9 +559,7 @@ class Guidance:
             if not reach <= limit:
                 msg = f'waypoint {index} is {reach:.6g} m away, beyond guidance.max_route_length = {limit:g} m'
                 raise PlanningError(msg)
-            meas = Measurement(m.t + t_rel, state[0], state[1], state[2], state[3], state[4], m.force,
-                               slope_alpha, z_now)
-            terrain = self._slope_model(meas, w)
+            terrain = self._slope_model(state[1], z_now, slope_alpha, w)
             base = plan_constant_speed(*state, w, terrain, search=self.params.tf_search,
                                        candidates=self.params.tf_candidates, samples=self.params.cost_samples,
                                        end_curvature=self._curvature(index), budget=budget)

@@ -364,6 +364,11 @@ def speed_cost(bc: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: i
     return SpeedCost(bc, v0, terrain, samples)(np.asarray(tf, dtype=float))
 
 
+#: The powers 0..5 of the quintic's coefficients a_k = b_k / t_f^k.
+_EXPONENTS = np.arange(6.0)
+_EXPONENTS.setflags(write=False)
+
+
 def plan_constant_speed(
     x: float, y: float, theta: float, v: float, omega: float, goal: Pose2D, terrain: Terrain, *,
     search: tuple[float, float] = (0.6, 3.0), candidates: int = 24, samples: int = 16,
@@ -398,7 +403,7 @@ def plan_constant_speed(
     cost = cost_of(grid)
     if budget is not None:
         budget.check('t_f search')
-    k = int(np.argmin(cost))
+    k = int(cost.argmin())
     if k in (0, candidates - 1):
         # the minimum lies at an end of the search range: search beyond it once
         factor = unit[-1] / unit[0]
@@ -406,7 +411,7 @@ def plan_constant_speed(
         cost = cost_of(grid)
         if budget is not None:
             budget.check('t_f search')
-        k = int(np.argmin(cost))
+        k = int(cost.argmin())
     tf = float(grid[k])
     if 0 < k < candidates - 1:
         # vertex of the parabola through the best three, in log t_f (the grid is geometric)
@@ -415,5 +420,5 @@ def plan_constant_speed(
         if denom > 0:
             tf *= math.exp(0.5 * (c0 - c2) / denom * math.log(unit[1] / unit[0]))
     b = np.array([1.0, tf, tf * tf]) @ cost_of.polynomials  # (2, 6) normalised coefficients
-    a = b / tf ** np.arange(6.0)
+    a = b / tf ** _EXPONENTS
     return QuinticTrajectory(a1=a[0], a2=a[1], tf=tf)
