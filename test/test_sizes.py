@@ -25,7 +25,6 @@ ONE_THING = {
 
 #: Not split yet (issue 11): files over FILE_LINES and functions over FUNCTION_LINES.
 PENDING = {
-    'walkassist_ros/sim/walk.py:run_walk',
     'walkassist_ros/session/replay/loop.py:run_loop',
 }
 
