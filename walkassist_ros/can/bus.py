@@ -6,7 +6,8 @@ interface  channel                       use
 socketcan  ``can0``                      the robot PC; the bitrate is the kernel's
                                          (``ip link set can0 up type can bitrate 500000``),
                                          python-can cannot set it
-virtual    any name, e.g. ``walker``     every node in one process (python-can's virtual bus)
+virtual    any name, e.g. ``walker``     every node in one process (python-can's virtual bus, as
+                                         :class:`~walkassist_ros.can.inprocess.InProcessBus`)
 remote     ``ws://127.0.0.1:PORT/``      nodes in several processes: python-can-remote's
                                          websocket bridge, served by :class:`RemoteServerProcess`
 =========  ============================  =====================================================
@@ -34,6 +35,7 @@ from urllib.parse import urlparse
 import can
 
 from walkassist_ros.can.errors import CanLayerInitializationError
+from walkassist_ros.can.inprocess import InProcessBus
 
 __all__ = [
     'LOOPBACK_HOSTS',
@@ -131,6 +133,8 @@ def open_bus(interface: str = 'socketcan', channel: str = 'can0', bitrate: int =
         kw['channel'] = _check_loopback_url(params.channel)
         kw['bitrate'] = bitrate
     try:
+        if interface == 'virtual':
+            return InProcessBus(channel, receive_own_messages=receive_own_messages, bitrate=bitrate)
         return can.Bus(**kw)
     except Exception as exc:
         hint = ''

@@ -139,6 +139,11 @@ class WalkerBus(FaultTracker, BusWorker):
         if start:
             self.start()
 
+    @property
+    def ignored_ids(self) -> frozenset[tuple[int, bool]]:
+        """(arbitration id, extended id) of the database's frames this instance ignores silently (not watched)."""
+        return frozenset(self._rx_ignored)
+
     # ----------------------------------------------------------------- life cycle
 
     def start(self) -> None:

@@ -192,6 +192,11 @@ class WalkerEmulator(BusWorker):
         if listen:
             self._listen([CallbackListener(self._receive, self._receive_error)])
 
+    @property
+    def ignored_ids(self) -> frozenset[tuple[int, bool]]:
+        """(arbitration id, extended id) of the database's frames the emulator ignores: all but its commands."""
+        return frozenset((s.frame_id, s.is_extended) for s in self.protocol.frames) - set(self._cmd_ids)
+
     # ----------------------------------------------------------------- commands in
 
     def _receive_error(self, exc: Exception) -> None:

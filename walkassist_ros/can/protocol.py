@@ -258,6 +258,10 @@ class FrameSpec:
     #: VAL_ tables: signal -> {raw value: name}.
     choices: Mapping[str, Mapping[int, str]] = field(default_factory=dict)
     message: Any = field(default=None, repr=False, compare=False)
+    #: cantools' own strict range test per signal, precomputed: (signal, lowest, highest) [physical units], the
+    #: DBC minimum - |scale| 1e-6 and maximum + |scale| 1e-6 (+-inf where the DBC gives none). A frame whose
+    #: values all pass it is one cantools' strict encode accepts, so it is encoded without repeating the test.
+    encode_bounds: tuple[tuple[str, float, float], ...] = field(default=(), repr=False, compare=False)
 
 
 class Decoded(NamedTuple):
@@ -435,13 +439,18 @@ class Protocol:
             cs_byte = s.start // 8
         faults = tuple(n for n in names if n.startswith(lay.fault_prefix)) if lay.fault_prefix else ()
         cycle = message.cycle_time
+        bounds = tuple(
+            (s.name,
+             -math.inf if s.minimum is None else s.minimum - abs(s.conversion.scale) * 1e-6,
+             math.inf if s.maximum is None else s.maximum + abs(s.conversion.scale) * 1e-6)
+            for s in message.signals)
         return FrameSpec(
             name=message.name, frame_id=message.frame_id, length=message.length,
             is_extended=bool(message.is_extended_frame),
             cycle_time=(cycle / 1000.0) if cycle else None,
             signals=names, ranges=ranges, units=units, counter=counter, counter_modulus=modulus,
             checksum=checksum, checksum_byte=cs_byte, fault_signals=faults, choices=choices,
-            message=message)
+            message=message, encode_bounds=bounds)
 
     def _need(self, frame: str | None, signals: tuple[str, ...], device: str, role: str) -> None:
         if frame is None:
@@ -541,8 +550,15 @@ class Protocol:
             data[k] = v
         if spec.counter is not None:
             data[spec.counter] = int(counter) % spec.counter_modulus
+        # cantools' strict encode repeats its range test (and a look-up per signal) on every frame; values
+        # that pass the same test, precomputed, skip it; any other (out of range, or a VAL_ choice outside the
+        # range) goes through the strict encode, which accepts or refuses it with its own error
         try:
-            payload = bytearray(spec.message.encode(data, scaling=True, strict=True))
+            strict = not all(lo <= data[name] <= hi for name, lo, hi in spec.encode_bounds)
+        except TypeError:  # e.g. a number given as text: cantools judges it
+            strict = True
+        try:
+            payload = bytearray(spec.message.encode(data, scaling=True, strict=strict))
         except Exception as exc:  # cantools' EncodeError, or an overflow of a raw value
             msg = f'cannot encode {spec.name}: {exc}'
             raise EncodeError(msg) from exc

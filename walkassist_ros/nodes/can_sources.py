@@ -32,6 +32,7 @@ import can
 
 from walkassist_ros.can.driver import ForceReading, SlopeReading, WalkerBus, WheelReading
 from walkassist_ros.can.errors import CanLayerError
+from walkassist_ros.can.inprocess import InProcessBus
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes.bus_link import BusLink, BusReader, DriveBackend, OnUpdate
@@ -68,7 +69,11 @@ class CanLink(BusLink[WalkerBus]):
                          on_update=on_update)
 
     def _start(self, bus: can.BusABC) -> WalkerBus:
-        return WalkerBus(bus, self.protocol, self.settings.driver, clock=self.clock, on_update=self._updated)
+        driver = WalkerBus(bus, self.protocol, self.settings.driver, clock=self.clock, on_update=self._updated)
+        if bus is not self._given and isinstance(bus, InProcessBus):
+            # a bus of this link's own: the DBC frames the driver ignores need not wake its receive thread
+            bus.skip(driver.ignored_ids)
+        return driver
 
 
 def _own_link(settings: CanSettings, devices: tuple[str, ...], bus: can.BusABC | None,

@@ -43,6 +43,7 @@ from sensor_msgs.msg import Imu, JointState
 from walkassist_ros.can.emulator import Command, EmulatorFaults, WalkerEmulator
 from walkassist_ros.can.error_frames import error_frame
 from walkassist_ros.can.errors import CanLayerError
+from walkassist_ros.can.inprocess import InProcessBus
 from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
@@ -439,6 +440,8 @@ class MockHardware(Node):
             devices=(FORCE, SLOPE) if cia402 else DEVICES, listen=not cia402)
         if cia402:
             self._setup_cia402(values)
+        elif self._own_bus and isinstance(self._bus, InProcessBus):
+            self._bus.skip(self.emulator.ignored_ids)  # its own bus: only the commands need wake its receiver
         # the emulator's Notifier reads the bus itself; its sends go through a tap that notes the ids
         self._sent_ids: set[int] = set()
         self.emulator.bus = _SendTap(self._bus, self._sent_ids)
