@@ -163,3 +163,11 @@ def test_closed_loop_brakes_a_rolling_walker(bus_pair: tuple[can.BusABC, can.Bus
         emu.stop()
     assert abs(plant.state.v) < 0.01 and plant.state.locked
     assert 0.1 < plant.state.y or 0.1 < plant.state.x  # it rolled before it stopped
+
+
+def test_the_emulator_ignores_all_but_its_commands(bus_pair: tuple[can.BusABC, can.BusABC], protocol: Protocol) -> None:
+    """ignored_ids: every frame of the database but the drives' commands (what its bus may skip)."""
+    emu = WalkerEmulator(bus_pair[1], protocol, wheels=lambda: ((0.0, 0.0), (0.0, 0.0)), force=lambda: 0.0,
+                         specific_force=lambda: (0.0, 0.0, 9.81), listen=False)
+    names = {protocol.frame_by_id(i, e).name for i, e in emu.ignored_ids}  # type: ignore[union-attr]
+    assert names == {s.name for s in protocol.frames} - {'DriveR_Cmd', 'DriveL_Cmd'}

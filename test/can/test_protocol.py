@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from walkassist_ros.can.errors import (
     ChecksumError,
@@ -22,6 +26,7 @@ from walkassist_ros.can.errors import (
 from walkassist_ros.can.protocol import (
     DEFAULT_DBC,
     CounterCheck,
+    FrameSpec,
     Layout,
     Protocol,
     crc8_sae_j1850,
@@ -247,3 +252,54 @@ def test_other_hardware_edits_dbc_and_layout_only(tmp_path: Path) -> None:
     assert p.decode(msg).values['Push'] == pytest.approx(512.3)
     assert isinstance(Layout.from_mapping({'drive_right': {'fault_states': ['Fault', '3']}}).drive_right.fault_states,
                       tuple)
+
+
+def _strict_only(spec: FrameSpec) -> FrameSpec:
+    """The frame with a range test no value passes: every encode goes through cantools' strict encode."""
+    return dataclasses.replace(spec, encode_bounds=((spec.signals[0], math.inf, -math.inf),))
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_encode_gives_the_strict_encode_s_bytes_and_errors(protocol: Protocol, data: st.DataObject) -> None:
+    """Any values, in range, at the edges or beyond: the same payload as cantools' strict encode, or its error."""
+    spec = data.draw(st.sampled_from(protocol.frames))
+    values: dict[str, float] = {}
+    for name in spec.signals:
+        if name in (spec.counter, spec.checksum):
+            continue
+        sig = spec.message.get_signal_by_name(name)
+        lo, hi = spec.ranges.get(name, (0.0, 1.0))
+        eps = abs(sig.scale) * 1e-6
+        edge = st.sampled_from([lo, hi, lo - 0.5 * eps, hi + 0.5 * eps, lo - 2 * eps, hi + 2 * eps, lo - sig.scale])
+        inside = st.floats(lo, hi) if sig.is_float or sig.scale != 1 else st.integers(int(lo), int(hi))
+        values[name] = data.draw(st.one_of(inside, edge))
+    counter = data.draw(st.integers(0, 1000))
+    try:
+        want = protocol.encode(_strict_only(spec), values, counter)
+    except EncodeError as err:
+        with pytest.raises(EncodeError) as got:
+            protocol.encode(spec, values, counter)
+        assert str(got.value) == str(err)
+        return
+    msg = protocol.encode(spec, values, counter)
+    assert bytes(msg.data) == bytes(want.data) and msg.dlc == want.dlc and msg.arbitration_id == want.arbitration_id
+
+
+def test_values_in_range_skip_the_strict_test(protocol: Protocol, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The strict test of cantools (a look-up per signal per frame) runs only for a value outside the range."""
+    calls = []
+    spec = protocol.frame('DriveR_Cmd')
+    original = type(spec.message).assert_signals_encodable
+
+    def counted(self: Any, *args: Any, **kwargs: Any) -> None:
+        calls.append(self.name)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(spec.message), 'assert_signals_encodable', counted)
+    protocol.encode(spec, {'Torque': 1.25, 'Hold': 0}, 3)
+    protocol.encode('DriveR_Feedback', sample(protocol, 'DriveR_Feedback'), 3)
+    assert calls == []
+    with pytest.raises(EncodeError, match='smaller than or equal to 20'):
+        protocol.encode(spec, {'Torque': 25.0}, 0)
+    assert calls == ['DriveR_Cmd']

@@ -10,9 +10,10 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from walkassist_ros.can.bus import BusParams
+from walkassist_ros.can.bus import BusParams, open_bus
 from walkassist_ros.can.driver import BUS, Fault, Level, WheelReading
 from walkassist_ros.can.errors import CanLayerInitializationError
+from walkassist_ros.can.inprocess import InProcessBus
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES
 from walkassist_ros.nodes.bus_link import BusLink, BusReader, DriveBackend, LatestReadings, OnUpdate
 from walkassist_ros.nodes.bus_params import bus_param_specs, can_settings
@@ -163,3 +164,23 @@ def test_the_latest_readings_pair_up_and_an_invalid_one_discards() -> None:
     latest.put(DRIVE_LEFT, _reading(False, 5.0))
     assert latest.take(DRIVE_RIGHT, DRIVE_LEFT) is None
     assert latest.take(DRIVE_RIGHT) is not None
+
+
+def test_a_dbc_link_s_own_bus_skips_the_frames_its_driver_ignores(channel: str) -> None:
+    """On the in-process bus it opened, a DBC link skips what its WalkerBus ignores; a handed-in bus is untouched."""
+    params = _FlakyParams('virtual', channel, down=[False])
+    link = _dbc(params)
+    handed = open_bus('virtual', channel)
+    try:
+        bus = params.opened[0]
+        assert isinstance(bus, InProcessBus) and link.driver is not None
+        ignored = link.driver.ignored_ids
+        names = {link.protocol.frame_by_id(i, e).name for i, e in ignored}  # type: ignore[union-attr]
+        assert names == {'DriveR_Cmd', 'DriveL_Cmd', 'HandleForce', 'SlopeSensor'}
+        assert bus.skipped == ignored
+        other = _dbc(BusParams('virtual', channel), handed)
+        assert handed.skipped == frozenset()
+        other.close()
+    finally:
+        link.close()
+        handed.shutdown()

@@ -4,7 +4,10 @@ The bus is the caller's (``can.BusABC``, opened and shut down outside); a
 :class:`BusWorker` starts and stops a Notifier on it with its own listeners (a
 :class:`CallbackListener`, or a ``canopen.Network``'s), and optionally a thread
 that calls a tick function every period. The driver, the CiA 402 master and
-both emulators are bus workers.
+both emulators are bus workers. On an :class:`~walkassist_ros.can.inprocess.InProcessBus` of a
+synchronous channel the listeners (not a ``canopen.Network``'s) also get the frames of
+in-process senders in the sender's thread; the Notifier then reads only what other senders put
+in the queue.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from collections.abc import Callable, Iterable
 from typing import Any, Self
 
 import can
+
+from walkassist_ros.can.inprocess import InProcessBus
 
 __all__ = ['NOTIFIER_TIMEOUT', 'BusWorker', 'CallbackListener']
 
@@ -56,15 +61,25 @@ class BusWorker:
     def _init_worker(self) -> None:
         self._notifier: can.Notifier | None = None
         self._network: Any = None
+        self._direct: InProcessBus | None = None
         self._ticker: threading.Thread | None = None
         self._stop = threading.Event()
 
     def _listen(self, listeners: Iterable[can.Listener], network: Any = None) -> None:
         """Receive on the bus with ``listeners`` (a ``canopen.Network``'s, given as ``network``, gets the Notifier)."""
-        self._notifier = can.Notifier(self.bus, list(listeners), timeout=NOTIFIER_TIMEOUT)
+        listeners = list(listeners)
+        self._notifier = can.Notifier(self.bus, listeners, timeout=NOTIFIER_TIMEOUT)
         self._network = network
         if network is not None:
             network.notifier = self._notifier
+        elif isinstance(self.bus, InProcessBus) and self.bus.synchronous:
+            self._direct = self.bus
+
+            def deliver(msg: can.Message) -> None:
+                for listener in listeners:
+                    listener.on_message_received(msg)
+
+            self.bus.deliver_to(deliver)
 
     def _start_ticking(self, tick: Callable[[], object], period: float, name: str) -> None:
         """Call ``tick`` every ``period`` s [wall clock] from a thread named ``name`` (once; errors logged)."""
@@ -85,6 +100,9 @@ class BusWorker:
     def _stop_worker(self) -> None:
         """Stop the tick thread and receiving (the bus itself is not shut down)."""
         self._stop.set()
+        if self._direct is not None:
+            self._direct.deliver_to(None)
+            self._direct = None
         if self._ticker is not None:
             self._ticker.join(1.0)
             self._ticker = None

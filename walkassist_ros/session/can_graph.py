@@ -7,7 +7,11 @@ with ``interface: bus`` (the drives and sensors answered by
 rates, with the drives' watchdog) and the real ``wheel_drives``, ``force_sensor`` and
 ``slope_sensor`` with ``source: can``, all on one python-can virtual channel (each node
 its own bus instance and Notifier, as separate processes would have). graph.py's
-``run_graph(hardware='can')`` calls it in place of the topic-level mock.
+``run_graph(hardware='can')`` calls it in place of the topic-level mock. On simulated time
+with the DBC drives the channel is synchronous
+(:func:`~walkassist_ros.can.inprocess.set_synchronous`): a frame reaches the other nodes'
+drivers in the sending thread (the executor's, or the mock's tick), so that an exchange
+waits for no Notifier thread to wake; the Notifiers still read what a plain virtual bus sends.
 
 Determinism in one process, on simulated time: the mock ticks the plant and the
 emulator together (lock-step over the bus: after a tick that put both drives' feedback
@@ -15,11 +19,12 @@ frames on the bus it waits, at most ``lock_step_timeout`` s of wall time, until 
 drives received a command, then integrates on). The receive stamps of the CAN nodes
 come from ``clock`` = the mock's sim time (exact sample times, so the controller's
 slot logic and odometry see the same stamps as at topic level) rather than from the
-node clocks, which follow /clock a message late. What stays non-deterministic: the
-Notifier threads decide whether the force and slope readings of a sample reach the
-controller before or after its wheel states, so a torque may use the force of the
-previous frame (10 ms older); the run's figures vary in the last digits, within the
-tolerances the tests state.
+node clocks, which follow /clock a message late. The drives' feedback frames go out
+before the force and slope frames of the same tick, so on a synchronous channel the
+controller gets a sample's wheel states before its force and slope readings and a torque
+uses the force of the previous frame (10 ms older); on a threaded channel (real time) the
+Notifier threads decide that order, and the run's figures vary in the last digits, within
+the tolerances the tests state.
 
 :func:`bench_can_latency` measures the latency from a drive feedback frame to the
 torque frame it causes, through wheel_drives, mpc_controller (and the sensors) in one
@@ -38,6 +43,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from walkassist_ros.can.inprocess import set_synchronous
 from walkassist_ros.control.params import Config
 from walkassist_ros.control.path import Pose2D
 
@@ -102,13 +108,15 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         msg = f"protocol must be 'dbc' or 'cia402', got {protocol!r}"
         raise ValueError(msg)
     cia402 = protocol == 'cia402'
-    from walkassist_ros.nodes.wheel_drives import WheelDrives
     from walkassist_ros.nodes.force_sensor import ForceSensor
     from walkassist_ros.nodes.mock_hardware import MockHardware
     from walkassist_ros.nodes.slope_sensor import SlopeSensor
     from walkassist_ros.nodes.spin import parameters_of
+    from walkassist_ros.nodes.wheel_drives import WheelDrives
 
     channel = channel or unique_channel()
+    if sim_time and protocol == 'dbc':
+        set_synchronous(channel)  # one process on simulated time: frames in the sender's thread
     bus = can_bus_parameters('virtual', channel)
     nodes: list[Node] = []
     try:
