@@ -66,9 +66,10 @@ def test_skipped_frames_do_not_reach_the_queue(trio: tuple[InProcessBus, InProce
         (0x140, True, False), (error_frame(bus_off=True).arbitration_id, False, True), (0x141, False, False)]
     assert b.recv(0.01) is None
     assert plain.recv(1.0) is not None  # the plain bus skips nothing
-    plain.send(_frame(0x140))  # a plain sender knows no skip sets
+    plain.send(_frame(0x140))  # the queue refuses it from a plain sender too
+    plain.send(_frame(0x142))
     got_plain = b.recv(1.0)
-    assert got_plain is not None and got_plain.arbitration_id == 0x140
+    assert got_plain is not None and got_plain.arbitration_id == 0x142
 
 
 class _Worker(BusWorker):

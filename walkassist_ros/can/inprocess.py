@@ -8,10 +8,10 @@ included) whose :meth:`~InProcessBus.send` delivers the same frames with two cos
   (what ``Message.__deepcopy__`` builds, without ``copy.deepcopy``'s machinery: the
   fields are numbers, flags and a string, the payload the one mutable part);
 * a receiver may declare, with :meth:`~InProcessBus.skip`, the data frames (arbitration id,
-  extended flag) it ignores anyway: the sending :class:`InProcessBus` puts them in no queue
-  of its, so that its receive thread does not wake for them. This acts where a CAN
-  controller's acceptance filter does, in front of the receiver; error and remote frames are
-  always delivered, and a plain virtual bus sending on the channel still delivers everything.
+  extended flag) it ignores anyway: its queue refuses them, whoever sends them (a sending
+  :class:`InProcessBus` does not even copy them), so that its receive thread does not wake
+  for them. This acts where a CAN controller's acceptance filter does, in front of the
+  receiver; error and remote frames are always delivered.
 
 On a *synchronous* channel (:func:`set_synchronous`: the node graph in one process on
 simulated time, :mod:`walkassist_ros.session.can_graph`) a receiver that registered a handler
@@ -73,6 +73,13 @@ class _ReceiveQueue(queue.Queue):  # type: ignore[type-arg]
         self.skip: frozenset[FrameKey] = frozenset()
         #: On a synchronous channel: called with each frame of an in-process sender, in its thread.
         self.handler: Callable[[can.Message], None] | None = None
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        """Queue a frame, unless it is a data frame the bus skips (whoever sends it: a plain virtual bus too)."""
+        if self.skip and not (item.is_error_frame or item.is_remote_frame) \
+                and (item.arbitration_id, item.is_extended_id) in self.skip:
+            return
+        super().put(item, block, timeout)
 
 
 class InProcessBus(VirtualBus):
