@@ -20,6 +20,7 @@ Tolerances, and why they are looser than the topic-level graph's in test_graph.p
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -153,3 +154,29 @@ def test_s_shape_through_cia402_drives_reaches_the_goal() -> None:
     assert 'mock_hardware: lock_step' not in levels or levels['mock_hardware: lock_step'][0] == 0
     bad = [d for d in r.diagnostics if d[1] >= 1 and d[0] != 'mock_hardware: lock_step']
     assert not bad, bad  # not even a WARN: the sensors ignore the CANopen ids
+
+
+@pytest.mark.parametrize(('sim_time', 'protocol', 'synchronous'), [
+    (True, 'dbc', True), (False, 'dbc', False), (True, 'cia402', False)])
+def test_the_graph_s_channel_is_synchronous_on_simulated_time(sim_time: bool, protocol: str,
+                                                              synchronous: bool) -> None:
+    """On simulated time with DBC drives the nodes' frames go in the sender's thread; the channel is forgotten after."""
+    from walkassist_ros.can.inprocess import InProcessBus, is_synchronous
+    from walkassist_ros.control.path import Pose2D
+    from walkassist_ros.session.can_graph import build_can_hardware
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    hw = None
+    try:
+        hw = build_can_hardware(ctx, load_config(), Pose2D(0.0, 0.0, 0.0), channel=unique_channel('test-sync'),
+                                sim_time=sim_time, protocol=protocol)
+        assert is_synchronous(hw.channel) is synchronous
+        bus = hw.driver.can_drive.link._bus  # noqa: SLF001
+        assert isinstance(bus, InProcessBus) and bus.synchronous is synchronous
+    finally:
+        if hw is not None:
+            for node in hw.nodes:
+                node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert not is_synchronous(hw.channel)
