@@ -22,6 +22,7 @@ from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.emulator import AppliedTorques, Command, EmulatorFaults, WalkerEmulator
 from walkassist_ros.can.error_frames import error_frame
 from walkassist_ros.can.errors import CanLayerError
+from walkassist_ros.can.inprocess import InProcessBus
 from walkassist_ros.can.protocol import DEVICES, DRIVES, FORCE, SLOPE, Protocol
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.nodes import topics
@@ -95,6 +96,8 @@ class MockBus:
             devices=(FORCE, SLOPE) if cia402 else DEVICES, listen=not cia402)
         if cia402:
             self._setup_cia402(v)
+        elif self._own_bus and isinstance(self._bus, InProcessBus):
+            self._bus.skip(self.emulator.ignored_ids)  # its own bus: only the commands need wake its receiver
         # the emulator's Notifier reads the bus itself; its sends go through a tap that notes the ids
         self._sent_ids: set[int] = set()
         self.emulator.bus = SendTap(self._bus, self._sent_ids)
