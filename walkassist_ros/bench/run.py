@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.bench import can as can_bench
 from walkassist_ros.bench import echo, graph
 from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
 from walkassist_ros.control.guidance import Guidance
@@ -106,23 +107,17 @@ def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_can_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Feedback frame to the torque frame it causes, through the CAN and ROS nodes in one process [ms]."""
-    from walkassist_ros.bench.can import bench_can_latency as run
-
-    return run(2000, executor='events', config=config)
+    return can_bench.bench_can_latency(2000, executor='events', config=config)
 
 
 def bench_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """CAN bus load at the DBC rates, encode/decode cost per frame and feedback-to-torque latency."""
-    from walkassist_ros.bench.can import bench_can as run
-
-    return run()
+    return can_bench.bench_can()
 
 
 def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Measure the CiA 402 drives: bus load at the default rates, bring-up, SYNC timing (emulated drives)."""
-    from walkassist_ros.bench.can import bench_cia402 as run
-
-    return run()
+    return can_bench.bench_cia402()
 
 
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
