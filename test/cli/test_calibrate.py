@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from walkassist_ros.session.calibrate import write_session
 from walkassist_ros.cli import main
 from walkassist_ros.control.params import Config
 from walkassist_ros.rosparams import node_parameters, parse_file
+from walkassist_ros.session.calibrate import write_session
 from walkassist_ros.session.paramfiles import load_config
 from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
 

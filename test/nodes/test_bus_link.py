@@ -17,8 +17,8 @@ from walkassist_ros.can.inprocess import InProcessBus
 from walkassist_ros.can.protocol import DRIVE_LEFT, DRIVE_RIGHT, DRIVES
 from walkassist_ros.nodes.bus_link import BusLink, BusReader, DriveBackend, LatestReadings, OnUpdate
 from walkassist_ros.nodes.bus_params import bus_param_specs, can_settings
-from walkassist_ros.nodes.can_sources import CanForceSource, CanImuSource, CanLink, CanWheelDrive
 from walkassist_ros.nodes.cia402_drive import Cia402Link, Cia402WheelDrive, cia402_config
+from walkassist_ros.nodes.dbc_sources import CanForceSource, CanImuSource, CanLink, CanWheelDrive
 
 _seq = itertools.count()
 #: What the base does and no protocol's link or drive may define again.

@@ -35,10 +35,10 @@ from dbc_frames import Frames, TorqueFrame  # noqa: E402
 
 from walkassist_ros.control.errors import ParameterError  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
-from walkassist_ros.sim.devices import WheelSample  # noqa: E402
+from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.session.can_graph import can_bus_parameters  # noqa: E402
+from walkassist_ros.sim.devices import WheelSample  # noqa: E402
 
 OK, WARN, ERROR = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0], DiagnosticStatus.ERROR[0])
 T0 = 100.0

@@ -30,11 +30,11 @@ from rclpy.parameter import Parameter
 from walkassist_ros.can.emulator import Command, WalkerEmulator
 from walkassist_ros.can.protocol import Protocol
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
-from walkassist_ros.sim.devices import WheelSample
+from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.session.can_graph import can_bus_parameters
+from walkassist_ros.sim.devices import WheelSample
 
 ERROR = DiagnosticStatus.ERROR[0]
 OK = DiagnosticStatus.OK[0]

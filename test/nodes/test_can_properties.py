@@ -43,8 +43,8 @@ from dbc_frames import Frames  # noqa: E402
 from walkassist_ros.control.params import Mode  # noqa: E402
 from walkassist_ros.control.safety import GovernorParams, SafetyGovernor  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
+from walkassist_ros.nodes.wheel_drives import WheelDrives  # noqa: E402
 from walkassist_ros.session.can_graph import can_bus_parameters  # noqa: E402
 
 _seq = itertools.count()

@@ -22,8 +22,8 @@ from rclpy.parameter import Parameter
 from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.cia402_profile import State, Units
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
+from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.session.can_graph import can_bus_parameters
 
 ERROR = DiagnosticStatus.ERROR[0]

@@ -14,7 +14,6 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from walkassist_ros.control.errors import ParameterError  # noqa: E402
 from walkassist_ros.nodes import (  # noqa: E402
-    wheel_drives,
     force_sensor,
     governor,
     mock_hardware,
@@ -22,10 +21,11 @@ from walkassist_ros.nodes import (  # noqa: E402
     planner,
     recorder,
     slope_sensor,
+    wheel_drives,
 )
 from walkassist_ros.nodes.params import ParamSpec, config_param_specs  # noqa: E402
 
-#: Each node's parameter specs, by the module that owns them (bringup and sensor_node declare none
+#: Each node's parameter specs, by the module that owns them (bringup and sensor_base declare none
 #: of their own: the sensor nodes' lists are force_sensor's and slope_sensor's, bus.* included).
 SPECS: dict[str, list[ParamSpec]] = {
     'common.config_param_specs': config_param_specs(),

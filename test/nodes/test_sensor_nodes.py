@@ -21,7 +21,7 @@ from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import to_sec
 from walkassist_ros.nodes.force_sensor import ForceSensor
 from walkassist_ros.nodes.slope_sensor import SlopeSensor
-from walkassist_ros.nodes.sources import ForceSource, ImuSource, WheelDrive
+from walkassist_ros.nodes.source_interfaces import ForceSource, ImuSource, WheelDrive
 from walkassist_ros.nodes.wheel_drives import WheelDrives
 from walkassist_ros.nodes.wheel_messages import parse_torque_command, torque_command
 from walkassist_ros.sim.devices import ForceSample, ImuSample, WheelSample

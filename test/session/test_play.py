@@ -41,8 +41,8 @@ def test_play_publishes_every_message_at_the_rate(tmp_path: Path, rate: float) -
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from walkassist_ros.session.play import play
     from walkassist_ros.nodes import topics
+    from walkassist_ros.session.play import play
 
     bag = _short_bag(tmp_path / 'short')
     ctx = rclpy.Context()

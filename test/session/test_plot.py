@@ -38,8 +38,8 @@ def test_session_log_has_the_sim_columns(session: Path) -> None:
 def test_plot_writes_three_pngs_with_the_replay_beside(session: Path, tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     """``walkassist plot BAG --out DIR --compare REPLAY`` writes path, states and torques PNGs."""
-    from walkassist_ros.session.replay import replay
     from walkassist_ros.cli import main
+    from walkassist_ros.session.replay import replay
 
     rep = replay(session, out=tmp_path / 'replayed')
     out = tmp_path / 'fig'

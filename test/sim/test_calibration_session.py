@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from walkassist_ros.session.calibrate import CHECK_ROUTES, check_routes
 from walkassist_ros.control.calibration import calibrate, track_equations
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
+from walkassist_ros.session.calibrate import CHECK_ROUTES, check_routes
 from walkassist_ros.sim.calibration_session import CalibrationRoute, simulate_session
 from walkassist_ros.sim.odometry import OdometrySensors
 

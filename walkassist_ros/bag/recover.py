@@ -37,10 +37,10 @@ from typing import Any
 import yaml
 
 from .check import metadata_problems
-from .scan import FileScan, Problem, scan_file
 from .errors import BagError, ReaderError, WriterError
 from .metadata import dump_yaml, parse_metadata, qos_from_string, safe_load
 from .reader import format_ns
+from .scan import FileScan, Problem, scan_file
 from .storage_mcap import McapWriter
 from .writer import LIBRARY, Topic, bag_file_name, build_metadata, prepare_directory
 

@@ -3,7 +3,7 @@
 :class:`BusLink` owns one python-can bus (opened from :class:`~walkassist_ros.can.bus.BusParams`,
 or a ``can.BusABC`` handed in) and the protocol's backend on it, started by the subclass's
 :meth:`BusLink._start`: the DBC's :class:`~walkassist_ros.can.driver.WalkerBus`
-(:class:`~walkassist_ros.nodes.can_sources.CanLink`) or the CiA 402 master
+(:class:`~walkassist_ros.nodes.dbc_sources.CanLink`) or the CiA 402 master
 (:class:`~walkassist_ros.nodes.cia402_drive.Cia402Link`). A bus that cannot be opened (``can0``
 down, no remote server) is the fault ``bus/open`` (ERROR); the link retries every reopen period
 [s] of wall time and clears it once the bus is open. Fault reports are queued for the node
@@ -218,10 +218,10 @@ class BusReader:
 class DriveBackend(BusReader):
     """The wheel drives on the bus as wheel_drives uses them, whatever the protocol (``drives.protocol``).
 
-    A :class:`~walkassist_ros.nodes.sources.WheelDrive` (``read()`` a feedback pair,
+    A :class:`~walkassist_ros.nodes.source_interfaces.WheelDrive` (``read()`` a feedback pair,
     ``command()`` torques or the hold) with its command cycle [s] (the node's cyclic
     repeats), its link (faults, wake-ups) and counters. Subclasses open the link, set
-    ``cycle`` and say the effort: :class:`~walkassist_ros.nodes.can_sources.CanWheelDrive`
+    ``cycle`` and say the effort: :class:`~walkassist_ros.nodes.dbc_sources.CanWheelDrive`
     (DBC) and :class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive` (CiA 402).
     """
 

@@ -1,7 +1,7 @@
 """The CiA 402 drive backend of wheel_drives (``drives.protocol: cia402``): two CANopen drives as a WheelDrive.
 
 :class:`Cia402WheelDrive` is to :class:`~walkassist_ros.can.cia402.Cia402Master`
-what :class:`~walkassist_ros.nodes.can_sources.CanWheelDrive` is to the DBC's
+what :class:`~walkassist_ros.nodes.dbc_sources.CanWheelDrive` is to the DBC's
 :class:`~walkassist_ros.can.driver.WalkerBus`: both are a
 :class:`~walkassist_ros.nodes.bus_link.DriveBackend` on a
 :class:`~walkassist_ros.nodes.bus_link.BusLink`, so that wheel_drives's

@@ -11,11 +11,11 @@ again once valid samples come back.
 
 Device side (parameter ``source``): ``can`` (the default when no source object
 is handed to the constructor) reads the HandleForce frames of the walker's bus
-(:class:`~walkassist_ros.nodes.can_sources.CanForceSource`, bus from the ``bus.*``
+(:class:`~walkassist_ros.nodes.dbc_sources.CanForceSource`, bus from the ``bus.*``
 parameters or the ``bus`` constructor argument) and publishes each valid frame as
 it arrives (the timer then only watches for silence and services the bus faults,
 which go to /diagnostics as ``force_sensor: can/<source>``); ``external`` (the
-default when a :class:`~walkassist_ros.nodes.sources.ForceSource` is handed to the
+default when a :class:`~walkassist_ros.nodes.source_interfaces.ForceSource` is handed to the
 constructor, e.g. the mock hardware's in-process sensor) reads that source at ``rate``.
 """
 
@@ -32,11 +32,11 @@ from geometry_msgs.msg import WrenchStamped
 from walkassist_ros.can.protocol import FORCE
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.bus_params import bus_param_specs
-from walkassist_ros.nodes.can_sources import CanForceSource
 from walkassist_ros.nodes.checks import to_time_msg
+from walkassist_ros.nodes.dbc_sources import CanForceSource
 from walkassist_ros.nodes.params import ParamSpec
-from walkassist_ros.nodes.sensor_node import SensorNode
-from walkassist_ros.nodes.sources import ForceSource
+from walkassist_ros.nodes.sensor_base import SensorNode
+from walkassist_ros.nodes.source_interfaces import ForceSource
 from walkassist_ros.nodes.spin import run_node
 from walkassist_ros.sim.devices import ForceSample
 

@@ -12,12 +12,12 @@ sample for ``timeout`` s) or out of range, and OK again on recovery.
 
 Device side (parameter ``source``): ``can`` (the default when no source object
 is handed to the constructor) reads the SlopeSensor frames of the walker's bus
-(:class:`~walkassist_ros.nodes.can_sources.CanImuSource`: specific force only, so
+(:class:`~walkassist_ros.nodes.dbc_sources.CanImuSource`: specific force only, so
 angular_velocity_covariance[0] = -1; bus from the ``bus.*`` parameters or the
 ``bus`` constructor argument) and publishes each valid frame as it arrives (the
 timer then only watches for silence and services the bus faults, which go to
 /diagnostics as ``slope_sensor: can/<source>``); ``external`` (the default when an
-:class:`~walkassist_ros.nodes.sources.ImuSource` is handed to the constructor, e.g.
+:class:`~walkassist_ros.nodes.source_interfaces.ImuSource` is handed to the constructor, e.g.
 the mock hardware's in-process accelerometer) reads that source at ``rate``.
 """
 
@@ -34,11 +34,11 @@ from sensor_msgs.msg import Imu
 from walkassist_ros.can.protocol import SLOPE
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.bus_params import bus_param_specs
-from walkassist_ros.nodes.can_sources import CanImuSource
 from walkassist_ros.nodes.checks import to_time_msg
+from walkassist_ros.nodes.dbc_sources import CanImuSource
 from walkassist_ros.nodes.params import ParamSpec
-from walkassist_ros.nodes.sensor_node import SensorNode
-from walkassist_ros.nodes.sources import ImuSource
+from walkassist_ros.nodes.sensor_base import SensorNode
+from walkassist_ros.nodes.source_interfaces import ImuSource
 from walkassist_ros.nodes.spin import run_node
 from walkassist_ros.sim.devices import ImuSample
 

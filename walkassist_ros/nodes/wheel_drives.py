@@ -20,10 +20,10 @@ Contract:
   per command cycle.
 
 Device side (parameter ``source``): ``can`` (default without a drive object): the two drives on
-the bus (:class:`~walkassist_ros.nodes.can_sources.CanWheelDrive`, ``bus.*``), or with
+the bus (:class:`~walkassist_ros.nodes.dbc_sources.CanWheelDrive`, ``bus.*``), or with
 ``drives.protocol: cia402`` CANopen CiA 402 drives
 (:class:`~walkassist_ros.nodes.cia402_drive.Cia402WheelDrive`, ``drives.*``); ``external``: a
-:class:`~walkassist_ros.nodes.sources.WheelDrive` handed in (the mock's in-process drives).
+:class:`~walkassist_ros.nodes.source_interfaces.WheelDrive` handed in (the mock's in-process drives).
 
 Timing, supervision, the safe state and the fault table: docs/can.md, "wheel_drives: the torque
 path" and "CiA 402 drives"; parameters: docs/nodes.md, "wheel_drives".
@@ -49,14 +49,14 @@ from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.bus_attachment import CanAttachment, close_device_side
 from walkassist_ros.nodes.bus_link import DriveBackend
 from walkassist_ros.nodes.bus_params import bus_param_specs, can_settings
-from walkassist_ros.nodes.can_sources import CanWheelDrive, command_cycle
 from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg
 from walkassist_ros.nodes.cia402_drive import Cia402WheelDrive, cia402_config, drives_param_specs
+from walkassist_ros.nodes.dbc_sources import CanWheelDrive, command_cycle
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
 from walkassist_ros.nodes.governor import GOVERNOR_ROBOT_SPECS, GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.params import ParamSpec, declare_parameters, install_validator
-from walkassist_ros.nodes.sensor_node import SampleGate
-from walkassist_ros.nodes.sources import WheelDrive
+from walkassist_ros.nodes.sensor_base import SampleGate
+from walkassist_ros.nodes.source_interfaces import WheelDrive
 from walkassist_ros.nodes.spin import run_node
 from walkassist_ros.nodes.wheel_messages import TorqueRequest, joint_state_message, parse_torque_command
 from walkassist_ros.sim.devices import WheelSample

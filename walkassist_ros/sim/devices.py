@@ -73,7 +73,7 @@ class Slot:
 
 
 class SlotDrive:
-    """The wheel drives as a :class:`~walkassist_ros.nodes.sources.WheelDrive`: feedback from a slot, commands on."""
+    """The wheel drives as a :class:`~walkassist_ros.nodes.source_interfaces.WheelDrive`: feedback from a slot."""
 
     def __init__(self, slot: Slot, apply: Callable[[float, float, bool], None]) -> None:
         """``slot``: the drives' feedback; ``apply(tau_r, tau_l, hold)``: a command [N m] to the walker."""

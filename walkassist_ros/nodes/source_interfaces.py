@@ -18,7 +18,7 @@ anything reaches a topic.
 
 The sources are the mock hardware's simulated devices (``MockHardware.force_source()``
 etc., parameter ``interface: devices``) or those that decode bus frames
-(:mod:`walkassist_ros.nodes.can_sources`); the topic side is the same for both.
+(:mod:`walkassist_ros.nodes.dbc_sources`); the topic side is the same for both.
 No rclpy here.
 """
 
