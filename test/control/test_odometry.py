@@ -550,3 +550,26 @@ def test_a_wrong_radius_lies_within_three_sigma_of_its_uncertainty() -> None:
         error = 0.3 * 30.0 - odo.x  # the wheels under-read a larger wheel's distance
         assert error > 0.4
         assert (error <= 3.0 * math.sqrt(odo.P[0, 0])) is inside
+
+
+def test_new_parameters_reach_the_per_sample_constants() -> None:
+    """Parameters set by configure (or assigned) give the same walk, bit for bit, as an odometry built with them."""
+    walk = true_walk(walking, s_path, 4.0, SigmoidSlope())
+    gyro = walk.omega + 2e-4
+    changed = replace(PARAMS, heading_noise=0.05, position_noise=0.03, gyro_noise=2e-3, gyro_bias_walk=1e-4,
+                      turn_rate_stddev=0.05, resolution=4 * RES)
+    built = feed(walk, changed, SigmoidSlope(), counts=1024, gyro=gyro)
+    for how in ('configure', 'assign'):
+        x0, y0, th0 = walk.pose[0]
+        odo = WheelGyroOdometry(PARAMS, SigmoidSlope(), x0, y0, th0)
+        if how == 'configure':
+            odo.configure(changed)
+        else:
+            odo.params = changed
+        phi = np.floor(walk.phi / (2 * math.pi) * 1024) * (2 * math.pi / 1024)
+        speed = np.vstack([walk.w[:1], np.diff(phi, axis=0) / DT])
+        for k in range(len(walk.t)):
+            odo.add_gyro(walk.t[k], float(gyro[k]))
+            odo.update(walk.t[k], tuple(phi[k]), tuple(speed[k]))
+        assert (odo.x, odo.y, odo.theta, odo.omega) == (built.x, built.y, built.theta, built.omega), how
+        assert np.array_equal(odo.P, built.P), how

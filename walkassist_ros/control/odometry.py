@@ -265,7 +265,7 @@ def motion(state: Sequence[float], ds: float, dth_w: float, g_inc: float | None,
     not wrapped), F = d(new state)/d(state) (4x4) and G = d(new state)/d(ds, dth) (4x2), the
     derivatives of cos(alpha(y)) included: c'(y) = -z' z'' c^3.
     """
-    x, y, theta, bias = (float(v) for v in state)
+    x, y, theta, bias = float(state[0]), float(state[1]), float(state[2]), float(state[3])
     if g_inc is None:
         g, dg_db = dth_w, 0.0
     else:
@@ -286,14 +286,15 @@ def motion(state: Sequence[float], ds: float, dth_w: float, g_inc: float | None,
     dym_dthm = 0.5 * ds * c_th * c0
     dx_dthm = -ds * s_th
     dy_dthm = ds * c_th * cm + ds * s_th * dcm * dym_dthm
-    f = np.eye(4)
-    f[1, 1] = 1.0 + ds * s_th * dcm * dym_dy
-    f[0, 2], f[1, 2] = dx_dthm, dy_dthm
-    f[0, 3], f[1, 3], f[2, 3] = 0.5 * ddth_db * dx_dthm, 0.5 * ddth_db * dy_dthm, ddth_db
-    gm = np.zeros((4, 2))
-    gm[0, 0] = c_th
-    gm[1, 0] = s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0
-    gm[0, 1], gm[1, 1], gm[2, 1] = 0.5 * dx_dthm, 0.5 * dy_dthm, 1.0
+    # built from flat tuples (one numpy call each, the same values as filling an identity / zeros)
+    f = np.array((1.0, 0.0, dx_dthm, 0.5 * ddth_db * dx_dthm,
+                  0.0, 1.0 + ds * s_th * dcm * dym_dy, dy_dthm, 0.5 * ddth_db * dy_dthm,
+                  0.0, 0.0, 1.0, ddth_db,
+                  0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
+    gm = np.array((c_th, 0.5 * dx_dthm,
+                   s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0, 0.5 * dy_dthm,
+                   0.0, 1.0,
+                   0.0, 0.0)).reshape(4, 2)
     return new, f, gm
 
 
@@ -312,7 +313,7 @@ class WheelGyroOdometry:
     def __init__(self, params: OdometryParams, terrain: Terrain, x: float = 0.0, y: float = 0.0,
                  theta: float = 0.0) -> None:
         """Start at rest at (x [m], y [m], theta [rad]) on ``terrain`` (z and the slope come from it)."""
-        self.params = params
+        self.params = params  # (the property: also the per-sample constants of the parameters)
         self.terrain = terrain
         self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
         self.z = terrain.eval_scalar(self.y)[0]
@@ -351,6 +352,23 @@ class WheelGyroOdometry:
         self.zupt_refused = 0
 
     # -- set-up -------------------------------------------------------------------------------------
+
+    @property
+    def params(self) -> OdometryParams:
+        """The parameters in use (set: also the squares and constants the equations use at every sample)."""
+        return self._params
+
+    @params.setter
+    def params(self, params: OdometryParams) -> None:
+        self._params = params
+        r, b = params.wheel_radius, params.half_track
+        #: V_q of (O5) [rad^2] and the squared noises of (O5), (O8), (O11), each as the equations write it.
+        self._v_q = (r * params.resolution) ** 2 / (12.0 * b * b)
+        self._heading_var = params.heading_noise ** 2
+        self._position_var = params.position_noise ** 2
+        self._gyro_var = params.gyro_noise ** 2
+        self._bias_walk_var = params.gyro_bias_walk ** 2
+        self._turn_rate_var = params.turn_rate_stddev ** 2
 
     def configure(self, params: OdometryParams, terrain: Terrain | None = None) -> None:
         """New parameters (and terrain) from now on; the pose, its covariance and the bias stay.
@@ -405,7 +423,7 @@ class WheelGyroOdometry:
         Returns whether the pose moved on (False for the first sample, a sample not newer than the
         last, and a skipped gap, O2); the speeds, positions and stamp are taken in every case.
         """
-        p = self.params
+        p = self._params
         w_r, w_l = float(speeds[0]), float(speeds[1])
         phi = (float(positions[0]), float(positions[1])) if positions is not None and len(positions) >= 2 else None
         if phi is not None and not (math.isfinite(phi[0]) and math.isfinite(phi[1])):
@@ -440,7 +458,7 @@ class WheelGyroOdometry:
     def _increments(self, dt: float, phi: tuple[float, float] | None,
                     w: tuple[float, float]) -> tuple[float, float, bool] | None:
         """(dphi_r, dphi_l) [rad] of the interval by (O1)-(O2) and whether the counts stood, or None to skip it."""
-        p = self.params
+        p = self._params
         prev, w0 = self._phi, self.wheel_speeds
         hat, unwrapped = self._phi_hat, self._phi_u
         if dt > p.max_gap:
@@ -460,49 +478,89 @@ class WheelGyroOdometry:
             if phi is not None:  # positions (again): the sub-count estimate starts from them
                 unwrapped[:] = hat[:] = phi
             return pred[0], pred[1], phi is None
-        out = []
-        still = True
-        for i in (0, 1):
-            d = phi[i] - prev[i]
-            d -= _TWO_PI * round((d - pred[i]) / _TWO_PI)
-            still = still and abs(d) <= 0.5 * p.resolution
-            allowed = max(abs(w[i]), abs(w0[i])) * (0.5 * dt + p.stamp_slack) + p.position_tolerance
-            if abs(d - pred[i]) > allowed:
-                self.jumps += 1
-                self.speed_intervals += 1
-                hat[i] += pred[i]
-                unwrapped[i] = hat[i]  # the encoder's new origin: go on from the speeds' estimate
-                out.append(pred[i])
-                continue
-            unwrapped[i] += d
-            new = min(max(hat[i] + pred[i], unwrapped[i] - p.resolution), unwrapped[i] + p.resolution)
-            out.append(new - hat[i])
-            hat[i] = new
-        return out[0], out[1], still
+        # (O1) unwrapped increments, (O2) plausibility, the sub-count estimate: one wheel at a time
+        slack = 0.5 * dt + p.stamp_slack
+        half = 0.5 * p.resolution
+        d_r = phi[0] - prev[0]
+        turns = round((d_r - pred[0]) / _TWO_PI)
+        if turns:
+            d_r -= _TWO_PI * turns
+        d_l = phi[1] - prev[1]
+        turns = round((d_l - pred[1]) / _TWO_PI)
+        if turns:
+            d_l -= _TWO_PI * turns
+        still = abs(d_r) <= half and abs(d_l) <= half
+        a, b = abs(w[0]), abs(w0[0])
+        inc_r = self._wheel_increment(0, d_r, pred[0], (b if b > a else a) * slack + p.position_tolerance)
+        a, b = abs(w[1]), abs(w0[1])
+        inc_l = self._wheel_increment(1, d_l, pred[1], (b if b > a else a) * slack + p.position_tolerance)
+        return inc_r, inc_l, still
+
+    def _wheel_increment(self, i: int, d: float, pred: float, allowed: float) -> float:
+        """(O1)-(O2) of wheel ``i``: the increment [rad] of phi_hat_i from the unwrapped change ``d`` [rad].
+
+        ``pred`` [rad] is the speeds' trapezoid, ``allowed`` [rad] the plausibility bound of (O2).
+        """
+        hat, unwrapped = self._phi_hat, self._phi_u
+        if abs(d - pred) > allowed:
+            self.jumps += 1
+            self.speed_intervals += 1
+            hat[i] += pred
+            unwrapped[i] = hat[i]  # the encoder's new origin: go on from the speeds' estimate
+            return pred
+        u = unwrapped[i] + d
+        unwrapped[i] = u
+        res = self._params.resolution
+        old = hat[i]
+        # clamp(phi_hat + dphibar, u - delta, u + delta), as min(max(..., lo), hi)
+        new = old + pred
+        low = u - res
+        if low > new:
+            new = low
+        high = u + res
+        if high < new:
+            new = high
+        hat[i] = new
+        return new - old
 
     def _gamma(self, t: float) -> float | None:
         """Gam(t) [rad] if the gyro is usable at t (fresh, its segment begun), else None."""
         g = self._gyro
-        latest = g.latest()
-        if not self.params.use_gyro or latest is None or t - latest[0] > self.params.gyro_max_age:
+        samples = g.samples
+        p = self._params
+        if not (p.use_gyro and samples):
             return None
+        t_n, w_n, gam_n = samples[-1]
+        if t - t_n > p.gyro_max_age:
+            return None
+        if t >= t_n:
+            return gam_n + w_n * (t - t_n)  # held after the newest: _Gyro.integral's first case
         return g.integral(t)
 
     def _step(self, t: float, dt: float, d_r: float, d_l: float, w: tuple[float, float], *, still: bool) -> None:
-        p = self.params
+        """One interval of (O3)-(O10) [s, rad]: the pose, its covariance, the disagreement window.
+
+        Every sample runs this: the parameters' squares come from :attr:`params` (computed once),
+        the one-element reads of P are made once, and the arithmetic is that of the equations in
+        their order (the same floats as evaluating them as written).
+        """
+        p = self._params
         r, b = p.wheel_radius, p.half_track
         ds = 0.5 * r * (d_r + d_l)
         dth_w = 0.5 * r * (d_r - d_l) / b
         # (O4): the gyro over (t_{k-1}, t_k], if its segment covers it
+        gyro = self._gyro
+        segment = gyro.segment
         gam = self._gamma(t)
         g_inc: float | None = None
-        if (gam is not None and self._gam_prev is not None and self._gam_segment == self._gyro.segment
-                and self._gyro.start <= self.stamp + 1e-9):
+        if (gam is not None and self._gam_prev is not None and self._gam_segment == segment
+                and gyro.start <= self.stamp + 1e-9):
             g_inc = gam - self._gam_prev
-        self._gam_prev, self._gam_segment = gam, self._gyro.segment
-        res = p.resolution
-        standing = (still and max(abs(w[0]), abs(w[1])) < p.standstill_speed
-                    and max(abs(self.wheel_speeds[0]), abs(self.wheel_speeds[1])) < p.standstill_speed)
+        self._gam_prev, self._gam_segment = gam, segment
+        still_speed = p.standstill_speed
+        w0 = self.wheel_speeds
+        standing = (still and max(abs(w[0]), abs(w[1])) < still_speed
+                    and max(abs(w0[0]), abs(w0[1])) < still_speed)
         if not standing:
             self._still_since = math.inf
         elif self._still_since == math.inf:
@@ -510,14 +568,15 @@ class WheelGyroOdometry:
         # a wheel slower than a count per sample reads still: only a standstill that lasts is one
         standstill = standing and t - self._still_since >= p.standstill_time - 1e-9
         # (O5)
-        v_q = (r * res) ** 2 / (12.0 * b * b)
-        v_w = p.heading_noise ** 2 * abs(ds) + (p.track_stddev * dth_w) ** 2 + v_q
-        sg2 = p.gyro_noise ** 2
+        v_q = self._v_q
+        v_w = self._heading_var * abs(ds) + (p.track_stddev * dth_w) ** 2 + v_q
+        sg2 = self._gyro_var
+        P = self.P
         if g_inc is None:
             k_gain, g = 1.0, dth_w
         else:
             g = g_inc - self.bias * dt
-            v_g = sg2 * dt + self.P[3, 3] * dt * dt
+            v_g = sg2 * dt + float(P[3, 3]) * dt * dt
             k_gain = 1.0 if standstill else (v_g / (v_g + v_w) if v_g + v_w > 0.0 else 0.5)
             # (O10): the disagreement window
             decay = math.exp(-dt / p.disagreement_window)
@@ -527,16 +586,17 @@ class WheelGyroOdometry:
         self._gain = k_gain
         self._gyro_used = g_inc is not None
         # (O6), (O7) and the Jacobians of (O8)
+        terrain = self.terrain
         (x, y, theta, _), f, gm = motion((self.x, self.y, self.theta, self.bias), ds, dth_w, g_inc, dt, k_gain,
-                                         self.terrain)
+                                         terrain)
         self.x, self.y = x, y
         self.theta = math.remainder(theta, _TWO_PI)
-        self.z = self.terrain.eval_scalar(self.y)[0]
+        self.z = terrain.eval_scalar(y)[0]
         self.distance += abs(ds)
         v_th = ((1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q)
                 + (self._excess() * p.disagreement_window * dt if g_inc is not None else 0.0))
-        noise = np.array([p.position_noise ** 2 * abs(ds), v_th])
-        if self.P.shape[0] == 6:  # (O12): the consider states e_r, e_b
+        noise = np.array((self._position_var * abs(ds), v_th))
+        if P.shape[0] == 6:  # (O12): the consider states e_r, e_b
             f6 = np.eye(6)
             f6[:4, :4] = f
             f6[:4, 4] = gm[:, 0] * (ds / r) + gm[:, 1] * (k_gain * dth_w / r)
@@ -544,8 +604,9 @@ class WheelGyroOdometry:
             g6 = np.zeros((6, 2))
             g6[:4] = gm
             f, gm = f6, g6
-        pm = f @ self.P @ f.T + (gm * noise) @ gm.T
-        pm[3, 3] += p.gyro_bias_walk ** 2 * dt
+        # F P F^T + G diag(V_s, V_th) G^T (.dot: the same products as @, with less dispatch)
+        pm = f.dot(P).dot(f.T) + (gm * noise).dot(gm.T)
+        pm[3, 3] += self._bias_walk_var * dt
         self.P = pm
         if standstill and g_inc is not None:
             self._zero_velocity_update(g_inc / dt, sg2 / dt)
@@ -553,32 +614,34 @@ class WheelGyroOdometry:
     def _zero_velocity_update(self, z: float, var: float) -> None:
         """(O9): the gyro's reading z [rad/s] at a standstill measures its bias (variance var [(rad/s)^2])."""
         pm = self.P
-        s = pm[3, 3] + var
+        s = float(pm[3, 3]) + var
         innovation = z - self.bias
         if not s > 0.0 or innovation * innovation > _GATE * _GATE * s:
             self.zupt_refused += s > 0.0  # beyond 3 sigma: not standing after all, or a gyro glitch
             return
         k = pm[:, 3] / s
-        self.x += k[0] * innovation
-        self.y += k[1] * innovation
-        self.theta = math.remainder(self.theta + k[2] * innovation, _TWO_PI)
-        self.bias += k[3] * innovation
+        k_x, k_y, k_th, k_b = k[:4].tolist()  # floats: the pose and the bias stay Python floats
+        self.x += k_x * innovation
+        self.y += k_y * innovation
+        self.theta = math.remainder(self.theta + k_th * innovation, _TWO_PI)
+        self.bias += k_b * innovation
         pm = pm - np.outer(k, pm[3, :])
         self.P = 0.5 * (pm + pm.T)
 
     def _set_rates(self, t: float, dt: float, w_r: float, w_l: float) -> None:
         """(O11): v [m/s] and omega [rad/s] of the sample, and omega's variance."""
-        p = self.params
+        p = self._params
         r, b = p.wheel_radius, p.half_track
         self.v = 0.5 * r * (w_r + w_l)
         omega_w = 0.5 * r * (w_r - w_l) / b
-        var_w = p.turn_rate_stddev ** 2
-        latest = self._gyro.latest()
+        var_w = self._turn_rate_var
+        samples = self._gyro.samples
+        latest = samples[-1] if samples else None
         if latest is None or not p.use_gyro or t - latest[0] > p.gyro_max_age:
             self.omega, self._var_omega = omega_w, var_w
             return
         interval = dt if math.isfinite(dt) and dt > 0.0 else 0.005
-        var_g = p.gyro_noise ** 2 / interval + self.P[3, 3]
+        var_g = self._gyro_var / interval + float(self.P[3, 3])
         omega_g = latest[1] - self.bias
         if var_w + var_g <= 0.0:
             self.omega, self._var_omega = 0.5 * (omega_w + omega_g), 0.0
