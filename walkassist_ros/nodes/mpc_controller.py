@@ -169,6 +169,8 @@ _ODOM_FLOOR = 1e-6
 _SPEED_SLACK = 0.5
 #: Actions whose brake engages the holding brake as soon as the walker stands.
 _HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID, Action.STALLED})
+#: The wheel names wheel_states carries first (topics.WHEEL_NAMES), for the per-sample check.
+_WHEEL_0, _WHEEL_1 = topics.WHEEL_NAMES[:2]
 #: The progress monitor's levels as diagnostic levels.
 _PROGRESS_LEVELS = {Level.OK: OK, Level.WARN: WARN, Level.ERROR: ERROR}
 
@@ -720,34 +722,37 @@ class MpcController(Node):
 
     def _on_wheel_states(self, msg: JointState) -> None:
         now = now_sec(self)
-        stamp = to_sec(msg.header.stamp)
-        reason = self._check_wheels(msg, now)
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        reason = self._check_wheels(msg, now, stamp)
         with self._lock:
             self._last_wheel_rx = now
-            if reason is None and stamp <= self._odom.stamp:
+            o = self._odom
+            if reason is None and stamp <= o.stamp:
                 # delayed / reordered sample: no odometry update, answer with the current (newest) state
                 self.diagnostics.set('wheel_order', WARN, 'sample not newer than the last one: dropped',
-                                     {'stamp': stamp, 'last': self._odom.stamp})
+                                     {'stamp': stamp, 'last': o.stamp})
                 self._order_warned = True
-                self._command(self._odom.stamp, msg.header.stamp, self._odom.wheel_speeds,
-                              fault=not self._imu_ok)
+                self._command(o.stamp, header_stamp, o.wheel_speeds, fault=not self._imu_ok)
                 return
             if reason is None:
-                reason = self._implausible(msg, stamp)
+                velocity = msg.velocity
+                w_r, w_l = velocity[0], velocity[1]
+                reason = self._implausible(w_r, w_l, stamp)
             if reason is not None:
                 # refused: never decides a torque; the fault brake acts on the last valid speeds
                 self._wheel_fault(reason, now)
-                self._command(now, msg.header.stamp, self._odom.wheel_speeds, fault=True)
+                self._command(now, header_stamp, o.wheel_speeds, fault=True)
                 return
-            w_r, w_l = msg.velocity[0], msg.velocity[1]
-            positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else None
+            position = msg.position
+            positions = (position[0], position[1]) if len(position) >= 2 else None
             if self._resume is not None and positions is not None:
                 self._try_resume(positions)
-            v_prev, t_prev = self._odom.v, self._odom.stamp
-            self._odom.update(stamp, positions, (w_r, w_l))
+            v_prev, t_prev = o.v, o.stamp
+            o.update(stamp, positions, (w_r, w_l))
             dt = stamp - t_prev
             known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
-            self._acc = (self._odom.v - v_prev) / dt if known else None
+            self._acc = (o.v - v_prev) / dt if known else None
             self._load_sample(stamp, msg)
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
@@ -760,7 +765,7 @@ class MpcController(Node):
             due = stamp >= self._next_step - 1e-9
             if due and not self._async_step:
                 self._step(stamp)
-            self._command(stamp, msg.header.stamp, (w_r, w_l), fault=not self._imu_ok)
+            self._command(stamp, header_stamp, (w_r, w_l), fault=not self._imu_ok)
             if due and self._async_step:
                 # off the latency path: snapshot the slot's measurement, step in the guidance callback
                 self._due = self._measurement(stamp)
@@ -768,32 +773,51 @@ class MpcController(Node):
                 self._step_timer.reset()
             self._samples += 1
             if self._samples % self._odom_every == 0:
-                self._publish_odom(msg.header.stamp)
-            self._flush_step()
+                self._publish_odom(header_stamp)
+            if self._unpublished is not None:
+                self._flush_step()
 
-    def _check_wheels(self, msg: JointState, now: float) -> str | None:
-        if len(msg.velocity) < 2:
-            return f'wheel_states: {len(msg.velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
-        if msg.name and list(msg.name[:2]) != list(topics.WHEEL_NAMES):
-            return f'wheel_states: names {list(msg.name)}, expected {list(topics.WHEEL_NAMES)}'
-        reason = check_finite('wheel_states velocity', msg.velocity[:2])
-        if reason is None and len(msg.position) >= 2:
-            reason = check_finite('wheel_states position', msg.position[:2])
+    def _check_wheels(self, msg: JointState, now: float, stamp: float) -> str | None:
+        """None if the sample is usable (two wheels, finite, in range, fresh at ``now`` [s]), else why.
+
+        ``stamp`` [s] is the header stamp's ``to_sec``. A good sample passes the plain
+        comparisons below; anything else gets its reason from the generic checks.
+        """
+        velocity = msg.velocity
+        if len(velocity) < 2:
+            return f'wheel_states: {len(velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
+        names = msg.name
+        if names and (len(names) < 2 or names[0] != _WHEEL_0 or names[1] != _WHEEL_1):
+            return f'wheel_states: names {list(names)}, expected {list(topics.WHEEL_NAMES)}'
+        w_r, w_l = velocity[0], velocity[1]
+        position = msg.position
+        header_stamp = msg.header.stamp
+        age = now - stamp
+        if (math.isfinite(w_r) and math.isfinite(w_l)
+                and (len(position) < 2 or (math.isfinite(position[0]) and math.isfinite(position[1])))
+                and abs(w_r) <= self._max_wheel_speed and abs(w_l) <= self._max_wheel_speed
+                and (header_stamp.sec != 0 or header_stamp.nanosec != 0)
+                and -self._max_future <= age <= self._max_age_wheel):
+            return None
+        reason = check_finite('wheel_states velocity', velocity[:2])
+        if reason is None and len(position) >= 2:
+            reason = check_finite('wheel_states position', position[:2])
         if reason is None:
-            fastest = max(abs(msg.velocity[0]), abs(msg.velocity[1]))
+            fastest = max(abs(w_r), abs(w_l))
             if fastest > self._max_wheel_speed:
                 reason = f'wheel_states: wheel speed beyond {self._max_wheel_speed:.6g} rad/s'
         if reason is None:
-            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel, self._max_future)
+            reason = check_fresh('wheel_states', header_stamp, now, self._max_age_wheel, self._max_future)
         return reason
 
-    def _implausible(self, msg: JointState, stamp: float) -> str | None:
+    def _implausible(self, w_r: float, w_l: float, stamp: float) -> str | None:
         """A speed change faster than limits.max_wheel_accel since the last accepted sample, or None."""
         o = self._odom
         dt = stamp - o.stamp
         if not math.isfinite(dt) or dt <= 0.0:
             return None
-        jump = max(abs(msg.velocity[0] - o.wheel_speeds[0]), abs(msg.velocity[1] - o.wheel_speeds[1]))
+        last = o.wheel_speeds
+        jump = max(abs(w_r - last[0]), abs(w_l - last[1]))
         if jump > self._max_wheel_accel * dt + _SPEED_SLACK:
             return f'wheel_states: implausible speed change (faster than {self._max_wheel_accel:.6g} rad/s^2)'
         return None
@@ -895,20 +919,23 @@ class MpcController(Node):
         """torque_law with the gains at ``t`` and publish wheel_torque_cmd (stamped like the sample)."""
         g = self._config.guidance
         o = self._odom
-        ramp = self._update_ramp(t, fault or not self._wheel_ok)
-        if fault or not self._wheel_ok:
+        v = o.v
+        faulted = fault or not self._wheel_ok
+        ramp = self._update_ramp(t, faulted)
+        standing = abs(v) < g.standstill_speed
+        if faulted:
             k_r = k_l = self._fault_gain
-            hold = (not self._wheel_ok) or abs(o.v) < g.standstill_speed
+            hold = (not self._wheel_ok) or standing
         else:
-            k_r, k_l = self._schedule.gains(t)
-            hold = self._schedule.hold or (self._hold_at_rest and abs(o.v) < g.standstill_speed)
-        if (not hold and self._held and self._config.mode is Mode.ACTIVE and ramp < 1.0
-                and abs(o.v) < g.standstill_speed):
+            schedule = self._schedule
+            k_r, k_l = schedule.gains(t)
+            hold = schedule.hold or (self._hold_at_rest and standing)
+        if not hold and self._held and ramp < 1.0 and standing and self._config.mode is Mode.ACTIVE:
             hold = True  # the gravity compensation is not back yet: the brake lets go only once it is
-        if abs(o.v) > self._speed_limit:
+        if abs(v) > self._speed_limit:
             k_r, k_l = max(k_r, self._fault_gain), max(k_l, self._fault_gain)
             if not self._fault_flag:
-                self.diagnostics.set('speed', WARN, f'speed {o.v:.3f} m/s above the limit {self._speed_limit:.3f} '
+                self.diagnostics.set('speed', WARN, f'speed {v:.3f} m/s above the limit {self._speed_limit:.3f} '
                                                     'm/s: braking')
                 self._fault_flag = True
         elif self._fault_flag:
@@ -916,19 +943,23 @@ class MpcController(Node):
             self._fault_flag = False
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
         # the ramp scales the active torque (1/2) m g r sin(theta) sin(alpha) through sin(alpha)
-        alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
+        sin_eff = ramp * math.sin(alpha)
+        sin_eff = sin_eff if sin_eff < 1.0 else 1.0  # max(-1, min(1, .)), NaN to 1 as min() does
+        alpha_eff = math.asin(sin_eff if sin_eff > -1.0 else -1.0)
         cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._robot,
                          self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
-        if not (math.isfinite(cmd.tau_r) and math.isfinite(cmd.tau_l)):
+        tau_r, tau_l = cmd.tau_r, cmd.tau_l
+        if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
             # a bug or an input no check caught: never a non-finite torque, brake and hold instead
             self.diagnostics.set('command', ERROR, 'non-finite torque computed: zero torque and hold instead',
                                  {'gains': f'{k_r!r}, {k_l!r}'})
             self._schedule = GainSchedule(brake=self._fault_gain, hold=True)
             cmd = TorqueCommand(0.0, 0.0, True)
+            tau_r = tau_l = 0.0
         msg = self._cmd_msg
         msg.header.stamp = stamp_msg
-        msg.effort = [cmd.tau_r, cmd.tau_l]
-        msg.position = [float(o.positions[0]), float(o.positions[1])] if cmd.hold else []
+        msg.effort = (tau_r, tau_l)
+        msg.position = (float(o.positions[0]), float(o.positions[1])) if cmd.hold else ()
         self._torque_pub.publish(msg)
         self.last_command = cmd
         self._held = cmd.hold

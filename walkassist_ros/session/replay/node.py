@@ -23,6 +23,8 @@ from walkassist_ros.session.replay.compare import COMPARED
 from walkassist_ros.session.replay.errors import ReplayError
 
 _COUNTER = itertools.count()
+#: A due time [ns] beyond any session: no ROS-clock timer armed.
+_NEVER = 1 << 63
 
 #: Inputs of the controller, in the order they are handed over within one instant (after /clock).
 INPUTS: tuple[str, ...] = ('waypoints', 'user_force', 'imu', 'wheel_states')
@@ -50,14 +52,13 @@ class ControllerSession:
         import rclpy
         from rclpy.clock import ClockType
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.logging import LoggingSeverity
         from rclpy.parameter import Parameter
-        from rclpy.time import Time
 
         from walkassist_ros.nodes.mpc_controller import MpcController
 
         self.ns = f'/walkassist_replay_{os.getpid()}_{next(_COUNTER)}'
-        self._time = Time
         self.transport = transport
         self.timeout = timeout
         self.context = rclpy.Context()
@@ -80,6 +81,8 @@ class ControllerSession:
             self._freeze_step_budget()
             self.clock: Any = self.node.get_clock()
             self._ros_time = ClockType.ROS_TIME
+            self._clock_handle = self.clock.handle
+            self._time_point = rclpy_implementation.rcl_time_point_t
             self.now_ns = self.clock.now().nanoseconds
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
@@ -111,7 +114,6 @@ class ControllerSession:
                 msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
                 raise ReplayError(msg)
             self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
-            self.timers = [t for t in self.node.timers if t.clock.clock_type == self._ros_time]
             # direct transport: the node's timers run without the executor's wait set (same order)
             # (QoS event handlers of its publishers and subscriptions never fire without DDS peers)
             from rclpy.event_handler import EventHandler
@@ -120,6 +122,7 @@ class ControllerSession:
             others = [*node.guards, *node.services, *node.clients,
                       *(w for w in node.waitables if not isinstance(w, EventHandler))]
             self._timer_list = list(node.timers)  # node.timers is a generator over the node's list
+            self._watch_timers()
             self.direct_timers = (transport == 'direct' and not others
                                   and not any(inspect.iscoroutinefunction(t.callback) for t in node.timers))
             if transport == 'topics':
@@ -214,6 +217,30 @@ class ControllerSession:
             if handler.exception() is not None:
                 raise handler.exception()
 
+    def _watch_timers(self) -> None:
+        """The node's timers by clock, and the ROS-clock ones watched: a reset or cancel makes :attr:`_ros_due` stale.
+
+        A ROS-clock timer falls due only when the node clock reaches its next call or when it is
+        reset (a cancelled one never), so the time of the earliest (``_ros_due``, ns) tells when
+        one can be ready; the others (the steady-clock step timer, armed by a reset) are asked
+        at every instant.
+        """
+        self.timers = [t for t in self._timer_list if t.clock.clock_type == self._ros_time]
+        self._other_timers = [t.handle for t in self._timer_list if t.clock.clock_type != self._ros_time]
+        self._ros_due: int | None = None
+        for tm in self.timers:
+            if getattr(tm, '_replay_watched', False):
+                continue
+            for name in ('reset', 'cancel'):
+                tm.__dict__[name] = self._stale_after(getattr(tm, name))
+            tm._replay_watched = True  # type: ignore[attr-defined]
+
+    def _stale_after(self, method: Callable[..., Any]) -> Callable[..., Any]:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            self._ros_due = None
+            return method(*args, **kwargs)
+        return call
+
     def _run_timers(self) -> None:
         """What the executor does with ready timers, without building a wait set for each round.
 
@@ -221,19 +248,33 @@ class ControllerSession:
         run them in the node's order, skipping one that an earlier callback cancelled
         (``is_timer_ready`` checked again), ``call_timer`` before its callback; then look
         again, until none is ready. Only for a node whose entities are subscriptions (fed
-        directly) and timers with plain callbacks (``direct_timers``).
+        directly) and timers with plain callbacks (``direct_timers``). Before the node clock
+        reaches the earliest ROS-clock timer's next call, only the other timers are asked
+        (see :meth:`_watch_timers`).
         """
+        due = self._ros_due
+        if due is None:
+            due = self._ros_due = self._next_due() or _NEVER
+        if self.now_ns < due and not any(h.is_timer_ready() for h in self._other_timers):
+            return
         timers = self._timer_list
         for _ in range(100_000):
             ready = [tm for tm in timers if tm.handle.is_timer_ready()]
             if not ready:
                 return
+            self._ros_due = None  # callbacks run: the next calls move on (or a timer was reset)
             for tm in ready:
                 if tm.handle.is_timer_ready():
                     tm.handle.call_timer()
                     tm.callback()
         msg = "the controller's timers stay ready: a timer of period 0 that is never cancelled?"
         raise ReplayError(msg)
+
+    def _set_clock(self, t_ns: int) -> None:
+        """The node clock's ROS time override to ``t_ns`` (``ROSClock.set_ros_time_override`` without a Time)."""
+        handle = self._clock_handle
+        with handle:
+            handle.set_ros_time_override(self._time_point(t_ns, self._ros_time))
 
     def _next_due(self) -> int | None:
         """Node-clock time [ns] at which the next ROS-clock timer falls due (None: none armed)."""
@@ -271,7 +312,7 @@ class ControllerSession:
         else:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
-                self.clock.set_ros_time_override(self._time(nanoseconds=t_ns, clock_type=self._ros_time))
+                self._set_clock(t_ns)
             subs, decode = self.subs, self.decode
             for rel, m in messages:
                 subs[rel].callback(decode(rel, m))
@@ -315,6 +356,7 @@ class ControllerSession:
         result = self.node.set_parameters([Parameter(name, value=value)])
         self._freeze_step_budget()  # a parameter change may have made a new Guidance
         self._timer_list = list(self.node.timers)  # a parameter callback may have made a timer
+        self._watch_timers()  # (and changed a period)
         if result and not result[0].successful:
             msg = f'recorded parameter change {name} = {value!r} refused by the controller: {result[0].reason}'
             raise ReplayError(msg)
