@@ -36,7 +36,6 @@ PENDING = {
     'walkassist_ros/sim/walk.py:run_walk',
     'walkassist_ros/cli/commands.py:build_parser',
     'walkassist_ros/bench/can.py:bench_can_latency',
-    'walkassist_ros/session/replay/loop.py:run_loop',
     'walkassist_ros/bench/graph.py:bench_latency',
 }
 

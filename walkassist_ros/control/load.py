@@ -105,8 +105,9 @@ class LoadEstimator:
         the module docstring) restarts the window; the estimate is kept.
         """
         p = self.params
-        values = (t, force, specific_force, tau_r, tau_l, v)
-        if not all(math.isfinite(x) for x in values):
+        isfinite = math.isfinite
+        if not (isfinite(t) and isfinite(force) and isfinite(specific_force) and isfinite(tau_r) and isfinite(tau_l)
+                and isfinite(v)):
             if math.isfinite(t):
                 self._restart(t)
             else:

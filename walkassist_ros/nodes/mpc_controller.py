@@ -612,17 +612,26 @@ class MpcController(Node):
         return math.atan(self._terrain.eval_scalar(y)[1])
 
     def _on_force(self, msg: WrenchStamped) -> None:
-        f = msg.wrench.force.x
+        force = msg.wrench.force
+        f = force.x
         now = now_sec(self)
-        reason = check_finite('user_force', (f, msg.wrench.force.y, msg.wrench.force.z))
-        if reason is None and abs(f) > self._max_force:
-            reason = f'user_force: beyond +-{self._max_force:.6g} N'
-        if reason is None:
-            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force, self._max_future)
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        age = now - stamp
+        reason = None
+        if not (math.isfinite(f) and math.isfinite(force.y) and math.isfinite(force.z) and abs(f) <= self._max_force
+                and (header_stamp.sec != 0 or header_stamp.nanosec != 0)
+                and -self._max_future <= age <= self._max_age_force):
+            # a bad sample: the generic checks give its reason
+            reason = check_finite('user_force', (f, force.y, force.z))
+            if reason is None and abs(f) > self._max_force:
+                reason = f'user_force: beyond +-{self._max_force:.6g} N'
+            if reason is None:
+                reason = check_fresh('user_force', header_stamp, now, self._max_age_force, self._max_future)
         with self._lock:
             if reason is None:
                 self._force = f
-                self._force_stamp = to_sec(msg.header.stamp)
+                self._force_stamp = stamp
             self._set_force_state(reason is None, reason or 'ok')
 
     def _set_force_state(self, ok: bool, reason: str) -> None:
@@ -639,23 +648,29 @@ class MpcController(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
+        fx, fy, fz = a.x, a.y, a.z
         now = now_sec(self)
-        reason = check_finite('imu', (a.x, a.y, a.z))
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        reason = check_finite('imu', (fx, fy, fz))
         if reason is None:
-            mag = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
-            if mag > self._max_specific_force or a.z <= 0.0:
+            mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if mag > self._max_specific_force or fz <= 0.0:
                 reason = (f'imu: specific force out of range (magnitude above {self._max_specific_force:.3g} m/s^2 '
                           'or not upwards)')
         if reason is None:
-            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
+            age = now - stamp
+            if (header_stamp.sec == 0 and header_stamp.nanosec == 0) or not (
+                    -self._max_future <= age <= self._max_age_imu):
+                reason = check_fresh('imu', header_stamp, now, self._max_age_imu, self._max_future)
         with self._lock:
             if reason is None:
                 if not self._imu_ok:
                     self._slope.reset()
                     self._fx_lagged = None
-                self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
-                self._fx_raw = a.x
-                self._imu_stamp = to_sec(msg.header.stamp)
+                self._update_slope(stamp, fx, fy, fz, self._acc)
+                self._fx_raw = fx
+                self._imu_stamp = stamp
                 if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
                     self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
                 if not self._imu_ok:

@@ -88,31 +88,26 @@ def clock_decoder() -> Callable[[bytes], int]:
     return lambda data: stamp_ns(clock(data).clock)
 
 
-def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapping[str, str],
-             recorded_out: Mapping[str, str], p: ReplayParams, progress: ProgressFn | None,
-             contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
-    """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
-    total = sum(reader.topics[t].message_count for t in (*feed, *recorded_out))
-    step = max(1, total // 200)
-    recorded_raw: dict[str, list[bytes]] = {rel: [] for rel in recorded_out.values()}
-    changes = sorted(p.changes, key=lambda c: c[0])
-    has_clock = '/clock' in feed.values()
-    clock_ns = clock_decoder()
-    # topic -> (relative name, priority within an instant, writer append)
-    route = {topic: (rel, PRIORITY[rel], writer.appender(topic)) for topic, rel in feed.items()}
-    recorded = {topic: recorded_raw[rel].append for topic, rel in recorded_out.items()}
-    by_priority = operator.itemgetter(0)
-    group: list[tuple[int, BagMessage, str, Callable[[int, bytes], None]]] = []
-    change = inputs = 0
-    t0: int | None = None
-    started = False
-    first_ns: int | None = None
-    last_ns = 0
-    done = 0
-    instant = session.instant
-    wall0 = time.perf_counter()
+#: One input of an instant: (priority within the instant, the message, its relative name, the writer's append).
+_Item = tuple[int, BagMessage, str, Callable[[int, bytes], None]]
 
-    def flush() -> None:
+
+class _Instants:
+    """Hands the instants of a replay to the session: parameter changes, timers in gaps, inputs written and fed."""
+
+    def __init__(self, session: ControllerSession, p: ReplayParams, has_clock: bool, contract: bool) -> None:
+        self.session = session
+        self.changes = sorted(p.changes, key=lambda c: c[0])
+        self.change = 0
+        self.has_clock = has_clock
+        self.clock_ns = clock_decoder()
+        self.contract = contract
+        self.inputs = 0
+        self.t0: int | None = None
+        self.started = False
+
+    def flush(self, group: list[_Item]) -> None:
+        """Hand over one instant (messages of one log time), then empty ``group``."""
         # /clock stored before the instant's first input: time moved on its own first (e.g. before the
         # walk starts), so its timers fire before the inputs, as they did live
         lead = 0
@@ -121,36 +116,60 @@ def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapp
         if 0 < lead < len(group):
             head = group[:lead]
             del group[:lead]
-            handle(head)
-        handle(group)
+            self.handle(head)
+        self.handle(group)
         group.clear()
 
-    def handle(items: list[tuple[int, BagMessage, str, Callable[[int, bytes], None]]]) -> None:
-        nonlocal change, inputs, t0, started
-        if contract:
-            items.sort(key=by_priority)
+    def handle(self, items: list[_Item]) -> None:
+        """The instant's time, the parameter changes due by then, the timers of a gap, then its inputs."""
+        session = self.session
+        if self.contract:
+            items.sort(key=_BY_PRIORITY)
         t = items[0][1].log_time_ns
-        if has_clock:
+        if self.has_clock:
             for _, m, rel, _ in items:
                 if rel == '/clock':
-                    t = max(t, clock_ns(m.data))
-        while change < len(changes) and changes[change][0] <= t:
-            _, name, value = changes[change]
+                    t = max(t, self.clock_ns(m.data))
+        changes = self.changes
+        while self.change < len(changes) and changes[self.change][0] <= t:
+            _, name, value = changes[self.change]
             session.set_parameter(name, value)
-            change += 1
-        if not has_clock and started and t - session.now_ns <= MAX_GAP_NS:
+            self.change += 1
+        if not self.has_clock and self.started and t - session.now_ns <= MAX_GAP_NS:
             session.fire_timers_before(t)
         messages = []
         for _, m, rel, append in items:
             append(m.log_time_ns, m.data)
             if rel != '/clock':
                 messages.append((rel, m))
-                if t0 is None and rel == 'wheel_states':
-                    t0 = stamp_ns(session.decode(rel, m).header.stamp)
-        instant(t, messages)
-        inputs += len(messages)
-        started = True
+                if self.t0 is None and rel == 'wheel_states':
+                    self.t0 = stamp_ns(session.decode(rel, m).header.stamp)
+        session.instant(t, messages)
+        self.inputs += len(messages)
+        self.started = True
 
+
+_BY_PRIORITY = operator.itemgetter(0)
+
+
+def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapping[str, str],
+             recorded_out: Mapping[str, str], p: ReplayParams, progress: ProgressFn | None,
+             contract: bool) -> tuple[dict[str, list[Any]], int, int, float, float]:
+    """The lock-step loop; returns (recorded output rows, t0 ns, inputs handed over, span s, wall s)."""
+    total = sum(reader.topics[t].message_count for t in (*feed, *recorded_out))
+    step = max(1, total // 200)
+    recorded_raw: dict[str, list[bytes]] = {rel: [] for rel in recorded_out.values()}
+    instants = _Instants(session, p, '/clock' in feed.values(), contract)
+    # topic -> (relative name, priority within an instant, writer append)
+    route = {topic: (rel, PRIORITY[rel], writer.appender(topic)) for topic, rel in feed.items()}
+    recorded = {topic: recorded_raw[rel].append for topic, rel in recorded_out.items()}
+    group: list[_Item] = []
+    group_ns = -1  # log time of the instant in ``group``
+    first_ns: int | None = None
+    last_ns = 0
+    done = 0
+    flush = instants.flush
+    wall0 = time.perf_counter()
     for m in reader.messages([*feed, *recorded_out]):
         done += 1
         r = route.get(m.topic)
@@ -158,19 +177,27 @@ def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapp
             recorded[m.topic](m.data)
             continue
         t = m.log_time_ns
-        if group and t != group[0][1].log_time_ns:
-            flush()
+        if t != group_ns:
+            if group:
+                flush(group)
+            group_ns = t
+            if first_ns is None:
+                first_ns = t
         group.append((r[1], m, r[0], r[2]))
-        if first_ns is None:
-            first_ns = t
         last_ns = t
         if progress is not None and done % step == 0:
             progress(done, total)
     if group:
-        flush()
+        flush(group)
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(total, total)
+    span = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
+    return recorded_rows(recorded_raw, recorded_out), instants.t0 or 0, instants.inputs, span, wall
+
+
+def recorded_rows(recorded_raw: Mapping[str, list[bytes]], recorded_out: Mapping[str, str]) -> dict[str, list[Any]]:
+    """The comparison keys of the recorded outputs (relative name -> rows); ReaderError on a message that is not CDR."""
     extract = row_extractors()
     rows: dict[str, list[Any]] = {}
     names = {rel: topic for topic, rel in recorded_out.items()}
@@ -181,5 +208,4 @@ def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapp
         except (ReaderError, struct.error, ValueError) as err:
             msg = f'{names[rel]}: a recorded message is not valid CDR ({err}); nothing to compare with'
             raise ReaderError(msg) from None
-    span = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
-    return rows, t0 or 0, inputs, span, wall
+    return rows

@@ -99,7 +99,7 @@ class ControllerSession:
                 self.counts[rel] = 0
                 key = COMPARED.get(rel, (None,))[0]
                 pub.publish = self._tap(  # type: ignore[method-assign,assignment]
-                    rel, name, key, writer.write, canonical_encoder(pub.msg_type))
+                    rel, key, writer.appender(name), canonical_encoder(pub.msg_type))
             missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
             if missing:
                 msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
@@ -134,18 +134,24 @@ class ControllerSession:
     def _relative(self, name: str) -> str:
         return name[len(self.ns) + 1:] if name.startswith(self.ns + '/') else name
 
-    def _tap(self, rel: str, name: str, key: Callable[[Any], Any] | None, write: Callable[..., None],
+    def _tap(self, rel: str, key: Callable[[Any], Any] | None, append: Callable[[int, bytes], None],
              encode: Callable[[Any], bytes]) -> Callable[[Any], None]:
+        """The publish of output ``rel``: written (``append(log time ns, data)``), counted, its key kept if compared."""
         counts = self.counts
         rows = self.taken.get(rel)
         session = self
+        if key is None or rows is None:
+            def publish(msg: Any) -> None:
+                append(session.now_ns, encode(msg))  # the node clock: the value set last
+                counts[rel] += 1
+            return publish
+        keep = rows.append
 
-        def publish(msg: Any) -> None:
-            write(name, session.now_ns, encode(msg))  # the node clock: the value set last
+        def publish_kept(msg: Any) -> None:
+            append(session.now_ns, encode(msg))  # the node clock: the value set last
             counts[rel] += 1
-            if key is not None and rows is not None:
-                rows.append(key(msg))
-        return publish
+            keep(key(msg))
+        return publish_kept
 
     # -- topics transport -----------------------------------------------------------------------
 
