@@ -64,7 +64,7 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
         nodes = [controller, driver]
         sent: dict[int, float] = {}
         lat: list[tuple[float, bool]] = []
-        steps_before = [0]
+        steps_before = [-math.inf]
         pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
         pub_i = driver.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
@@ -73,8 +73,10 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             t0 = sent.pop(key, None)
             if t0 is not None:
-                stepped = controller._step_count != steps_before[0]  # noqa: SLF001
-                steps_before[0] = controller._step_count  # noqa: SLF001
+                # a sample that started a guidance step moved the next slot on (inline or asynchronous
+                # step alike, whenever the step itself runs)
+                stepped = controller._next_step != steps_before[0]  # noqa: SLF001
+                steps_before[0] = controller._next_step  # noqa: SLF001
                 lat.append(((time.perf_counter() - t0) * 1e3, stepped))
 
         driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_cmd, topics.CONTROL_QOS)

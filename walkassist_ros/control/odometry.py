@@ -679,8 +679,8 @@ class WheelGyroOdometry:
 
     def pose_covariance(self) -> np.ndarray:
         """The 3x3 covariance of (x [m], y [m], theta [rad]), symmetric (a copy)."""
-        c = self.P[:3, :3].copy()
-        return 0.5 * (c + c.T)
+        c = self.P[:3, :3]
+        return 0.5 * (c + c.T)  # a new array
 
     def twist_variances(self, speed_stddev: float) -> tuple[float, float]:
         """Variances of v [(m/s)^2] (the drives' speed noise ``speed_stddev`` [m/s]) and omega [(rad/s)^2]."""

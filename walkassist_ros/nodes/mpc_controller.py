@@ -40,6 +40,7 @@ node clock):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -89,7 +90,7 @@ from walkassist_ros.nodes.params import (
 )
 from walkassist_ros.nodes.spin import run_node
 
-__all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
+__all__ = ['MpcController', 'NODE_SPECS', 'STEP_DELAY', 'main', 'wheel_to_body']
 
 #: Node-level parameters (beside the library Config's robot.*, guidance.*, mode, terrain.*).
 NODE_SPECS: tuple[ParamSpec, ...] = (
@@ -161,6 +162,12 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('frame_prefix', '', "put in front of the odom and base_link frame ids (e.g. 'walker1/'), as "
               "robot_state_publisher's frame_prefix", read_only=True, check=topics.check_frame_prefix),
 )
+
+#: Wall time [s] from a slot sample to its asynchronous guidance step (``async_step``): the executor
+#: first hands the torque command to its subscribers in this process (a drive node; ~0.4 ms through
+#: the middleware here), the step runs after that and well before the next sample (5 ms). A replay
+#: fires steady-clock timers when they are armed (its time is the bag's).
+STEP_DELAY = 1e-3
 
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
 #: Variance floor [m^2, rad^2] of the published pose (float rounding, the counts' last digit).
@@ -309,9 +316,9 @@ class MpcController(Node):
                                  callback_group=guidance)
         self._timer = self.create_timer(self._config.guidance.period, guard('period', self._on_period),
                                         callback_group=guidance)
-        # the asynchronous step: a steady-clock timer of period 0, armed (reset) when a slot is due;
-        # a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
-        self._step_timer = self.create_timer(0.0, guard('step', self._on_step_due), callback_group=guidance,
+        # the asynchronous step: a one-shot steady-clock timer of STEP_DELAY, armed (reset) when a slot is
+        # due; a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
+        self._step_timer = self.create_timer(STEP_DELAY, guard('step', self._on_step_due), callback_group=guidance,
                                              clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self._step_timer.cancel()
         self._watchdog = self.create_timer(self._watchdog_period(), guard('watchdog', self._on_watchdog),
@@ -783,7 +790,7 @@ class MpcController(Node):
             self._command(stamp, header_stamp, (w_r, w_l), fault=not self._imu_ok)
             if due and self._async_step:
                 # off the latency path: snapshot the slot's measurement, step in the guidance callback
-                self._due = self._measurement(stamp)
+                self._due = self._measurement(stamp, mass=False)
                 self._next_step = self._slot_after(stamp)
                 self._step_timer.reset()
             self._samples += 1
@@ -868,11 +875,12 @@ class MpcController(Node):
         else:
             self.diagnostics.set('odometry', OK, 'wheels and gyro agree', values)
 
-    def _measurement(self, t: float) -> Measurement:
+    def _measurement(self, t: float, *, mass: bool = True) -> Measurement:
+        """The guidance's measurement of the slot at ``t`` [s]; ``mass``: with the mass step (else None, for later)."""
         o = self._odom
         force = self._force if self._force_ok else 0.0
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
-        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z, self._step_mass(t))
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z, self._step_mass(t) if mass else None)
 
     def _slot_after(self, t: float) -> float:
         period = self._config.guidance.period
@@ -906,8 +914,11 @@ class MpcController(Node):
         with self._lock:
             m, self._due = self._due, None
             guidance = self._guidance
-        if m is None:
-            return
+            if m is None:
+                return
+            # the mass step (announce the estimate, apply the last one) here rather than on the sample's
+            # path; the step runs before the next sample (unless it is late), so the estimate is the slot's
+            m = dataclasses.replace(m, mass=self._step_mass(m.t))
         out = self._guide(guidance, m)  # outside the lock: the sensor callbacks go on meanwhile
         with self._lock:
             if guidance is self._guidance:
@@ -1080,12 +1091,13 @@ class MpcController(Node):
         p = msg.pose.pose
         p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
-        p3 = o.pose_covariance()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
+        p3 = o.pose_covariance().tolist()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
         z1 = self._terrain.eval_scalar(o.y)[1]
         cov = [0.0] * 36
         for i, row in enumerate((0, 1, 5)):
+            p3_i = p3[i]
             for j, col in enumerate((0, 1, 5)):
-                cov[6 * row + col] = float(p3[i, j]) + (_ODOM_FLOOR if i == j else 0.0)
+                cov[6 * row + col] = p3_i[j] + (_ODOM_FLOOR if i == j else 0.0)
         cov[14] = cov[7] * z1 * z1 + _ODOM_FLOOR  # z = z(y): its variance follows y's
         cov[21] = cov[28] = _UNKNOWN_VARIANCE
         msg.pose.covariance = cov

@@ -232,7 +232,13 @@ class ControllerSession:
         at every instant.
         """
         self.timers = [t for t in self._timer_list if t.clock.clock_type == self._ros_time]
-        self._other_timers = [t.handle for t in self._timer_list if t.clock.clock_type != self._ros_time]
+        steady = [t for t in self._timer_list if t.clock.clock_type != self._ros_time]
+        for tm in steady:
+            if tm.timer_period_ns:
+                # a wall-clock delay means nothing on the bag's time: the timer fires when it is armed
+                # (the controller's asynchronous step, STEP_DELAY after its slot sample live)
+                tm.timer_period_ns = 0
+        self._other_timers = [t.handle for t in steady]
         self._ros_due: int | None = None
         for tm in self.timers:
             if getattr(tm, '_replay_watched', False):
