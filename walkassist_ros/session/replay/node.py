@@ -114,6 +114,8 @@ class ControllerSession:
                 msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
                 raise ReplayError(msg)
             self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
+            #: relative name -> (the subscription's callback, the decoder): what the direct transport calls
+            self._feed = {rel: (sub.callback, self.decoders[rel]) for rel, sub in self.subs.items()}
             # direct transport: the node's timers run without the executor's wait set (same order)
             # (QoS event handlers of its publishers and subscriptions never fire without DDS peers)
             from rclpy.event_handler import EventHandler
@@ -267,8 +269,12 @@ class ControllerSession:
         due = self._ros_due
         if due is None:
             due = self._ros_due = self._next_due() or _NEVER
-        if self.now_ns < due and not any(h.is_timer_ready() for h in self._other_timers):
-            return
+        if self.now_ns < due:
+            for h in self._other_timers:
+                if h.is_timer_ready():
+                    break
+            else:
+                return
         timers = self._timer_list
         for _ in range(100_000):
             ready = [tm for tm in timers if tm.handle.is_timer_ready()]
@@ -325,9 +331,14 @@ class ControllerSession:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
                 self._set_clock(t_ns)
-            subs, decode = self.subs, self.decode
+            feed = self._feed
             for rel, m in messages:
-                subs[rel].callback(decode(rel, m))
+                callback, decode = feed[rel]
+                try:
+                    msg = decode(m.data)
+                except ReaderError as err:
+                    raise self._corrupt(m, err) from None
+                callback(msg)
         if self.direct_timers:
             self._run_timers()
             return
@@ -342,8 +353,12 @@ class ControllerSession:
         try:
             return self.decoders[rel](m.data)
         except ReaderError as err:
-            msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
-            raise ReaderError(msg) from None
+            raise self._corrupt(m, err) from None
+
+    @staticmethod
+    def _corrupt(m: BagMessage, err: ReaderError) -> ReaderError:
+        msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
+        return ReaderError(msg)
 
     def _freeze_step_budget(self) -> None:
         """Give the controller's guidance a clock that stands still: no step is cut short by the machine's load.
