@@ -220,8 +220,7 @@ class _Gen(CodeGen):
                 if size > 1:  # no alignment after an empty sequence's length (as Fast CDR writes it)
                     lines.append(f'{ind}if {count}:')
                     self.align(size, lines, ind + '    ')
-                lines.append(f'{ind}{v} = ARR({typecode!r})')
-                lines.append(f'{ind}{v}.frombytes(b[p:p + {count} * {size}])')
+                lines.append(f'{ind}{v} = ARR({typecode!r}, b[p:p + {count} * {size}])')  # (frombytes)
             lines.append(f'{ind}p += {count} * {size}')
         elif isinstance(t, d.BasicType) and t.typename == 'boolean':
             lines.append(f'{ind}{v} = [x != 0 for x in b[p:p + {count}]]')

@@ -86,36 +86,8 @@ class ControllerSession:
             self.now_ns = self.clock.now().nanoseconds
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
-            # taps on the publishers: every output is written as it is published
-            self.counts: dict[str, int] = {}
-            self.taken: dict[str, list[tuple[Any, tuple[float, ...], bool]]] = {t: [] for t in COMPARED}
-            for pub in self.node.publishers:
-                rel = self._relative(pub.topic_name)
-                if rel not in out_names:
-                    continue
-                name = out_names[rel]
-                msgtype = msgtype_of(pub.msg_type)
-                writer.add_topic(name, msgtype, [pub.qos_profile])
-                self.counts[rel] = 0
-                key = COMPARED.get(rel, (None,))[0]
-                pub.publish = self._tap(  # type: ignore[method-assign,assignment]
-                    rel, key, writer.appender(name), canonical_encoder(pub.msg_type))
-            missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
-            if missing:
-                msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
-                raise ReplayError(msg)
-            self.subs: dict[str, Any] = {}
-            for sub in self.node.subscriptions:
-                rel = self._relative(sub.topic_name)
-                if rel in PRIORITY and rel != '/clock':
-                    self.subs[rel] = sub
-            missing = [t for t in INPUTS if t not in self.subs]
-            if missing:
-                msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
-                raise ReplayError(msg)
-            self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
-            #: relative name -> (the subscription's callback, the decoder): what the direct transport calls
-            self._feed = {rel: (sub.callback, self.decoders[rel]) for rel, sub in self.subs.items()}
+            self._tap_outputs(out_names, writer)
+            self._find_inputs()
             # direct transport: the node's timers run without the executor's wait set (same order)
             # (QoS event handlers of its publishers and subscriptions never fire without DDS peers)
             from rclpy.event_handler import EventHandler
@@ -132,6 +104,40 @@ class ControllerSession:
         except BaseException:
             self.close()
             raise
+
+    def _tap_outputs(self, out_names: Mapping[str, str], writer: Any) -> None:
+        """Taps on the node's publishers: every output is written to ``writer`` as it is published."""
+        self.counts: dict[str, int] = {}
+        self.taken: dict[str, list[tuple[Any, tuple[float, ...], bool]]] = {t: [] for t in COMPARED}
+        for pub in self.node.publishers:
+            rel = self._relative(pub.topic_name)
+            if rel not in out_names:
+                continue
+            name = out_names[rel]
+            writer.add_topic(name, msgtype_of(pub.msg_type), [pub.qos_profile])
+            self.counts[rel] = 0
+            key = COMPARED.get(rel, (None,))[0]
+            pub.publish = self._tap(  # type: ignore[method-assign,assignment]
+                rel, key, writer.appender(name), canonical_encoder(pub.msg_type))
+        missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
+        if missing:
+            msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
+            raise ReplayError(msg)
+
+    def _find_inputs(self) -> None:
+        """The node's subscriptions of the inputs, their decoders and what the direct transport calls."""
+        self.subs: dict[str, Any] = {}
+        for sub in self.node.subscriptions:
+            rel = self._relative(sub.topic_name)
+            if rel in PRIORITY and rel != '/clock':
+                self.subs[rel] = sub
+        missing = [t for t in INPUTS if t not in self.subs]
+        if missing:
+            msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
+            raise ReplayError(msg)
+        self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
+        #: relative name -> (the subscription's callback, the decoder): what the direct transport calls
+        self._feed = {rel: (sub.callback, self.decoders[rel]) for rel, sub in self.subs.items()}
 
     def _relative(self, name: str) -> str:
         return name[len(self.ns) + 1:] if name.startswith(self.ns + '/') else name
