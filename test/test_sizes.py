@@ -25,18 +25,7 @@ ONE_THING = {
 
 #: Not split yet (issue 11): files over FILE_LINES and functions over FUNCTION_LINES.
 PENDING = {
-    'walkassist_ros/nodes/wheel_drives.py',
-    'walkassist_ros/nodes/can_sources.py',
-    'walkassist_ros/nodes/mock_hardware.py',
-    'walkassist_ros/nodes/mpc_controller.py',
-    'walkassist_ros/can/driver.py',
-    'walkassist_ros/can/cia402.py',
-    'walkassist_ros/can/cia402_emulator.py',
-    'walkassist_ros/cli/commands.py',
     'walkassist_ros/sim/walk.py:run_walk',
-    'walkassist_ros/cli/commands.py:build_parser',
-    'walkassist_ros/bench/can.py:bench_can_latency',
-    'walkassist_ros/bench/graph.py:bench_latency',
 }
 
 

@@ -1,8 +1,9 @@
 """`walkassist bench`: every speed goal of the project measured in one run, as JSON.
 
 Sections (``--only`` picks some): ``guidance`` (the MPC step per call over
-both scenarios, and whole closed-loop simulations), ``latency`` (wheel state
-to torque command through the controller node, in one process), ``graph``
+both scenarios, and whole closed-loop simulations), ``echo`` (the floor: a trivial
+rclpy node echoing JointState, same executor, harness and clock as ``latency``), ``latency``
+(wheel state to torque command through the controller node, in one process), ``graph``
 (the node graph's S-shaped run on simulated time, topic-level mock),
 ``can`` (bus load, frame costs, feedback-to-torque latency of the CAN layer on
 a virtual bus), ``cia402`` (the bus load with CiA 402 drives at the default rates, bring-up,
@@ -13,7 +14,8 @@ SYNC period and SYNC-to-TPDO time of the CANopen master against the emulated dri
 process at 20,000 msg/s), ``replay`` (a recorded session through the controller), ``fleet`` (8 session
 bags x 2 parameter files replayed on 1 worker and on 2: the speed-up). Medians and
 percentiles come from this one run; the machine's load is what it is, so compare ratios measured
-together.
+together. ``latency`` and ``can_latency`` also report their p50 and p99 as ratios to the echo
+floor's p99 of the same run (``ratio_to_echo_p99``); asking for either runs ``echo`` before it.
 """
 
 from __future__ import annotations
@@ -28,11 +30,15 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.bench import echo, graph
+from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
+from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config
+from walkassist_ros.session.graph import run_graph
 from walkassist_ros.sim.walk import SCENARIOS, run_walk
 from walkassist_ros.stats import summary
 
-__all__ = ['SECTIONS', 'run_bench']
+__all__ = ['SECTIONS', 'run_bench', 'with_echo']
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +55,6 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
     ``guidance_step_back_to_back_ms`` steps a fresh Guidance over the same measurements one
     after the other (warm caches), the figure comparable with the paper's planning time.
     """
-    from walkassist_ros.control.guidance import Guidance
-
     steps: list[float] = []
     back_to_back: list[float] = []
     runs: dict[str, Any] = {}
@@ -78,24 +82,23 @@ def bench_guidance(config: Config, repeat: int = 3) -> dict[str, Any]:
             'closed_loop': runs, 'repeat': repeat}
 
 
+def bench_echo(config: Config, repeat: int = 3) -> dict[str, Any]:
+    """The echo floor: JointState in, JointState out through a trivial node, 2,000 samples at 200 Hz [ms]."""
+    return echo.bench_echo(2000, 200.0, executor='events')
+
+
 def bench_latency(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Wheel state to torque command through the mpc_controller node [ms], also while guidance steps run."""
-    from walkassist_ros.bench.graph import bench_latency as run
-
-    return run(executor='events', config=config)
+    return graph.bench_latency(executor='events', config=config)
 
 
 def bench_graph(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run of the node graph on simulated time: wall time and real-time factor."""
-    from walkassist_ros.bench.graph import bench_graph as run
-
-    return run('s_shape', executor='events', config=config)
+    return graph.bench_graph('s_shape', executor='events', config=config)
 
 
 def bench_graph_can(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The S-shaped run through the CAN nodes and the mock on a virtual bus: wall time and real-time factor."""
-    from walkassist_ros.session.graph import run_graph
-
     res = run_graph('s_shape', config, executor='events', hardware='can')
     return {'scenario': 's_shape', 'hardware': 'can', 'sim_duration_s': res.duration, 'wall_s': res.wall_time,
             'real_time_factor': res.real_time_factor, 'goal_reached': res.goal_reached}
@@ -123,10 +126,10 @@ def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
-    """Messages per second the bag writer takes, for the walker's message types."""
-    from walkassist_ros.bench.bag import bench_writer
+    """Messages per second the bag writer takes, for the walker's message types; our MCAP writer beside mcap's."""
+    from walkassist_ros.bench.bag import bench_mcap_writers, bench_writer
 
-    return bench_writer()
+    return {**bench_writer(), 'mcap_writers': bench_mcap_writers(repeat=repeat)}
 
 
 def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
@@ -167,6 +170,7 @@ def bench_fleet(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
     'guidance': bench_guidance,
+    'echo': bench_echo,
     'latency': bench_latency,
     'graph': bench_graph,
     'can': bench_can,
@@ -181,18 +185,30 @@ SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {
 }
 
 
+def with_echo(sections: list[str]) -> list[str]:
+    """``sections`` in order, with ``echo`` (once) just before the first section that reports ratios to it."""
+    if not any(s in RATIO_FIGURES for s in sections):
+        return list(sections)
+    rest = [s for s in sections if s != 'echo']
+    first = next(i for i, s in enumerate(rest) if s in RATIO_FIGURES)
+    return [*rest[:first], 'echo', *rest[first:]]
+
+
 def run_bench(config: Config, sections: list[str], repeat: int = 3) -> dict[str, Any]:
-    """Run the named sections; a section that fails reports its error instead of figures."""
+    """Run the named sections (and ``echo`` for the ratios, :func:`with_echo`); a failing one reports its error."""
     out: dict[str, Any] = {
         'machine': {'python': sys.version.split()[0], 'numpy': np.__version__, 'cpu': platform.processor() or
                     platform.machine(), 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
     }
-    for name in sections:
+    for name in with_echo(sections):
         t0 = time.perf_counter()
         try:
             out[name] = SECTIONS[name](config, repeat)
         except Exception as err:  # a benchmark must report, not crash the others
             log.exception('bench section %s failed', name)
             out[name] = {'error': f'{type(err).__name__}: {err}'}
+        ratios = echo_ratios(name, out[name], out.get('echo', {}))
+        if ratios is not None:
+            out[name]['ratio_to_echo_p99'] = ratios
         print(f'walkassist bench: {name} took {time.perf_counter() - t0:.1f} s', file=sys.stderr)
     return out
