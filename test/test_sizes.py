@@ -24,9 +24,7 @@ ONE_THING = {
 }
 
 #: Not split yet (issue 11): files over FILE_LINES and functions over FUNCTION_LINES.
-PENDING = {
-    'walkassist_ros/session/replay/loop.py:run_loop',
-}
+PENDING: set[str] = set()
 
 
 def _over() -> set[str]:

@@ -95,7 +95,7 @@ def _play(emu: WalkerEmulator, watch: _TorqueWatch, controller: Any, samples: in
     """The devices: one exchange per ``period`` s of wall time; end-to-end and bus latencies [ms], with stepped."""
     lat: list[tuple[float, bool]] = []
     bus_lat: list[tuple[float, bool]] = []
-    steps = 0
+    steps = -math.inf  # the controller's next slot: a sample that starts a step moves it on
     t_next = time.perf_counter() + 0.3
     for k in range(samples + 20):
         while (d := t_next - time.perf_counter()) > 0:
@@ -106,7 +106,7 @@ def _play(emu: WalkerEmulator, watch: _TorqueWatch, controller: Any, samples: in
         t0 = time.perf_counter()
         emu.tick(time.monotonic())
         if watch.got.wait(period * 0.9) and k >= 20:  # the first 20: warm-up (the drivers' startup back-off)
-            before, steps = steps, controller._step_count  # noqa: SLF001
+            before, steps = steps, controller._next_step  # noqa: SLF001
             stepped = before != steps
             lat.append(((watch.t_cmd - t0) * 1e3, stepped))
             fed = max(emu.sent_at[(d, 'feedback')] for d in DRIVES)

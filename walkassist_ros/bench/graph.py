@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -45,13 +46,15 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
         driver = Node('bench_driver', context=ctx)
         nodes = [controller, driver]
         clock = StampClock()
-        steps_before = [0]
+        steps_before = [-math.inf]
         pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
         pub_i = driver.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS)
 
         def stepped() -> bool:
-            before, steps_before[0] = steps_before[0], controller._step_count  # noqa: SLF001
+            # a sample that started a guidance step moved the next slot on (inline or asynchronous step
+            # alike, whenever the step itself runs)
+            before, steps_before[0] = steps_before[0], controller._next_step  # noqa: SLF001
             return before != steps_before[0]
 
         driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD,

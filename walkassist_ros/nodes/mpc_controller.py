@@ -21,6 +21,7 @@ recover by themselves. docs/nodes.md, "Timing of mpc_controller" and "Safety beh
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from collections.abc import Sequence
@@ -59,7 +60,13 @@ from walkassist_ros.nodes.params import (
 )
 from walkassist_ros.nodes.spin import run_node
 
-__all__ = ['MpcController', 'NODE_SPECS', 'main', 'wheel_to_body']
+__all__ = ['MpcController', 'NODE_SPECS', 'STEP_DELAY', 'main', 'wheel_to_body']
+
+#: Wall time [s] from a slot sample to its asynchronous guidance step (``async_step``): the executor
+#: first hands the torque command to its subscribers in this process (a drive node; ~0.4 ms through
+#: the middleware here), the step runs after that and well before the next sample (5 ms). A replay
+#: fires steady-clock timers when they are armed (its time is the bag's).
+STEP_DELAY = 1e-3
 
 #: Actions whose brake engages the holding brake as soon as the walker stands.
 _HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID, Action.STALLED})
@@ -188,9 +195,9 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
                                  callback_group=guidance)
         self._timer = self.create_timer(self._config.guidance.period, guard('period', self._on_period),
                                         callback_group=guidance)
-        # the asynchronous step: a steady-clock timer of period 0, armed (reset) when a slot is due;
-        # a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
-        self._step_timer = self.create_timer(0.0, guard('step', self._on_step_due), callback_group=guidance,
+        # the asynchronous step: a one-shot steady-clock timer of STEP_DELAY, armed (reset) when a slot is
+        # due; a timer rather than a guard condition, because rclpy's EventsExecutor has no guard conditions
+        self._step_timer = self.create_timer(STEP_DELAY, guard('step', self._on_step_due), callback_group=guidance,
                                              clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self._step_timer.cancel()
         self._watchdog = self.create_timer(watchdog_period(self._values), guard('watchdog', self._on_watchdog),
@@ -287,34 +294,37 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
 
     def _on_wheel_states(self, msg: JointState) -> None:
         now = now_sec(self)
-        stamp = to_sec(msg.header.stamp)
-        reason = self._check_wheels(msg, now)
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        reason = self._check_wheels(msg, now, stamp)
         with self._lock:
             self._last_wheel_rx = now
-            if reason is None and stamp <= self._odom.stamp:
+            o = self._odom
+            if reason is None and stamp <= o.stamp:
                 # delayed / reordered sample: no odometry update, answer with the current (newest) state
                 self.diagnostics.set('wheel_order', WARN, 'sample not newer than the last one: dropped',
-                                     {'stamp': stamp, 'last': self._odom.stamp})
+                                     {'stamp': stamp, 'last': o.stamp})
                 self._order_warned = True
-                self._command(self._odom.stamp, msg.header.stamp, self._odom.wheel_speeds,
-                              fault=not self._imu_ok)
+                self._command(o.stamp, header_stamp, o.wheel_speeds, fault=not self._imu_ok)
                 return
             if reason is None:
-                reason = self._implausible(msg, stamp)
+                velocity = msg.velocity
+                w_r, w_l = velocity[0], velocity[1]
+                reason = self._implausible(w_r, w_l, stamp)
             if reason is not None:
                 # refused: never decides a torque; the fault brake acts on the last valid speeds
                 self._wheel_fault(reason, now)
-                self._command(now, msg.header.stamp, self._odom.wheel_speeds, fault=True)
+                self._command(now, header_stamp, o.wheel_speeds, fault=True)
                 return
-            w_r, w_l = msg.velocity[0], msg.velocity[1]
-            positions = (msg.position[0], msg.position[1]) if len(msg.position) >= 2 else None
+            position = msg.position
+            positions = (position[0], position[1]) if len(position) >= 2 else None
             if self._resume is not None and positions is not None:
                 self._try_resume(positions)
-            v_prev, t_prev = self._odom.v, self._odom.stamp
-            self._odom.update(stamp, positions, (w_r, w_l))
+            v_prev, t_prev = o.v, o.stamp
+            o.update(stamp, positions, (w_r, w_l))
             dt = stamp - t_prev
             known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
-            self._acc = (self._odom.v - v_prev) / dt if known else None
+            self._acc = (o.v - v_prev) / dt if known else None
             self._load_sample(stamp, msg)
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
@@ -327,22 +337,24 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
             due = stamp >= self._next_step - 1e-9
             if due and not self._async_step:
                 self._step(stamp)
-            self._command(stamp, msg.header.stamp, (w_r, w_l), fault=not self._imu_ok)
+            self._command(stamp, header_stamp, (w_r, w_l), fault=not self._imu_ok)
             if due and self._async_step:
                 # off the latency path: snapshot the slot's measurement, step in the guidance callback
-                self._due = self._measurement(stamp)
+                self._due = self._measurement(stamp, mass=False)
                 self._next_step = self._slot_after(stamp)
                 self._step_timer.reset()
             self._samples += 1
             if self._samples % self._odom_every == 0:
-                self._publish_odom(msg.header.stamp)
-            self._flush_step()
+                self._publish_odom(header_stamp)
+            if self._unpublished is not None:
+                self._flush_step()
 
-    def _measurement(self, t: float) -> Measurement:
+    def _measurement(self, t: float, *, mass: bool = True) -> Measurement:
+        """The guidance's measurement of the slot at ``t`` [s]; ``mass``: with the mass step (else None, for later)."""
         o = self._odom
         force = self._force if self._force_ok else 0.0
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
-        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z, self._step_mass(t))
+        return Measurement(t, o.x, o.y, o.theta, o.v, o.omega, force, alpha, o.z, self._step_mass(t) if mass else None)
 
     def _slot_after(self, t: float) -> float:
         period = self._config.guidance.period
@@ -376,8 +388,11 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         with self._lock:
             m, self._due = self._due, None
             guidance = self._guidance
-        if m is None:
-            return
+            if m is None:
+                return
+            # the mass step (announce the estimate, apply the last one) here rather than on the sample's
+            # path; the step runs before the next sample (unless it is late), so the estimate is the slot's
+            m = dataclasses.replace(m, mass=self._step_mass(m.t))
         out = self._guide(guidance, m)  # outside the lock: the sensor callbacks go on meanwhile
         with self._lock:
             if guidance is self._guidance:
@@ -404,20 +419,23 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         """torque_law with the gains at ``t`` and publish wheel_torque_cmd (stamped like the sample)."""
         g = self._config.guidance
         o = self._odom
-        ramp = self._update_ramp(t, fault or not self._wheel_ok)
-        if fault or not self._wheel_ok:
+        v = o.v
+        faulted = fault or not self._wheel_ok
+        ramp = self._update_ramp(t, faulted)
+        standing = abs(v) < g.standstill_speed
+        if faulted:
             k_r = k_l = self._fault_gain
-            hold = (not self._wheel_ok) or abs(o.v) < g.standstill_speed
+            hold = (not self._wheel_ok) or standing
         else:
-            k_r, k_l = self._schedule.gains(t)
-            hold = self._schedule.hold or (self._hold_at_rest and abs(o.v) < g.standstill_speed)
-        if (not hold and self._held and self._config.mode is Mode.ACTIVE and ramp < 1.0
-                and abs(o.v) < g.standstill_speed):
+            schedule = self._schedule
+            k_r, k_l = schedule.gains(t)
+            hold = schedule.hold or (self._hold_at_rest and standing)
+        if not hold and self._held and ramp < 1.0 and standing and self._config.mode is Mode.ACTIVE:
             hold = True  # the gravity compensation is not back yet: the brake lets go only once it is
-        if abs(o.v) > self._speed_limit:
+        if abs(v) > self._speed_limit:
             k_r, k_l = max(k_r, self._fault_gain), max(k_l, self._fault_gain)
             if not self._fault_flag:
-                self.diagnostics.set('speed', WARN, f'speed {o.v:.3f} m/s above the limit {self._speed_limit:.3f} '
+                self.diagnostics.set('speed', WARN, f'speed {v:.3f} m/s above the limit {self._speed_limit:.3f} '
                                                     'm/s: braking')
                 self._fault_flag = True
         elif self._fault_flag:
@@ -425,19 +443,23 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
             self._fault_flag = False
         alpha = self._alpha if self._imu_ok else self._map_slope(o.y)
         # the ramp scales the active torque (1/2) m g r sin(theta) sin(alpha) through sin(alpha)
-        alpha_eff = math.asin(max(-1.0, min(1.0, ramp * math.sin(alpha))))
+        sin_eff = ramp * math.sin(alpha)
+        sin_eff = sin_eff if sin_eff < 1.0 else 1.0  # max(-1, min(1, .)), NaN to 1 as min() does
+        alpha_eff = math.asin(sin_eff if sin_eff > -1.0 else -1.0)
         cmd = torque_law(k_r, k_l, speeds[0], speeds[1], o.theta, alpha_eff, self._robot,
                          self._config.mode, torque_limit=g.torque_limit, hold=hold, hold_gain=g.hold_gain)
-        if not (math.isfinite(cmd.tau_r) and math.isfinite(cmd.tau_l)):
+        tau_r, tau_l = cmd.tau_r, cmd.tau_l
+        if not (math.isfinite(tau_r) and math.isfinite(tau_l)):
             # a bug or an input no check caught: never a non-finite torque, brake and hold instead
             self.diagnostics.set('command', ERROR, 'non-finite torque computed: zero torque and hold instead',
                                  {'gains': f'{k_r!r}, {k_l!r}'})
             self._schedule = GainSchedule(brake=self._fault_gain, hold=True)
             cmd = TorqueCommand(0.0, 0.0, True)
+            tau_r = tau_l = 0.0
         msg = self._cmd_msg
         msg.header.stamp = stamp_msg
-        msg.effort = [cmd.tau_r, cmd.tau_l]
-        msg.position = [float(o.positions[0]), float(o.positions[1])] if cmd.hold else []
+        msg.effort = (tau_r, tau_l)
+        msg.position = (float(o.positions[0]), float(o.positions[1])) if cmd.hold else ()
         self._torque_pub.publish(msg)
         self.last_command = cmd
         self._held = cmd.hold

@@ -29,6 +29,8 @@ __all__ = ['SensorInputs']
 
 #: Wheel-speed change [rad/s] always plausible between samples (quantised speeds), beside limits.max_wheel_accel.
 _SPEED_SLACK = 0.5
+#: The wheel names wheel_states carries first (topics.WHEEL_NAMES), for the per-sample check.
+_WHEEL_0, _WHEEL_1 = topics.WHEEL_NAMES[:2]
 
 
 class SensorInputs:
@@ -90,17 +92,26 @@ class SensorInputs:
         return math.atan(self._terrain.eval_scalar(y)[1])
 
     def _on_force(self, msg: WrenchStamped) -> None:
-        f = msg.wrench.force.x
+        force = msg.wrench.force
+        f = force.x
         now = now_sec(self)
-        reason = check_finite('user_force', (f, msg.wrench.force.y, msg.wrench.force.z))
-        if reason is None and abs(f) > self._max_force:
-            reason = f'user_force: beyond +-{self._max_force:.6g} N'
-        if reason is None:
-            reason = check_fresh('user_force', msg.header.stamp, now, self._max_age_force, self._max_future)
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        age = now - stamp
+        reason = None
+        if not (math.isfinite(f) and math.isfinite(force.y) and math.isfinite(force.z) and abs(f) <= self._max_force
+                and (header_stamp.sec != 0 or header_stamp.nanosec != 0)
+                and -self._max_future <= age <= self._max_age_force):
+            # a bad sample: the generic checks give its reason
+            reason = check_finite('user_force', (f, force.y, force.z))
+            if reason is None and abs(f) > self._max_force:
+                reason = f'user_force: beyond +-{self._max_force:.6g} N'
+            if reason is None:
+                reason = check_fresh('user_force', header_stamp, now, self._max_age_force, self._max_future)
         with self._lock:
             if reason is None:
                 self._force = f
-                self._force_stamp = to_sec(msg.header.stamp)
+                self._force_stamp = stamp
             self._set_force_state(reason is None, reason or 'ok')
 
     def _set_force_state(self, ok: bool, reason: str) -> None:
@@ -117,23 +128,29 @@ class SensorInputs:
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
+        fx, fy, fz = a.x, a.y, a.z
         now = now_sec(self)
-        reason = check_finite('imu', (a.x, a.y, a.z))
+        header_stamp = msg.header.stamp
+        stamp = to_sec(header_stamp)
+        reason = check_finite('imu', (fx, fy, fz))
         if reason is None:
-            mag = math.sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
-            if mag > self._max_specific_force or a.z <= 0.0:
+            mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if mag > self._max_specific_force or fz <= 0.0:
                 reason = (f'imu: specific force out of range (magnitude above {self._max_specific_force:.3g} m/s^2 '
                           'or not upwards)')
         if reason is None:
-            reason = check_fresh('imu', msg.header.stamp, now, self._max_age_imu, self._max_future)
+            age = now - stamp
+            if (header_stamp.sec == 0 and header_stamp.nanosec == 0) or not (
+                    -self._max_future <= age <= self._max_age_imu):
+                reason = check_fresh('imu', header_stamp, now, self._max_age_imu, self._max_future)
         with self._lock:
             if reason is None:
                 if not self._imu_ok:
                     self._slope.reset()
                     self._fx_lagged = None
-                self._update_slope(to_sec(msg.header.stamp), a.x, a.y, a.z, self._acc)
-                self._fx_raw = a.x
-                self._imu_stamp = to_sec(msg.header.stamp)
+                self._update_slope(stamp, fx, fy, fz, self._acc)
+                self._fx_raw = fx
+                self._imu_stamp = stamp
                 if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
                     self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
                 if not self._imu_ok:
@@ -196,29 +213,47 @@ class SensorInputs:
         else:
             self.diagnostics.set('route', WARN, 'empty route: idle')
 
-    def _check_wheels(self, msg: JointState, now: float) -> str | None:
-        if len(msg.velocity) < 2:
-            return f'wheel_states: {len(msg.velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
-        if msg.name and list(msg.name[:2]) != list(topics.WHEEL_NAMES):
-            return f'wheel_states: names {list(msg.name)}, expected {list(topics.WHEEL_NAMES)}'
-        reason = check_finite('wheel_states velocity', msg.velocity[:2])
-        if reason is None and len(msg.position) >= 2:
-            reason = check_finite('wheel_states position', msg.position[:2])
+    def _check_wheels(self, msg: JointState, now: float, stamp: float) -> str | None:
+        """None if the sample is usable (two wheels, finite, in range, fresh at ``now`` [s]), else why.
+
+        ``stamp`` [s] is the header stamp's ``to_sec``. A good sample passes the plain
+        comparisons below; anything else gets its reason from the generic checks.
+        """
+        velocity = msg.velocity
+        if len(velocity) < 2:
+            return f'wheel_states: {len(velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
+        names = msg.name
+        if names and (len(names) < 2 or names[0] != _WHEEL_0 or names[1] != _WHEEL_1):
+            return f'wheel_states: names {list(names)}, expected {list(topics.WHEEL_NAMES)}'
+        w_r, w_l = velocity[0], velocity[1]
+        position = msg.position
+        header_stamp = msg.header.stamp
+        age = now - stamp
+        if (math.isfinite(w_r) and math.isfinite(w_l)
+                and (len(position) < 2 or (math.isfinite(position[0]) and math.isfinite(position[1])))
+                and abs(w_r) <= self._max_wheel_speed and abs(w_l) <= self._max_wheel_speed
+                and (header_stamp.sec != 0 or header_stamp.nanosec != 0)
+                and -self._max_future <= age <= self._max_age_wheel):
+            return None
+        reason = check_finite('wheel_states velocity', velocity[:2])
+        if reason is None and len(position) >= 2:
+            reason = check_finite('wheel_states position', position[:2])
         if reason is None:
-            fastest = max(abs(msg.velocity[0]), abs(msg.velocity[1]))
+            fastest = max(abs(w_r), abs(w_l))
             if fastest > self._max_wheel_speed:
                 reason = f'wheel_states: wheel speed beyond {self._max_wheel_speed:.6g} rad/s'
         if reason is None:
-            reason = check_fresh('wheel_states', msg.header.stamp, now, self._max_age_wheel, self._max_future)
+            reason = check_fresh('wheel_states', header_stamp, now, self._max_age_wheel, self._max_future)
         return reason
 
-    def _implausible(self, msg: JointState, stamp: float) -> str | None:
+    def _implausible(self, w_r: float, w_l: float, stamp: float) -> str | None:
         """A speed change faster than limits.max_wheel_accel since the last accepted sample, or None."""
         o = self._odom
         dt = stamp - o.stamp
         if not math.isfinite(dt) or dt <= 0.0:
             return None
-        jump = max(abs(msg.velocity[0] - o.wheel_speeds[0]), abs(msg.velocity[1] - o.wheel_speeds[1]))
+        last = o.wheel_speeds
+        jump = max(abs(w_r - last[0]), abs(w_l - last[1]))
         if jump > self._max_wheel_accel * dt + _SPEED_SLACK:
             return f'wheel_states: implausible speed change (faster than {self._max_wheel_accel:.6g} rad/s^2)'
         return None

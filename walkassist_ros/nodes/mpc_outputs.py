@@ -126,12 +126,13 @@ class OdometryOutput:
         p = msg.pose.pose
         p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
-        p3 = o.pose_covariance()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
+        p3 = o.pose_covariance().tolist()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
         z1 = terrain.eval_scalar(o.y)[1]
         cov = [0.0] * 36
         for i, row in enumerate((0, 1, 5)):
+            p3_i = p3[i]
             for j, col in enumerate((0, 1, 5)):
-                cov[6 * row + col] = float(p3[i, j]) + (_ODOM_FLOOR if i == j else 0.0)
+                cov[6 * row + col] = p3_i[j] + (_ODOM_FLOOR if i == j else 0.0)
         cov[14] = cov[7] * z1 * z1 + _ODOM_FLOOR  # z = z(y): its variance follows y's
         cov[21] = cov[28] = _UNKNOWN_VARIANCE
         msg.pose.covariance = cov

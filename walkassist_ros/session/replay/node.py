@@ -23,6 +23,8 @@ from walkassist_ros.session.replay.compare import COMPARED
 from walkassist_ros.session.replay.errors import ReplayError
 
 _COUNTER = itertools.count()
+#: A due time [ns] beyond any session: no ROS-clock timer armed.
+_NEVER = 1 << 63
 
 #: Inputs of the controller, in the order they are handed over within one instant (after /clock).
 INPUTS: tuple[str, ...] = ('waypoints', 'user_force', 'imu', 'wheel_states')
@@ -50,14 +52,13 @@ class ControllerSession:
         import rclpy
         from rclpy.clock import ClockType
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.logging import LoggingSeverity
         from rclpy.parameter import Parameter
-        from rclpy.time import Time
 
         from walkassist_ros.nodes.mpc_controller import MpcController
 
         self.ns = f'/walkassist_replay_{os.getpid()}_{next(_COUNTER)}'
-        self._time = Time
         self.transport = transport
         self.timeout = timeout
         self.context = rclpy.Context()
@@ -80,38 +81,13 @@ class ControllerSession:
             self._freeze_step_budget()
             self.clock: Any = self.node.get_clock()
             self._ros_time = ClockType.ROS_TIME
+            self._clock_handle = self.clock.handle
+            self._time_point = rclpy_implementation.rcl_time_point_t
             self.now_ns = self.clock.now().nanoseconds
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
-            # taps on the publishers: every output is written as it is published
-            self.counts: dict[str, int] = {}
-            self.taken: dict[str, list[tuple[Any, tuple[float, ...], bool]]] = {t: [] for t in COMPARED}
-            for pub in self.node.publishers:
-                rel = self._relative(pub.topic_name)
-                if rel not in out_names:
-                    continue
-                name = out_names[rel]
-                msgtype = msgtype_of(pub.msg_type)
-                writer.add_topic(name, msgtype, [pub.qos_profile])
-                self.counts[rel] = 0
-                key = COMPARED.get(rel, (None,))[0]
-                pub.publish = self._tap(  # type: ignore[method-assign,assignment]
-                    rel, name, key, writer.write, canonical_encoder(pub.msg_type))
-            missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
-            if missing:
-                msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
-                raise ReplayError(msg)
-            self.subs: dict[str, Any] = {}
-            for sub in self.node.subscriptions:
-                rel = self._relative(sub.topic_name)
-                if rel in PRIORITY and rel != '/clock':
-                    self.subs[rel] = sub
-            missing = [t for t in INPUTS if t not in self.subs]
-            if missing:
-                msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
-                raise ReplayError(msg)
-            self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
-            self.timers = [t for t in self.node.timers if t.clock.clock_type == self._ros_time]
+            self._tap_outputs(out_names, writer)
+            self._find_inputs()
             # direct transport: the node's timers run without the executor's wait set (same order)
             # (QoS event handlers of its publishers and subscriptions never fire without DDS peers)
             from rclpy.event_handler import EventHandler
@@ -120,6 +96,7 @@ class ControllerSession:
             others = [*node.guards, *node.services, *node.clients,
                       *(w for w in node.waitables if not isinstance(w, EventHandler))]
             self._timer_list = list(node.timers)  # node.timers is a generator over the node's list
+            self._watch_timers()
             self.direct_timers = (transport == 'direct' and not others
                                   and not any(inspect.iscoroutinefunction(t.callback) for t in node.timers))
             if transport == 'topics':
@@ -128,21 +105,61 @@ class ControllerSession:
             self.close()
             raise
 
+    def _tap_outputs(self, out_names: Mapping[str, str], writer: Any) -> None:
+        """Taps on the node's publishers: every output is written to ``writer`` as it is published."""
+        self.counts: dict[str, int] = {}
+        self.taken: dict[str, list[tuple[Any, tuple[float, ...], bool]]] = {t: [] for t in COMPARED}
+        for pub in self.node.publishers:
+            rel = self._relative(pub.topic_name)
+            if rel not in out_names:
+                continue
+            name = out_names[rel]
+            writer.add_topic(name, msgtype_of(pub.msg_type), [pub.qos_profile])
+            self.counts[rel] = 0
+            key = COMPARED.get(rel, (None,))[0]
+            pub.publish = self._tap(  # type: ignore[method-assign,assignment]
+                rel, key, writer.appender(name), canonical_encoder(pub.msg_type))
+        missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
+        if missing:
+            msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
+            raise ReplayError(msg)
+
+    def _find_inputs(self) -> None:
+        """The node's subscriptions of the inputs, their decoders and what the direct transport calls."""
+        self.subs: dict[str, Any] = {}
+        for sub in self.node.subscriptions:
+            rel = self._relative(sub.topic_name)
+            if rel in PRIORITY and rel != '/clock':
+                self.subs[rel] = sub
+        missing = [t for t in INPUTS if t not in self.subs]
+        if missing:
+            msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
+            raise ReplayError(msg)
+        self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
+        #: relative name -> (the subscription's callback, the decoder): what the direct transport calls
+        self._feed = {rel: (sub.callback, self.decoders[rel]) for rel, sub in self.subs.items()}
+
     def _relative(self, name: str) -> str:
         return name[len(self.ns) + 1:] if name.startswith(self.ns + '/') else name
 
-    def _tap(self, rel: str, name: str, key: Callable[[Any], Any] | None, write: Callable[..., None],
+    def _tap(self, rel: str, key: Callable[[Any], Any] | None, append: Callable[[int, bytes], None],
              encode: Callable[[Any], bytes]) -> Callable[[Any], None]:
+        """The publish of output ``rel``: written (``append(log time ns, data)``), counted, its key kept if compared."""
         counts = self.counts
         rows = self.taken.get(rel)
         session = self
+        if key is None or rows is None:
+            def publish(msg: Any) -> None:
+                append(session.now_ns, encode(msg))  # the node clock: the value set last
+                counts[rel] += 1
+            return publish
+        keep = rows.append
 
-        def publish(msg: Any) -> None:
-            write(name, session.now_ns, encode(msg))  # the node clock: the value set last
+        def publish_kept(msg: Any) -> None:
+            append(session.now_ns, encode(msg))  # the node clock: the value set last
             counts[rel] += 1
-            if key is not None and rows is not None:
-                rows.append(key(msg))
-        return publish
+            keep(key(msg))
+        return publish_kept
 
     # -- topics transport -----------------------------------------------------------------------
 
@@ -214,6 +231,36 @@ class ControllerSession:
             if handler.exception() is not None:
                 raise handler.exception()
 
+    def _watch_timers(self) -> None:
+        """The node's timers by clock, and the ROS-clock ones watched: a reset or cancel makes :attr:`_ros_due` stale.
+
+        A ROS-clock timer falls due only when the node clock reaches its next call or when it is
+        reset (a cancelled one never), so the time of the earliest (``_ros_due``, ns) tells when
+        one can be ready; the others (the steady-clock step timer, armed by a reset) are asked
+        at every instant.
+        """
+        self.timers = [t for t in self._timer_list if t.clock.clock_type == self._ros_time]
+        steady = [t for t in self._timer_list if t.clock.clock_type != self._ros_time]
+        for tm in steady:
+            if tm.timer_period_ns:
+                # a wall-clock delay means nothing on the bag's time: the timer fires when it is armed
+                # (the controller's asynchronous step, STEP_DELAY after its slot sample live)
+                tm.timer_period_ns = 0
+        self._other_timers = [t.handle for t in steady]
+        self._ros_due: int | None = None
+        for tm in self.timers:
+            if getattr(tm, '_replay_watched', False):
+                continue
+            for name in ('reset', 'cancel'):
+                tm.__dict__[name] = self._stale_after(getattr(tm, name))
+            tm._replay_watched = True  # type: ignore[attr-defined]
+
+    def _stale_after(self, method: Callable[..., Any]) -> Callable[..., Any]:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            self._ros_due = None
+            return method(*args, **kwargs)
+        return call
+
     def _run_timers(self) -> None:
         """What the executor does with ready timers, without building a wait set for each round.
 
@@ -221,19 +268,37 @@ class ControllerSession:
         run them in the node's order, skipping one that an earlier callback cancelled
         (``is_timer_ready`` checked again), ``call_timer`` before its callback; then look
         again, until none is ready. Only for a node whose entities are subscriptions (fed
-        directly) and timers with plain callbacks (``direct_timers``).
+        directly) and timers with plain callbacks (``direct_timers``). Before the node clock
+        reaches the earliest ROS-clock timer's next call, only the other timers are asked
+        (see :meth:`_watch_timers`).
         """
+        due = self._ros_due
+        if due is None:
+            due = self._ros_due = self._next_due() or _NEVER
+        if self.now_ns < due:
+            for h in self._other_timers:
+                if h.is_timer_ready():
+                    break
+            else:
+                return
         timers = self._timer_list
         for _ in range(100_000):
             ready = [tm for tm in timers if tm.handle.is_timer_ready()]
             if not ready:
                 return
+            self._ros_due = None  # callbacks run: the next calls move on (or a timer was reset)
             for tm in ready:
                 if tm.handle.is_timer_ready():
                     tm.handle.call_timer()
                     tm.callback()
         msg = "the controller's timers stay ready: a timer of period 0 that is never cancelled?"
         raise ReplayError(msg)
+
+    def _set_clock(self, t_ns: int) -> None:
+        """The node clock's ROS time override to ``t_ns`` (``ROSClock.set_ros_time_override`` without a Time)."""
+        handle = self._clock_handle
+        with handle:
+            handle.set_ros_time_override(self._time_point(t_ns, self._ros_time))
 
     def _next_due(self) -> int | None:
         """Node-clock time [ns] at which the next ROS-clock timer falls due (None: none armed)."""
@@ -271,10 +336,15 @@ class ControllerSession:
         else:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
-                self.clock.set_ros_time_override(self._time(nanoseconds=t_ns, clock_type=self._ros_time))
-            subs, decode = self.subs, self.decode
+                self._set_clock(t_ns)
+            feed = self._feed
             for rel, m in messages:
-                subs[rel].callback(decode(rel, m))
+                callback, decode = feed[rel]
+                try:
+                    msg = decode(m.data)
+                except ReaderError as err:
+                    raise self._corrupt(m, err) from None
+                callback(msg)
         if self.direct_timers:
             self._run_timers()
             return
@@ -289,8 +359,12 @@ class ControllerSession:
         try:
             return self.decoders[rel](m.data)
         except ReaderError as err:
-            msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
-            raise ReaderError(msg) from None
+            raise self._corrupt(m, err) from None
+
+    @staticmethod
+    def _corrupt(m: BagMessage, err: ReaderError) -> ReaderError:
+        msg = f'{m.topic} at log time {m.log_time_ns} ns: {err}'
+        return ReaderError(msg)
 
     def _freeze_step_budget(self) -> None:
         """Give the controller's guidance a clock that stands still: no step is cut short by the machine's load.
@@ -315,6 +389,7 @@ class ControllerSession:
         result = self.node.set_parameters([Parameter(name, value=value)])
         self._freeze_step_budget()  # a parameter change may have made a new Guidance
         self._timer_list = list(self.node.timers)  # a parameter callback may have made a timer
+        self._watch_timers()  # (and changed a period)
         if result and not result[0].successful:
             msg = f'recorded parameter change {name} = {value!r} refused by the controller: {result[0].reason}'
             raise ReplayError(msg)
