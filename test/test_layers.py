@@ -131,13 +131,6 @@ def test_the_checker_finds_an_upward_import(tmp_path: Path, bad: str) -> None:
 HEAVY = frozenset({'rclpy', 'scipy', 'matplotlib', 'distributed', 'dask', 'canopen', 'cantools', 'can', 'mcap',
                    'rosbags', 'yaml'})
 
-#: Function-local imports not split off yet (the list only shrinks).
-LOCAL_PENDING = {
-    'walkassist_ros.bag.encode', 'walkassist_ros.bench.can', 'walkassist_ros.can.cia402_profile',
-    'walkassist_ros.can.load', 'walkassist_ros.session.can_graph', 'walkassist_ros.session.replay.params',
-    'walkassist_ros.session.replay.run',
-}
-
 
 def _top_and_local(path: Path) -> tuple[set[str], list[tuple[str, ast.ImportFrom | ast.Import]]]:
     """Modules ``path`` imports at module level (TYPE_CHECKING blocks aside) and its function-local imports."""
@@ -216,10 +209,7 @@ def test_function_local_imports_only_defer_a_heavy_dependency() -> None:
     The module graph has no cycle counting function-local imports (above), so none is there to dodge one; this
     checks none is there for no reason at all.
     """
-    found = _needless_local_imports()
-    stale = sorted(LOCAL_PENDING - set(found))
-    assert not stale, f'no longer pending, remove from LOCAL_PENDING: {stale}'
-    needless = [line for m, lines in sorted(found.items()) if m not in LOCAL_PENDING for line in lines]
+    needless = [line for _, lines in sorted(_needless_local_imports().items()) for line in lines]
     assert not needless, 'hoist these imports to module level:\n' + '\n'.join(needless)
 
 

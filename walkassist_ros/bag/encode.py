@@ -17,6 +17,7 @@ from collections.abc import Callable
 from functools import cache
 from typing import Any
 
+from .cdr import canonical_function
 from .decode import _NUMERIC, CodeGen, _Unsupported, message_class, numeric_run
 from .errors import WriterError
 
@@ -187,8 +188,6 @@ def canonical_encoder(cls: type) -> MessageEncoder:
     Raises WriterError for a field value that CDR cannot carry (wrong length, type or range).
     """
     from rclpy.serialization import serialize_message
-
-    from .cdr import canonical_function
 
     name = f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
     canon = canonical_function(name)

@@ -17,8 +17,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from walkassist_ros.bench.paced import latency_stats, split_latencies
+from walkassist_ros.can.driver import DriverConfig, WalkerBus
 from walkassist_ros.can.emulator import Command, WalkerEmulator
-from walkassist_ros.can.load import bus_load
+from walkassist_ros.can.load import bus_load, cia402_bus_load
 from walkassist_ros.can.protocol import (
     DRIVE_LEFT,
     DRIVE_RIGHT,
@@ -28,7 +29,13 @@ from walkassist_ros.can.protocol import (
     Protocol,
 )
 from walkassist_ros.control.params import Config, load_config
+from walkassist_ros.nodes.force_sensor import ForceSensor
+from walkassist_ros.nodes.mpc_controller import MpcController
+from walkassist_ros.nodes.planner import Planner
+from walkassist_ros.nodes.slope_sensor import SlopeSensor
+from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.can_graph import can_bus_parameters, unique_channel
+from walkassist_ros.session.graph import wait_for_route
 from walkassist_ros.sim.walk import SCENARIOS
 from walkassist_ros.stats import summary
 
@@ -67,11 +74,6 @@ def _add_can_nodes(nodes: list[Node], ctx: rclpy.Context, config: Config, channe
 
     The S-shaped route; returns the controller. ``nodes`` holds every node made, also if one fails.
     """
-    from walkassist_ros.nodes.force_sensor import ForceSensor
-    from walkassist_ros.nodes.mpc_controller import MpcController
-    from walkassist_ros.nodes.planner import Planner
-    from walkassist_ros.nodes.slope_sensor import SlopeSensor
-    from walkassist_ros.nodes.spin import parameters_of
     from walkassist_ros.nodes.wheel_drives import WheelDrives
 
     sc = SCENARIOS['s_shape']
@@ -138,9 +140,6 @@ def bench_can_latency(samples: int = 1000, executor: str = 'events', config: Con
     after; None: Python's 5 ms). The frames cross two Notifier threads; measured, 0.5 ms changed
     the tail little (docs/nodes.md, "CAN").
     """
-    from walkassist_ros.nodes.spin import make_executor
-    from walkassist_ros.session.graph import wait_for_route
-
     old_switch = sys.getswitchinterval()
     if switch_interval is not None:
         sys.setswitchinterval(switch_interval)
@@ -216,9 +215,6 @@ def _stats_us(samples: list[float]) -> dict[str, float]:
 def _latency(p: Protocol, n: int) -> dict[str, Any]:
     """Feedback frame sent -> driver update callback -> torque command -> the drive receives it (virtual bus)."""
     import threading
-
-    from walkassist_ros.can.driver import DriverConfig, WalkerBus
-    from walkassist_ros.can.emulator import WalkerEmulator
 
     channel = f'bench-{time.monotonic_ns()}'
     a = can.Bus(interface='virtual', channel=channel, ignore_config=True)
@@ -314,7 +310,6 @@ def bench_cia402(seconds: float = 3.0) -> dict[str, Any]:
 
     from walkassist_ros.can.cia402 import Cia402Master
     from walkassist_ros.can.cia402_emulator import Cia402Emulator
-    from walkassist_ros.can.load import cia402_bus_load
 
     load = cia402_bus_load()
     channel = f'bench402-{time.monotonic_ns()}'

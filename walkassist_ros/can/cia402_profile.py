@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from walkassist_ros.can.errors import EdsError
+from walkassist_ros.can.protocol import default_dbc
 
 __all__ = ['ABORT_QUICK_STOP', 'CONTROLWORD', 'CST', 'PROFILE_TORQUE', 'REQUIRED_OBJECTS', 'STATUSWORD', 'State',
            'Units', 'controlword_toward', 'default_eds', 'emcy_text', 'load_eds', 'state_of']
@@ -164,8 +165,6 @@ def controlword_toward(state: State | None, enable: bool, quick_stop_option: int
 
 def default_eds() -> Path:
     """The package's minimal CiA 402 EDS (config/cia402_drive.eds), source tree or installed share/."""
-    from walkassist_ros.can.protocol import default_dbc
-
     return default_dbc().with_name('cia402_drive.eds')
 
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from walkassist_ros.can.protocol import Protocol
+from walkassist_ros.can.cia402_config import Cia402Config
+from walkassist_ros.can.protocol import FORCE, SLOPE, Protocol
 
 __all__ = ['LOAD_LIMIT', 'bus_load', 'cia402_bus_load', 'frame_bits', 'load_table']
 
@@ -77,9 +78,6 @@ def cia402_bus_load(config: Any = None, protocol: Protocol | None = None, bitrat
     master's heartbeat; and the DBC's sensor frames (HandleForce, SlopeSensor), which share the
     bus. SDO (bring-up only) and EMCY (on events) are left out. Same shape as :func:`bus_load`.
     """
-    from walkassist_ros.can.cia402_config import Cia402Config
-    from walkassist_ros.can.protocol import FORCE, SLOPE
-
     cfg = config or Cia402Config()
     p = protocol or Protocol.load()
     rate_bps = bitrate or p.bitrate or 500_000

@@ -46,6 +46,9 @@ from rclpy.parameter import Parameter
 from walkassist_ros.can.inprocess import set_synchronous
 from walkassist_ros.control.params import Config
 from walkassist_ros.control.path import Pose2D
+from walkassist_ros.nodes.force_sensor import ForceSensor
+from walkassist_ros.nodes.slope_sensor import SlopeSensor
+from walkassist_ros.nodes.spin import parameters_of
 
 __all__ = ['CanHardware', 'build_can_hardware', 'can_bus_parameters', 'unique_channel']
 
@@ -108,10 +111,7 @@ def build_can_hardware(context: rclpy.context.Context, config: Config, start: Po
         msg = f"protocol must be 'dbc' or 'cia402', got {protocol!r}"
         raise ValueError(msg)
     cia402 = protocol == 'cia402'
-    from walkassist_ros.nodes.force_sensor import ForceSensor
     from walkassist_ros.nodes.mock_hardware import MockHardware
-    from walkassist_ros.nodes.slope_sensor import SlopeSensor
-    from walkassist_ros.nodes.spin import parameters_of
     from walkassist_ros.nodes.wheel_drives import WheelDrives
 
     channel = channel or unique_channel()

@@ -19,6 +19,10 @@ from pathlib import Path
 from typing import Any
 
 from walkassist_ros.bag.reader import Reader
+from walkassist_ros.control.errors import ParameterError
+from walkassist_ros.control.params import load_config
+from walkassist_ros.rosparams import config_from_values, config_names, node_parameters, parse_file
+from walkassist_ros.session.paramfiles import check_sections
 from walkassist_ros.session.replay.errors import ReplayError
 
 
@@ -49,9 +53,6 @@ def yaml_parameters(path: str | os.PathLike[str]) -> dict[str, Any]:
     walker node declares is refused by name (ParameterError); a file without parameters for
     mpc_controller is a ReplayError.
     """
-    from walkassist_ros.rosparams import node_parameters, parse_file
-    from walkassist_ros.session.paramfiles import check_sections
-
     path = Path(path)
     sections = parse_file(path)
     check_sections(path, sections)
@@ -67,9 +68,6 @@ def check_values(path: Path, values: Mapping[str, Any], specs: Mapping[str, Any]
 
     Raises ParameterError naming ``path`` (the controller would refuse the value without naming the file).
     """
-    from walkassist_ros.control.errors import ParameterError
-    from walkassist_ros.rosparams import config_from_values, config_names
-
     for name, value in values.items():
         spec = specs[name]
         default = spec.default
@@ -118,7 +116,6 @@ class ReplayParams:
 def read_parameters(reader: Reader, found: Mapping[str, str], ns: str,
                     params: str | os.PathLike[str] | None) -> ReplayParams:
     """The controller's parameters for the replay of ``reader``'s session (see the module docstring)."""
-    from walkassist_ros.control.params import load_config
     from walkassist_ros.nodes.params import config_param_specs
 
     specs = controller_specs()

@@ -20,6 +20,7 @@ from typing import Any
 
 from walkassist_ros.bag.errors import ReaderError
 from walkassist_ros.bag.reader import Reader
+from walkassist_ros.bag.writer import Writer
 from walkassist_ros.session.replay.compare import COMPARED, Comparison, compare, status_time, walk_time
 from walkassist_ros.session.replay.errors import ReplayError
 from walkassist_ros.session.replay.loop import ProgressFn, gc_frozen, run_loop
@@ -133,8 +134,6 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
     Raises ReaderError (bag missing, corrupt, ...), ReplayError (missing topic or type, ...),
     WriterError (``out`` exists), ParameterError (a parameter the controller refuses).
     """
-    from walkassist_ros.bag.writer import Writer
-
     if transport not in _TRANSPORTS:
         msg = f'transport must be one of {", ".join(_TRANSPORTS)}, got {transport!r}'
         raise ReplayError(msg)
