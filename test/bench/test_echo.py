@@ -68,3 +68,6 @@ def test_latency_with_the_echo_floor_of_the_same_run() -> None:
         for q in ('p50', 'p99'):
             assert math.isfinite(ratios[name][q]) and ratios[name][q] > 0
             assert ratios[name][q] == pytest.approx(lat[name][q] / echo['all_ms']['p99'])
+    # issue 13's latency targets read these ratios
+    rows = [r for r in out['targets'] if r['section'] == 'latency']
+    assert len(rows) == 2 and all(r['measured'] is not None and r['measured'] > 0 for r in rows)

@@ -21,6 +21,7 @@ floor's p99 of the same run (``ratio_to_echo_p99``); asking for either runs ``ec
 from __future__ import annotations
 
 import logging
+import os
 import platform
 import sys
 import time
@@ -33,6 +34,7 @@ import numpy as np
 from walkassist_ros.bench import can as can_bench
 from walkassist_ros.bench import echo, graph
 from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
+from walkassist_ros.bench.targets import check_targets
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config
 from walkassist_ros.session.graph import run_graph
@@ -190,10 +192,14 @@ def with_echo(sections: list[str]) -> list[str]:
 
 
 def run_bench(config: Config, sections: list[str], repeat: int = 3) -> dict[str, Any]:
-    """Run the named sections (and ``echo`` for the ratios, :func:`with_echo`); a failing one reports its error."""
+    """Run the named sections (and ``echo`` for the ratios, :func:`with_echo`); a failing one reports its error.
+
+    ``targets`` lists issue 13's speed targets with the figures of this run (bench/targets.py).
+    """
     out: dict[str, Any] = {
         'machine': {'python': sys.version.split()[0], 'numpy': np.__version__, 'cpu': platform.processor() or
-                    platform.machine(), 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
+                    platform.machine(), 'time': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+                    'load_average_before': os.getloadavg()[0]},
     }
     for name in with_echo(sections):
         t0 = time.perf_counter()
@@ -206,4 +212,6 @@ def run_bench(config: Config, sections: list[str], repeat: int = 3) -> dict[str,
         if ratios is not None:
             out[name]['ratio_to_echo_p99'] = ratios
         print(f'walkassist bench: {name} took {time.perf_counter() - t0:.1f} s', file=sys.stderr)
+    out['machine']['load_average_after'] = os.getloadavg()[0]
+    out['targets'] = check_targets(out)
     return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from walkassist_ros.cli.args import REPEAT, CliError
@@ -16,6 +17,7 @@ __all__ = ['add_parsers', 'cmd_bench']
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks (walkassist_ros/bench/) and print JSON."""
     from walkassist_ros.bench import SECTIONS, run_bench
+    from walkassist_ros.bench.targets import targets_table
 
     sections = args.only.split(',') if args.only else list(SECTIONS)
     unknown = [s for s in sections if s not in SECTIONS]
@@ -23,6 +25,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise CliError(f'--only: unknown bench section(s) {", ".join(unknown)}; choose from {", ".join(SECTIONS)}')
     out = run_bench(config_of(args), sections, args.repeat)
     print(json.dumps(out, indent=2, default=json_default))
+    if args.table:
+        print(targets_table(out), file=sys.stderr)
     return 1 if any(isinstance(v, dict) and 'error' in v for v in out.values()) else 0
 
 
@@ -35,4 +39,6 @@ def add_parsers(add: Adder) -> None:
                        help='comma-separated: guidance, echo, latency, graph, can, cia402, can_latency, graph_can, '
                             'bag, recorder, reader, replay, fleet (default: all); latency and can_latency run echo '
                             'first, for their ratios to its p99')
+    bench.add_argument('--table', action='store_true',
+                       help="also print issue 13's speed targets with this run's figures (Markdown, on stderr)")
     bench.set_defaults(func=cmd_bench, mode=None)
