@@ -18,19 +18,38 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from walkassist_ros.control.params import RobotParams
 
 if TYPE_CHECKING:
     from walkassist_ros.control.terrain import Terrain
 
-__all__ = ['Plant', 'PlantState', 'StageTorqueFn', 'TorqueFn']
+__all__ = ['BrakeLaw', 'Plant', 'PlantState', 'StageTorqueFn', 'TorqueFn']
 
 #: A torque callback: (t [s], state) -> (tau_r, tau_l) [N m].
 TorqueFn = Callable[[float, 'PlantState'], tuple[float, float]]
 #: The same from (t [s], y [m], theta [rad], v [m/s], omega [rad/s], z'(y) [1]) (:meth:`Plant.advance`).
 StageTorqueFn = Callable[[float, float, float, float, float, float], tuple[float, float]]
+
+
+class BrakeLaw(NamedTuple):
+    """Law (13) for one period, evaluated by the plant itself at every RK4 stage (:meth:`Plant.advance`).
+
+    tau = -K(t) w (+ ``active`` sin(theta) sin(alpha) per wheel), clipped to +-``torque_limit`` [N m],
+    as :func:`~walkassist_ros.control.law.torque_law` computes it, operation for operation:
+    ``gains(t)`` gives K_r, K_l [N m s/rad] at t [s]; with ``hold`` each K is at least ``hold_gain``;
+    ``active`` [N m] is (1/2) m g r of the law's robot (0 with brakes only); the wheel speeds
+    w = (v +- b omega) / r [rad/s] come from the wheels' radius r and half track b [m].
+    """
+
+    gains: Callable[[float], tuple[float, float]]
+    hold: bool
+    hold_gain: float
+    torque_limit: float
+    active: float
+    radius: float
+    half_track: float
 
 
 @dataclass(slots=True)
@@ -77,6 +96,13 @@ class Plant:
         # y (the same float object) in the derivatives, the torque callback and the sensors
         self._at: tuple[Terrain | None, float | None, tuple[float, float, float, float]] = (None, None, (0.0,) * 4)
         self._alpha_at: tuple[Terrain | None, float | None, float] = (None, None, 0.0)
+        #: With a BrakeLaw: the last stage's tau_r, tau_l [N m] and K_r, K_l [N m s/rad] (before the hold's floor).
+        self.last_law: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._law_at = (math.nan, 0.0, 0.0, 0.0)  # F [N], K_r, K_l [N m s/rad] at a t [s]
+
+    def terrain_at(self, y: float) -> tuple[float, float, float, float]:
+        """terrain.eval_scalar(y): z [m] and its derivatives in y, kept for the last y [m] (the same float)."""
+        return self._terrain_at(y)
 
     def _terrain_at(self, y: float) -> tuple[float, float, float, float]:
         """terrain.eval_scalar(y): z [m], z' [1], z'' [1/m], z''' [1/m^2], kept for the last y [m]."""
@@ -121,17 +147,22 @@ class Plant:
 
     def advance(self, duration: float, torques: TorqueFn,
                 on_step: Callable[[float, PlantState], None] | None = None, *,
-                at: StageTorqueFn | None = None) -> None:
+                at: StageTorqueFn | None = None, law: BrakeLaw | None = None) -> None:
         """Integrate eq. (12) over ``duration`` [s] (RK4; the last step is shortened to land on time).
 
         ``at``: the torques of ``torques`` as a function of (t [s], y [m], theta [rad], v [m/s],
         omega [rad/s], z'(y) [1] of this plant's terrain), which must give what ``torques`` gives
         for a state with these values; with it an unlocked step builds no state for its stages.
+        ``law``: law (13) itself, which must give what ``torques`` gives; the plant then evaluates it
+        inline at each stage (:meth:`_rk4_law`), the fastest of the three.
         """
         end = self.t + duration
+        self._law_at = (math.nan, 0.0, 0.0, 0.0)
         while self.t < end - 1e-12:
             h = min(self.h, end - self.t)
-            if at is not None and not self.state.locked:
+            if law is not None and not self.state.locked:
+                self._rk4_law(h, law)
+            elif at is not None and not self.state.locked:
                 self._rk4_at(h, at)
             else:
                 self._rk4(h, torques)
@@ -167,6 +198,64 @@ class Plant:
         self.state = PlantState(s.x + d[0], y + d[1], s.z + d[2], th + d[3], v + d[4], w + d[5],
                                 s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
         self.t = t + h
+
+    def _rk4_law(self, h: float, law: BrakeLaw) -> None:
+        """:meth:`_rk4_at` with law (13) inline (:class:`BrakeLaw`): the same numbers, operation for operation.
+
+        The stages 2 and 3 share their time, and stage 4's is the next step's stage 1: F(t) and
+        K(t) are computed once per time.
+        """
+        s, t0 = self.state, self.t
+        y0, th0, v0, w0 = s.y, s.theta, s.v, s.omega
+        half = 0.5 * h
+        gains, hold, hold_gain, limit, active, r, b = law
+        terrain, mass, g = self.terrain.eval_scalar, self.robot.mass, self.robot.gravity
+        k_v, k_w, c_11, c_13 = self._k_v, self._k_w, self._c_11, self._c_13
+        sin, cos, sqrt, atan = math.sin, math.cos, math.sqrt, math.atan
+        t_at, f, k_r, k_l = self._law_at
+        if t_at != t0:
+            f, (k_r, k_l) = self.force(t0), gains(t0)
+        ks = []
+        y, th, v, w = y0, th0, v0, w0
+        z = self._terrain_at(y0)  # the sensors asked for this y after the last step
+        for stage in (0, 1, 2, 3):
+            _, z1, z2, _ = z
+            sec = sqrt(1.0 + z1 * z1)
+            cos_a, sin_a = 1.0 / sec, z1 / sec
+            st, ct = sin(th), cos(th)
+            y_dot = v * st * cos_a
+            z_dot = v * st * sin_a
+            if hold:
+                kh_r, kh_l = max(k_r, hold_gain), max(k_l, hold_gain)
+            else:
+                kh_r, kh_l = k_r, k_l
+            grav = active * st * sin(atan(z1)) if active else 0.0
+            bw = b * w
+            tau_r = -kh_r * ((v + bw) / r) + grav
+            tau_l = -kh_l * ((v - bw) / r) + grav
+            tau_r = limit if tau_r > limit else -limit if tau_r < -limit else tau_r
+            tau_l = limit if tau_l > limit else -limit if tau_l < -limit else tau_l
+            alpha_d = z2 / (1.0 + z1 * z1) * y_dot
+            v_dot = (tau_r + tau_l) * k_v + f / mass - g * st * sin_a
+            w_dot = (tau_r - tau_l) * k_w - alpha_d * alpha_d * ct * st * c_11 - alpha_d * st * w * c_13
+            k = (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, mass * g * z_dot, v)
+            ks.append(k)
+            if stage == 3:
+                break
+            c = h if stage == 2 else half
+            y = y0 + c * k[1]
+            th, v, w = th0 + c * k[3], v0 + c * k[4], w0 + c * k[5]
+            z = terrain(y)
+            if stage != 1:
+                t = t0 + h if stage == 2 else t0 + 0.5 * h
+                f, (k_r, k_l) = self.force(t), gains(t)
+        self._law_at = (t, f, k_r, k_l)
+        self.last_law = (tau_r, tau_l, k_r, k_l)
+        k1, k2, k3, k4 = ks
+        d = [(a + 2.0 * b_ + 2.0 * c_ + e) * (h / 6.0) for a, b_, c_, e in zip(k1, k2, k3, k4)]
+        self.state = PlantState(s.x + d[0], y0 + d[1], s.z + d[2], th0 + d[3], v0 + d[4], w0 + d[5],
+                                s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
+        self.t = t0 + h
 
     def _stage(self, t: float, y: float, theta: float, v: float, w: float, at: StageTorqueFn,
                z: tuple[float, float, float, float]) -> tuple[float, ...]:

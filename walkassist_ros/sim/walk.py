@@ -31,7 +31,7 @@ from walkassist_ros.control.progress import Level, Verdict
 from walkassist_ros.control.slope import slope_from_specific_force
 from walkassist_ros.control.terrain import Terrain, terrain_from_config
 from walkassist_ros.sim.odometry import OdometrySensors, SimOdometry, node_odometry_params
-from walkassist_ros.sim.plant import Plant, PlantState
+from walkassist_ros.sim.plant import BrakeLaw, Plant, PlantState
 from walkassist_ros.sim.sensors import Accelerometer, Encoder, ForceSensor
 from walkassist_ros.sim.user import UserForce
 from walkassist_ros.stats import summary
@@ -280,10 +280,12 @@ class _Walk:
         self.applied = robot  # the model with the mass applied this period
         self.next_estimate = 0.0
         self.t = 0.0
+        #: Whether the plant evaluates law (13) itself this period (a BrakeLaw; not with odometry's heading).
+        self.inline_law = False
 
     def torques(self, t: float, s: PlantState) -> tuple[float, float]:
         """Law (13) at (t, s) [s, SI state] with the schedule's gains and the wheels' true speeds [N m]."""
-        return self.torques_at(t, s.y, s.theta, s.v, s.omega, self.plant.terrain.eval_scalar(s.y)[1])
+        return self.torques_at(t, s.y, s.theta, s.v, s.omega, self.plant.terrain_at(s.y)[1])
 
     def torques_at(self, t: float, y: float, theta: float, v: float, omega: float, z1: float) -> tuple[float, float]:
         """:meth:`torques` at t [s] of a state y [m], theta [rad], v [m/s], omega [rad/s], z'(y) [1] (Plant.advance)."""
@@ -321,13 +323,17 @@ class _Walk:
     def record(self, t: float, s: PlantState) -> None:
         """After each integrator step: the load sample, the holding brake, the log, the encoders, the odometry."""
         opts, plant = self.opts, self.plant
+        if self.inline_law:
+            self.last_cmd = plant.last_law  # the torques the plant applied in its last stage (BrakeLaw)
         if self.estimator is not None and self.out is not None and t + 1e-12 >= self.next_estimate:
             self.estimate(t, s)  # at the node's wheel-state rate (200 Hz), as mpc_controller samples it
             self.next_estimate = t + LOAD_SAMPLE_PERIOD
         # the holding brake at the integrator's rate, as the node's law does at the wheel-state rate
         if not s.locked:
-            push = net_push(self.user(t), s.theta, plant.slope(s.y), self.applied, self.mode)
-            if needs_hold(s.v, push, self.params.standstill_speed, self.params.force_tol):
+            v, standstill = s.v, self.params.standstill_speed
+            # needs_hold(v, net_push(...)): the push matters only at a standstill, and is computed only there
+            if v <= -standstill or (abs(v) < standstill and net_push(self.user(t), s.theta, plant.slope(s.y),
+                                                                    self.applied, self.mode) <= self.params.force_tol):
                 plant.lock()
         if t + 1e-12 >= self.next_log:
             self.rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *self.last_cmd, self.user(t)))
@@ -398,7 +404,15 @@ class _Walk:
         v_before = s.v
         if self.rows == []:
             self.record(t, s)
-        plant.advance(span, self.torques, self.record, at=self.torques_at)
+        law = None
+        if self.odo is None:  # the law's heading is the plant's: the plant evaluates it (bit for bit torques_at)
+            a = self.applied
+            active = 0.5 * a.mass * a.gravity * a.wheel_radius if self.mode is Mode.ACTIVE else 0.0
+            law = BrakeLaw(out.schedule.gains, out.schedule.hold, params.hold_gain, params.torque_limit, active,
+                           *self.wheels)
+        self.inline_law = law is not None
+        plant.advance(span, self.torques, self.record, at=self.torques_at, law=law)
+        self.inline_law = False
         self.v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
         self.t = plant.t
         return not (self.arrival is not None and self.t >= self.arrival - 1e-9)
