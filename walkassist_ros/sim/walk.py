@@ -23,7 +23,7 @@ import numpy as np
 
 from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.guidance import Action, Guidance, GuidanceOutput, Measurement
-from walkassist_ros.control.law import needs_hold, net_push, torque_law
+from walkassist_ros.control.law import net_push, torque_law
 from walkassist_ros.control.load import AnnouncedMass, LoadEstimator
 from walkassist_ros.control.params import Config, Mode, RobotParams
 from walkassist_ros.control.path import Pose2D, StaticPath
