@@ -301,6 +301,8 @@ def _tf_polynomials(bc: NDArray) -> NDArray:
 
 #: (x^k, k x^(k-1)) at the Gauss-Legendre nodes on [0, 1], by node count: shape (6, S) each, and weights.
 _POWERS: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
+#: By node count S: the (12, 36 + 9 S) map of :func:`_cost_map`.
+_COST_MAPS: dict[int, NDArray] = {}
 
 
 def _powers(n: int) -> tuple[NDArray, NDArray, NDArray]:
@@ -310,7 +312,32 @@ def _powers(n: int) -> tuple[NDArray, NDArray, NDArray]:
         p0 = x[None, :] ** k
         p1 = k * np.vstack([np.zeros_like(x)[None, :], p0[:-1]])
         _POWERS[n] = (p0, p1, w)
+        _COST_MAPS[n] = _cost_map(p0, p1)
     return _POWERS[n]
+
+
+def _cost_map(p0: NDArray, p1: NDArray) -> NDArray:
+    """The linear map from the boundary conditions to everything :class:`SpeedCost` needs, one matrix.
+
+    Rows: [x0, x0', x0'', xf, xf', xf'', y0, ..., yf''] (eq. 23). Columns: first the
+    t_f-polynomials of :func:`_tf_polynomials_reference`, ordered (power j, axis, k), 36; then,
+    per power j, the node values of x' t_f, y' t_f (the quintic's derivative in x = t/t_f, at
+    the S nodes) and of y, 3 S each. [1, t_f, t_f^2] times a block gives the polynomials'
+    values at t_f: the normalised coefficients b_k, or the nodes' values.
+    """
+    n = p0.shape[1]
+    tf_map = _TF_MAP.reshape(6, 3, 6)  # [boundary condition i, power j, coefficient k]
+    big = np.zeros((12, 36 + 9 * n))
+    for axis in (0, 1):
+        for j in range(3):
+            big[6 * axis:6 * axis + 6, 12 * j + 6 * axis:12 * j + 6 * axis + 6] = tf_map[:, j, :]
+    for j in range(3):
+        base = 36 + 3 * n * j
+        big[0:6, base:base + n] = tf_map[:, j, :] @ p1
+        big[6:12, base + n:base + 2 * n] = tf_map[:, j, :] @ p1
+        big[6:12, base + 2 * n:base + 3 * n] = tf_map[:, j, :] @ p0
+    big.setflags(write=False)
+    return big
 
 
 def prepare_speed_cost(samples: int) -> None:
@@ -323,39 +350,52 @@ def prepare_speed_cost(samples: int) -> None:
     _powers(samples)
 
 
+#: The powers 0, 1, 2 of the candidate t_f.
+_POWERS_3 = np.arange(3.0)
+_POWERS_3.setflags(write=False)
+
+
 class SpeedCost:
     """J(t_f) = 1/t_f * integral_0^t_f (v(t) - v(0))^2 dt of eq. (24) [m^2/s^2] for fixed boundary conditions.
 
     ``bc`` holds the boundary conditions of eq. (23) (rows x0, y0, xf, yf;
-    columns value [m], first [m/s] and second [m/s^2] derivative); v0 [m/s].
+    columns value [m], first [m/s] and second [m/s^2] derivative), or the same as the
+    12 numbers [x0, x0', x0'', xf, xf', xf'', y0, ..., yf'']; v0 [m/s].
     The integral uses Gauss-Legendre quadrature with ``samples`` nodes in
     normalised time x = t/t_f; there the quintic's values at the nodes are
-    fixed matrices times powers of t_f, so a batch of candidate t_f costs a
-    few small matrix products. v follows eq. (19), s_dot = y2_dot / cos(alpha).
+    fixed matrices times powers of t_f (eqs. (21)-(22) are linear in the boundary
+    conditions), so the node matrices of all three powers come from one matrix product
+    (:func:`_cost_map`), and a batch of candidate t_f costs one more. v follows
+    eq. (19), s_dot = y2_dot / cos(alpha).
     """
 
     def __init__(self, bc: NDArray, v0: float, terrain: Terrain, samples: int = 16) -> None:
         """Precompute the node matrices for these boundary conditions."""
-        p0, p1, w = _powers(samples)
-        self.polynomials = c = _tf_polynomials(bc)
-        self._q1d = c[0] @ p1
-        self._q2 = c[1] @ p0
-        self._q2d = c[1] @ p1
+        _, _, w = _powers(samples)
+        bc = np.asarray(bc, dtype=float)
+        rows = bc if bc.ndim == 1 else np.concatenate((bc[:2], bc[2:]), axis=1).reshape(12)
+        m = rows @ _COST_MAPS[samples]
+        #: The t_f-polynomials (3 powers, 12: the coefficients b_k of x, then of y).
+        self.powers_3 = m[:36].reshape(3, 12)
+        self._q = m[36:].reshape(3, 3 * samples)  # per power: x' t_f, y' t_f, y at the nodes
+        self._n = samples
         self._w = w
         self._v0 = v0
         self._terrain = terrain
 
+    @property
+    def polynomials(self) -> NDArray:
+        """The normalised coefficients as polynomials in t_f, (2 axes, 3 powers, 6) as :func:`_tf_polynomials`."""
+        return self.powers_3.reshape(3, 2, 6).transpose(1, 0, 2)
+
     def __call__(self, tf: NDArray) -> NDArray:
         """J [m^2/s^2] for each candidate final time in ``tf`` (N,) [s]."""
-        powers = np.empty((tf.shape[0], 3))
-        powers[:, 0] = 1.0
-        powers[:, 1] = tf
-        powers[:, 2] = tf * tf
-        inv_t = (1.0 / tf)[:, None]
-        y1d = (powers @ self._q1d) * inv_t
-        y2d = (powers @ self._q2d) * inv_t
-        z1 = self._terrain.grade(powers @ self._q2)
-        dv = np.sqrt(y1d * y1d + (1.0 + z1 * z1) * (y2d * y2d)) - self._v0
+        n = self._n
+        nodes = tf[:, None] ** _POWERS_3 @ self._q  # (N, 3 S): x' t_f, y' t_f, y at the nodes
+        rates = nodes[:, :2 * n] * (1.0 / tf)[:, None]
+        z1 = self._terrain.grade(nodes[:, 2 * n:])
+        squares = rates * rates
+        dv = np.sqrt(squares[:, :n] + (1.0 + z1 * z1) * squares[:, n:]) - self._v0
         return (dv * dv) @ self._w
 
 
@@ -364,8 +404,8 @@ def speed_cost(bc: NDArray, tf: NDArray, v0: float, terrain: Terrain, samples: i
     return SpeedCost(bc, v0, terrain, samples)(np.asarray(tf, dtype=float))
 
 
-#: The powers 0..5 of the quintic's coefficients a_k = b_k / t_f^k.
-_EXPONENTS = np.arange(6.0)
+#: The powers 0..5 of the quintic's coefficients a_k = b_k / t_f^k, for x then y.
+_EXPONENTS = np.tile(np.arange(6.0), 2)
 _EXPONENTS.setflags(write=False)
 
 
@@ -395,7 +435,7 @@ def plan_constant_speed(
         raise PlanningError(msg)
     start = boundary_conditions(x, y, theta, v, omega, 0.0, terrain)
     end = boundary_conditions(goal.x, goal.y, goal.theta, v, v * end_curvature, 0.0, terrain)
-    bc = np.array([start.y1, start.y2, end.y1, end.y2])  # rows: x0, y0, xf, yf; columns: value, d/dt, d2/dt2
+    bc = np.array((*start.y1, *end.y1, *start.y2, *end.y2))  # x0, x0', x0'', xf, xf', xf'', then y likewise
     t_nominal = distance / v
     unit = _unit_grid(search, candidates)
     cost_of = SpeedCost(bc, v, terrain, samples)
@@ -419,6 +459,15 @@ def plan_constant_speed(
         denom = c0 - 2.0 * c1 + c2
         if denom > 0:
             tf *= math.exp(0.5 * (c0 - c2) / denom * math.log(unit[1] / unit[0]))
-    b = np.array([1.0, tf, tf * tf]) @ cost_of.polynomials  # (2, 6) normalised coefficients
-    a = b / tf ** _EXPONENTS
-    return QuinticTrajectory(a1=a[0], a2=a[1], tf=tf)
+    b = np.array((1.0, tf, tf * tf)) @ cost_of.powers_3  # (12,) normalised coefficients of x, then y
+    return _quintic(b / tf ** _EXPONENTS, tf)
+
+
+def _quintic(a: NDArray, tf: float) -> QuinticTrajectory:
+    """QuinticTrajectory(a[:6], a[6:], tf), its derivative matrix from ``a`` (12,) in one product."""
+    traj = object.__new__(QuinticTrajectory)
+    object.__setattr__(traj, 'a1', a[:6])
+    object.__setattr__(traj, 'a2', a[6:])
+    object.__setattr__(traj, 'tf', tf)
+    object.__setattr__(traj, 'D', (a @ _DERIVATIVE_MAP).reshape(6, 8))
+    return traj
