@@ -193,20 +193,21 @@ class GainSchedule:
 
     def gains(self, t: float) -> tuple[float, float]:
         """K_r, K_l [N m s/rad] at absolute time t [s]."""
-        if not self.pieces:
+        pieces = self.pieces
+        if not pieces:
             return self.brake, self.brake
-        i = max(bisect.bisect_right(self._starts, t) - 1, 0)
-        piece = self.pieces[i]
-        n = len(piece.K_r) - 1
-        span = piece.end - piece.start
-        s = (t - piece.start) / span * n if span > 0 else 0.0
+        piece = pieces[max(bisect.bisect_right(self._starts, t) - 1, 0)] if len(pieces) > 1 else pieces[0]
+        kr, kl = piece.K_r, piece.K_l
+        n = len(kr) - 1
+        start = piece.start
+        span = piece.end - start
+        s = (t - start) / span * n if span > 0 else 0.0
         if s <= 0.0:
-            return piece.K_r[0], piece.K_l[0]
+            return kr[0], kl[0]
         if s >= n:
-            return piece.K_r[n], piece.K_l[n]
+            return kr[n], kl[n]
         j = int(s)
         f = s - j
-        kr, kl = piece.K_r, piece.K_l
         return kr[j] + f * (kr[j + 1] - kr[j]), kl[j] + f * (kl[j + 1] - kl[j])
 
 

@@ -211,7 +211,7 @@ class Plant:
         gains, hold, hold_gain, limit, active, r, b = law
         terrain, mass, g = self.terrain.eval_scalar, self.robot.mass, self.robot.gravity
         k_v, k_w, c_11, c_13 = self._k_v, self._k_w, self._c_11, self._c_13
-        sin, cos, sqrt, atan = math.sin, math.cos, math.sqrt, math.atan
+        sin, cos, sqrt = math.sin, math.cos, math.sqrt
         t_at, f, k_r, k_l = self._law_at
         if t_at != t0:
             f, (k_r, k_l) = self.force(t0), gains(t0)
@@ -229,7 +229,7 @@ class Plant:
                 kh_r, kh_l = max(k_r, hold_gain), max(k_l, hold_gain)
             else:
                 kh_r, kh_l = k_r, k_l
-            grav = active * st * sin(atan(z1)) if active else 0.0
+            grav = active * st * sin_a if active else 0.0  # sin(alpha) = z' / sqrt(1 + z'^2), alpha = atan z'
             bw = b * w
             tau_r = -kh_r * ((v + bw) / r) + grav
             tau_l = -kh_l * ((v - bw) / r) + grav
@@ -256,6 +256,31 @@ class Plant:
         self.state = PlantState(s.x + d[0], y0 + d[1], s.z + d[2], th0 + d[3], v0 + d[4], w0 + d[5],
                                 s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
         self.t = t0 + h
+
+    def law_sample(self, t: float, s: PlantState, law: BrakeLaw) -> tuple[float, float, float]:
+        """The torques tau_r, tau_l [N m] of ``law`` at (t [s], s) and the v_dot [m/s^2] of eq. (12) they give.
+
+        The numbers of the RK4 stage of :meth:`_rk4_law` at that time and state (F and K at t
+        from its last stage where t is that stage's time).
+        """
+        _, z1, _, _ = self._terrain_at(s.y)
+        sec = math.sqrt(1.0 + z1 * z1)
+        sin_a = z1 / sec
+        st = math.sin(s.theta)
+        t_at, f, k_r, k_l = self._law_at
+        if t_at != t:
+            f, (k_r, k_l) = self.force(t), law.gains(t)
+        gains, hold, hold_gain, limit, active, r, b = law
+        if hold:
+            k_r, k_l = max(k_r, hold_gain), max(k_l, hold_gain)
+        grav = active * st * sin_a if active else 0.0
+        bw = b * s.omega
+        tau_r = -k_r * ((s.v + bw) / r) + grav
+        tau_l = -k_l * ((s.v - bw) / r) + grav
+        tau_r = limit if tau_r > limit else -limit if tau_r < -limit else tau_r
+        tau_l = limit if tau_l > limit else -limit if tau_l < -limit else tau_l
+        v_dot = (tau_r + tau_l) * self._k_v + f / self.robot.mass - self.robot.gravity * st * sin_a
+        return tau_r, tau_l, v_dot
 
     def _stage(self, t: float, y: float, theta: float, v: float, w: float, at: StageTorqueFn,
                z: tuple[float, float, float, float]) -> tuple[float, ...]:

@@ -280,8 +280,8 @@ class _Walk:
         self.applied = robot  # the model with the mass applied this period
         self.next_estimate = 0.0
         self.t = 0.0
-        #: Whether the plant evaluates law (13) itself this period (a BrakeLaw; not with odometry's heading).
-        self.inline_law = False
+        #: Law (13) of this period when the plant evaluates it itself (None: not with the odometry's heading).
+        self.law: BrakeLaw | None = None
 
     def torques(self, t: float, s: PlantState) -> tuple[float, float]:
         """Law (13) at (t, s) [s, SI state] with the schedule's gains and the wheels' true speeds [N m]."""
@@ -313,17 +313,21 @@ class _Walk:
         if s.locked:
             estimator.add(t, 0.0, 0.0, 0.0, 0.0, 0.0, held=True)
             return
-        logged = self.last_cmd
-        tau = self.torques(t, s)
-        self.last_cmd = logged  # the log keeps the torques the integrator applied
-        v_dot = self.plant.accelerations(t, s, *tau)[0]
+        if self.law is not None:  # the plant's own law, as its RK4 stages apply it
+            tau_r, tau_l, v_dot = self.plant.law_sample(t, s, self.law)
+            tau = (tau_r, tau_l)
+        else:
+            logged = self.last_cmd
+            tau = self.torques(t, s)
+            self.last_cmd = logged  # the log keeps the torques the integrator applied
+            v_dot = self.plant.accelerations(t, s, *tau)[0]
         f_x = self.load_accel.read(self.plant.slope(s.y), s.theta, v_dot, s.v, s.omega)[0]
         estimator.add(t, self.load_force.read(self.user(t)), f_x, tau[0], tau[1], s.v)
 
     def record(self, t: float, s: PlantState) -> None:
         """After each integrator step: the load sample, the holding brake, the log, the encoders, the odometry."""
         opts, plant = self.opts, self.plant
-        if self.inline_law:
+        if self.law is not None:
             self.last_cmd = plant.last_law  # the torques the plant applied in its last stage (BrakeLaw)
         if self.estimator is not None and self.out is not None and t + 1e-12 >= self.next_estimate:
             self.estimate(t, s)  # at the node's wheel-state rate (200 Hz), as mpc_controller samples it
@@ -410,9 +414,9 @@ class _Walk:
             active = 0.5 * a.mass * a.gravity * a.wheel_radius if self.mode is Mode.ACTIVE else 0.0
             law = BrakeLaw(out.schedule.gains, out.schedule.hold, params.hold_gain, params.torque_limit, active,
                            *self.wheels)
-        self.inline_law = law is not None
+        self.law = law
         plant.advance(span, self.torques, self.record, at=self.torques_at, law=law)
-        self.inline_law = False
+        self.law = None
         self.v_dot_est = (plant.state.v - v_before) / span if span > 0 else 0.0
         self.t = plant.t
         return not (self.arrival is not None and self.t >= self.arrival - 1e-9)
