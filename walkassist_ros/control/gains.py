@@ -23,13 +23,16 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from walkassist_ros.control import kernels
 from walkassist_ros.control.flatness import index_terms
+from walkassist_ros.control.params import Mode
+from walkassist_ros.control.terrain import CubicSlope
 from walkassist_ros.control.trajectory import QuinticTrajectory, ScaledTrajectory, StepBudget, TimeTransform, _powers_of
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-    from walkassist_ros.control.params import GuidanceParams, Mode, RobotParams
+    from walkassist_ros.control.params import GuidanceParams, RobotParams
     from walkassist_ros.control.terrain import Terrain
 
 __all__ = ['MAX_BATCH', 'Evaluation', 'Selection', 'evaluate_candidates', 'select_trajectory']
@@ -91,8 +94,11 @@ def evaluate_candidates(
     ``passive_index``, computed by :func:`~walkassist_ros.control.flatness.index_terms`;
     what depends on ``times`` alone (their powers, e^(-t/gamma)) is computed once.
     """
+    fast = type(terrain) is CubicSlope and kernels.ready()
     if a is _ONE:
         rows = (_time_powers(times) @ base.D).transpose(2, 0, 1).copy()  # (8, 1, S): x, x', x'', x''', y, ...
+        if fast:
+            return _compiled(rows, None, None, None, terrain, force, robot, mode, v_from)
         y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd = rows[1], rows[2], rows[3], rows[4], rows[5], rows[6], rows[7]
     else:
         t = times[None, :]
@@ -105,6 +111,8 @@ def evaluate_candidates(
         uddd = one_a / (gamma * gamma) * e
         # eq. (28), as trajectory._chain, on the rows (8, N, S) of the base plan's outputs at u
         rows = (_powers_of(np.minimum(u, base.tf)) @ base.D).transpose(2, 0, 1).copy()
+        if fast:
+            return _compiled(rows, ud, udd, uddd, terrain, force, robot, mode, v_from)
         d1, d2, d3 = rows[1::4], rows[2::4], rows[3::4]
         ud2 = ud * ud
         y1d, y2d = d1 * ud
@@ -113,6 +121,18 @@ def evaluate_candidates(
         y2 = rows[4]
     k, p, v, omega = index_terms(y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd, terrain, force, robot, mode, v_from)
     return Evaluation(p, v, omega, k[0], k[1])
+
+
+def _compiled(rows: NDArray, ud: NDArray | None, udd: NDArray | None, uddd: NDArray | None, terrain: CubicSlope,
+              force: float, robot: RobotParams, mode: Mode, v_from: int) -> Evaluation:
+    """:func:`evaluate_candidates` by the compiled kernel (:mod:`walkassist_ros.control.kernels`): the same numbers."""
+    _, d1, d2, d3 = terrain.coefficients
+    i33 = robot.inertia_33
+    consts = np.array((robot.mass, robot.wheel_radius, robot.half_track, i33, (robot.inertia_11 - robot.inertia_22) / i33,
+                       robot.inertia_13 / i33, robot.gravity, force))
+    k, p, v, w = kernels.index_kernel(rows, ud, udd, uddd, np.array((d1, d2, d3, terrain.y_ref)), consts,
+                                      mode is Mode.PASSIVE, v_from)
+    return Evaluation(p, v, w, k[0], k[1])
 
 
 #: What depends on the evaluation times alone, by their bytes: powers t^0..t^5 (1, S, 6); e^(-t/gamma), 1 - it.

@@ -60,6 +60,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from walkassist_ros.control import kernels
 from walkassist_ros.control.errors import ParameterError, PlanningError, StepOverrun
 from walkassist_ros.control.flatness import brake_gains, flat_state
 from walkassist_ros.control.gains import Selection, select_trajectory
@@ -292,6 +293,7 @@ class Guidance:
         dt = self.params.period
         self._period_times = np.linspace(0.0, dt, self.params.period_samples)
         prepare_speed_cost(self.params.cost_samples)  # not in a step: no budget check can cut it short
+        kernels.prepare()  # the compiled kernel where numba is installed: compiled or loaded here, not in a step
         #: The clock [s] of the step budget (time.perf_counter; a test may replace it).
         self.clock: Callable[[], float] = time.perf_counter
         g = self.params
