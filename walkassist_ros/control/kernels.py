@@ -41,6 +41,38 @@ prepare_seconds: float | None = None
 _kernel: Callable | None = None
 
 
+def _flat_py(y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd, d1c, d2x2, d3x3, d3x6, y_ref):  # noqa: ANN001, ANN202, PLR0913
+    """One sample of flat_state (eqs. 17-19) on the eq. (30) cubic: v, omega, v_dot, omega_dot, sin, cos theta, ..."""
+    t = y2 - y_ref
+    z1 = ((t * d3x3) + d2x2) * t + d1c
+    z2 = t * d3x6 + d2x2
+    z3 = t * 0.0 + d3x6
+    sec2 = 1.0 + z1 * z1
+    inv_sec2 = 1.0 / sec2
+    sigma = math.sqrt(sec2)
+    y2d2 = y2d * y2d
+    alpha_d = z2 * y2d * inv_sec2
+    ad2 = alpha_d * alpha_d
+    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
+    z1ad = z1 * alpha_d
+    s_d = sigma * y2d
+    s_dd = sigma * (y2dd + y2d * z1ad)
+    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
+    v = math.sqrt(y1d * y1d + s_d * s_d)
+    vf = v if (v != v or v >= 1e-9) else 1e-9  # np.maximum(v, 1e-9), NaN kept
+    inv_v = 1.0 / vf
+    ct = y1d * inv_v
+    st = s_d * inv_v
+    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
+    v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
+    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    return v, omega, v_dot, omega_dot, st, ct, alpha_d, z1, sigma
+
+
+#: The sample of :func:`_flat_py`, compiled by :func:`prepare` before the kernel that calls it.
+_flat = _flat_py
+
+
 def _index(rows, scaled, ud, udd, uddd, coeffs, consts, passive, v_from, k_out, p_out, v_out, w_out):  # noqa: ANN001, ANN202, PLR0913, PLR0915
     """index_terms of rows (8, B, S) [x, x', x'', x''', y, y', y'', y'''] of plans (scaled: at u, chained by eq. 28).
 
@@ -82,29 +114,8 @@ def _index(rows, scaled, ud, udd, uddd, coeffs, consts, passive, v_from, k_out, 
                 y2d = rows[5, j, i]
                 y2dd = rows[6, j, i]
                 y2ddd = rows[7, j, i]
-            t = rows[4, j, i] - y_ref
-            z1 = ((t * d3x3) + d2x2) * t + d1c
-            z2 = t * d3x6 + d2x2
-            z3 = t * 0.0 + d3x6
-            sec2 = 1.0 + z1 * z1
-            inv_sec2 = 1.0 / sec2
-            sigma = math.sqrt(sec2)
-            y2d2 = y2d * y2d
-            alpha_d = z2 * y2d * inv_sec2
-            ad2 = alpha_d * alpha_d
-            alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
-            z1ad = z1 * alpha_d
-            s_d = sigma * y2d
-            s_dd = sigma * (y2dd + y2d * z1ad)
-            s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
-            v = math.sqrt(y1d * y1d + s_d * s_d)
-            vf = v if (v != v or v >= 1e-9) else 1e-9  # np.maximum(v, 1e-9), NaN kept
-            inv_v = 1.0 / vf
-            ct = y1d * inv_v
-            st = s_d * inv_v
-            omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
-            v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
-            omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+            v, omega, v_dot, omega_dot, st, ct, alpha_d, z1, sigma = _flat(
+                y1d, y1dd, y1ddd, rows[4, j, i], y2d, y2dd, y2ddd, d1c, d2x2, d3x3, d3x6, y_ref)
             b1 = b1_base
             if passive:
                 b1 = b1 - g * st * (z1 / sigma)
@@ -179,13 +190,14 @@ def prepare() -> float | None:
 
     None where numba is not installed (or WALKASSIST_NUMBA is '0'): the numpy path runs.
     """
-    global _kernel, prepare_seconds  # noqa: PLW0603 - once per process
+    global _flat, _kernel, prepare_seconds  # noqa: PLW0603 - once per process
     if not AVAILABLE:
         return None
     if _kernel is None:
         t0 = time.perf_counter()
         from numba import njit  # noqa: PLC0415 - numba's import (~0.6 s) only where a Guidance is built
 
+        _flat = njit(cache=True, error_model='numpy')(_flat_py)
         kernel = njit(cache=True, error_model='numpy')(_index)
         rows = np.zeros((8, 1, 2))
         rows[1] = 1.0
