@@ -9,11 +9,12 @@ import pytest
 
 from walkassist_ros.control import gains as gains_module
 from walkassist_ros.control import kernels
+from walkassist_ros.control.flatness import boundary_conditions
 from walkassist_ros.control.gains import evaluate_candidates
 from walkassist_ros.control.params import Mode, RobotParams
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.terrain import CubicSlope
-from walkassist_ros.control.trajectory import plan_constant_speed
+from walkassist_ros.control.trajectory import SpeedCost, plan_constant_speed
 
 ROBOT = RobotParams()
 
@@ -55,3 +56,20 @@ def test_prepare_reports_its_time_and_is_done_once() -> None:
     first = kernels.prepare()
     assert first is not None and first > 0.0
     assert kernels.prepare() == first
+
+
+def test_the_speed_cost_kernel_gives_the_numpy_numbers_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """J(t_f) of eq. (24) by the kernel equals SpeedCost's numpy numbers byte for byte."""
+    kernels.prepare()
+    slope = CubicSlope.fit(0.0, 0.0, 0.02, 3.0, 0.15, 0.3)
+    start = boundary_conditions(0.0, 0.0, math.pi / 2, 0.25, 0.05, 0.0, slope)
+    end = boundary_conditions(2.0, 3.0, 0.6, 0.25, 0.0, 0.0, slope)
+    bc = np.array([start.y1, start.y2, end.y1, end.y2])
+    tf = np.geomspace(2.0, 40.0, 24)
+    for samples in (16, 24):
+        got = SpeedCost(bc, 0.25, slope, samples)(tf)
+        with monkeypatch.context() as m:
+            m.setattr(kernels, '_speed', None)
+            m.setattr(kernels, '_kernel', None)
+            want = SpeedCost(bc, 0.25, slope, samples)(tf)
+        assert got.tobytes() == want.tobytes()

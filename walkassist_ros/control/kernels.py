@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
     from numpy.typing import NDArray
 
-__all__ = ['AVAILABLE', 'index_kernel', 'prepare', 'prepare_seconds', 'ready']
+__all__ = ['AVAILABLE', 'index_kernel', 'prepare', 'prepare_seconds', 'ready', 'speed_kernel']
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +180,36 @@ def index_kernel(rows: NDArray, ud: NDArray | None, udd: NDArray | None, uddd: N
     return k, p, v, w
 
 
+def _speed_py(nodes, tf, n, v0, coeffs, out):  # noqa: ANN001, ANN202
+    """(v - v0)^2 of eq. (24) at the nodes: nodes (N, 3 n) x' t_f, y' t_f, y (SpeedCost), tf (N,) [s]; out (N, n)."""
+    d1c, d2c, d3c, y_ref = coeffs[0], coeffs[1], coeffs[2], coeffs[3]
+    d3x3, d2x2 = 3.0 * d3c, 2.0 * d2c
+    for j in range(nodes.shape[0]):
+        inv_t = 1.0 / tf[j]
+        for i in range(n):
+            r1 = nodes[j, i] * inv_t
+            r2 = nodes[j, n + i] * inv_t
+            t = nodes[j, 2 * n + i] - y_ref
+            z1 = (t * d3x3 + d2x2) * t + d1c
+            dv = math.sqrt(r1 * r1 + (1.0 + z1 * z1) * (r2 * r2)) - v0
+            out[j, i] = dv * dv
+
+
+_speed: Callable | None = None
+
+
+def speed_kernel(nodes: NDArray, tf: NDArray, n: int, v0: float, coeffs: NDArray) -> NDArray:
+    """(v - v0)^2 [m^2/s^2] at the n quadrature nodes of each candidate t_f [s], as SpeedCost computes it (N, n).
+
+    ``nodes`` (N, 3 n) C-contiguous: x' t_f, y' t_f [m] and y [m] at the nodes; ``coeffs``: d1, d2, d3,
+    y_ref of the eq. (30) slope.
+    """
+    assert _speed is not None
+    out = np.empty((nodes.shape[0], n))
+    _speed(nodes, tf, n, v0, coeffs, out)
+    return out
+
+
 def ready() -> bool:
     """Whether the kernel is compiled (by :func:`prepare`): the guidance step then uses it."""
     return _kernel is not None
@@ -190,7 +220,7 @@ def prepare() -> float | None:
 
     None where numba is not installed (or WALKASSIST_NUMBA is '0'): the numpy path runs.
     """
-    global _flat, _kernel, prepare_seconds  # noqa: PLW0603 - once per process
+    global _flat, _kernel, _speed, prepare_seconds  # noqa: PLW0603 - once per process
     if not AVAILABLE:
         return None
     if _kernel is None:
@@ -205,7 +235,9 @@ def prepare() -> float | None:
         for scaled in (False, True):
             kernel(rows, scaled, u, u, u, np.zeros(4), np.ones(8), False, 0, np.empty((2, 1, 2)), np.empty(1),
                    np.empty(1), np.empty(1))
-        _kernel = kernel
+        speed = njit(cache=True, error_model='numpy')(_speed_py)
+        speed(np.ones((1, 6)), np.ones(1), 2, 0.0, np.zeros(4), np.empty((1, 2)))
+        _kernel, _speed = kernel, speed
         prepare_seconds = time.perf_counter() - t0
         log.debug('guidance kernel ready in %.3f s', prepare_seconds)
     return prepare_seconds

@@ -21,8 +21,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from walkassist_ros.control import kernels
 from walkassist_ros.control.errors import PlanningError, StepOverrun
 from walkassist_ros.control.flatness import boundary_conditions
+from walkassist_ros.control.terrain import CubicSlope
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -392,6 +394,10 @@ class SpeedCost:
         """J [m^2/s^2] for each candidate final time in ``tf`` (N,) [s]."""
         n = self._n
         nodes = tf[:, None] ** _POWERS_3 @ self._q  # (N, 3 S): x' t_f, y' t_f, y at the nodes
+        terrain = self._terrain
+        if type(terrain) is CubicSlope and kernels.ready():  # the same numbers, compiled
+            _, d1, d2, d3 = terrain.coefficients
+            return kernels.speed_kernel(nodes, tf, n, self._v0, np.array((d1, d2, d3, terrain.y_ref))) @ self._w
         rates = nodes[:, :2 * n] * (1.0 / tf)[:, None]
         z1 = self._terrain.grade(nodes[:, 2 * n:])
         squares = rates * rates
