@@ -252,9 +252,14 @@ class Plant:
         self._law_at = (t, f, k_r, k_l)
         self.last_law = (tau_r, tau_l, k_r, k_l)
         k1, k2, k3, k4 = ks
-        d = [(a + 2.0 * b_ + 2.0 * c_ + e) * (h / 6.0) for a, b_, c_, e in zip(k1, k2, k3, k4)]
-        self.state = PlantState(s.x + d[0], y0 + d[1], s.z + d[2], th0 + d[3], v0 + d[4], w0 + d[5],
-                                s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
+        h6 = h / 6.0
+        self.state = PlantState(
+            s.x + (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]) * h6, y0 + (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]) * h6,
+            s.z + (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]) * h6, th0 + (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]) * h6,
+            v0 + (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]) * h6, w0 + (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]) * h6,
+            s.user_work + (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]) * h6,
+            s.gravity_work + (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]) * h6, False,
+            s.distance + (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]) * h6)
         self.t = t0 + h
 
     def law_sample(self, t: float, s: PlantState, law: BrakeLaw) -> tuple[float, float, float]:
