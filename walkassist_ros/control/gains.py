@@ -128,8 +128,8 @@ def _compiled(rows: NDArray, ud: NDArray | None, udd: NDArray | None, uddd: NDAr
     """:func:`evaluate_candidates` by the compiled kernel (:mod:`walkassist_ros.control.kernels`): the same numbers."""
     _, d1, d2, d3 = terrain.coefficients
     i33 = robot.inertia_33
-    consts = np.array((robot.mass, robot.wheel_radius, robot.half_track, i33, (robot.inertia_11 - robot.inertia_22) / i33,
-                       robot.inertia_13 / i33, robot.gravity, force))
+    consts = np.array((robot.mass, robot.wheel_radius, robot.half_track, i33,
+                       (robot.inertia_11 - robot.inertia_22) / i33, robot.inertia_13 / i33, robot.gravity, force))
     k, p, v, w = kernels.index_kernel(rows, ud, udd, uddd, np.array((d1, d2, d3, terrain.y_ref)), consts,
                                       mode is Mode.PASSIVE, v_from)
     return Evaluation(p, v, w, k[0], k[1])

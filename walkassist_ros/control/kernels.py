@@ -73,7 +73,8 @@ def _flat_py(y1d, y1dd, y1ddd, y2, y2d, y2dd, y2ddd, d1c, d2x2, d3x3, d3x6, y_re
 _flat = _flat_py
 
 
-def _index(rows, scaled, ud, udd, uddd, coeffs, consts, passive, v_from, k_out, p_out, v_out, w_out):  # noqa: ANN001, ANN202, PLR0913, PLR0915
+def _index(rows, scaled, ud, udd, uddd, coeffs, consts, passive, v_from,  # noqa: ANN001, ANN202, PLR0913
+           k_out, p_out, v_out, w_out):  # noqa: ANN001
     """index_terms of rows (8, B, S) [x, x', x'', x''', y, y', y'', y'''] of plans (scaled: at u, chained by eq. 28).
 
     coeffs: d1, d2, d3, y_ref of the cubic slope (eq. 30); consts: m, r, b, i33, c11, c13, g, force.
