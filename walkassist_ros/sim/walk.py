@@ -336,8 +336,7 @@ class _Walk:
         if not s.locked:
             v, standstill = s.v, self.params.standstill_speed
             # needs_hold(v, net_push(...)): the push matters only at a standstill, and is computed only there
-            if v <= -standstill or (abs(v) < standstill and net_push(self.user(t), s.theta, plant.slope(s.y),
-                                                                    self.applied, self.mode) <= self.params.force_tol):
+            if v <= -standstill or (abs(v) < standstill and self._push(t, s) <= self.params.force_tol):
                 plant.lock()
         if t + 1e-12 >= self.next_log:
             self.rows.append((t, s.x, s.y, s.z, s.theta, s.v, s.omega, *self.last_cmd, self.user(t)))
@@ -350,6 +349,10 @@ class _Walk:
             self.next_encoder += 0.01
         if self.odo is not None:
             self.odo.sample(t)
+
+    def _push(self, t: float, s: PlantState) -> float:
+        """The net push [N] of law (13)'s model at (t [s], s): :func:`net_push` of the user's force."""
+        return net_push(self.user(t), s.theta, self.plant.slope(s.y), self.applied, self.mode)
 
     def measure(self, t: float) -> Measurement:
         """What the guidance is given at t [s]: the pose, the speeds, the slope, the push and the mass."""
