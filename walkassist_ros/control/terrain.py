@@ -234,6 +234,13 @@ class CubicSlope:
         (y1, z1) with slope tan(alpha1) (d2 = d3 = 0), the best model of the
         terrain the walker is standing on, and z2, alpha2 are ignored.
         """
+        if (type(y1) is float and type(z1) is float and type(alpha1) is float  # noqa: E721 - exact types
+                and type(y2) is float and type(z2) is float and type(alpha2) is float
+                and math.isfinite(y1 + z1 + alpha1 + y2 + z2 + alpha2) and min_span == 1e-3
+                and abs(alpha1) < 0.5 * math.pi and abs(alpha2) < 0.5 * math.pi):
+            fitted = cls._fit_floats(y1, z1, alpha1, y2, z2, alpha2)  # the guidance step's case, checked at once
+            if fitted is not None:
+                return fitted
         y1f = _finite('y1', y1)
         z1f = _finite('z1', z1)
         a1 = _finite('alpha1', alpha1)
@@ -262,6 +269,28 @@ class CubicSlope:
         d2 = 3.0 * dz / span**2 - (2.0 * t1 + t2) / span
         d3 = -2.0 * dz / span**3 + (t1 + t2) / span**2
         return cls(z1f, t1, d2, d3, y1f)
+
+    @classmethod
+    def _fit_floats(cls, y1: float, z1: float, alpha1: float, y2: float, z2: float, alpha2: float,
+                    ) -> CubicSlope | None:
+        """:meth:`fit` of finite floats [m, m, rad], |alpha| < pi/2, min_span 1e-3 m: its numbers (None: not finite).
+
+        Where the fit is the tangent line (|y2 - y1| < 1e-3 m) or the coefficients are not finite, None:
+        :meth:`fit` then takes its general path (its log message, its errors).
+        """
+        span = y2 - y1
+        if abs(span) < 1e-3:
+            return None
+        t1 = math.tan(alpha1)
+        t2 = math.tan(alpha2)
+        dz = z2 - z1
+        d2 = 3.0 * dz / span**2 - (2.0 * t1 + t2) / span
+        d3 = -2.0 * dz / span**3 + (t1 + t2) / span**2
+        if not math.isfinite(t1 + d2 + d3):
+            return None
+        out = cls.__new__(cls)
+        out._d0, out._d1, out._d2, out._d3, out._y_ref = z1, t1, d2, d3, y1
+        return out
 
     @property
     def coefficients(self) -> tuple[float, float, float, float]:
