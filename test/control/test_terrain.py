@@ -533,3 +533,14 @@ def test_cubic_derivatives_are_the_numbers_of_eval() -> None:
     y = np.linspace(-1.0, 6.0, 29).reshape(1, 29)
     for want, got in zip(slope.eval(y)[1:], slope.derivatives(y)):
         assert want.shape == got.shape and want.tobytes() == got.tobytes()
+
+
+def test_cubic_fit_of_floats_is_the_general_fit() -> None:
+    """The fit's path for plain floats gives the coefficients of its general path (numpy floats), and its errors."""
+    cases = ((0.0, 0.0, 0.02, 3.0, 0.15, 0.3), (1.7, -0.2, -0.1, -2.5, 0.4, 0.05), (2.0, 0.1, 0.2, 2.0005, 0.1, 0.2))
+    for args in cases:
+        fast = CubicSlope.fit(*args)
+        general = CubicSlope.fit(*(np.float64(a) for a in args))
+        assert fast.coefficients == general.coefficients and fast.y_ref == general.y_ref
+    with pytest.raises(ParameterError, match='d2'):
+        CubicSlope.fit(0.0, 0.0, 0.0, 1e-3, 1e306, 0.0)
