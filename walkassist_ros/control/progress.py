@@ -127,6 +127,19 @@ class _Piece:
     y1: float
     kappa: float
     length: float
+    #: What distance() needs of the arc, once: radius [m], turn (+-1), centre cx, cy [m], start angle a0 [rad].
+    _arc: tuple[float, float, float, float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        """The arc's centre and start angle (for a straight piece, unused)."""
+        if abs(self.kappa) < 1e-9:
+            object.__setattr__(self, '_arc', (0.0, 0.0, 0.0, 0.0, 0.0))
+            return
+        radius = 1.0 / abs(self.kappa)
+        turn = 1.0 if self.kappa > 0 else -1.0
+        cx = self.x0 - turn * radius * math.sin(self.phi0)
+        cy = self.y0 + turn * radius * math.cos(self.phi0)
+        object.__setattr__(self, '_arc', (radius, turn, cx, cy, math.atan2(self.y0 - cy, self.x0 - cx)))
 
     def distance(self, x: float, y: float) -> float:
         """Distance [m] from (x, y) to the piece (the nearest end when beyond it)."""
@@ -140,11 +153,7 @@ class _Piece:
             if 0.0 <= s <= 1.0:
                 return abs((x - self.x0) * dy - (y - self.y0) * dx) / math.sqrt(n2)
             return ends
-        radius = 1.0 / abs(self.kappa)
-        turn = 1.0 if self.kappa > 0 else -1.0
-        cx = self.x0 - turn * radius * math.sin(self.phi0)
-        cy = self.y0 + turn * radius * math.cos(self.phi0)
-        a0 = math.atan2(self.y0 - cy, self.x0 - cx)
+        radius, turn, cx, cy, a0 = self._arc
         a = math.atan2(y - cy, x - cx)
         swept = ((a - a0) * turn) % _TWO_PI
         if swept <= self.length / radius:
