@@ -295,12 +295,6 @@ def _linear_map() -> NDArray:
 _TF_MAP = _linear_map()
 
 
-def _tf_polynomials(bc: NDArray) -> NDArray:
-    """:func:`_tf_polynomials_reference` as one matrix product (it is linear in the boundary conditions)."""
-    rows = np.concatenate((bc[:2], bc[2:]), axis=1)  # (2 axes, 6)
-    return (rows @ _TF_MAP).reshape(2, 3, 6)
-
-
 #: (x^k, k x^(k-1)) at the Gauss-Legendre nodes on [0, 1], by node count: shape (6, S) each, and weights.
 _POWERS: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
 #: By node count S: the (12, 36 + 9 S) map of :func:`_cost_map`.
@@ -387,7 +381,7 @@ class SpeedCost:
 
     @property
     def polynomials(self) -> NDArray:
-        """The normalised coefficients as polynomials in t_f, (2 axes, 3 powers, 6) as :func:`_tf_polynomials`."""
+        """The normalised coefficients as polynomials in t_f (2 axes, 3 powers, 6), as _tf_polynomials_reference."""
         return self.powers_3.reshape(3, 2, 6).transpose(1, 0, 2)
 
     def __call__(self, tf: NDArray) -> NDArray:
