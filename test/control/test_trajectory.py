@@ -14,7 +14,9 @@ from walkassist_ros.control.terrain import CubicSlope, SigmoidSlope
 from walkassist_ros.control.trajectory import (
     QuinticTrajectory,
     ScaledTrajectory,
+    SpeedCost,
     TimeTransform,
+    _tf_polynomials_reference,
     plan_constant_speed,
     quintic_coefficients,
     speed_cost,
@@ -128,3 +130,18 @@ def test_degenerate_plans_raise() -> None:
         plan_constant_speed(0.0, 0.0, 0.0, 0.0, 0.0, Pose2D(1.0, 0.0, 0.0), SLOPE)
     with pytest.raises(PlanningError, match='coincides'):
         plan_constant_speed(1.0, 1.0, 0.0, 0.3, 0.0, Pose2D(1.0, 1.0, 0.0), SLOPE)
+
+
+def test_the_cost_map_gives_the_polynomials_of_eq22() -> None:
+    """The t_f-polynomials of SpeedCost's one product are eq. (22)'s, from 4 x 3 or 12 boundary conditions."""
+    bc0 = boundary_conditions(0.3, -0.2, 1.2, 0.25, 0.1, 0.0, SLOPE)
+    bc1 = boundary_conditions(2.0, 3.0, 0.6, 0.25, 0.0, 0.0, SLOPE)
+    bc = np.array([bc0.y1, bc0.y2, bc1.y1, bc1.y2])
+    want = _tf_polynomials_reference(bc)
+    flat = np.array((*bc0.y1, *bc1.y1, *bc0.y2, *bc1.y2))
+    for given in (bc, flat):
+        cost = SpeedCost(given, 0.25, SLOPE, 16)
+        assert cost.polynomials.shape == (2, 3, 6)
+        assert np.allclose(cost.polynomials, want, rtol=1e-12, atol=1e-12)
+    tf = np.array([8.0, 12.0])
+    assert SpeedCost(flat, 0.25, SLOPE, 16)(tf).tobytes() == SpeedCost(bc, 0.25, SLOPE, 16)(tf).tobytes()
