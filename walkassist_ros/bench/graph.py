@@ -12,11 +12,11 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.bench.paced import StampClock, run_paced, wheel_state
+from walkassist_ros.bench.paced import StampClock, run_paced, wheel_speeds, wheel_state
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.mpc_controller import MpcController
+from walkassist_ros.nodes.mpc_controller import MpcController, wheel_to_body
 from walkassist_ros.nodes.planner import route_message
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
@@ -68,8 +68,17 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
         for node in nodes:
             ex.add_node(node)
 
+        walked = {'t': math.nan, 'angles': (0.0, 0.0)}
+
         def send(k: int) -> None:
-            stamp = driver.get_clock().now().to_msg()
+            now = driver.get_clock().now()
+            stamp = now.to_msg()
+            # the wheel angles integrate the speeds over the stamps: the walker moves, as the odometry
+            # (from the encoders' positions) and the progress monitor expect of a walk
+            t = now.nanoseconds * 1e-9
+            dt = t - walked['t'] if math.isfinite(walked['t']) else 0.0
+            w_r, w_l = wheel_speeds(k, w)
+            walked['t'], walked['angles'] = t, (walked['angles'][0] + w_r * dt, walked['angles'][1] + w_l * dt)
             f = WrenchStamped()
             f.header.stamp = stamp
             f.wrench.force.x = 10.0
@@ -77,9 +86,10 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             i = Imu()
             i.header.stamp = stamp
             i.linear_acceleration.z = config.robot.gravity
+            i.angular_velocity.z = wheel_to_body(w_r, w_l, config.robot)[1]  # the gyro agrees with the wheels
             i.orientation_covariance[0] = -1.0
             pub_i.publish(i)
-            m = wheel_state(stamp, k, w)
+            m = wheel_state(stamp, k, w, walked['angles'])
             clock.sent(stamp)
             pub_w.publish(m)
 

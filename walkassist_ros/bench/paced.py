@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from walkassist_ros.nodes import topics
 from walkassist_ros.stats import summary
 
-__all__ = ['StampClock', 'latency_stats', 'run_paced', 'split_latencies', 'wheel_state']
+__all__ = ['StampClock', 'latency_stats', 'run_paced', 'split_latencies', 'wheel_speeds', 'wheel_state']
 
 
 def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
@@ -39,13 +39,18 @@ def latency_stats(v: np.ndarray) -> dict[str, float]:
     return {'count': s['count'], 'p50': s['p50'], 'p99': s['p99'], 'max': s['max']}
 
 
-def wheel_state(stamp: Any, k: int, w: float) -> JointState:
-    """The k-th wheel state the sender publishes: both wheels at ``w`` [rad/s], the right one rippling by 5 %."""
+def wheel_speeds(k: int, w: float) -> tuple[float, float]:
+    """The k-th sample's wheel speeds [rad/s]: both wheels at ``w``, the right one rippling by 5 %."""
+    return w * (1 + 0.05 * math.sin(k / 40)), w
+
+
+def wheel_state(stamp: Any, k: int, w: float, positions: tuple[float, float] = (0.0, 0.0)) -> JointState:
+    """The k-th wheel state the sender publishes: :func:`wheel_speeds`, wheel angles ``positions`` [rad]."""
     m = JointState()
     m.header.stamp = stamp
     m.name = list(topics.WHEEL_NAMES)
-    m.velocity = [w * (1 + 0.05 * math.sin(k / 40)), w]
-    m.position = [0.0, 0.0]
+    m.velocity = list(wheel_speeds(k, w))
+    m.position = list(positions)
     return m
 
 
