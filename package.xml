@@ -23,8 +23,8 @@
   <exec_depend>robot_state_publisher</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- optional: the compiled guidance kernel (control/kernels.py) -->
-  <exec_depend>python3-numba</exec_depend>
+  <!-- numba is optional (the compiled guidance kernel, control/kernels.py): not a dependency here, as
+       the numpy code runs without it; the README says how to install it -->
   <exec_depend>python3-yaml</exec_depend>
   <!-- python-can 4.3 or newer: the README, "On the robot PC", says which Ubuntu 24.04's python3-can is -->
   <exec_depend>python3-can</exec_depend>
