@@ -170,6 +170,19 @@ def test_reset_ends_an_error() -> None:
     assert mon.update(_m(100.0), _out(100.0)).level is Level.OK
 
 
+def test_cross_track_is_the_nearest_pieces_distance_bit_for_bit() -> None:
+    """ReferencePath.cross_track is min(_Piece.distance) exactly: arcs, lines and a zero chord, near and beyond."""
+    route = (Pose2D(1.0, 2.0, 0.3), Pose2D(1.0, 2.0, 0.3), Pose2D(4.0, 2.0, 0.0), Pose2D(5.5, 4.5, 2.0),
+             Pose2D(2.0, 5.0, -2.5))
+    ref = ReferencePath(Pose2D(0.0, 0.0, math.pi / 2), route, _flat)
+    kinds = {abs(p.kappa) < 1e-9 for p in ref.pieces}
+    assert kinds == {True, False}
+    points = [(-3.0 + 0.37 * i, -2.0 + 0.29 * j) for i in range(30) for j in range(30)]
+    points += [(p.x0, p.y0) for p in ref.pieces] + [(p.x1, p.y1) for p in ref.pieces]
+    for x, y in points:
+        assert ref.cross_track(x, y) == min(p.distance(x, y) for p in ref.pieces)
+
+
 @pytest.mark.parametrize(('start', 'goal'), [
     (Pose2D(0.0, 0.0, math.pi / 2), Pose2D(6.0, 6.0, math.pi / 2)),
     (Pose2D(3.0, 0.0, math.pi), Pose2D(6.0, 0.0, -math.pi / 2)),

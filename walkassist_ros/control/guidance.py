@@ -406,15 +406,19 @@ class Guidance:
         ``progress``; after an ERROR the step brakes and holds (Action.STALLED).
         """
         stopped = self.progress.stopped
-        if stopped is None or self.config.progress.on_error != 'stop':
+        stop = self.config.progress.on_error == 'stop'
+        if stopped is None or not stop:
             out = self._step(m)
-            if not self.route or out.action in (Action.GOAL, Action.IDLE):
+            action = out.action
+            if action is Action.GOAL or action is Action.IDLE or not self.route:
                 return out
-            verdict = self.progress.update(m, out)
+            verdict = self.progress.update(m, out, checked=action is not Action.INVALID)
             if verdict.replan:
                 self._replan(m, verdict)
-            if verdict.level is not Level.ERROR or self.config.progress.on_error != 'stop':
-                return _with_progress(out, verdict)
+            if verdict.level is not Level.ERROR or not stop:
+                # out is this step's own (a committed plan's output is copied, never returned): set in place
+                _set_progress(out, verdict)
+                return out
             stopped = verdict
         return self._stalled(m, stopped)
 
@@ -640,6 +644,10 @@ class Guidance:
         fs = flat_state(out.y1d, out.y1dd, out.y1ddd, out.y2, out.y2d, out.y2dd, out.y2ddd, terrain)
         g = brake_gains(fs, force, self.robot, self.mode)
         return PlanPiece(start, end, tuple(g.K_r.tolist()), tuple(g.K_l.tolist()), sel.trajectory, origin)
+
+
+#: The slot of GuidanceOutput.progress: setting it on an output no one else holds yet (the output is frozen).
+_set_progress = GuidanceOutput.progress.__set__  # type: ignore[attr-defined]
 
 
 def _with_progress(out: GuidanceOutput, verdict: Verdict) -> GuidanceOutput:

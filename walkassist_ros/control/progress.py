@@ -173,6 +173,17 @@ def _piece(x0: float, y0: float, phi0: float, x1: float, y1: float) -> _Piece:
     return _Piece(x0, y0, phi0, x1, y1, kappa, abs(2.0 * beta) / abs(kappa))
 
 
+def _distance_terms(p: _Piece) -> tuple[bool, float, float, float, float, float, float, float, float, float, float]:
+    """What :meth:`ReferencePath.cross_track` needs of a piece: arc or not, the ends [m], then the arc's (radius [m],
+    turn, centre [m], start angle, angle to the end [rad]) or the line's (chord [m], its square [m^2], length [m])."""
+    if abs(p.kappa) < 1e-9:
+        dx, dy = p.x1 - p.x0, p.y1 - p.y0
+        n2 = dx * dx + dy * dy
+        return False, p.x0, p.y0, p.x1, p.y1, dx, dy, n2, math.sqrt(n2), 0.0, 0.0
+    radius, turn, cx, cy, a0 = p._arc
+    return True, p.x0, p.y0, p.x1, p.y1, radius, turn, cx, cy, a0, p.length / radius
+
+
 class ReferencePath:
     """The reference pieces of a route from a start pose (see the module docstring); lengths in m.
 
@@ -192,6 +203,7 @@ class ReferencePath:
             after[k] = after[k + 1] + pieces[k + 1].length
         #: Reference length [m] after waypoint k (to the goal).
         self.after: tuple[float, ...] = tuple(after)
+        self._terms = tuple(_distance_terms(p) for p in self.pieces)
 
     def distance_to_go(self, x: float, y: float, index: int) -> float:
         """D [m]: straight to waypoint ``index``, then along the reference to the goal."""
@@ -200,8 +212,27 @@ class ReferencePath:
         return math.hypot(p.x1 - x, p.y1 - y) + self.after[k]
 
     def cross_track(self, x: float, y: float) -> float:
-        """The cross-track error e [m]: the distance to the nearest piece."""
-        return min(p.distance(x, y) for p in self.pieces)
+        """The cross-track error e [m]: the distance to the nearest piece, min of :meth:`_Piece.distance`.
+
+        The same numbers in one loop over each piece's terms (:func:`_distance_terms`), the
+        ends' distances only where they are the answer.
+        """
+        best = math.inf
+        for arc, x0, y0, x1, y1, a, b, c, d, e, f in self._terms:
+            if arc:  # a radius, b turn, (c, d) centre, e start angle [rad], f the angle swept to the end [rad]
+                if ((math.atan2(y - d, x - c) - e) * b) % _TWO_PI <= f:
+                    dist = abs(math.hypot(x - c, y - d) - a)
+                else:
+                    dist = min(math.hypot(x - x0, y - y0), math.hypot(x - x1, y - y1))
+            else:  # (a, b) the chord, c its square length [m^2], d its length [m]
+                s = ((x - x0) * a + (y - y0) * b) / c if c > 0.0 else -1.0
+                if 0.0 <= s <= 1.0:
+                    dist = abs((x - x0) * b - (y - y0) * a) / d
+                else:
+                    dist = min(math.hypot(x - x0, y - y0), math.hypot(x - x1, y - y1))
+            if dist < best:
+                best = dist
+        return best
 
 
 class ProgressMonitor:
@@ -256,11 +287,15 @@ class ProgressMonitor:
 
     # -- the step -------------------------------------------------------------------------------
 
-    def update(self, m: Sample, out: Step) -> Verdict:
-        """The verdict after a guidance step: measurement ``m`` and the guidance's output ``out``."""
+    def update(self, m: Sample, out: Step, *, checked: bool = False) -> Verdict:
+        """The verdict after a guidance step: measurement ``m`` and the guidance's output ``out``.
+
+        ``checked``: the caller has found every field of ``m`` finite (Measurement.invalid_fields), and it is
+        not checked again.
+        """
         if self._latched is not None:
             return self._latched
-        if not self.route or m.invalid_fields():
+        if not self.route or (not checked and m.invalid_fields()):
             return Verdict(t=m.t if math.isfinite(m.t) else math.nan)
         p = self.params
         if self._ref is None:
