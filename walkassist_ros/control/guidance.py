@@ -665,17 +665,6 @@ def _gains_ok(k: tuple[float, ...]) -> bool:
 _FINITE_BOUND = 1e300
 
 
-def _quintic_bound(coefficients: list[float], span: float) -> float:
-    """A bound of |y(t)| and |y'(t)| over |t| <= span [s] for y = sum a_k t^k, a_0..a_5 (k |a_k| t^(k-1) <= 5 ...)."""
-    scale = max(span, 1.0)
-    total = 0.0
-    power = 1.0
-    for c in coefficients:
-        total += abs(c) * power
-        power *= scale
-    return 5.0 * total
-
-
 def _path_bounded(piece: PlanPiece) -> bool:
     """Whether a bound shows the piece's predicted path (:meth:`GuidanceOutput.predicted`) finite without evaluating it.
 
@@ -692,28 +681,41 @@ def _path_bounded(piece: PlanPiece) -> bool:
         return False
     factor = 1.0
     if isinstance(traj, ScaledTrajectory):
-        a, gamma = float(np.asarray(traj.transform.a)), traj.transform.gamma
+        a, gamma = traj.transform.a, traj.transform.gamma
+        a = a if type(a) is float else float(np.asarray(a))
         if not (0.0 < a < math.inf and 0.0 < gamma < math.inf):
             return False
         tf = (gamma * (1.0 - a) * (1.0 - math.exp(-tf / gamma)) + a * tf) * (1.0 + 1e-6) + 1e-9  # u(t_f), eq. (27)
         factor = max(1.0, a)
         traj = traj.base
-    bound = max(_quintic_bound(traj.a1.tolist(), tf), _quintic_bound(traj.a2.tolist(), tf)) * factor
-    return bound < _FINITE_BOUND
+    # |y|, |y'| <= 5 sum |a_k| max(t, 1)^k over the span (k |a_k| t^(k-1) <= 5 |a_k| max(t, 1)^k), x and y at once
+    scale = max(tf, 1.0)
+    total1 = total2 = 0.0
+    power = 1.0
+    for c1, c2 in zip(traj.a1.tolist(), traj.a2.tolist()):
+        total1 += abs(c1) * power
+        total2 += abs(c2) * power
+        power *= scale
+    return max(5.0 * total1, 5.0 * total2) * factor < _FINITE_BOUND
 
 
 def _check_finite(out: GuidanceOutput) -> None:
     """Raise PlanningError unless the plan's gains (|K| <= MAX_GAIN), numbers and predicted path are finite."""
+    first = None
     for piece in out.schedule.pieces:
-        if not (_gains_ok(piece.K_r) and _gains_ok(piece.K_l)):
+        kr, kl = piece.K_r, piece.K_l
+        if not (math.isfinite(sum(kr)) and max(kr) <= MAX_GAIN and min(kr) >= -MAX_GAIN  # _gains_ok, inline
+                and math.isfinite(sum(kl)) and max(kl) <= MAX_GAIN and min(kl) >= -MAX_GAIN):
             msg = (f'the plan from t = {piece.start:.3f} s has gains that are not finite or beyond {MAX_GAIN:g} '
                    f'N m s/rad')
             raise PlanningError(msg)
-    numbers = (out.p, out.a, out.t_f, 0.0 if out.arrival_time is None else out.arrival_time)
-    if not all(math.isfinite(v) for v in numbers):
+        if first is None and piece.trajectory is not None:
+            first = piece
+    arrival = out.arrival_time
+    if not (math.isfinite(out.p) and math.isfinite(out.a) and math.isfinite(out.t_f)
+            and (arrival is None or math.isfinite(arrival))):
         msg = f'the plan is not finite (p = {out.p}, a = {out.a}, t_f = {out.t_f} s, arrival {out.arrival_time} s)'
         raise PlanningError(msg)
-    first = next((p for p in out.schedule.pieces if p.trajectory is not None), None)
     if first is not None and _path_bounded(first):
         return
     if not all(np.isfinite(v).all() for v in out.predicted().values()):

@@ -174,8 +174,11 @@ def _piece(x0: float, y0: float, phi0: float, x1: float, y1: float) -> _Piece:
 
 
 def _distance_terms(p: _Piece) -> tuple[bool, float, float, float, float, float, float, float, float, float, float]:
-    """What :meth:`ReferencePath.cross_track` needs of a piece: arc or not, the ends [m], then the arc's (radius [m],
-    turn, centre [m], start angle, angle to the end [rad]) or the line's (chord [m], its square [m^2], length [m])."""
+    """What :meth:`ReferencePath.cross_track` needs of a piece.
+
+    Arc or not, the ends [m], then the arc's radius [m], turn, centre [m], start angle and angle
+    to the end [rad], or the line's chord [m], its square [m^2] and length [m].
+    """
     if abs(p.kappa) < 1e-9:
         dx, dy = p.x1 - p.x0, p.y1 - p.y0
         n2 = dx * dx + dy * dy
