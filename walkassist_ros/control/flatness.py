@@ -132,6 +132,36 @@ def boundary_conditions(
     )
 
 
+def _flat_terms(z1: NDArray, z2: NDArray, z3: NDArray, y1d: NDArray, y1dd: NDArray, y1ddd: NDArray,
+                y2d: NDArray, y2dd: NDArray, y2ddd: NDArray) -> tuple[NDArray, ...]:
+    """Eqs. (17)-(19) from the slope's derivatives z1, z2, z3 [1, 1/m, 1/m^2] at y2: flat_state's arithmetic.
+
+    Returns sin theta, cos theta [1], v [m/s], omega [rad/s], v_dot [m/s^2], omega_dot [rad/s^2],
+    alpha_dot [rad/s] and sigma = 1/cos(alpha) [1]; the flat outputs' derivatives as for :func:`flat_state`.
+    """
+    sec2 = 1.0 + z1 * z1
+    inv_sec2 = 1.0 / sec2
+    sigma = np.sqrt(sec2)
+    y2d2 = y2d * y2d
+    alpha_d = z2 * y2d * inv_sec2
+    ad2 = alpha_d * alpha_d
+    # 2 z' z''^2 y2d^2 / (1 + z'^2)^2 = 2 z' alpha_dot^2
+    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
+    z1ad = z1 * alpha_d
+    s_d = sigma * y2d
+    s_dd = sigma * (y2dd + y2d * z1ad)
+    # 2 z'^2 + 1 = 2 sigma^2 - 1
+    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
+    v = np.sqrt(y1d * y1d + s_d * s_d)
+    inv_v = 1.0 / np.maximum(v, _TINY_SPEED)
+    ct = y1d * inv_v
+    st = s_d * inv_v
+    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
+    v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
+    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    return st, ct, v, omega, v_dot, omega_dot, alpha_d, sigma
+
+
 def flat_state(
     y1d: NDArray, y1dd: NDArray, y1ddd: NDArray,
     y2: NDArray, y2d: NDArray, y2dd: NDArray, y2ddd: NDArray,
@@ -154,26 +184,7 @@ def flat_state(
     Where v = 0 the map is singular; there v is floored at 1e-9 m/s in the divisions.
     """
     z, z1, z2, z3 = terrain.eval(y2)
-    sec2 = 1.0 + z1 * z1
-    inv_sec2 = 1.0 / sec2
-    sigma = np.sqrt(sec2)
-    y2d2 = y2d * y2d
-    alpha_d = z2 * y2d * inv_sec2
-    ad2 = alpha_d * alpha_d
-    # 2 z' z''^2 y2d^2 / (1 + z'^2)^2 = 2 z' alpha_dot^2
-    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
-    z1ad = z1 * alpha_d
-    s_d = sigma * y2d
-    s_dd = sigma * (y2dd + y2d * z1ad)
-    # 2 z'^2 + 1 = 2 sigma^2 - 1
-    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
-    v = np.sqrt(y1d * y1d + s_d * s_d)
-    inv_v = 1.0 / np.maximum(v, _TINY_SPEED)
-    ct = y1d * inv_v
-    st = s_d * inv_v
-    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
-    v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
-    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    st, ct, v, omega, v_dot, omega_dot, alpha_d, sigma = _flat_terms(z1, z2, z3, y1d, y1dd, y1ddd, y2d, y2dd, y2ddd)
     return FlatState(sin_theta=st, cos_theta=ct, v=v, omega=omega, v_dot=v_dot, omega_dot=omega_dot,
                      tan_alpha=z1, sin_alpha=z1 / sigma, alpha_dot=alpha_d, z=z)
 
@@ -260,24 +271,7 @@ def index_terms(
     """
     terms = getattr(terrain, 'derivatives', None)
     z1, z2, z3 = terms(y2) if terms is not None else terrain.eval(y2)[1:]
-    sec2 = 1.0 + z1 * z1
-    inv_sec2 = 1.0 / sec2
-    sigma = np.sqrt(sec2)
-    y2d2 = y2d * y2d
-    alpha_d = z2 * y2d * inv_sec2
-    ad2 = alpha_d * alpha_d
-    alpha_dd = (z3 * y2d2 + z2 * y2dd) * inv_sec2 - 2.0 * z1 * ad2
-    z1ad = z1 * alpha_d
-    s_d = sigma * y2d
-    s_dd = sigma * (y2dd + y2d * z1ad)
-    s_ddd = sigma * (y2ddd + 2.0 * y2dd * z1ad + (2.0 * sec2 - 1.0) * y2d * ad2 + y2d * z1 * alpha_dd)
-    v = np.sqrt(y1d * y1d + s_d * s_d)
-    inv_v = 1.0 / np.maximum(v, _TINY_SPEED)
-    ct = y1d * inv_v
-    st = s_d * inv_v
-    omega = (y1d * s_dd - y1dd * s_d) * (inv_v * inv_v)
-    v_dot = (y1d * y1dd + s_d * s_dd) * inv_v
-    omega_dot = (s_ddd * ct - y1ddd * st - 2.0 * v_dot * omega) * inv_v
+    st, ct, v, omega, v_dot, omega_dot, alpha_d, sigma = _flat_terms(z1, z2, z3, y1d, y1dd, y1ddd, y2d, y2dd, y2ddd)
     # brake_gains: A^-1 ([v_dot, omega_dot] - B), both wheels at once
     m, r, b = robot.mass, robot.wheel_radius, robot.half_track
     i33 = robot.inertia_33
