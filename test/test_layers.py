@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1] / 'walkassist_ros'
 
 #: Layer of each top-level part of the package (lower: more basic).
 LAYERS = {
-    '': 0, 'control': 0, 'stats': 0,
+    '': 0, 'control': 0, 'stats': 0, 'runtime': 0,
     'rosparams': 1, 'sim': 1, 'can': 1,
     'bag': 2,
     'nodes': 3,

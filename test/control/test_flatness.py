@@ -15,6 +15,7 @@ from walkassist_ros.control.flatness import (
     index_terms,
     passive_index,
     wheel_speeds,
+    wheel_to_body,
 )
 from walkassist_ros.control.law import torque_law
 from walkassist_ros.control.params import Mode, RobotParams
@@ -119,6 +120,13 @@ def test_wheel_speeds_eq14() -> None:
     w_r, w_l = wheel_speeds(0.3, 0.1, ROBOT)
     assert float(w_r) == pytest.approx((0.3 + 0.295 * 0.1) / 0.0605)
     assert float(w_l) == pytest.approx((0.3 - 0.295 * 0.1) / 0.0605)
+
+
+@pytest.mark.parametrize(('v', 'omega'), [(0.3, 0.1), (-0.2, 0.4), (0.0, -0.3), (1.1, 0.0)])
+def test_wheel_to_body_inverts_eq14(v: float, omega: float) -> None:
+    """wheel_to_body(wheel_speeds(v, omega)) gives back v [m/s] and omega [rad/s]."""
+    w_r, w_l = wheel_speeds(v, omega, ROBOT)
+    assert wheel_to_body(float(w_r), float(w_l), ROBOT) == pytest.approx((v, omega), abs=1e-12)
 
 
 @pytest.mark.parametrize('mode', [Mode.ACTIVE, Mode.PASSIVE])

@@ -17,7 +17,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from walkassist_ros.bench.paced import StampClock, run_paced, wheel_state
+from walkassist_ros.bench.paced import WARMUP, StampClock, run_paced, wheel_state
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.spin import make_executor
 
@@ -55,7 +55,7 @@ def bench_echo(samples: int = 2000, rate: float = 200.0, executor: str = 'events
         echo = EchoNode(context=ctx)
         driver = Node('bench_echo_driver', context=ctx)
         nodes = [echo, driver]
-        clock = StampClock()
+        clock = StampClock(WARMUP)
         pub = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         driver.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, lambda msg: clock.answered(msg.header.stamp),
                                    topics.CONTROL_QOS)
@@ -69,10 +69,10 @@ def bench_echo(samples: int = 2000, rate: float = 200.0, executor: str = 'events
             clock.sent(stamp)
             pub.publish(m)
 
-        run_paced(ex, samples, rate, send)
+        run_paced(ex, WARMUP + samples, rate, send)
         figures = clock.figures(samples)
         return {'executor': executor, 'rate_hz': rate, 'all_ms': figures['all_ms'], 'answered': figures['answered'],
-                'sent': samples}
+                'sent': samples, 'warmup': WARMUP}
     finally:
         if ex is not None:
             ex.shutdown()

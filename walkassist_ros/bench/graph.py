@@ -12,11 +12,12 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from walkassist_ros.bench.paced import StampClock, run_paced, wheel_speeds, wheel_state
+from walkassist_ros.bench.paced import WARMUP, StampClock, run_paced, wheel_speeds, wheel_state
+from walkassist_ros.control.flatness import wheel_to_body
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config, load_config
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.mpc_controller import MpcController, wheel_to_body
+from walkassist_ros.nodes.mpc_controller import MpcController
 from walkassist_ros.nodes.planner import route_message
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.graph import run_graph
@@ -45,7 +46,7 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             pose_file=''))
         driver = Node('bench_driver', context=ctx)
         nodes = [controller, driver]
-        clock = StampClock()
+        clock = StampClock(WARMUP)
         steps_before = [-math.inf]
         pub_w = driver.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS)
         pub_f = driver.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS)
@@ -93,7 +94,7 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             clock.sent(stamp)
             pub_w.publish(m)
 
-        run_paced(ex, samples, rate, send)
+        run_paced(ex, WARMUP + samples, rate, send)
         return {'executor': executor, 'rate_hz': rate, **clock.figures(samples)}
     finally:
         if ex is not None:

@@ -5,7 +5,10 @@ system's monotonic clock) while the main thread spins the executor; each sent me
 remembered by its header stamp [ns] with the perf_counter time it left, and its answer (a
 message carrying the same stamp) gives the latency [ms]. ``latency`` (the controller node)
 and ``echo`` (the trivial echo node, the floor) use this one harness, so their figures
-compare.
+compare: both measure the steady state, after the same ``WARMUP`` samples (the first ones
+of a run pay for one-off work: the first message of each type, the status changes logged
+when the inputs arrive), with the start-up objects frozen out of the garbage collector's
+passes as ``spin_nodes`` does on the robot.
 """
 
 from __future__ import annotations
@@ -21,9 +24,14 @@ from rclpy.executors import Executor
 from sensor_msgs.msg import JointState
 
 from walkassist_ros.nodes import topics
+from walkassist_ros.runtime import gc_frozen
 from walkassist_ros.stats import summary
 
-__all__ = ['StampClock', 'latency_stats', 'run_paced', 'split_latencies', 'wheel_speeds', 'wheel_state']
+__all__ = ['WARMUP', 'StampClock', 'latency_stats', 'run_paced', 'split_latencies', 'wheel_speeds', 'wheel_state']
+
+
+#: Samples sent (at the same rate) before the measured ones, answered but not counted (0.5 s at 200 Hz).
+WARMUP = 100
 
 
 def split_latencies(lat: Sequence[tuple[float, bool]]) -> tuple[np.ndarray, np.ndarray]:
@@ -62,32 +70,38 @@ def _key(stamp: Any) -> int:
 class StampClock:
     """The send times (perf_counter [s]) of messages by their header stamp, and the latencies [ms] of their answers."""
 
-    def __init__(self) -> None:
-        """Nothing sent yet."""
-        self._sent: dict[int, float] = {}
+    def __init__(self, warmup: int = 0) -> None:
+        """Nothing sent yet; the first ``warmup`` messages sent are answered but not measured."""
+        self._sent: dict[int, float | None] = {}  # None: a warm-up message
+        self._warmup = warmup
+        self._count = 0
         self.latencies: list[tuple[float, bool]] = []
 
     def sent(self, stamp: Any) -> None:
         """The message stamped ``stamp`` leaves now."""
-        self._sent[_key(stamp)] = time.perf_counter()
+        self._count += 1
+        self._sent[_key(stamp)] = time.perf_counter() if self._count > self._warmup else None
 
     def answered(self, stamp: Any, stepped: Callable[[], bool] | None = None) -> bool:
         """The answer to the message stamped ``stamp`` is here; False if no such message is waiting.
 
         ``stepped`` (called only for a waiting message) tells whether the sample started a guidance step.
         """
-        t0 = self._sent.pop(_key(stamp), None)
-        if t0 is None:
+        t = time.perf_counter()
+        key = _key(stamp)
+        if key not in self._sent:
             return False
+        t0 = self._sent.pop(key)
         step = bool(stepped()) if stepped is not None else False
-        self.latencies.append(((time.perf_counter() - t0) * 1e3, step))
+        if t0 is not None:
+            self.latencies.append(((t - t0) * 1e3, step))
         return True
 
     def figures(self, samples: int) -> dict[str, Any]:
         """p50/p99/max [ms] over all answers and over those that started a guidance step; answered and sent."""
         a, s = split_latencies(self.latencies)
         return {'all_ms': latency_stats(a), 'with_guidance_step_ms': latency_stats(s), 'answered': int(len(a)),
-                'sent': samples}
+                'sent': samples, 'warmup': self._warmup}
 
 
 def run_paced(ex: Executor, samples: int, rate: float, send: Callable[[int], None], *, lead: float = 0.2,
@@ -95,7 +109,8 @@ def run_paced(ex: Executor, samples: int, rate: float, send: Callable[[int], Non
     """Call ``send(k)``, k = 0 .. samples - 1, from a thread at ``rate`` [Hz] of wall time; spin ``ex`` meanwhile.
 
     The first call comes ``lead`` s after the start; spinning goes on ``tail`` s after the last
-    (for the late answers). Returns when the thread is done.
+    (for the late answers), the start-up objects frozen out of the collector's passes
+    (``gc_frozen``, as ``spin_nodes``). Returns when the thread is done.
     """
     period = 1.0 / rate
     done = threading.Event()
@@ -113,8 +128,9 @@ def run_paced(ex: Executor, samples: int, rate: float, send: Callable[[int], Non
         finally:
             done.set()
 
-    thread = threading.Thread(target=drive, name='bench sender', daemon=True)
-    thread.start()
-    while not done.is_set():
-        ex.spin_once(timeout_sec=0.05)
-    thread.join()
+    with gc_frozen(collect=True):
+        thread = threading.Thread(target=drive, name='bench sender', daemon=True)
+        thread.start()
+        while not done.is_set():
+            ex.spin_once(timeout_sec=0.05)
+        thread.join()

@@ -38,6 +38,7 @@ __all__ = [
     'index_terms',
     'passive_index',
     'wheel_speeds',
+    'wheel_to_body',
 ]
 
 #: Below this wheel speed [rad/s] eq. (20) is treated as singular and that wheel's K is 0.
@@ -193,6 +194,15 @@ def wheel_speeds(v: NDArray | float, omega: NDArray | float, robot: RobotParams)
     """Wheel angular speeds from v [m/s] and omega [rad/s], eq. (14), in rad/s."""
     r, b = robot.wheel_radius, robot.half_track
     return (np.asarray(v) + b * np.asarray(omega)) / r, (np.asarray(v) - b * np.asarray(omega)) / r
+
+
+def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, float]:
+    """Speed v [m/s] and turn rate omega [rad/s] from wheel speeds [rad/s]: eq. (14) inverted.
+
+    v = r (w_r + w_l) / 2, omega = r (w_r - w_l) / (2 b).
+    """
+    r, b = robot.wheel_radius, robot.half_track
+    return 0.5 * r * (w_r + w_l), 0.5 * r * (w_r - w_l) / b
 
 
 def brake_gains(

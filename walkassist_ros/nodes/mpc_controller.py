@@ -39,7 +39,7 @@ from sensor_msgs.msg import Imu, JointState
 from walkassist_ros.control.guidance import Action, GainSchedule, Guidance, GuidanceOutput, Measurement
 from walkassist_ros.control.law import TorqueCommand, torque_law
 from walkassist_ros.control.odometry import WheelGyroOdometry
-from walkassist_ros.control.params import Config, Mode, RobotParams
+from walkassist_ros.control.params import Config, Mode
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import now_sec, to_sec, to_time_msg
@@ -60,7 +60,7 @@ from walkassist_ros.nodes.params import (
 )
 from walkassist_ros.nodes.spin import run_node
 
-__all__ = ['MpcController', 'NODE_SPECS', 'STEP_DELAY', 'main', 'wheel_to_body']
+__all__ = ['MpcController', 'NODE_SPECS', 'STEP_DELAY', 'main']
 
 #: Wall time [s] from a slot sample to its asynchronous guidance step (``async_step``): the executor
 #: first hands the torque command to its subscribers in this process (a drive node; ~0.4 ms through
@@ -70,15 +70,6 @@ STEP_DELAY = 1e-3
 
 #: Actions whose brake engages the holding brake as soon as the walker stands.
 _HOLD_AT_REST = frozenset({Action.GOAL, Action.RELEASED, Action.INVALID, Action.STALLED})
-
-
-def wheel_to_body(w_r: float, w_l: float, robot: RobotParams) -> tuple[float, float]:
-    """Speed v [m/s] and turn rate omega [rad/s] from wheel speeds [rad/s]: eq. (14) inverted.
-
-    v = r (w_r + w_l) / 2, omega = r (w_r - w_l) / (2 b).
-    """
-    r, b = robot.wheel_radius, robot.half_track
-    return 0.5 * r * (w_r + w_l), 0.5 * r * (w_r - w_l) / b
 
 
 class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
@@ -129,6 +120,9 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         self._timer_since: float | None = None
         self._unpublished: GuidanceOutput | None = None
         self._due: Measurement | None = None
+        #: The newest accepted sample's header stamp, and whether its odometry waits for the deferred callback.
+        self._odom_stamp: Any = None
+        self._odom_pending = False
         self.last_command: TorqueCommand | None = None
         self._init_input_state()
         self._ramp = 1.0  # active-torque factor in [0, 1]
@@ -338,13 +332,21 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
             if due and not self._async_step:
                 self._step(stamp)
             self._command(stamp, header_stamp, (w_r, w_l), fault=not self._imu_ok)
-            if due and self._async_step:
-                # off the latency path: snapshot the slot's measurement, step in the guidance callback
-                self._due = self._measurement(stamp, mass=False)
-                self._next_step = self._slot_after(stamp)
-                self._step_timer.reset()
             self._samples += 1
-            if self._samples % self._odom_every == 0:
+            odom_due = self._samples % self._odom_every == 0
+            if self._async_step:
+                # off the latency path: the slot's measurement snapshot for the step, and the odometry, go
+                # out in the deferred callback (STEP_DELAY later; the torque command's subscribers first)
+                if due:
+                    self._due = self._measurement(stamp, mass=False)
+                    self._next_step = self._slot_after(stamp)
+                if odom_due or self._odom_pending:
+                    # (a sample before the callback ran: the odometry published is the newest, with its stamp)
+                    self._odom_pending = True
+                    self._odom_stamp = header_stamp
+                if due or odom_due:
+                    self._step_timer.reset()
+            elif odom_due:
                 self._publish_odom(header_stamp)
             if self._unpublished is not None:
                 self._flush_step()
@@ -383,9 +385,12 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         self._unpublished = out  # status and plan go out after the torque command
 
     def _on_step_due(self) -> None:
-        """Guidance callback (one-shot timer): the step of the snapshot taken at the slot sample."""
+        """Deferred callback (one-shot timer): the pending odometry, then the step of the slot sample's snapshot."""
         self._step_timer.cancel()
         with self._lock:
+            if self._odom_pending:
+                self._odom_pending = False
+                self._publish_odom(self._odom_stamp)
             m, self._due = self._due, None
             guidance = self._guidance
             if m is None:
@@ -466,18 +471,6 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         return cmd
 
     # -- timers -----------------------------------------------------------------------------------
-
-    def _on_watchdog(self) -> None:
-        """Sensor silence: no wheel_states / imu / force within their max age -> safe command."""
-        now = now_sec(self)
-        with self._lock:
-            self._check_force_age(now)
-            self._check_imu_age(now)
-            silent = now - self._last_wheel_rx
-            age = now - self._odom.stamp
-            if self._samples and age > self._max_age_wheel and silent > self._max_age_wheel:
-                self._wheel_fault(f'wheel_states: stale (older than {self._max_age_wheel:.3f} s)', now)
-                self._command(now, to_time_msg(max(now, 0.0)), self._odom.wheel_speeds, fault=True)
 
     def _on_period(self) -> None:
         """Every period: run the step if no sample did; publish status and diagnostics."""

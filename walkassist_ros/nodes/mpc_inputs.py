@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
+from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Path
@@ -22,7 +24,7 @@ from walkassist_ros.control.path import Pose2D
 from walkassist_ros.control.slope import SlopeEstimator
 from walkassist_ros.control.terrain import Terrain
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.checks import check_finite, check_fresh, now_sec, quaternion_yaw, to_sec
+from walkassist_ros.nodes.checks import check_finite, check_fresh, now_sec, quaternion_yaw, to_sec, to_time_msg
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
 
 __all__ = ['SensorInputs']
@@ -70,6 +72,9 @@ class SensorInputs:
     _max_force: float
     _max_specific_force: float
     _max_future: float
+    _samples: int
+    _last_wheel_rx: float
+    _command: Callable[..., Any]
 
     def _init_input_state(self) -> None:
         """No input yet: no force, the slope of the terrain map, every input invalid."""
@@ -270,3 +275,15 @@ class SensorInputs:
     def _check_imu_age(self, now: float) -> None:
         if self._imu_ok and self._imu_stamp is not None and now - self._imu_stamp > self._max_age_imu:
             self._set_imu_bad(f'imu: stale (older than {self._max_age_imu:.3f} s)')
+
+    def _on_watchdog(self) -> None:
+        """Sensor silence: no wheel_states / imu / force within their max age -> safe command."""
+        now = now_sec(self)
+        with self._lock:
+            self._check_force_age(now)
+            self._check_imu_age(now)
+            silent = now - self._last_wheel_rx
+            age = now - self._odom.stamp
+            if self._samples and age > self._max_age_wheel and silent > self._max_age_wheel:
+                self._wheel_fault(f'wheel_states: stale (older than {self._max_age_wheel:.3f} s)', now)
+                self._command(now, to_time_msg(max(now, 0.0)), self._odom.wheel_speeds, fault=True)

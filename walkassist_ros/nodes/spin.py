@@ -19,6 +19,7 @@ from walkassist_ros.control.errors import ParameterError
 from walkassist_ros.control.params import Config
 from walkassist_ros.nodes.params import config_param_specs
 from walkassist_ros.rosparams import parse_file
+from walkassist_ros.runtime import gc_frozen
 
 __all__ = ['EXECUTORS', 'make_executor', 'parameters_of', 'run_node', 'spin_nodes']
 
@@ -58,13 +59,14 @@ def spin_nodes(nodes: Sequence[Node], executor: rclpy.executors.Executor,
     try:
         for node in nodes:
             executor.add_node(node)
-        while ctx is None or ctx.ok():
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except Exception:
-                if ctx is not None and not ctx.ok():
-                    break  # shut down (Ctrl-C) while taking a message: that is the way out
-                raise
+        with gc_frozen(collect=True):  # the start-up objects out of the collector's passes (no long pauses)
+            while ctx is None or ctx.ok():
+                try:
+                    executor.spin_once(timeout_sec=0.1)
+                except Exception:
+                    if ctx is not None and not ctx.ok():
+                        break  # shut down (Ctrl-C) while taking a message: that is the way out
+                    raise
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -37,12 +37,10 @@ Lock-step (what makes it deterministic):
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import operator
 import struct
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from walkassist_ros.bag.decode import message_decoder
@@ -59,25 +57,6 @@ ProgressFn = Callable[[int, int], None]
 
 #: Without /clock in the bag, timers due inside a gap of at most this much are fired at their times (ns).
 MAX_GAP_NS = 10_000_000_000
-
-
-@contextlib.contextmanager
-def gc_frozen() -> Iterator[None]:
-    """The objects alive now left out of the cyclic collector's passes while the loop runs.
-
-    The loop allocates a few hundred thousand short-lived objects (freed by reference
-    counting); each collection they trigger would also walk everything the process
-    already holds (in a process that recorded a session first, about 10^5 objects). Only
-    when nothing else has frozen objects (``gc.unfreeze`` would thaw those too).
-    """
-    if gc.get_freeze_count():
-        yield
-        return
-    gc.freeze()  # garbage among them is collected after unfreeze, as it would have been
-    try:
-        yield
-    finally:
-        gc.unfreeze()
 
 
 def clock_decoder() -> Callable[[bytes], int]:

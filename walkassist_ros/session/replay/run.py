@@ -21,9 +21,10 @@ from typing import Any
 from walkassist_ros.bag.errors import ReaderError
 from walkassist_ros.bag.reader import Reader
 from walkassist_ros.bag.writer import Writer
+from walkassist_ros.runtime import gc_frozen
 from walkassist_ros.session.replay.compare import COMPARED, Comparison, compare, status_time, walk_time
 from walkassist_ros.session.replay.errors import ReplayError
-from walkassist_ros.session.replay.loop import ProgressFn, gc_frozen, run_loop
+from walkassist_ros.session.replay.loop import ProgressFn, run_loop
 from walkassist_ros.session.replay.node import INPUTS, OUTPUTS, ControllerSession
 from walkassist_ros.session.replay.params import read_parameters
 from walkassist_ros.session.series import find_topics
