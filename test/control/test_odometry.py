@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from walkassist_ros.control.errors import ParameterError
-from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry, counts_resolution, motion
+from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry, _propagated, counts_resolution, motion
 from walkassist_ros.control.params import RobotParams
 from walkassist_ros.control.terrain import FlatGround, SigmoidSlope, Terrain
 
@@ -573,3 +573,73 @@ def test_new_parameters_reach_the_per_sample_constants() -> None:
             odo.update(walk.t[k], tuple(phi[k]), tuple(speed[k]))
         assert (odo.x, odo.y, odo.theta, odo.omega) == (built.x, built.y, built.theta, built.omega), how
         assert np.array_equal(odo.P, built.P), how
+
+
+def _plain_product(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """The matrix product a b in floats, each sum from k = 0 up (no fused multiply-add)."""
+    out = []
+    for row in a:
+        line = []
+        for j in range(len(b[0])):
+            acc = 0.0
+            for k, a_k in enumerate(row):
+                acc = acc + a_k * b[k][j]
+            line.append(acc)
+        out.append(line)
+    return out
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_the_covariance_in_floats_is_the_matrix_product(seed: int) -> None:
+    """(O8) on P's upper triangle: F P F^T + G N G^T of a plain product bit for bit, numpy's to its rounding."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        f02, f12, f23, g00, g10 = rng.normal(0.0, 1.0, 5)
+        f11 = 1.0 + rng.normal(0.0, 0.01)
+        v_s, v_th, walk = rng.uniform(0.0, 1e-4, 3)
+        root = rng.normal(0.0, 1.0, (4, 4))
+        p = root @ root.T  # symmetric, positive definite
+        f = np.array(((1.0, 0.0, f02, 0.5 * f23 * f02), (0.0, f11, f12, 0.5 * f23 * f12),
+                      (0.0, 0.0, 1.0, f23), (0.0, 0.0, 0.0, 1.0)))
+        gm = np.array(((g00, 0.5 * f02), (g10, 0.5 * f12), (0.0, 1.0), (0.0, 0.0)))
+        upper = (p[0, 0], p[0, 1], p[0, 2], p[0, 3], p[1, 1], p[1, 2], p[1, 3], p[2, 2], p[2, 3], p[3, 3])
+        got = _propagated(tuple(map(float, upper)), f02, f12, f23, f11, g00, g10, v_s, v_th, walk)
+        fl, pl, gl = f.tolist(), p.tolist(), (gm * np.array((v_s, v_th))).tolist()
+        m = _plain_product(_plain_product(fl, pl), f.T.tolist())
+        q = _plain_product(gl, gm.T.tolist())
+        plain = [m[i][j] + q[i][j] for i in range(4) for j in range(i, 4)]
+        plain[-1] += walk
+        assert list(got) == plain
+        expected = f @ p @ f.T + (gm * np.array((v_s, v_th))) @ gm.T
+        expected[3, 3] += walk
+        scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))[np.triu_indices(4)]
+        assert np.all(np.abs(np.array(got) - expected[np.triu_indices(4)]) <= 1e-14 * scale)
+
+
+def test_the_float_and_the_array_covariance_agree() -> None:
+    """The 4x4 P in floats and the 6x6 array path with P_ee = 0 (sigma_b^2 underflows): the same to rounding."""
+    rng = np.random.default_rng(3)
+    noise = 0.005
+    params = replace(PARAMS, gyro_noise=noise * math.sqrt(DT), gyro_bias_stddev=0.02)
+    walk = true_walk(lambda t: 0.0 if t < 3.0 else 0.3, lambda t: 0.0 if t < 3.0 else s_path(t - 3.0), 15.0,
+                     SigmoidSlope())
+    gyro = walk.omega + 0.01 + rng.normal(0.0, noise, len(walk.t))
+    floats = feed(walk, params, SigmoidSlope(), counts=4096, gyro=gyro)
+    arrays = feed(walk, replace(params, half_track_stddev=1e-300), SigmoidSlope(), counts=4096, gyro=gyro)
+    assert floats.P.shape == (4, 4) and arrays.P.shape == (6, 6) and not arrays.P[4:].any()
+    p, q = floats.P, arrays.P[:4, :4]
+    assert np.array_equal(p, p.T)  # symmetric by construction
+    assert np.all(np.abs(p - q) <= 1e-12 * np.sqrt(np.outer(np.diag(q), np.diag(q))))
+    assert floats.P[3, 3] < 1e-6  # the standstill taught the bias (O9)
+    assert (floats.x, floats.y, floats.theta) == pytest.approx((arrays.x, arrays.y, arrays.theta), abs=1e-12)
+    assert np.array_equal(floats.pose_covariance(), floats.P[:3, :3])
+
+
+def test_the_covariance_is_read_only() -> None:
+    """P is a new array at each read, read-only: writing to it raises, and the estimator's P stays."""
+    for params in (PARAMS, replace(PARAMS, wheel_radius_stddev=1e-3)):
+        odo = WheelGyroOdometry(params, FlatGround())
+        p = odo.P
+        with pytest.raises(ValueError, match='read-only'):
+            p[0, 0] = 1.0
+        assert odo.P is not p and odo.P[0, 0] == 0.0 and odo.P[3, 3] == params.gyro_bias_stddev ** 2

@@ -270,32 +270,87 @@ def motion(state: Sequence[float], ds: float, dth_w: float, g_inc: float | None,
         g, dg_db = dth_w, 0.0
     else:
         g, dg_db = g_inc - bias * dt, -dt
+    x, y, theta, dx_dthm, dy_dthm, ddth_db, f11, c_th, g10 = _motion_terms(x, y, theta, ds, dth_w, g, dg_db, gain,
+                                                                           terrain, terrain.eval_scalar(y))
+    return (x, y, theta, bias), *_jacobians(dx_dthm, dy_dthm, ddth_db, f11, c_th, g10)
+
+
+def _motion_terms(x: float, y: float, theta: float, ds: float, dth_w: float, g: float, dg_db: float, gain: float,
+                  terrain: Terrain, here: Sequence[float]) -> tuple[float, ...]:
+    """(O6)-(O7) [m, rad] in floats: the new x, y, theta and the entries of F and G that are not 0 or 1.
+
+    ``g`` [rad] is the bias-corrected gyro increment (``dth_w`` without a gyro), ``dg_db`` [s] its
+    derivative by the bias, ``here`` the terrain's eval_scalar(y). Returns (x, y, theta, F[0, 2],
+    F[1, 2], F[2, 3], F[1, 1], G[0, 0], G[1, 0]); F[0, 3] = F[0, 2] F[2, 3] / 2, F[1, 3] = F[1, 2]
+    F[2, 3] / 2, G[0, 1] = F[0, 2] / 2, G[1, 1] = F[1, 2] / 2, G[2, 1] = 1 (:func:`_jacobians`).
+    """
     dth = g + gain * (dth_w - g)
     ddth_db = (1.0 - gain) * dg_db
     th_m = theta + 0.5 * dth
     s_th, c_th = math.sin(th_m), math.cos(th_m)
-    _, z1, z2, _ = terrain.eval_scalar(y)
+    z1, z2 = here[1], here[2]
     c0 = 1.0 / math.sqrt(1.0 + z1 * z1)
     dc0 = -z1 * z2 * c0 ** 3
     y_m = y + 0.5 * ds * s_th * c0
     _, z1, z2, _ = terrain.eval_scalar(y_m)
     cm = 1.0 / math.sqrt(1.0 + z1 * z1)
     dcm = -z1 * z2 * cm ** 3
-    new = (x + ds * c_th, y + ds * s_th * cm, theta + dth, bias)
     dym_dy = 1.0 + 0.5 * ds * s_th * dc0
     dym_dthm = 0.5 * ds * c_th * c0
     dx_dthm = -ds * s_th
     dy_dthm = ds * c_th * cm + ds * s_th * dcm * dym_dthm
+    return (x + ds * c_th, y + ds * s_th * cm, theta + dth, dx_dthm, dy_dthm, ddth_db,
+            1.0 + ds * s_th * dcm * dym_dy, c_th, s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0)
+
+
+def _jacobians(dx_dthm: float, dy_dthm: float, ddth_db: float, f11: float, c_th: float,
+               g10: float) -> tuple[np.ndarray, np.ndarray]:
+    """F (4x4) and G (4x2) of (O8) as arrays from the entries :func:`_motion_terms` returns."""
     # built from flat tuples (one numpy call each, the same values as filling an identity / zeros)
     f = np.array((1.0, 0.0, dx_dthm, 0.5 * ddth_db * dx_dthm,
-                  0.0, 1.0 + ds * s_th * dcm * dym_dy, dy_dthm, 0.5 * ddth_db * dy_dthm,
+                  0.0, f11, dy_dthm, 0.5 * ddth_db * dy_dthm,
                   0.0, 0.0, 1.0, ddth_db,
                   0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
     gm = np.array((c_th, 0.5 * dx_dthm,
-                   s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0, 0.5 * dy_dthm,
+                   g10, 0.5 * dy_dthm,
                    0.0, 1.0,
                    0.0, 0.0)).reshape(4, 2)
-    return new, f, gm
+    return f, gm
+
+
+def _propagated(pc: tuple[float, ...], f02: float, f12: float, f23: float, f11: float, g00: float, g10: float,
+                v_s: float, v_th: float, walk: float) -> tuple[float, ...]:
+    """(O8) on the upper triangle ``pc`` of the 4x4 P: F P F^T + G diag(V_s, V_th) G^T + diag(0, 0, 0, walk).
+
+    F and G from the entries :func:`_motion_terms` returns (``f02`` = F[0, 2], ...), V_s [m^2],
+    V_th [rad^2], ``walk`` = sigma_bw^2 dt [(rad/s)^2]. F is the identity but for F[0, 2:], F[1, 1:]
+    and F[2, 3], G zero but for its first two rows and G[2, 1] = 1: the products are written out
+    on the entries that are not 0 or 1, each sum in the order of the matrix product (A = F P, then
+    A F^T); the result is symmetric by construction.
+    """
+    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = pc
+    f03, f13 = 0.5 * f23 * f02, 0.5 * f23 * f12
+    a00 = p00 + f02 * p02 + f03 * p03  # A = F P, the entries that A F^T needs
+    a01 = p01 + f02 * p12 + f03 * p13
+    a02 = p02 + f02 * p22 + f03 * p23
+    a03 = p03 + f02 * p23 + f03 * p33
+    a11 = f11 * p11 + f12 * p12 + f13 * p13
+    a12 = f11 * p12 + f12 * p22 + f13 * p23
+    a13 = f11 * p13 + f12 * p23 + f13 * p33
+    a22 = p22 + f23 * p23
+    a23 = p23 + f23 * p33
+    h00, h01, h10, h11 = g00 * v_s, 0.5 * f02 * v_th, g10 * v_s, 0.5 * f12 * v_th  # G diag(V_s, V_th)
+    g01, g11 = 0.5 * f02, 0.5 * f12
+    return (a00 + f02 * a02 + f03 * a03 + (h00 * g00 + h01 * g01),
+            f11 * a01 + f12 * a02 + f13 * a03 + (h00 * g10 + h01 * g11),
+            a02 + f23 * a03 + h01,
+            a03,
+            f11 * a11 + f12 * a12 + f13 * a13 + (h10 * g10 + h11 * g11),
+            a12 + f23 * a13 + h11,
+            a13,
+            a22 + f23 * a23 + v_th,
+            a23,
+            p33 + walk)
 
 
 class WheelGyroOdometry:
@@ -307,7 +362,7 @@ class WheelGyroOdometry:
     before), ``positions`` (phi_r, phi_l) [rad] and ``wheel_speeds`` (w_r, w_l) [rad/s] as last
     received, ``bias`` the gyro bias estimate [rad/s], ``P`` the 4x4 covariance of (x, y, theta,
     bias) [m^2, rad^2, (rad/s)^2 and products], 6x6 with (e_r, e_b) [m] appended where the
-    parameters' uncertainty (O12) is set.
+    parameters' uncertainty (O12) is set (a property: a read-only array built at each read).
     """
 
     def __init__(self, params: OdometryParams, terrain: Terrain, x: float = 0.0, y: float = 0.0,
@@ -316,7 +371,9 @@ class WheelGyroOdometry:
         self.params = params  # (the property: also the per-sample constants of the parameters)
         self.terrain = terrain
         self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
-        self.z = terrain.eval_scalar(self.y)[0]
+        #: (terrain, y [m], terrain.eval_scalar(y)) of the last z: the next interval starts there (O7).
+        self._terrain_at = (terrain, self.y, terrain.eval_scalar(self.y))
+        self.z = self._terrain_at[2][0]
         self.v = 0.0
         self.omega = 0.0
         self.v_dot = 0.0
@@ -325,8 +382,11 @@ class WheelGyroOdometry:
         self.positions: tuple[float, float] = (0.0, 0.0)
         self.wheel_speeds: tuple[float, float] = (0.0, 0.0)
         self.bias = 0.0
-        self.P = np.zeros((4, 4))
-        self.P[3, 3] = params.gyro_bias_stddev ** 2
+        #: P of (O8) (see :attr:`P`): the 10 entries of the upper triangle of the symmetric 4x4, (P_00, P_01,
+        #: P_02, P_03, P_11, P_12, P_13, P_22, P_23, P_33), as floats; None while the 6x6 of (O12) is carried.
+        self._pc: tuple[float, ...] | None = (0.0,) * 9 + (params.gyro_bias_stddev ** 2,)
+        #: The 6x6 P of (O12) (an array), None while P is 4x4.
+        self._p6: np.ndarray | None = None
         self._set_parameter_uncertainty(params)
         self._check_pose()
         #: The last positions used (None: unknown, the next interval uses the speeds).
@@ -384,26 +444,54 @@ class WheelGyroOdometry:
                                                                 params.half_track_stddev):
             self._set_parameter_uncertainty(params)
 
+    @property
+    def P(self) -> np.ndarray:  # noqa: N802 (the symbol of the equations)
+        """The covariance of (O8) [m^2, rad^2, (rad/s)^2 and products]: 4x4, or 6x6 with (O12); read-only, a new array.
+
+        The 4x4 is held as the floats of its upper triangle (the propagation of :meth:`_step` works
+        on them); this builds the symmetric array from them.
+        """
+        if self._pc is None:
+            assert self._p6 is not None
+            p = self._p6.copy()
+        else:
+            p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._pc
+            p = np.array(((p00, p01, p02, p03), (p01, p11, p12, p13), (p02, p12, p22, p23), (p03, p13, p23, p33)))
+        p.flags.writeable = False  # a copy: writing to it would change nothing
+        return p
+
+    def _bias_var(self) -> float:
+        """P_bb [(rad/s)^2]: the variance of the gyro bias estimate."""
+        return self._pc[9] if self._pc is not None else float(self._p6[3, 3])  # type: ignore[index]
+
     def _set_parameter_uncertainty(self, params: OdometryParams) -> None:
         """P to 4x4 (r and b exact) or 6x6 with P_ee = diag(sigma_r^2, sigma_b^2) (O12); the 4x4 block stays."""
-        core = self.P[:4, :4].copy()
+        core = self.P[:4, :4]
         if params.wheel_radius_stddev > 0.0 or params.half_track_stddev > 0.0:
-            self.P = np.zeros((6, 6))
-            self.P[4, 4] = params.wheel_radius_stddev ** 2
-            self.P[5, 5] = params.half_track_stddev ** 2
+            p6 = np.zeros((6, 6))
+            p6[4, 4] = params.wheel_radius_stddev ** 2
+            p6[5, 5] = params.half_track_stddev ** 2
+            p6[:4, :4] = core
+            self._pc, self._p6 = None, p6
         else:
-            self.P = np.zeros((4, 4))
-        self.P[:4, :4] = core
+            c = (0.5 * (core + core.T)).tolist()  # symmetric already, but for the rounding of a 6x6 product
+            self._pc = (c[0][0], c[0][1], c[0][2], c[0][3], c[1][1], c[1][2], c[1][3], c[2][2], c[2][3], c[3][3])
+            self._p6 = None
 
     def reset_pose(self, x: float, y: float, theta: float) -> None:
         """Put the walker at (x [m], y [m], theta [rad]): known exactly, distance 0; the bias estimate stays."""
         self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
         self._check_pose()
-        self.z = self.terrain.eval_scalar(self.y)[0]
+        self._terrain_at = (self.terrain, self.y, self.terrain.eval_scalar(self.y))
+        self.z = self._terrain_at[2][0]
         self.distance = 0.0
-        kept = self.P[3:, 3:].copy()  # the bias and the parameters' uncertainty (O12) stay
-        self.P = np.zeros_like(self.P)
-        self.P[3:, 3:] = kept
+        # the bias and the parameters' uncertainty (O12) stay
+        if self._pc is not None:
+            self._pc = (0.0,) * 9 + (self._pc[9],)
+        else:
+            p6 = np.zeros((6, 6))
+            p6[3:, 3:] = self._p6[3:, 3:]  # type: ignore[index]
+            self._p6 = p6
 
     def _check_pose(self) -> None:
         if not all(map(math.isfinite, (self.x, self.y, self.theta))):
@@ -424,16 +512,16 @@ class WheelGyroOdometry:
         last, and a skipped gap, O2); the speeds, positions and stamp are taken in every case.
         """
         p = self._params
-        w_r, w_l = float(speeds[0]), float(speeds[1])
+        w = w_r, w_l = float(speeds[0]), float(speeds[1])
         phi = (float(positions[0]), float(positions[1])) if positions is not None and len(positions) >= 2 else None
         if phi is not None and not (math.isfinite(phi[0]) and math.isfinite(phi[1])):
             phi = None
         dt = t - self.stamp
         moved = False
         if math.isfinite(dt) and dt > 0.0:
-            inc = self._increments(dt, phi, (w_r, w_l))
+            inc = self._increments(dt, phi, w)
             if inc is not None:
-                self._step(t, dt, inc[0], inc[1], (w_r, w_l), still=inc[2])
+                self._step(t, dt, inc[0], inc[1], w, still=inc[2])
                 moved = True
             if dt <= p.max_gap:  # no derivative across a gap
                 v = 0.5 * p.wheel_radius * (w_r + w_l)
@@ -447,7 +535,7 @@ class WheelGyroOdometry:
         if phi is not None:
             self.positions = phi
         self._phi = phi
-        self.wheel_speeds = (w_r, w_l)
+        self.wheel_speeds = w
         self.stamp = t
         if not moved:
             self._gam_prev, self._gam_segment = self._gamma(t), self._gyro.segment
@@ -541,8 +629,9 @@ class WheelGyroOdometry:
         """One interval of (O3)-(O10) [s, rad]: the pose, its covariance, the disagreement window.
 
         Every sample runs this: the parameters' squares come from :attr:`params` (computed once),
-        the one-element reads of P are made once, and the arithmetic is that of the equations in
-        their order (the same floats as evaluating them as written).
+        the 4x4 P is propagated in floats (:func:`_propagated`), the terrain where the last interval
+        ended is not evaluated again, and the arithmetic is that of the equations in their order
+        (the same floats as evaluating them as written).
         """
         p = self._params
         r, b = p.wheel_radius, p.half_track
@@ -571,62 +660,91 @@ class WheelGyroOdometry:
         v_q = self._v_q
         v_w = self._heading_var * abs(ds) + (p.track_stddev * dth_w) ** 2 + v_q
         sg2 = self._gyro_var
-        P = self.P
+        pc = self._pc
+        v_th = 0.0
         if g_inc is None:
-            k_gain, g = 1.0, dth_w
+            k_gain, g, dg_db = 1.0, dth_w, 0.0
         else:
-            g = g_inc - self.bias * dt
-            v_g = sg2 * dt + float(P[3, 3]) * dt * dt
+            g, dg_db = g_inc - self.bias * dt, -dt
+            v_g = sg2 * dt + (pc[9] if pc is not None else self._bias_var()) * dt * dt
             k_gain = 1.0 if standstill else (v_g / (v_g + v_w) if v_g + v_w > 0.0 else 0.5)
-            # (O10): the disagreement window
-            decay = math.exp(-dt / p.disagreement_window)
-            self._win_w = decay * self._win_w + dth_w
-            self._win_g = decay * self._win_g + g
-            self._win_var = decay * decay * self._win_var + v_w + v_g
+            # (O10): the disagreement window; the excess delta_x^2 = delta_f^2 - E past the 3-sigma gate, times
+            # tau dt (delta_f of disagreement_rate, sqrt(E) of expected_disagreement, as they compute them)
+            tau = p.disagreement_window
+            decay = math.exp(-dt / tau)
+            self._win_w = win_w = decay * self._win_w + dth_w
+            self._win_g = win_g = decay * self._win_g + g
+            self._win_var = win_var = decay * decay * self._win_var + v_w + v_g
+            rate2 = ((win_w - win_g) / tau) ** 2
+            expected2 = (math.sqrt(max(win_var, 0.0)) / tau) ** 2
+            v_th = (rate2 - expected2 if rate2 > _GATE * _GATE * expected2 else 0.0) * tau * dt
         self._gain = k_gain
         self._gyro_used = g_inc is not None
-        # (O6), (O7) and the Jacobians of (O8)
-        terrain = self.terrain
-        (x, y, theta, _), f, gm = motion((self.x, self.y, self.theta, self.bias), ds, dth_w, g_inc, dt, k_gain,
-                                         terrain)
+        # (O6), (O7) and the entries of the Jacobians of (O8)
+        terrain, y = self.terrain, self.y
+        at = self._terrain_at  # the terrain where the last interval ended: here, unless y or the terrain changed
+        here = at[2] if at[0] is terrain and at[1] is y else terrain.eval_scalar(y)
+        x, y, theta, f02, f12, f23, f11, g00, g10 = _motion_terms(self.x, y, self.theta, ds, dth_w, g, dg_db, k_gain,
+                                                                  terrain, here)
         self.x, self.y = x, y
         self.theta = math.remainder(theta, _TWO_PI)
-        self.z = terrain.eval_scalar(y)[0]
+        at = terrain.eval_scalar(y)
+        self._terrain_at = (terrain, y, at)
+        self.z = at[0]
         self.distance += abs(ds)
-        v_th = ((1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q)
-                + (self._excess() * p.disagreement_window * dt if g_inc is not None else 0.0))
-        noise = np.array((self._position_var * abs(ds), v_th))
-        if P.shape[0] == 6:  # (O12): the consider states e_r, e_b
-            f6 = np.eye(6)
-            f6[:4, :4] = f
-            f6[:4, 4] = gm[:, 0] * (ds / r) + gm[:, 1] * (k_gain * dth_w / r)
-            f6[:4, 5] = gm[:, 1] * (-k_gain * dth_w / b)
-            g6 = np.zeros((6, 2))
-            g6[:4] = gm
-            f, gm = f6, g6
-        # F P F^T + G diag(V_s, V_th) G^T (.dot: the same products as @, with less dispatch)
-        pm = f.dot(P).dot(f.T) + (gm * noise).dot(gm.T)
-        pm[3, 3] += self._bias_walk_var * dt
-        self.P = pm
+        v_th = (1.0 - k_gain) ** 2 * sg2 * dt + k_gain ** 2 * (v_w - v_q) + v_th
+        v_s = self._position_var * abs(ds)
+        if pc is None:
+            self._propagate_consider(ds, dth_w, k_gain, dt, (v_s, v_th), (f02, f12, f23, f11, g00, g10))
+        else:
+            self._pc = _propagated(pc, f02, f12, f23, f11, g00, g10, v_s, v_th, self._bias_walk_var * dt)
         if standstill and g_inc is not None:
             self._zero_velocity_update(g_inc / dt, sg2 / dt)
 
+    def _propagate_consider(self, ds: float, dth_w: float, k_gain: float, dt: float, noise: tuple[float, float],
+                            jac: Sequence[float]) -> None:
+        """(O8) with the consider states e_r, e_b of (O12) on the 6x6 P; ``noise`` (V_s, V_th) [m^2, rad^2]."""
+        p = self._params
+        r, b = p.wheel_radius, p.half_track
+        f, gm = _jacobians(*jac)
+        f6 = np.eye(6)
+        f6[:4, :4] = f
+        f6[:4, 4] = gm[:, 0] * (ds / r) + gm[:, 1] * (k_gain * dth_w / r)
+        f6[:4, 5] = gm[:, 1] * (-k_gain * dth_w / b)
+        g6 = np.zeros((6, 2))
+        g6[:4] = gm
+        # F P F^T + G diag(V_s, V_th) G^T (.dot: the same products as @, with less dispatch)
+        pm = f6.dot(self._p6).dot(f6.T) + (g6 * np.array(noise)).dot(g6.T)
+        pm[3, 3] += self._bias_walk_var * dt
+        self._p6 = pm
+
     def _zero_velocity_update(self, z: float, var: float) -> None:
         """(O9): the gyro's reading z [rad/s] at a standstill measures its bias (variance var [(rad/s)^2])."""
-        pm = self.P
-        s = float(pm[3, 3]) + var
+        s = self._bias_var() + var
         innovation = z - self.bias
         if not s > 0.0 or innovation * innovation > _GATE * _GATE * s:
             self.zupt_refused += s > 0.0  # beyond 3 sigma: not standing after all, or a gyro glitch
             return
-        k = pm[:, 3] / s
-        k_x, k_y, k_th, k_b = k[:4].tolist()  # floats: the pose and the bias stay Python floats
+        if self._pc is None:
+            pm = self._p6
+            assert pm is not None
+            k = pm[:, 3] / s
+            k_x, k_y, k_th, k_b = k[:4].tolist()  # floats: the pose and the bias stay Python floats
+            pm = pm - np.outer(k, pm[3, :])
+            self._p6 = 0.5 * (pm + pm.T)
+        else:
+            # P <- P - k P[b, :], symmetrised: the floats of the 6x6 path's array operations
+            p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._pc
+            k_x, k_y, k_th, k_b = p03 / s, p13 / s, p23 / s, p33 / s
+            self._pc = (p00 - k_x * p03, 0.5 * ((p01 - k_x * p13) + (p01 - k_y * p03)),
+                        0.5 * ((p02 - k_x * p23) + (p02 - k_th * p03)), 0.5 * ((p03 - k_x * p33) + (p03 - k_b * p03)),
+                        p11 - k_y * p13, 0.5 * ((p12 - k_y * p23) + (p12 - k_th * p13)),
+                        0.5 * ((p13 - k_y * p33) + (p13 - k_b * p13)), p22 - k_th * p23,
+                        0.5 * ((p23 - k_th * p33) + (p23 - k_b * p23)), p33 - k_b * p33)
         self.x += k_x * innovation
         self.y += k_y * innovation
         self.theta = math.remainder(self.theta + k_th * innovation, _TWO_PI)
         self.bias += k_b * innovation
-        pm = pm - np.outer(k, pm[3, :])
-        self.P = 0.5 * (pm + pm.T)
 
     def _set_rates(self, t: float, dt: float, w_r: float, w_l: float) -> None:
         """(O11): v [m/s] and omega [rad/s] of the sample, and omega's variance."""
@@ -641,7 +759,7 @@ class WheelGyroOdometry:
             self.omega, self._var_omega = omega_w, var_w
             return
         interval = dt if math.isfinite(dt) and dt > 0.0 else 0.005
-        var_g = self._gyro_var / interval + float(self.P[3, 3])
+        var_g = self._gyro_var / interval + self._bias_var()
         omega_g = latest[1] - self.bias
         if var_w + var_g <= 0.0:
             self.omega, self._var_omega = 0.5 * (omega_w + omega_g), 0.0
@@ -660,17 +778,11 @@ class WheelGyroOdometry:
         """The standard deviation [rad/s] of delta_f that the noise model (O5) explains, sqrt(E) of (O10)."""
         return math.sqrt(max(self._win_var, 0.0)) / self.params.disagreement_window
 
-    def _excess(self) -> float:
-        """delta_x^2 of (O10) [(rad/s)^2]: the squared disagreement beyond the model, past a 3-sigma gate."""
-        rate2 = self.disagreement_rate() ** 2
-        expected2 = self.expected_disagreement() ** 2
-        return rate2 - expected2 if rate2 > _GATE * _GATE * expected2 else 0.0
-
     def disagreement(self) -> Disagreement:
         """The wheel/gyro comparison of (O10) and the estimator's counts."""
         ratio = self._win_w / self._win_g if abs(self._win_g) >= _MIN_RATIO_TURN else math.nan
         return Disagreement(self.disagreement_rate(), self.expected_disagreement(), ratio, self._gyro_used,
-                            self.bias, math.sqrt(max(self.P[3, 3], 0.0)), self.jumps, self.speed_intervals)
+                            self.bias, math.sqrt(max(self._bias_var(), 0.0)), self.jumps, self.speed_intervals)
 
     @property
     def gain(self) -> float:
@@ -679,8 +791,11 @@ class WheelGyroOdometry:
 
     def pose_covariance(self) -> np.ndarray:
         """The 3x3 covariance of (x [m], y [m], theta [rad]), symmetric (a copy)."""
-        c = self.P[:3, :3]
-        return 0.5 * (c + c.T)  # a new array
+        if self._pc is None:
+            c = self._p6[:3, :3]  # type: ignore[index]
+            return 0.5 * (c + c.T)  # a new array
+        p00, p01, p02, _, p11, p12, _, p22, _, _ = self._pc
+        return np.array(((p00, p01, p02), (p01, p11, p12), (p02, p12, p22)))
 
     def twist_variances(self, speed_stddev: float) -> tuple[float, float]:
         """Variances of v [(m/s)^2] (the drives' speed noise ``speed_stddev`` [m/s]) and omega [(rad/s)^2]."""
