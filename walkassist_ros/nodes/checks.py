@@ -11,7 +11,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 
 __all__ = ['FUTURE_TOLERANCE', 'check_finite', 'check_fresh', 'check_range', 'now_sec', 'quaternion_yaw',
-           'stamp_age', 'to_sec', 'to_time_msg', 'yaw_quaternion']
+           'stamp_age', 'time_parts', 'to_sec', 'to_time_msg', 'yaw_quaternion']
 
 
 def to_sec(t: TimeMsg | Time | Duration) -> float:
@@ -27,11 +27,16 @@ def to_sec(t: TimeMsg | Time | Duration) -> float:
 
 def to_time_msg(seconds: float) -> TimeMsg:
     """builtin_interfaces/Time of ``seconds`` (>= 0, finite)."""
+    sec, nanosec = time_parts(seconds)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def time_parts(seconds: float) -> tuple[int, int]:
+    """(sec, nanosec) of builtin_interfaces/Time for ``seconds`` (>= 0, finite), to fill a message in place."""
     if not (math.isfinite(seconds) and seconds >= 0.0):
         msg = f'time must be finite and >= 0 s, got {seconds!r}'
         raise ValueError(msg)
-    ns = int(round(seconds * 1e9))
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return divmod(int(round(seconds * 1e9)), 1_000_000_000)
 
 
 def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:

@@ -28,25 +28,24 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import can
-from geometry_msgs.msg import InertiaStamped, WrenchStamped
+from geometry_msgs.msg import InertiaStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import JointState
 
 from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.emulator import EmulatorFaults, WalkerEmulator
 from walkassist_ros.control.safety import SafetyGovernor
 from walkassist_ros.nodes import topics
-from walkassist_ros.nodes.checks import check_fresh, now_sec, to_sec, to_time_msg, yaw_quaternion
+from walkassist_ros.nodes.checks import check_fresh, now_sec, time_parts, to_sec, yaw_quaternion
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics
-from walkassist_ros.nodes.force_sensor import wrench_message
 from walkassist_ros.nodes.governor import GOVERNOR_SPECS, GovernorReport, governor_from_values
 from walkassist_ros.nodes.mock_bus import MockBus
 from walkassist_ros.nodes.mock_params import (
@@ -57,6 +56,7 @@ from walkassist_ros.nodes.mock_params import (
     mock_cross_check,
     mock_param_specs,
 )
+from walkassist_ros.nodes.mock_topics import MockTopics
 from walkassist_ros.nodes.params import (
     config_from_values,
     config_param_specs,
@@ -64,11 +64,10 @@ from walkassist_ros.nodes.params import (
     install_validator,
     parameter_values,
 )
-from walkassist_ros.nodes.slope_sensor import imu_message
 from walkassist_ros.nodes.spin import run_node
-from walkassist_ros.nodes.wheel_messages import joint_state_message, parse_torque_command
+from walkassist_ros.nodes.wheel_messages import parse_torque_command
 from walkassist_ros.sim.bus_faults import CAN_FAULTS
-from walkassist_ros.sim.devices import STREAMS, ForceSample, ImuSample, Slot, SlotDrive
+from walkassist_ros.sim.devices import STREAMS, Slot, SlotDrive
 from walkassist_ros.sim.plant import PlantState
 
 __all__ = ['CAN_FAULTS', 'CLOCK_QOS', 'INTERFACES', 'MockHardware', 'main', 'mock_param_specs']
@@ -123,14 +122,13 @@ class MockHardware(Node):
         self._governor_report = GovernorReport(self._diag, self.governor) if self.governor is not None else None
         self._gov_clipped = 0
         self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, CLOCK_QOS) if self._sim_clock else None
+        self._clock_msg = ClockMsg()  # filled in place (_publish_clock)
         self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, topics.CONTROL_QOS)
                            if values['ground_truth'] else None)
         self._truth_msg = Odometry()
         self._truth_msg.header.frame_id = topics.FRAME_ODOM
         self._truth_msg.child_frame_id = topics.FRAME_BASE
         self._init_interface(values, bus)
-        self._accel_variance = max(values['sensors.accel_noise'] ** 2, 1e-6)
-        self._gyro_variance = max(values['sensors.gyro_noise'] ** 2, 1e-6)
         self._started = False
         self._enabled = bool(values['autostart'])
         self._awaiting: tuple[int, int] | None = None
@@ -138,6 +136,9 @@ class MockHardware(Node):
         self._next_due = 0.0
         self._last_clock_kick = 0.0
         self._ready_since: float | None = None
+        #: Called after each emission of samples (each tick), in the callback that ticked, or None
+        #: (the graph runner's stop check).
+        self.on_emit: Callable[[], None] | None = None
         #: Counters for tests and diagnostics.
         self.counts = {'ticks': 0, 'commands': 0, 'refused_commands': 0, 'lock_step_timeouts': 0, 'clock_jumps': 0}
         self._diag.set('command', WARN, 'no command yet: zero torque, holding brake')
@@ -152,7 +153,7 @@ class MockHardware(Node):
 
     def _init_interface(self, values: Mapping[str, Any], bus: can.BusABC | None) -> None:
         """The interface the mock answers on: in-process devices, the CAN bus, or the topics."""
-        self._pubs: dict[str, Any] = {}
+        self._topics: MockTopics | None = None
         self._slots: dict[str, Slot] = {}
         self._cmd_sub = None
         #: The bus faults to inject (interface ``bus``), merged each tick with the ``faults.can.*``
@@ -168,11 +169,8 @@ class MockHardware(Node):
             self._can = MockBus(self, lambda: self._p, bus, self.walker, self.bus_faults, self._on_bus_answer,
                                 lock_step=self._lock_step, real_time=self._real_time)
         else:
-            self._pubs = {
-                topics.USER_FORCE: self.create_publisher(WrenchStamped, topics.USER_FORCE, topics.CONTROL_QOS),
-                topics.IMU: self.create_publisher(Imu, topics.IMU, topics.CONTROL_QOS),
-                topics.WHEEL_STATES: self.create_publisher(JointState, topics.WHEEL_STATES, topics.CONTROL_QOS),
-            }
+            self._topics = MockTopics(self, max(values['sensors.accel_noise'] ** 2, 1e-6),
+                                      max(values['sensors.gyro_noise'] ** 2, 1e-6))
             self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
                                                      topics.CONTROL_QOS)
             # the controller's announced load: the governor's envelope is for it (never beyond its payload)
@@ -310,12 +308,13 @@ class MockHardware(Node):
     # -- ticking --------------------------------------------------------------------------------
     def _peers_ready(self) -> bool:
         """Lock-step start: wheel_states and wheel_torque_cmd matched, every sensor and /clock reader matched."""
-        if self._pubs[topics.WHEEL_STATES].get_subscription_count() < 1:
+        out = self._topics
+        if out is None or out.wheel_pub.get_subscription_count() < 1:
             return False
         if self._cmd_sub is None or self._cmd_sub.get_publisher_count() < 1:
             return False
-        readers = [(self._pubs[topics.USER_FORCE], topics.USER_FORCE), (self._pubs[topics.IMU], topics.IMU),
-                   (self._pubs[topics.WHEEL_STATES], topics.WHEEL_STATES)]
+        readers = [(out.force_pub, topics.USER_FORCE), (out.imu_pub, topics.IMU),
+                   (out.wheel_pub, topics.WHEEL_STATES)]
         if self._clock_pub is not None:
             readers.append((self._clock_pub, topics.CLOCK))
         return all(pub.get_subscription_count() >= self.count_subscribers(name) for pub, name in readers)
@@ -335,7 +334,7 @@ class MockHardware(Node):
                 if self._ready_since is None or wall - self._ready_since < _SETTLE:
                     if self._clock_pub is not None and wall - self._last_clock_kick > 0.01:
                         self._last_clock_kick = wall
-                        self._clock_pub.publish(ClockMsg(clock=to_time_msg(self.walker.stamp)))
+                        self._publish_clock(time_parts(self.walker.stamp))
                     return
             if not self._sim_clock:
                 now = now_sec(self)
@@ -426,11 +425,11 @@ class MockHardware(Node):
             tripped = walker.watchdog_tripped()
             active = walker.active_faults()
             state = walker.plant.state
-        stamp_msg = to_time_msg(walker.stamp)
+        parts = time_parts(walker.stamp)
         if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=stamp_msg))
+            self._publish_clock(parts)
         if self._truth_pub is not None and walker.ticks % _TRUTH_EVERY == 0:
-            self._publish_truth(stamp_msg, state)
+            self._publish_truth(parts, state)
         if self._can is not None:
             sent = self._can.emit(samples, walker.stamp)
             a = self._can.applied()
@@ -442,32 +441,33 @@ class MockHardware(Node):
                 self.counts['commands'] = n
                 self._diag.set('command', OK, 'commands arriving')
             self._report(a.watchdog_r or a.watchdog_l, active, state)
+            if self.on_emit is not None:
+                self.on_emit()
             return sent
         awaited: tuple[int, int] | None = None
-        for topic, sample in samples:
-            if self._devices:
+        if self._devices:
+            for topic, sample in samples:
                 self._slots[topic].put(sample)
-                continue
-            stamp = to_time_msg(sample.stamp) if sample.stamp is not None else stamp_msg
-            if isinstance(sample, ForceSample):
-                self._pubs[topic].publish(wrench_message(sample.force, stamp))
-            elif isinstance(sample, ImuSample):
-                self._pubs[topic].publish(imu_message(sample.accel, sample.gyro, stamp,
-                                                      accel_variance=self._accel_variance,
-                                                      gyro_variance=self._gyro_variance))
-            else:
-                self._pubs[topic].publish(joint_state_message(sample, stamp))
-                awaited = (stamp.sec, stamp.nanosec)
+        elif self._topics is not None:
+            awaited = self._topics.publish(samples, parts)
         if self._lock_step and awaited is not None:
             self._awaiting = awaited
             self._await_since = time.monotonic()
         self._report(tripped, active, state)
+        if self.on_emit is not None:
+            self.on_emit()
         return 0
 
-    def _publish_truth(self, stamp: Any, state: PlantState) -> None:
-        """The true pose [m, rad] and speeds [m/s, rad/s] on ground_truth (the message reused)."""
+    def _publish_clock(self, parts: tuple[int, int]) -> None:
+        """/clock = ``parts`` (sec, nanosec) (the message reused)."""
+        c = self._clock_msg.clock
+        c.sec, c.nanosec = parts
+        self._clock_pub.publish(self._clock_msg)  # type: ignore[union-attr]
+
+    def _publish_truth(self, parts: tuple[int, int], state: PlantState) -> None:
+        """The true pose [m, rad] and speeds [m/s, rad/s] on ground_truth, stamped ``parts`` (the message reused)."""
         msg = self._truth_msg
-        msg.header.stamp = stamp
+        msg.header.stamp.sec, msg.header.stamp.nanosec = parts
         pose, twist = msg.pose.pose, msg.twist.twist
         pose.position.x, pose.position.y, pose.position.z = state.x, state.y, state.z
         q = pose.orientation

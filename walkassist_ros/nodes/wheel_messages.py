@@ -20,6 +20,8 @@ from walkassist_ros.sim.devices import WheelSample
 
 __all__ = ['TorqueRequest', 'joint_state_message', 'parse_torque_command', 'torque_command']
 
+_NAMES = list(topics.WHEEL_NAMES)
+
 
 @dataclass(frozen=True, slots=True)
 class TorqueRequest:
@@ -50,8 +52,14 @@ def parse_torque_command(msg: JointState) -> TorqueRequest | str:
     Both wheel names must be present (in any order), with one finite effort each;
     ``position`` is empty (torque) or has one entry per name (holding brake).
     """
-    names = list(msg.name)
-    effort = list(msg.effort)
+    names = msg.name
+    effort = msg.effort
+    if names == _NAMES and len(effort) == 2 and len(msg.position) in (0, 2):  # the usual command, checked at once
+        tau_r, tau_l = float(effort[0]), float(effort[1])
+        if math.isfinite(tau_r) and math.isfinite(tau_l):
+            return TorqueRequest(tau_r, tau_l, len(msg.position) > 0, to_sec(msg.header.stamp))
+    names = list(names)
+    effort = list(effort)
     if len(effort) != len(names):
         return f'{len(effort)} efforts for {len(names)} names'
     if len(set(names)) != len(names):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from nav_msgs.msg import Odometry
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
 from walkassist_ros.control.params import DEFAULT_CONFIG, Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
@@ -113,6 +114,8 @@ class _Monitor(Node):
         #: (message, node time [s], no progress since [s]), or None.
         self.progress_warned: float | None = None
         self.progress_error: tuple[str, float, float] | None = None
+        #: Called after each guidance status is taken in (the graph runner's stop check), or None.
+        self.on_status: Callable[[], None] | None = None
         self.create_subscription(DiagnosticStatus, topics.GUIDANCE_STATUS, self._on_status, topics.CONTROL_QOS)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.CONTROL_QOS)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
@@ -132,6 +135,8 @@ class _Monitor(Node):
                 self.progress_warned = t
             if level >= DiagnosticStatus.ERROR[0] and self.progress_error is None:
                 self.progress_error = (msg.message, t, float(kv.get('progress_since', 'nan')))
+        if self.on_status is not None:
+            self.on_status()
 
     def _on_odom(self, msg: Odometry) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -244,7 +249,8 @@ def _guidance_nodes(ctx: rclpy.context.Context, config: Config, sc: Scenario, si
         config, goal__enabled=True, goal__x=sc.goal.x, goal__y=sc.goal.y, goal__theta=sc.goal.theta,
         start__from_odom=False, start__x=sc.start.x, start__y=sc.start.y, start__theta=sc.start.theta)
         + [sim_time])
-    return controller, planner, _Monitor(context=ctx, parameter_overrides=[sim_time])
+    # the monitor reads times from the messages only: off /clock (one delivery less per tick)
+    return controller, planner, _Monitor(context=ctx)
 
 
 def _start_recorder(ctx: rclpy.context.Context, ex: Executor, record: str | os.PathLike[str], overwrite: bool,
@@ -275,20 +281,48 @@ def _start_can_hardware(ex: Executor, hw: Any) -> None:
 
 
 def _walk(ex: Executor, mock: Any, monitor: Any, wall0: float, timeout: float, until: float | None) -> str:
-    """Spin until the planned arrival, walk time ``until`` [s], the monitor's stop or ``timeout`` [s, wall]."""
-    while time.perf_counter() - wall0 < timeout:
-        ex.spin_once(timeout_sec=0.1)
-        if until is not None:
-            if mock.walk_time >= until:
-                return f'stopped at walk time {until:.3f} s'
-        elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
-            return 'goal reached'
-        elif monitor.progress_error is not None and mock.sim_time >= monitor.progress_error[1] + STALL_HOLD:
-            text, t_err, since = monitor.progress_error
-            warned = monitor.progress_warned if monitor.progress_warned is not None else t_err
-            return (f'{text} (no progress since t = {since:.2f} s; progress monitor: WARN at t = '
-                    f'{warned:.2f} s, ERROR at t = {t_err:.2f} s)')
-    return 'timeout'
+    """Spin until the planned arrival, walk time ``until`` [s], the monitor's stop or ``timeout`` [s, wall].
+
+    The verdict can change only where the mock ticks and where a guidance status comes in: it is
+    taken there (the mock's ``on_emit``, the monitor's ``on_status``) and completes a future that
+    stops the executor after that callback, as a check after every callback would (one
+    ``spin_once`` per message in Python, before).
+    """
+    verdict: list[str] = []
+    done = Future()
+
+    def check() -> None:
+        if not verdict:
+            found = _verdict(mock, monitor, until)
+            if found is not None:
+                verdict.append(found)
+                done.set_result(found)
+
+    mock.on_emit = monitor.on_status = check
+    try:
+        while not done.done():
+            left = timeout - (time.perf_counter() - wall0)
+            if left <= 0.0:
+                return 'timeout'
+            ex.spin_until_future_complete(done, timeout_sec=min(left, 0.1))  # Ctrl-C between calls
+    finally:
+        mock.on_emit = monitor.on_status = None
+    return verdict[0]
+
+
+def _verdict(mock: Any, monitor: Any, until: float | None) -> str | None:
+    """Why the walk ends now (planned arrival, walk time ``until`` [s], the monitor's stop), or None."""
+    if until is not None:
+        if mock.walk_time >= until:
+            return f'stopped at walk time {until:.3f} s'
+    elif monitor.arrival is not None and mock.sim_time >= monitor.arrival - 1e-9:
+        return 'goal reached'
+    elif monitor.progress_error is not None and mock.sim_time >= monitor.progress_error[1] + STALL_HOLD:
+        text, t_err, since = monitor.progress_error
+        warned = monitor.progress_warned if monitor.progress_warned is not None else t_err
+        return (f'{text} (no progress since t = {since:.2f} s; progress monitor: WARN at t = '
+                f'{warned:.2f} s, ERROR at t = {t_err:.2f} s)')
+    return None
 
 
 def wait_for_route(controller: Any, ex: Executor, timeout: float = 10.0) -> None:

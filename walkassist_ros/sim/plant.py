@@ -147,20 +147,25 @@ class Plant:
 
     def advance(self, duration: float, torques: TorqueFn,
                 on_step: Callable[[float, PlantState], None] | None = None, *,
-                at: StageTorqueFn | None = None, law: BrakeLaw | None = None) -> None:
+                at: StageTorqueFn | None = None, law: BrakeLaw | None = None,
+                drive: tuple[float, float] | None = None) -> None:
         """Integrate eq. (12) over ``duration`` [s] (RK4; the last step is shortened to land on time).
 
         ``at``: the torques of ``torques`` as a function of (t [s], y [m], theta [rad], v [m/s],
         omega [rad/s], z'(y) [1] of this plant's terrain), which must give what ``torques`` gives
         for a state with these values; with it an unlocked step builds no state for its stages.
         ``law``: law (13) itself, which must give what ``torques`` gives; the plant then evaluates it
-        inline at each stage (:meth:`_rk4_law`), the fastest of the three.
+        inline at each stage (:meth:`_rk4_law`), the fastest of the three. ``drive``: the torques
+        tau_r, tau_l [N m] that ``torques`` gives at every stage of this advance (no brake law):
+        an unlocked step then evaluates eq. (12) inline (:meth:`_rk4_drive`).
         """
         end = self.t + duration
         self._law_at = (math.nan, 0.0, 0.0, 0.0)
         while self.t < end - 1e-12:
             h = min(self.h, end - self.t)
-            if law is not None and not self.state.locked:
+            if drive is not None and not self.state.locked:
+                self._rk4_drive(h, drive)
+            elif law is not None and not self.state.locked:
                 self._rk4_law(h, law)
             elif at is not None and not self.state.locked:
                 self._rk4_at(h, at)
@@ -251,19 +256,47 @@ class Plant:
                 f, (k_r, k_l) = self.force(t), gains(t)
         self._law_at = (t, f, k_r, k_l)
         self.last_law = (tau_r, tau_l, k_r, k_l)
-        k1, k2, k3, k4 = ks
-        h6 = h / 6.0
-        self.state = PlantState(
-            s.x + (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]) * h6,
-            y0 + (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]) * h6,
-            s.z + (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]) * h6,
-            th0 + (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]) * h6,
-            v0 + (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]) * h6,
-            w0 + (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]) * h6,
-            s.user_work + (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]) * h6,
-            s.gravity_work + (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]) * h6,
-            False,
-            s.distance + (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]) * h6)
+        self.state = _combine(s, y0, th0, v0, w0, ks, h / 6.0)
+        self.t = t0 + h
+
+    def _rk4_drive(self, h: float, drive: tuple[float, float]) -> None:
+        """:meth:`_rk4_at` with constant torques ``drive`` [N m], eq. (12) inline: the same numbers, op for op.
+
+        The stages 2 and 3 share their time: F(t) is computed once for both.
+        """
+        s, t0 = self.state, self.t
+        y0, th0, v0, w0 = s.y, s.theta, s.v, s.omega
+        half = 0.5 * h
+        tau_r, tau_l = drive
+        terrain, mass, g, force = self.terrain.eval_scalar, self.robot.mass, self.robot.gravity, self.force
+        sin, cos, sqrt = math.sin, math.cos, math.sqrt
+        k_sum, k_diff = (tau_r + tau_l) * self._k_v, (tau_r - tau_l) * self._k_w
+        c_11, c_13 = self._c_11, self._c_13
+        ks = []
+        y, th, v, w = y0, th0, v0, w0
+        z = self._terrain_at(y0)  # the sensors asked for this y after the last step
+        f = force(t0)
+        for stage in (0, 1, 2, 3):
+            _, z1, z2, _ = z
+            sec = sqrt(1.0 + z1 * z1)
+            cos_a, sin_a = 1.0 / sec, z1 / sec
+            st, ct = sin(th), cos(th)
+            y_dot = v * st * cos_a
+            z_dot = v * st * sin_a
+            alpha_d = z2 / (1.0 + z1 * z1) * y_dot
+            v_dot = k_sum + f / mass - g * st * sin_a
+            w_dot = k_diff - alpha_d * alpha_d * ct * st * c_11 - alpha_d * st * w * c_13
+            k = (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, mass * g * z_dot, v)
+            ks.append(k)
+            if stage == 3:
+                break
+            c = h if stage == 2 else half
+            y = y0 + c * k[1]
+            th, v, w = th0 + c * k[3], v0 + c * k[4], w0 + c * k[5]
+            z = terrain(y)
+            if stage != 1:
+                f = force(t0 + h if stage == 2 else t0 + 0.5 * h)
+        self.state = _combine(s, y0, th0, v0, w0, ks, h / 6.0)
         self.t = t0 + h
 
     def law_sample(self, t: float, s: PlantState, law: BrakeLaw) -> tuple[float, float, float]:
@@ -335,6 +368,23 @@ class Plant:
         r, b = self.robot.wheel_radius, self.robot.half_track
         turn = b * (s.theta - self._theta0)
         return (s.distance + turn) / r, (s.distance - turn) / r
+
+
+def _combine(s: PlantState, y0: float, th0: float, v0: float, w0: float, ks: list[tuple[float, ...]],
+             h6: float) -> PlantState:
+    """The RK4 step's new state from ``s`` (y, theta, v, omega as given) and the stages ``ks``, h6 = h / 6 [s]."""
+    k1, k2, k3, k4 = ks
+    return PlantState(
+        s.x + (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]) * h6,
+        y0 + (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]) * h6,
+        s.z + (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]) * h6,
+        th0 + (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]) * h6,
+        v0 + (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]) * h6,
+        w0 + (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]) * h6,
+        s.user_work + (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]) * h6,
+        s.gravity_work + (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]) * h6,
+        False,
+        s.distance + (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]) * h6)
 
 
 def _add(s: PlantState, k: tuple[float, ...], h: float) -> PlantState:

@@ -170,6 +170,17 @@ class SimulatedWalker:
         g, lim = self.brake_gain, self.torque_limit
         return (_clip(-g * w_r, lim) if b_r else self._drive[0]), (_clip(-g * w_l, lim) if b_l else self._drive[1])
 
+    def _stage_torques(self, t: float, y: float, theta: float, v: float, w: float, z1: float) -> tuple[float, float]:
+        """:meth:`_torques` of a state with speeds v [m/s], w [rad/s] (the plant's stage torques, ``at``)."""
+        b_r, b_l = self._brakes
+        if not (b_r or b_l):
+            return self._drive
+        robot = self.plant.robot
+        r, b = robot.wheel_radius, robot.half_track
+        w_r, w_l = (v + b * w) / r, (v - b * w) / r  # Plant.wheel_speeds, operation for operation
+        g, lim = self.brake_gain, self.torque_limit
+        return (_clip(-g * w_r, lim) if b_r else self._drive[0]), (_clip(-g * w_l, lim) if b_l else self._drive[1])
+
     def applied_torques(self) -> tuple[float, float]:
         """Torques [N m] the drives apply now."""
         return self._torques(self.plant.t, self.plant.state)
@@ -227,7 +238,10 @@ class SimulatedWalker:
             plant.unlock()
         self._v_ref = plant.state.v
         on_step = self._lock_on_reversal if hold and not plant.state.locked else None
-        plant.advance(self.start_time + walk_end - plant.t, self._torques, on_step)
+        # without a brake the drives' torques stay for the whole tick (the plant evaluates eq. (12) inline)
+        drive = None if self._brakes[0] or self._brakes[1] else self._drive
+        plant.advance(self.start_time + walk_end - plant.t, self._torques, on_step, at=self._stage_torques,
+                      drive=drive)
 
     def _govern(self) -> bool:
         """Set the torques of this tick from the held command; whether the holding brake is asked for.
