@@ -1,4 +1,4 @@
-"""The mock's reused messages (nodes/mock_topics.py) equal the ones the builders make, sample after sample."""
+"""The mock's topic side: reused messages equal to freshly built ones, commands taken as CDR and decoded."""
 
 from __future__ import annotations
 
@@ -10,13 +10,16 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from mock_rig import mock, ros  # type: ignore[import-not-found]
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 
 from walkassist_ros.nodes.checks import time_parts, to_time_msg
+from walkassist_ros.nodes.diagnostics import OK, WARN
 from walkassist_ros.nodes.force_sensor import wrench_message
 from walkassist_ros.nodes.mock_topics import MockTopics
 from walkassist_ros.nodes.slope_sensor import imu_message
-from walkassist_ros.nodes.wheel_messages import joint_state_message
+from walkassist_ros.nodes.wheel_messages import joint_state_message, torque_command
 from walkassist_ros.sim.devices import ForceSample, ImuSample, Sample, WheelSample
 
 
@@ -78,3 +81,16 @@ def test_time_parts_are_the_stamp_of_to_time_msg() -> None:
     for t in (0.0, 1.0, 1.005, 31.8276, 2.0**31 - 1.5, 1e-10):
         m = to_time_msg(t)
         assert time_parts(t) == (m.sec, m.nanosec)
+
+
+def test_a_command_as_cdr_is_applied_and_undecodable_data_refused() -> None:
+    with ros() as (ctx, _ex, nodes):
+        m = mock(ctx, lock_step=False)
+        nodes.append(m)
+        m._on_command_data(serialize_message(torque_command(m.sim_time, 0.5, -0.25, hold=True)))  # noqa: SLF001
+        assert m.counts['commands'] == 1 and m.counts['refused_commands'] == 0
+        assert m.walker._cmd == (0.5, -0.25) and m.walker._cmd_hold  # noqa: SLF001
+        assert m._diag.level('command') == OK  # noqa: SLF001
+        m._on_command_data(b'\x00\x01\x00\x00\x07')  # noqa: SLF001 - CDR header, then a truncated JointState
+        assert m.counts['commands'] == 1 and m.counts['refused_commands'] == 1
+        assert m._diag.level('command') == WARN and 'corrupt' in (m._diag.message('command') or '')  # noqa: SLF001

@@ -40,6 +40,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
+from walkassist_ros.bag.decode import message_decoder
+from walkassist_ros.bag.errors import ReaderError
 from walkassist_ros.can.cia402_emulator import Cia402Emulator
 from walkassist_ros.can.emulator import EmulatorFaults, WalkerEmulator
 from walkassist_ros.control.safety import SafetyGovernor
@@ -171,8 +173,10 @@ class MockHardware(Node):
         else:
             self._topics = MockTopics(self, max(values['sensors.accel_noise'] ** 2, 1e-6),
                                       max(values['sensors.gyro_noise'] ** 2, 1e-6))
-            self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command,
-                                                     topics.CONTROL_QOS)
+            # as CDR, decoded by the bag's generated decoder (rclpy's builds it through the Python setters)
+            self._decode_command = message_decoder(JointState)
+            self._cmd_sub = self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command_data,
+                                                     topics.CONTROL_QOS, raw=True)
             # the controller's announced load: the governor's envelope is for it (never beyond its payload)
             self._load_sub = self.create_subscription(InertiaStamped, topics.LOAD, self._on_load, topics.CONTROL_QOS)
 
@@ -286,6 +290,16 @@ class MockHardware(Node):
         if self.governor is not None:
             with self._lock:
                 self.governor.update_mass(to_sec(msg.header.stamp), msg.inertia.m, now=self.walker.stamp)
+
+    def _on_command_data(self, data: bytes) -> None:
+        """A wheel_torque_cmd as CDR: decoded (the same JointState as rclpy's), then :meth:`_on_command`."""
+        try:
+            msg = self._decode_command(data)
+        except ReaderError as err:
+            self.counts['refused_commands'] += 1
+            self._diag.set('command', WARN, f'refused: {err}', {'refused': self.counts['refused_commands']})
+            return
+        self._on_command(msg)
 
     def _on_command(self, msg: JointState) -> None:
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)

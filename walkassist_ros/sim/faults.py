@@ -68,7 +68,8 @@ class Window:
 
     def active(self, t: float) -> bool:
         """Whether the window is open at time t [s] (a time within 1 ns of a boundary counts as on it)."""
-        return self.start - _EPS <= t < self.end - _EPS
+        start = self.start
+        return start - _EPS <= t < start + self.duration - _EPS  # end - _EPS, without the property
 
 
 @dataclass(frozen=True, slots=True)
