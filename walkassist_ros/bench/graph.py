@@ -70,6 +70,12 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             ex.add_node(node)
 
         walked = {'t': math.nan, 'angles': (0.0, 0.0)}
+        # one message per topic, filled in place for each sample, as the sensor and drive nodes do
+        f = WrenchStamped()
+        f.wrench.force.x = 10.0
+        i = Imu()
+        i.linear_acceleration.z = config.robot.gravity
+        i.orientation_covariance[0] = -1.0
 
         def send(k: int) -> None:
             now = driver.get_clock().now()
@@ -80,15 +86,10 @@ def bench_latency(samples: int = 2000, rate: float = 200.0, executor: str = 'eve
             dt = t - walked['t'] if math.isfinite(walked['t']) else 0.0
             w_r, w_l = wheel_speeds(k, w)
             walked['t'], walked['angles'] = t, (walked['angles'][0] + w_r * dt, walked['angles'][1] + w_l * dt)
-            f = WrenchStamped()
             f.header.stamp = stamp
-            f.wrench.force.x = 10.0
             pub_f.publish(f)
-            i = Imu()
             i.header.stamp = stamp
-            i.linear_acceleration.z = config.robot.gravity
             i.angular_velocity.z = wheel_to_body(w_r, w_l, config.robot)[1]  # the gyro agrees with the wheels
-            i.orientation_covariance[0] = -1.0
             pub_i.publish(i)
             m = wheel_state(stamp, k, w, walked['angles'])
             clock.sent(stamp)

@@ -174,13 +174,13 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         guidance = MutuallyExclusiveCallbackGroup()
         # force and imu first: an executor that finds all three ready takes them in this order, so a
         # sample's torque uses the force and slope of the same instant
-        guard = self._guarded
-        self.create_subscription(WrenchStamped, topics.USER_FORCE, guard('user_force', self._on_force),
-                                 topics.CONTROL_QOS, callback_group=sensors)
-        self.create_subscription(Imu, topics.IMU, guard('imu', self._on_imu), topics.CONTROL_QOS,
-                                 callback_group=sensors)
-        self.create_subscription(JointState, topics.WHEEL_STATES, guard('wheel_states', self._on_wheel_states),
-                                 topics.CONTROL_QOS, callback_group=sensors)
+        guard, cdr = self._guarded, self._from_cdr  # the 200 Hz inputs taken as CDR, decoded by bag/decode.py
+        self.create_subscription(WrenchStamped, topics.USER_FORCE, guard('user_force', cdr(
+            'user_force', WrenchStamped, self._on_force)), topics.CONTROL_QOS, callback_group=sensors, raw=True)
+        self.create_subscription(Imu, topics.IMU, guard('imu', cdr('imu', Imu, self._on_imu)), topics.CONTROL_QOS,
+                                 callback_group=sensors, raw=True)
+        self.create_subscription(JointState, topics.WHEEL_STATES, guard('wheel_states', cdr(
+            'wheel_states', JointState, self._on_wheel_states)), topics.CONTROL_QOS, callback_group=sensors, raw=True)
         self.create_subscription(Path, topics.WAYPOINTS, guard('waypoints', self._on_waypoints), topics.LATCHED_QOS,
                                  callback_group=guidance)
         # RViz's "2D Pose Estimate" publishes reliable; a volatile subscription matches it and the CLI

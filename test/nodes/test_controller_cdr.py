@@ -1,0 +1,136 @@
+"""mpc_controller takes its 200 Hz inputs as CDR: decoded like rclpy, and data that is not CDR refuses the input."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from rclpy.time import Time  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+
+from walkassist_ros.control.params import Config  # noqa: E402
+from walkassist_ros.nodes import topics  # noqa: E402
+from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
+from walkassist_ros.nodes.mpc_controller import MpcController  # noqa: E402
+
+CFG = Config()
+
+
+def _messages(t: float) -> dict[str, object]:
+    """Force, imu and wheel states of a walker moving at 0.3 m/s, stamped t [s]."""
+    stamp = to_time_msg(t)
+    force = WrenchStamped()
+    force.header.stamp = stamp
+    force.wrench.force.x = 10.0
+    imu = Imu()
+    imu.header.stamp = stamp
+    imu.linear_acceleration.z = CFG.robot.gravity
+    imu.angular_velocity_covariance[0] = -1.0
+    wheels = JointState()
+    wheels.header.stamp = stamp
+    wheels.name = list(topics.WHEEL_NAMES)
+    w = 0.3 / CFG.robot.wheel_radius
+    wheels.velocity = [w, w]
+    wheels.position = [w * (t - 1.0), w * (t - 1.0)]
+    return {topics.USER_FORCE: force, topics.IMU: imu, topics.WHEEL_STATES: wheels}
+
+
+class _Rig:
+    """A controller on simulated time, its subscriptions by topic and the torque commands it published."""
+
+    def __init__(self, ctx: rclpy.Context) -> None:
+        self.ctl = MpcController(context=ctx, parameter_overrides=[
+            Parameter('use_sim_time', value=True), Parameter('pose_file', value=''),
+            Parameter('odom.publish_tf', value=False)])
+        self.subs = {s.topic_name.lstrip('/'): s for s in self.ctl.subscriptions}
+        self.torques: list[tuple[float, float, int]] = []
+        pub = next(p for p in self.ctl.publishers if p.topic_name.lstrip('/') == topics.WHEEL_TORQUE_CMD)
+        pub.publish = lambda msg: self.torques.append(  # type: ignore[method-assign]
+            (msg.effort[0], msg.effort[1], len(msg.position)))
+
+    def feed(self, t: float, *, raw: bool, replace: dict[str, bytes] | None = None) -> None:
+        """The inputs of instant t [s] (CDR if ``raw``), some replaced by ``replace``'s data."""
+        clock = self.ctl.get_clock()
+        clock.set_ros_time_override(Time(nanoseconds=round(t * 1e9), clock_type=clock.clock_type))
+        for topic, msg in _messages(t).items():
+            data = (replace or {}).get(topic, serialize_message(msg) if raw else msg)
+            self.subs[topic].callback(data)
+
+
+@pytest.fixture
+def rigs():
+    """Two controllers, each in a private Context."""
+    ctxs, made = [], []
+
+    def make() -> _Rig:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+        ctxs.append(ctx)
+        made.append(_Rig(ctx))
+        return made[-1]
+    yield make
+    for rig in made:
+        rig.ctl.destroy_node()
+    for ctx in ctxs:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_the_inputs_are_raw_subscriptions() -> None:
+    """user_force, imu and wheel_states are subscribed as CDR (raw)."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    try:
+        ctl = MpcController(context=ctx, parameter_overrides=[Parameter('pose_file', value='')])
+        raw = {s.topic_name.lstrip('/'): s.raw for s in ctl.subscriptions}
+        assert raw[topics.USER_FORCE] and raw[topics.IMU] and raw[topics.WHEEL_STATES]
+        assert not raw[topics.WAYPOINTS]
+        ctl.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_cdr_and_message_objects_give_the_same_commands(rigs) -> None:
+    """The same samples as CDR and as message objects give the same torque commands, bit for bit."""
+    a, b = rigs(), rigs()
+    for k in range(1, 120):
+        t = 1.0 + 0.005 * k
+        a.feed(t, raw=True)
+        b.feed(t, raw=False)
+    assert len(a.torques) == len(b.torques) > 100
+    assert a.torques == b.torques
+
+
+@pytest.mark.parametrize('topic', [topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES])
+@pytest.mark.parametrize('data', [b'', b'\x00\x01\x00\x00\x01', b'\x01\x02\x03\x04' * 8],
+                         ids=['empty', 'truncated', 'not-cdr'])
+def test_data_that_is_not_cdr_refuses_the_input(rigs, topic: str, data: bytes) -> None:
+    """Bad CDR on an input: that input is invalid with the decoder's reason; bad wheel states brake at once."""
+    rig = rigs()
+    for k in range(1, 60):
+        rig.feed(1.0 + 0.005 * k, raw=True)
+    ctl = rig.ctl
+    assert ctl._force_ok and ctl._imu_ok and ctl._wheel_ok  # noqa: SLF001
+    before = len(rig.torques)
+    rig.feed(1.3, raw=True, replace={topic: data})
+    if topic == topics.USER_FORCE:
+        assert not ctl._force_ok and 'user_force: ' in ctl._force_reason  # noqa: SLF001
+        assert 'CDR' in ctl._force_reason  # noqa: SLF001
+    elif topic == topics.IMU:
+        assert not ctl._imu_ok and 'imu: ' in ctl._imu_reason and 'CDR' in ctl._imu_reason  # noqa: SLF001
+    else:
+        assert not ctl._wheel_ok and 'CDR' in ctl._wheel_reason  # noqa: SLF001
+        assert len(rig.torques) == before + 1  # the refusal answers with the fault brake, holding
+        tau_r, tau_l, held = rig.torques[-1]
+        assert held == 2 and math.isfinite(tau_r) and math.isfinite(tau_l)
+    assert ctl._errors == 0  # noqa: SLF001 - refused as an input, not a failed callback
+    # the next good sample of that input brings it back
+    for k in range(61, 70):
+        rig.feed(1.0 + 0.005 * k, raw=True)
+    assert ctl._force_ok and ctl._imu_ok and ctl._wheel_ok  # noqa: SLF001
