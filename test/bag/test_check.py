@@ -90,7 +90,10 @@ def test_an_unfinished_file_is_reported(walker_bag: Callable[..., Path]) -> None
     bag = walker_bag(n=50, chunk_size=2000)
     file = bag / 'session_0.mcap'
     data = file.read_bytes()
-    file.write_bytes(data[:len(data) // 2])
+    # halfway through the chunk that holds the middle of the file (chunks close on the wall clock too,
+    # so a cut at half the file's length could fall between two records)
+    middle = [c for c in _chunk_indexes(file) if c.chunk_start_offset + c.chunk_length > len(data) // 2][0]
+    file.write_bytes(data[:middle.chunk_start_offset + middle.chunk_length // 2])
     (bag / 'metadata.yaml').unlink()
     text = check_bag(bag).format()
     assert 'the file ends inside a record' in text and 'metadata.yaml: missing' in text

@@ -31,13 +31,17 @@ from typing import Any
 
 import numpy as np
 
+from walkassist_ros.bench import bag as bag_bench
 from walkassist_ros.bench import can as can_bench
 from walkassist_ros.bench import echo, graph
+from walkassist_ros.bench import fleet as fleet_bench
+from walkassist_ros.bench import replay as replay_bench
 from walkassist_ros.bench.echo import RATIO_FIGURES, echo_ratios
 from walkassist_ros.bench.targets import check_targets
 from walkassist_ros.control.guidance import Guidance
 from walkassist_ros.control.params import Config
 from walkassist_ros.session.graph import run_graph
+from walkassist_ros.session.record import record_session
 from walkassist_ros.sim.walk import SCENARIOS, run_walk
 from walkassist_ros.stats import summary
 
@@ -124,16 +128,12 @@ def bench_cia402(config: Config, repeat: int = 3) -> dict[str, Any]:
 
 def bench_bag(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Messages per second the bag writer takes, for the walker's message types; our MCAP writer beside mcap's."""
-    from walkassist_ros.bench.bag import bench_mcap_writers, bench_writer
-
-    return {**bench_writer(), 'mcap_writers': bench_mcap_writers(repeat=repeat)}
+    return {**bag_bench.bench_writer(), 'mcap_writers': bag_bench.bench_mcap_writers(repeat=repeat)}
 
 
 def bench_recorder(config: Config, repeat: int = 3) -> dict[str, Any]:
     """The recorder node against a publisher process sending the walker's types at 20,000 msg/s for 3 s."""
-    from walkassist_ros.bench.bag import bench_recorder as run
-
-    return run(20_000.0, 3.0)
+    return bag_bench.bench_recorder(20_000.0, 3.0)
 
 
 def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
@@ -141,28 +141,21 @@ def bench_reader(config: Config, repeat: int = 3) -> dict[str, Any]:
     import shutil
     import tempfile
 
-    from walkassist_ros.bench.bag import bench_reader as run
-    from walkassist_ros.session.record import record_session
-
     tmp = Path(tempfile.mkdtemp(prefix='walkassist_bench_reader_'))
     try:
-        return run(record_session(tmp / 's_shape'), repeat=max(repeat, 5))
+        return bag_bench.bench_reader(record_session(tmp / 's_shape'), repeat=max(repeat, 5))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def bench_replay(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Replay of a freshly recorded S-shaped session through the real controller: real-time factor."""
-    from walkassist_ros.bench.replay import bench_replay as run
-
-    return run(repeat=repeat)
+    return replay_bench.bench_replay(repeat=repeat)
 
 
 def bench_fleet(config: Config, repeat: int = 3) -> dict[str, Any]:
     """Fleet replay of 8 session bags x 2 parameter files on 1 worker and on 2: wall times and their ratio."""
-    from walkassist_ros.bench.fleet import bench_fleet as run
-
-    return run()
+    return fleet_bench.bench_fleet()
 
 
 SECTIONS: dict[str, Callable[[Config, int], dict[str, Any]]] = {

@@ -35,7 +35,6 @@ from nav_msgs.msg import Odometry
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.task import Future
 
 from walkassist_ros.control.params import DEFAULT_CONFIG, Config, Mode, load_config
 from walkassist_ros.control.path import StaticPath
@@ -43,6 +42,7 @@ from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import quaternion_yaw, to_sec
 from walkassist_ros.nodes.mpc_controller import MpcController
 from walkassist_ros.nodes.planner import Planner
+from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
 from walkassist_ros.nodes.spin import make_executor, parameters_of
 from walkassist_ros.session.can_graph import build_can_hardware
 from walkassist_ros.sim.walk import PAPER, SCENARIOS, STALL_HOLD, Scenario
@@ -256,8 +256,6 @@ def _guidance_nodes(ctx: rclpy.context.Context, config: Config, sc: Scenario, si
 def _start_recorder(ctx: rclpy.context.Context, ex: Executor, record: str | os.PathLike[str], overwrite: bool,
                     executor: str, sim_time: Parameter) -> Any:
     """The recorder, on ``ex``, recording once it sees /parameter_events (so a replay finds the parameters)."""
-    from walkassist_ros.nodes.recorder import DEFAULT_TOPICS, Recorder
-
     recorder = Recorder(context=ctx, parameter_overrides=[
         Parameter('output', value=str(record)), Parameter('overwrite', value=bool(overwrite)),
         Parameter('topics', value=list(DEFAULT_TOPICS)), sim_time,
@@ -283,31 +281,28 @@ def _start_can_hardware(ex: Executor, hw: Any) -> None:
 def _walk(ex: Executor, mock: Any, monitor: Any, wall0: float, timeout: float, until: float | None) -> str:
     """Spin until the planned arrival, walk time ``until`` [s], the monitor's stop or ``timeout`` [s, wall].
 
-    The verdict can change only where the mock ticks and where a guidance status comes in: it is
-    taken there (the mock's ``on_emit``, the monitor's ``on_status``) and completes a future that
-    stops the executor after that callback, as a check after every callback would (one
-    ``spin_once`` per message in Python, before).
+    One ``spin_once`` at a time, the verdict taken after each callback that can change it (the
+    mock's ``on_emit``, the monitor's ``on_status`` mark it). Not ``spin_until_future_complete``:
+    on the events executor that let the order in which the controller took a tick's messages
+    depend on the machine's load (a recording that its replay did not reproduce under load).
     """
-    verdict: list[str] = []
-    done = Future()
+    dirty = [True]
 
-    def check() -> None:
-        if not verdict:
-            found = _verdict(mock, monitor, until)
-            if found is not None:
-                verdict.append(found)
-                done.set_result(found)
+    def mark() -> None:
+        dirty[0] = True
 
-    mock.on_emit = monitor.on_status = check
+    mock.on_emit = monitor.on_status = mark
     try:
-        while not done.done():
-            left = timeout - (time.perf_counter() - wall0)
-            if left <= 0.0:
-                return 'timeout'
-            ex.spin_until_future_complete(done, timeout_sec=min(left, 0.1))  # Ctrl-C between calls
+        while time.perf_counter() - wall0 < timeout:
+            ex.spin_once(timeout_sec=0.1)
+            if dirty[0]:
+                dirty[0] = False
+                found = _verdict(mock, monitor, until)
+                if found is not None:
+                    return found
     finally:
         mock.on_emit = monitor.on_status = None
-    return verdict[0]
+    return 'timeout'
 
 
 def _verdict(mock: Any, monitor: Any, until: float | None) -> str | None:
