@@ -167,3 +167,33 @@ def test_the_analyzers_cover_every_node() -> None:
     for name in NODES:
         matched = [k for k, a in analyzers.items() if _matches(a, f'{name}: anything')]
         assert len(matched) == 1, f'{name}: analyzers {matched}'
+
+
+def test_an_unchanged_status_is_reused_and_a_changed_one_built_anew(ctx: rclpy.context.Context) -> None:
+    """publish() reuses the message of a status whose level, message and values (types too) stand."""
+    from rclpy.node import Node
+
+    from walkassist_ros.nodes.diagnostics import WARN, make_status
+
+    node = Node('diag_cache_probe', context=ctx)
+    try:
+        diag = Diagnostics(node, period=None)
+        sent: list[DiagnosticArray] = []
+        diag._pub.publish = sent.append  # type: ignore[method-assign]  # noqa: SLF001
+        diag.set('a', OK, 'fine', {'n': 1, 'x': 0.5})
+        diag.set('b', OK, 'fine', {'flag': True})
+        diag.publish()
+        diag.publish()
+        first, second = sent[-2].status, sent[-1].status
+        assert [s is t for s, t in zip(first, second)] == [True, True]
+        for change in [('a', OK, 'fine', {'n': 2, 'x': 0.5}), ('a', WARN, 'fine', {'n': 2, 'x': 0.5}),
+                       ('a', WARN, 'other', {'n': 2, 'x': 0.5}), ('b', OK, 'fine', {'flag': 1})]:
+            before = sent[-1].status
+            diag.set(*change)  # (a change of level goes out at once)
+            diag.publish()
+            now = {s.name: s for s in sent[-1].status}
+            expected = make_status(diag.name(change[0]), change[1], change[2], change[3], diag.hardware_id)
+            assert now[expected.name] == expected  # the new state, values as printed ('1', not 'True')
+            assert [s is t for s, t in zip(before, sent[-1].status)].count(False) == 1
+    finally:
+        node.destroy_node()

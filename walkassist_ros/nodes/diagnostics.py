@@ -37,6 +37,17 @@ def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any]
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id, values=kvs)
 
 
+def _same_state(a: tuple[bytes, str, Mapping[str, Any] | None], b: tuple[bytes, str, Mapping[str, Any] | None]
+                ) -> bool:
+    """Whether two (level, message, values) states print as the same status (equal values of the same types)."""
+    if a[0] != b[0] or a[1] != b[1] or a[2] != b[2]:
+        return False
+    if a[2] is None or b[2] is None:
+        return True
+    other = b[2]
+    return all(type(value) is type(other[key]) for key, value in a[2].items())
+
+
 class Diagnostics:
     """The node's statuses on /diagnostics, named ``'<node>: <what>'``, published on change and each period.
 
@@ -70,6 +81,8 @@ class Diagnostics:
         self._last_publish = -math.inf
         self._pending = False
         self._logged: dict[str, float] = {}
+        #: Each status's message as last built, with the state it was built from (reused while that stands).
+        self._built: dict[str, tuple[tuple[bytes, str, Mapping[str, Any] | None], DiagnosticStatus]] = {}
         #: The wall clock of the rate and log limits, s.
         self.clock: Callable[[], float] = time.monotonic
         #: Publications made and changes that waited for the rate limit.
@@ -133,13 +146,33 @@ class Diagnostics:
         return [make_status(self.name(what), level, message, values, self._hardware_id)
                 for what, (level, message, values) in self._state.items()]
 
+    def _built_statuses(self) -> list[DiagnosticStatus]:
+        """All current statuses as messages, a status whose level, message and values stand as last built reused.
+
+        Most statuses do not change from one publication to the next (once a second and on
+        change); building one costs some 10 us (a KeyValue per value). A value counts as the
+        same only if it is equal and of the same type (``True`` and ``1`` print differently).
+        """
+        out = []
+        built = self._built
+        for what, state in self._state.items():
+            old = built.get(what)
+            if old is not None and _same_state(old[0], state):
+                out.append(old[1])
+                continue
+            level, message, values = state
+            status = make_status(self.name(what), level, message, values, self._hardware_id)
+            built[what] = (state, status)
+            out.append(status)
+        return out
+
     def publish(self) -> None:
         """Publish all statuses in one DiagnosticArray stamped with the node's clock."""
         if not self._state:
             return
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = self.statuses()
+        msg.status = self._built_statuses()
         self._pub.publish(msg)
         self._last_publish = self.clock()
         self._pending = False
