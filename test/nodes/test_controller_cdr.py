@@ -6,6 +6,8 @@ import math
 import os
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -134,3 +136,54 @@ def test_data_that_is_not_cdr_refuses_the_input(rigs, topic: str, data: bytes) -
     for k in range(61, 70):
         rig.feed(1.0 + 0.005 * k, raw=True)
     assert ctl._force_ok and ctl._imu_ok and ctl._wheel_ok  # noqa: SLF001
+
+
+@pytest.fixture(scope='module')
+def fuzz_rig():
+    """One controller fed valid samples, for the hostile-CDR property below (a private Context)."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    rig = _Rig(ctx)
+    yield rig
+    rig.ctl.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+_VALID = {topic: serialize_message(msg) for topic, msg in _messages(1.2).items()}
+
+
+@st.composite
+def _hostile(draw: st.DrawFn) -> tuple[str, bytes]:
+    """An input topic and data for it: random bytes, or its valid CDR cut, flipped or grown."""
+    topic = draw(st.sampled_from(sorted(_VALID)))
+    valid = _VALID[topic]
+    kind = draw(st.sampled_from(['random', 'cut', 'flip', 'grow', 'big-endian']))
+    if kind == 'random':
+        return topic, draw(st.binary(max_size=200))
+    if kind == 'cut':
+        return topic, valid[:draw(st.integers(0, len(valid) - 1))]
+    if kind == 'flip':
+        data = bytearray(valid)
+        for _ in range(draw(st.integers(1, 8))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+        return topic, bytes(data)
+    if kind == 'grow':
+        return topic, valid + draw(st.binary(min_size=1, max_size=64))
+    return topic, b'\x00\x00' + valid[2:]  # the header says big-endian: rclpy's own deserializer decides
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(case=_hostile())
+def test_hostile_cdr_never_fails_a_callback_nor_gives_a_bad_torque(fuzz_rig: _Rig, case: tuple[str, bytes]) -> None:
+    """Whatever bytes arrive on an input: no callback fails, every torque is finite and within the limit."""
+    topic, data = case
+    rig = fuzz_rig
+    ctl = rig.ctl
+    t = 1.0 + 0.005 * (len(rig.torques) + 1)
+    errors = ctl._errors  # noqa: SLF001
+    rig.feed(t, raw=True, replace={topic: data})
+    assert ctl._errors == errors  # noqa: SLF001
+    limit = ctl.config.guidance.torque_limit
+    for tau_r, tau_l, _ in rig.torques[-3:]:
+        assert math.isfinite(tau_r) and math.isfinite(tau_l)
+        assert abs(tau_r) <= limit and abs(tau_l) <= limit
