@@ -11,37 +11,18 @@ from hypothesis import strategies as st
 
 rclpy = pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from controller_samples import sample  # type: ignore[import-not-found]  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from rclpy.time import Time  # noqa: E402
-from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
-from walkassist_ros.control.params import Config  # noqa: E402
 from walkassist_ros.nodes import topics  # noqa: E402
-from walkassist_ros.nodes.checks import to_time_msg  # noqa: E402
 from walkassist_ros.nodes.mpc_controller import MpcController  # noqa: E402
-
-CFG = Config()
 
 
 def _messages(t: float) -> dict[str, object]:
-    """Force, imu and wheel states of a walker moving at 0.3 m/s, stamped t [s]."""
-    stamp = to_time_msg(t)
-    force = WrenchStamped()
-    force.header.stamp = stamp
-    force.wrench.force.x = 10.0
-    imu = Imu()
-    imu.header.stamp = stamp
-    imu.linear_acceleration.z = CFG.robot.gravity
-    imu.angular_velocity_covariance[0] = -1.0
-    wheels = JointState()
-    wheels.header.stamp = stamp
-    wheels.name = list(topics.WHEEL_NAMES)
-    w = 0.3 / CFG.robot.wheel_radius
-    wheels.velocity = [w, w]
-    wheels.position = [w * (t - 1.0), w * (t - 1.0)]
-    return {topics.USER_FORCE: force, topics.IMU: imu, topics.WHEEL_STATES: wheels}
+    """Force, imu and wheel states of a walker moving at 0.3 m/s, stamped t [s], by topic."""
+    return dict(zip((topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES), sample(t, speed=0.3)))
 
 
 class _Rig:

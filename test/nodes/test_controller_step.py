@@ -13,10 +13,9 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from controller_samples import sample  # type: ignore[import-not-found]  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.time import Time  # noqa: E402
-from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from walkassist_ros.control.guidance import Guidance  # noqa: E402
 from walkassist_ros.control.params import Config  # noqa: E402
@@ -29,24 +28,6 @@ from walkassist_ros.nodes.planner import route_message  # noqa: E402
 CFG = Config()
 START = Pose2D(0.0, 0.0, math.pi / 2)
 GOAL = Pose2D(6.0, 6.0, math.pi / 2)
-
-
-def _sample(t: float) -> tuple[WrenchStamped, Imu, JointState]:
-    """A pushed, standing walker's force, imu and wheel states stamped t [s]."""
-    stamp = to_time_msg(t)
-    force = WrenchStamped()
-    force.header.stamp = stamp
-    force.wrench.force.x = 10.0
-    imu = Imu()
-    imu.header.stamp = stamp
-    imu.linear_acceleration.z = CFG.robot.gravity
-    imu.angular_velocity_covariance[0] = -1.0
-    wheels = JointState()
-    wheels.header.stamp = stamp
-    wheels.name = list(topics.WHEEL_NAMES)
-    wheels.velocity = [0.0, 0.0]
-    wheels.position = [0.0, 0.0]
-    return force, imu, wheels
 
 
 def test_the_slot_sample_publishes_its_torque_alone_and_the_step_follows() -> None:
@@ -72,7 +53,7 @@ def test_the_slot_sample_publishes_its_torque_alone_and_the_step_follows() -> No
             t = 1.0 + 0.005 * k
             ctl.get_clock().set_ros_time_override(Time(nanoseconds=round(t * 1e9),
                                                        clock_type=ctl.get_clock().clock_type))
-            force, imu, wheels = _sample(t)
+            force, imu, wheels = sample(t)
             subs[topics.USER_FORCE].callback(force)
             subs[topics.IMU].callback(imu)
             steps = ctl._step_count  # noqa: SLF001
@@ -121,7 +102,7 @@ def _feed(ctl: MpcController, t: float) -> None:
     """The force, imu and wheel states of instant ``t`` [s], the node clock set to it."""
     ctl.get_clock().set_ros_time_override(Time(nanoseconds=round(t * 1e9), clock_type=ctl.get_clock().clock_type))
     subs = {s.topic_name.lstrip('/'): s for s in ctl.subscriptions}
-    force, imu, wheels = _sample(t)
+    force, imu, wheels = sample(t)
     subs[topics.USER_FORCE].callback(force)
     subs[topics.IMU].callback(imu)
     subs[topics.WHEEL_STATES].callback(wheels)

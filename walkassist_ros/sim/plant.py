@@ -155,18 +155,18 @@ class Plant:
         omega [rad/s], z'(y) [1] of this plant's terrain), which must give what ``torques`` gives
         for a state with these values; with it an unlocked step builds no state for its stages.
         ``law``: law (13) itself, which must give what ``torques`` gives; the plant then evaluates it
-        inline at each stage (:meth:`_rk4_law`), the fastest of the three. ``drive``: the torques
+        inline at each stage (:meth:`_rk4_inline`), the fastest of the three. ``drive``: the torques
         tau_r, tau_l [N m] that ``torques`` gives at every stage of this advance (no brake law):
-        an unlocked step then evaluates eq. (12) inline (:meth:`_rk4_drive`).
+        an unlocked step then evaluates eq. (12) inline (:meth:`_rk4_inline`).
         """
         end = self.t + duration
         self._law_at = (math.nan, 0.0, 0.0, 0.0)
         while self.t < end - 1e-12:
             h = min(self.h, end - self.t)
             if drive is not None and not self.state.locked:
-                self._rk4_drive(h, drive)
+                self._rk4_inline(h, None, drive)
             elif law is not None and not self.state.locked:
-                self._rk4_law(h, law)
+                self._rk4_inline(h, law)
             elif at is not None and not self.state.locked:
                 self._rk4_at(h, at)
             else:
@@ -204,22 +204,28 @@ class Plant:
                                 s.user_work + d[6], s.gravity_work + d[7], False, s.distance + d[8])
         self.t = t + h
 
-    def _rk4_law(self, h: float, law: BrakeLaw) -> None:
-        """:meth:`_rk4_at` with law (13) inline (:class:`BrakeLaw`): the same numbers, operation for operation.
+    def _rk4_inline(self, h: float, law: BrakeLaw | None, drive: tuple[float, float] = (0.0, 0.0)) -> None:
+        """:meth:`_rk4_at` with eq. (12) inline: the same numbers, operation for operation.
 
-        The stages 2 and 3 share their time, and stage 4's is the next step's stage 1: F(t) and
-        K(t) are computed once per time.
+        The torques are law (13) itself (``law``, a :class:`BrakeLaw`), or with ``law`` None the
+        constant ``drive`` (tau_r, tau_l) [N m]. The stages 2 and 3 share their time, and stage 4's
+        is the next step's stage 1: F(t) (and K(t)) are computed once per time.
         """
         s, t0 = self.state, self.t
         y0, th0, v0, w0 = s.y, s.theta, s.v, s.omega
         half = 0.5 * h
-        gains, hold, hold_gain, limit, active, r, b = law
+        tau_r, tau_l = drive
+        if law is not None:
+            gains, hold, hold_gain, limit, active, r, b = law
         terrain, mass, g = self.terrain.eval_scalar, self.robot.mass, self.robot.gravity
         k_v, k_w, c_11, c_13 = self._k_v, self._k_w, self._c_11, self._c_13
         sin, cos, sqrt = math.sin, math.cos, math.sqrt
         t_at, f, k_r, k_l = self._law_at
         if t_at != t0:
-            f, (k_r, k_l) = self.force(t0), gains(t0)
+            f = self.force(t0)
+            if law is not None:
+                k_r, k_l = gains(t0)
+        t = t0
         ks = []
         y, th, v, w = y0, th0, v0, w0
         z = self._terrain_at(y0)  # the sensors asked for this y after the last step
@@ -230,16 +236,17 @@ class Plant:
             st, ct = sin(th), cos(th)
             y_dot = v * st * cos_a
             z_dot = v * st * sin_a
-            if hold:
-                kh_r, kh_l = max(k_r, hold_gain), max(k_l, hold_gain)
-            else:
-                kh_r, kh_l = k_r, k_l
-            grav = active * st * sin_a if active else 0.0  # sin(alpha) = z' / sqrt(1 + z'^2), alpha = atan z'
-            bw = b * w
-            tau_r = -kh_r * ((v + bw) / r) + grav
-            tau_l = -kh_l * ((v - bw) / r) + grav
-            tau_r = limit if tau_r > limit else -limit if tau_r < -limit else tau_r
-            tau_l = limit if tau_l > limit else -limit if tau_l < -limit else tau_l
+            if law is not None:
+                if hold:
+                    kh_r, kh_l = max(k_r, hold_gain), max(k_l, hold_gain)
+                else:
+                    kh_r, kh_l = k_r, k_l
+                grav = active * st * sin_a if active else 0.0  # sin(alpha) = z' / sqrt(1 + z'^2), alpha = atan z'
+                bw = b * w
+                tau_r = -kh_r * ((v + bw) / r) + grav
+                tau_l = -kh_l * ((v - bw) / r) + grav
+                tau_r = limit if tau_r > limit else -limit if tau_r < -limit else tau_r
+                tau_l = limit if tau_l > limit else -limit if tau_l < -limit else tau_l
             alpha_d = z2 / (1.0 + z1 * z1) * y_dot
             v_dot = (tau_r + tau_l) * k_v + f / mass - g * st * sin_a
             w_dot = (tau_r - tau_l) * k_w - alpha_d * alpha_d * ct * st * c_11 - alpha_d * st * w * c_13
@@ -253,56 +260,19 @@ class Plant:
             z = terrain(y)
             if stage != 1:
                 t = t0 + h if stage == 2 else t0 + 0.5 * h
-                f, (k_r, k_l) = self.force(t), gains(t)
+                f = self.force(t)
+                if law is not None:
+                    k_r, k_l = gains(t)
         self._law_at = (t, f, k_r, k_l)
-        self.last_law = (tau_r, tau_l, k_r, k_l)
-        self.state = _combine(s, y0, th0, v0, w0, ks, h / 6.0)
-        self.t = t0 + h
-
-    def _rk4_drive(self, h: float, drive: tuple[float, float]) -> None:
-        """:meth:`_rk4_at` with constant torques ``drive`` [N m], eq. (12) inline: the same numbers, op for op.
-
-        The stages 2 and 3 share their time: F(t) is computed once for both.
-        """
-        s, t0 = self.state, self.t
-        y0, th0, v0, w0 = s.y, s.theta, s.v, s.omega
-        half = 0.5 * h
-        tau_r, tau_l = drive
-        terrain, mass, g, force = self.terrain.eval_scalar, self.robot.mass, self.robot.gravity, self.force
-        sin, cos, sqrt = math.sin, math.cos, math.sqrt
-        k_sum, k_diff = (tau_r + tau_l) * self._k_v, (tau_r - tau_l) * self._k_w
-        c_11, c_13 = self._c_11, self._c_13
-        ks = []
-        y, th, v, w = y0, th0, v0, w0
-        z = self._terrain_at(y0)  # the sensors asked for this y after the last step
-        f = force(t0)
-        for stage in (0, 1, 2, 3):
-            _, z1, z2, _ = z
-            sec = sqrt(1.0 + z1 * z1)
-            cos_a, sin_a = 1.0 / sec, z1 / sec
-            st, ct = sin(th), cos(th)
-            y_dot = v * st * cos_a
-            z_dot = v * st * sin_a
-            alpha_d = z2 / (1.0 + z1 * z1) * y_dot
-            v_dot = k_sum + f / mass - g * st * sin_a
-            w_dot = k_diff - alpha_d * alpha_d * ct * st * c_11 - alpha_d * st * w * c_13
-            k = (v * ct, y_dot, z_dot, w, v_dot, w_dot, f * v, mass * g * z_dot, v)
-            ks.append(k)
-            if stage == 3:
-                break
-            c = h if stage == 2 else half
-            y = y0 + c * k[1]
-            th, v, w = th0 + c * k[3], v0 + c * k[4], w0 + c * k[5]
-            z = terrain(y)
-            if stage != 1:
-                f = force(t0 + h if stage == 2 else t0 + 0.5 * h)
+        if law is not None:
+            self.last_law = (tau_r, tau_l, k_r, k_l)
         self.state = _combine(s, y0, th0, v0, w0, ks, h / 6.0)
         self.t = t0 + h
 
     def law_sample(self, t: float, s: PlantState, law: BrakeLaw) -> tuple[float, float, float]:
         """The torques tau_r, tau_l [N m] of ``law`` at (t [s], s) and the v_dot [m/s^2] of eq. (12) they give.
 
-        The numbers of the RK4 stage of :meth:`_rk4_law` at that time and state (F and K at t
+        The numbers of the RK4 stage of :meth:`_rk4_inline` at that time and state (F and K at t
         from its last stage where t is that stage's time).
         """
         _, z1, _, _ = self._terrain_at(s.y)
