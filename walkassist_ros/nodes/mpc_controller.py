@@ -9,14 +9,15 @@ input checks (:mod:`.mpc_inputs`), pose store (:mod:`.mpc_pose`), load estimate
 (:mod:`.mpc_load`) and output messages (:mod:`.mpc_outputs`).
 
 Timing: the guidance steps fall on the node clock's grid ``k * guidance.period``; the step of a
-slot runs with its first wheel-state sample, after that sample's torque is out
-(``async_step``), and a timer every period publishes /diagnostics and steps when no sample
-did. Frames: ``odom`` and ``base_link`` with ``frame_prefix`` in front (odom -> base_link on
-/tf with ``odom.publish_tf``). Safety: every input is checked (finite, in range, fresh on the
-node clock); a bad force reads as released handles, stale or invalid wheel states or imu ramp
-the active torque out over ``fault.ramp_time`` and brake with ``fault.brake_gain``, and all
-recover by themselves. docs/nodes.md, "Timing of mpc_controller" and "Safety behaviour
-(mpc_controller)", has the whole of both.
+slot runs with its first wheel-state sample, after that sample's torque is out (``async_step``,
+which defers the odometry's publication too), and a timer every period publishes /diagnostics
+and steps when no sample did. The three 200 Hz inputs are taken as CDR and decoded by the bag
+layer's generated decoder. Frames: ``odom`` and ``base_link`` with ``frame_prefix`` in front
+(odom -> base_link on /tf with ``odom.publish_tf``). Safety: every input is checked (finite, in
+range, fresh on the node clock); a bad force reads as released handles, stale or invalid wheel
+states or imu ramp the active torque out over ``fault.ramp_time`` and brake with
+``fault.brake_gain``, and all recover by themselves. docs/nodes.md, "Timing of mpc_controller"
+and "Safety behaviour (mpc_controller)", has the whole of both.
 """
 
 from __future__ import annotations
