@@ -74,7 +74,7 @@ def test_stream_faults_pass_through_equals_the_delay_line(monkeypatch: pytest.Mo
         faults: StreamFaults[float] = StreamFaults(Dropout(Window(0.2, 0.1)), NaNValues(Window(0.4, 0.05)),
                                                    DelayLine(0.03, 0.5, seed=4, window=Window(0.6, 0.2)))
         if not fast:
-            monkeypatch.setattr(faults.delay, 'idle', lambda _t: False)
+            monkeypatch.setattr(faults.delay, 'passthrough', lambda _t: False)
         out = [faults.emit(k * 0.005, float(k), lambda _x: math.nan) for k in range(250)]
         return [*out, faults.delay._last_due, faults.delay.pending]  # noqa: SLF001
 

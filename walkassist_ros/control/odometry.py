@@ -666,18 +666,14 @@ class WheelGyroOdometry:
             k_gain, g, dg_db = 1.0, dth_w, 0.0
         else:
             g, dg_db = g_inc - self.bias * dt, -dt
-            v_g = sg2 * dt + (pc[9] if pc is not None else self._bias_var()) * dt * dt
+            v_g = sg2 * dt + self._bias_var() * dt * dt
             k_gain = 1.0 if standstill else (v_g / (v_g + v_w) if v_g + v_w > 0.0 else 0.5)
-            # (O10): the disagreement window; the excess delta_x^2 = delta_f^2 - E past the 3-sigma gate, times
-            # tau dt (delta_f of disagreement_rate, sqrt(E) of expected_disagreement, as they compute them)
-            tau = p.disagreement_window
-            decay = math.exp(-dt / tau)
-            self._win_w = win_w = decay * self._win_w + dth_w
-            self._win_g = win_g = decay * self._win_g + g
-            self._win_var = win_var = decay * decay * self._win_var + v_w + v_g
-            rate2 = ((win_w - win_g) / tau) ** 2
-            expected2 = (math.sqrt(max(win_var, 0.0)) / tau) ** 2
-            v_th = (rate2 - expected2 if rate2 > _GATE * _GATE * expected2 else 0.0) * tau * dt
+            # (O10): the disagreement window, and its excess in V_th
+            decay = math.exp(-dt / p.disagreement_window)
+            self._win_w = decay * self._win_w + dth_w
+            self._win_g = decay * self._win_g + g
+            self._win_var = decay * decay * self._win_var + v_w + v_g
+            v_th = self._excess() * p.disagreement_window * dt
         self._gain = k_gain
         self._gyro_used = g_inc is not None
         # (O6), (O7) and the entries of the Jacobians of (O8)
@@ -777,6 +773,12 @@ class WheelGyroOdometry:
     def expected_disagreement(self) -> float:
         """The standard deviation [rad/s] of delta_f that the noise model (O5) explains, sqrt(E) of (O10)."""
         return math.sqrt(max(self._win_var, 0.0)) / self.params.disagreement_window
+
+    def _excess(self) -> float:
+        """delta_x^2 of (O10) [(rad/s)^2]: the squared disagreement beyond the model, past a 3-sigma gate."""
+        rate2 = self.disagreement_rate() ** 2
+        expected2 = self.expected_disagreement() ** 2
+        return rate2 - expected2 if rate2 > _GATE * _GATE * expected2 else 0.0
 
     def disagreement(self) -> Disagreement:
         """The wheel/gyro comparison of (O10) and the estimator's counts."""

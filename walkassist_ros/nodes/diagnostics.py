@@ -142,16 +142,12 @@ class Diagnostics:
         return None if state is None else state[1]
 
     def statuses(self) -> list[DiagnosticStatus]:
-        """All current statuses as messages."""
-        return [make_status(self.name(what), level, message, values, self._hardware_id)
-                for what, (level, message, values) in self._state.items()]
-
-    def _built_statuses(self) -> list[DiagnosticStatus]:
         """All current statuses as messages, a status whose level, message and values stand as last built reused.
 
         Most statuses do not change from one publication to the next (once a second and on
         change); building one costs some 10 us (a KeyValue per value). A value counts as the
-        same only if it is equal and of the same type (``True`` and ``1`` print differently).
+        same only if it is equal and of the same type (``True`` and ``1`` print differently). The
+        messages are shared with the publications: read them, do not change them.
         """
         out = []
         built = self._built
@@ -172,7 +168,7 @@ class Diagnostics:
             return
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = self._built_statuses()
+        msg.status = self.statuses()
         self._pub.publish(msg)
         self._last_publish = self.clock()
         self._pending = False

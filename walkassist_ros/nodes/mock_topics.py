@@ -2,7 +2,9 @@
 
 At 200 Hz the mock publishes four messages a tick; building each anew (a Header, a Time, the
 vectors of an Imu) cost more than filling the fields that change. :class:`MockTopics` keeps one
-message per publisher and fills it as :func:`~walkassist_ros.nodes.force_sensor.wrench_message`,
+message per publisher and fills it (the Imu with
+:func:`~walkassist_ros.nodes.slope_sensor.fill_imu`) as
+:func:`~walkassist_ros.nodes.force_sensor.wrench_message`,
 :func:`~walkassist_ros.nodes.slope_sensor.imu_message` and
 :func:`~walkassist_ros.nodes.wheel_messages.joint_state_message` build theirs (the same fields,
 the same values: test/nodes/test_mock_topics.py), then publishes it; rclpy serialises the
@@ -21,6 +23,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from walkassist_ros.nodes import topics
 from walkassist_ros.nodes.checks import time_parts
+from walkassist_ros.nodes.slope_sensor import fill_imu
 from walkassist_ros.sim.devices import ForceSample, ImuSample, Sample
 
 __all__ = ['MockTopics']
@@ -42,7 +45,6 @@ class MockTopics:
         for i in (0, 4, 8):
             imu.linear_acceleration_covariance[i] = float(accel_variance)
         self._gyro_variance = float(gyro_variance)
-        self._gyro: bool | None = None  # whether the Imu's angular velocity part is filled for a gyro
         wheels = self._wheels = JointState()
         wheels.name = list(topics.WHEEL_NAMES)
         wheels.position, wheels.velocity, wheels.effort = array('d', (0.0, 0.0)), array('d', (0.0, 0.0)), \
@@ -58,7 +60,7 @@ class MockTopics:
                 msg.wrench.force.x = float(sample.force)
                 pub = self.force_pub
             elif isinstance(sample, ImuSample):
-                msg = self._fill_imu(sample.accel, sample.gyro)
+                msg = fill_imu(self._imu, sample.accel, sample.gyro, self._gyro_variance)
                 pub = self.imu_pub
             else:
                 msg = self._wheels
@@ -71,24 +73,3 @@ class MockTopics:
             s.sec, s.nanosec = stamp
             pub.publish(msg)
         return awaited
-
-    def _fill_imu(self, accel: Sequence[float], gyro: Sequence[float] | None) -> Imu:
-        """The Imu with specific force [m/s^2] and angular velocity [rad/s] (None: not measured, covariance -1)."""
-        msg = self._imu
-        a = msg.linear_acceleration
-        a.x, a.y, a.z = (float(v) for v in accel)
-        w = msg.angular_velocity
-        if gyro is None:
-            w.x = w.y = w.z = 0.0
-        else:
-            w.x, w.y, w.z = (float(v) for v in gyro)
-        if self._gyro != (gyro is not None):
-            self._gyro = gyro is not None
-            cov = msg.angular_velocity_covariance
-            cov[:] = 0.0
-            if gyro is None:
-                cov[0] = -1.0
-            else:
-                for i in (0, 4, 8):
-                    cov[i] = self._gyro_variance
-        return msg

@@ -42,7 +42,7 @@ from walkassist_ros.nodes.source_interfaces import ImuSource
 from walkassist_ros.nodes.spin import run_node
 from walkassist_ros.sim.devices import ImuSample
 
-__all__ = ['SlopeSensor', 'imu_message', 'main']
+__all__ = ['SlopeSensor', 'fill_imu', 'imu_message', 'main']
 
 
 def imu_message(accel: Sequence[float], gyro: Sequence[float] | None, stamp: TimeMsg,
@@ -57,15 +57,29 @@ def imu_message(accel: Sequence[float], gyro: Sequence[float] | None, stamp: Tim
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.orientation_covariance[0] = -1.0
-    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (float(a) for a in accel)
     for i in (0, 4, 8):
         msg.linear_acceleration_covariance[i] = float(accel_variance)
+    return fill_imu(msg, accel, gyro, gyro_variance)
+
+
+def fill_imu(msg: Imu, accel: Sequence[float], gyro: Sequence[float] | None, gyro_variance: float) -> Imu:
+    """``msg`` with specific force [m/s^2] and angular velocity [rad/s] (None: not measured, covariance -1).
+
+    The fields that change from one reading to the next, filled in place (a reused message:
+    the angular velocity and its covariance are set either way); returns ``msg``.
+    """
+    a = msg.linear_acceleration
+    a.x, a.y, a.z = (float(v) for v in accel)
+    w = msg.angular_velocity
+    cov = msg.angular_velocity_covariance
+    cov[:] = 0.0
     if gyro is None:
-        msg.angular_velocity_covariance[0] = -1.0
+        w.x = w.y = w.z = 0.0
+        cov[0] = -1.0
     else:
-        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(w) for w in gyro)
+        w.x, w.y, w.z = (float(v) for v in gyro)
         for i in (0, 4, 8):
-            msg.angular_velocity_covariance[i] = float(gyro_variance)
+            cov[i] = float(gyro_variance)
     return msg
 
 

@@ -176,17 +176,16 @@ class DelayLine(Generic[T]):
             out.append(self._queue.popleft()[1])
         return out
 
-    def idle(self, t: float) -> bool:
-        """Whether an item pushed at t [s] comes out at once, unchanged and in place (as :meth:`passthrough`)."""
+    def passthrough(self, t: float) -> bool:
+        """Whether an item pushed at t [s] would come out at once, unchanged and in place.
+
+        Nothing pending, the window shut, and no earlier item due after t (the order's bound).
+        """
         return not self._queue and not self._has_held and self._last_due <= t + 1e-12 and not self.window.active(t)
 
-    def pass_through(self, t: float) -> None:
-        """:meth:`push` then :meth:`pop` at t [s] of an item when :meth:`idle`: only the order's bound moves on."""
+    def pass_item(self, t: float) -> None:
+        """:meth:`push` then :meth:`pop` at t [s] of an item that passes through: only the order's bound moves on."""
         self._last_due = max(t, self._last_due)
-
-    def passthrough(self, t: float) -> bool:
-        """Whether an item pushed at t [s] would come out at once and unchanged (nothing pending, window shut)."""
-        return not self.window.active(t) and self.pending == 0
 
 
 class StreamFaults(Generic[T]):
@@ -218,8 +217,8 @@ class StreamFaults(Generic[T]):
     def emit(self, t: float, item: T, nanify: Callable[[T], T]) -> list[T]:
         """What the stream delivers at time t [s] when ``item`` is produced then."""
         delay = self.delay
-        if delay.idle(t) and not (self.dropout.drops(t) or self.nan.corrupts(t)):
-            delay.pass_through(t)  # out at once and unchanged: what push and pop would do
+        if delay.passthrough(t) and not (self.dropout.drops(t) or self.nan.corrupts(t)):
+            delay.pass_item(t)  # out at once and unchanged: what push and pop would do
             return [item]
         if not self.dropout.drops(t):
             self.delay.push(t, nanify(item) if self.nan.corrupts(t) else item)

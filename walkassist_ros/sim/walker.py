@@ -163,12 +163,8 @@ class SimulatedWalker:
         self._external = (bool(brake_r), bool(brake_l))
 
     def _torques(self, t: float, s: PlantState) -> tuple[float, float]:
-        b_r, b_l = self._brakes
-        if not (b_r or b_l):
-            return self._drive
-        w_r, w_l = self.plant.wheel_speeds(s)
-        g, lim = self.brake_gain, self.torque_limit
-        return (_clip(-g * w_r, lim) if b_r else self._drive[0]), (_clip(-g * w_l, lim) if b_l else self._drive[1])
+        """The drives' torques [N m] at (t [s], state ``s``): :meth:`_stage_torques` of its speeds."""
+        return self._stage_torques(t, s.y, s.theta, s.v, s.omega, 0.0)
 
     def _stage_torques(self, t: float, y: float, theta: float, v: float, w: float, z1: float) -> tuple[float, float]:
         """:meth:`_torques` of a state with speeds v [m/s], w [rad/s] (the plant's stage torques, ``at``)."""
