@@ -90,6 +90,60 @@ def test_cdr_and_message_objects_give_the_same_commands(rigs) -> None:
     assert a.torques == b.torques
 
 
+def _unusual(t: float, case: str) -> dict[str, object]:
+    """The inputs of instant t [s] with one of them valid CDR but unusual (``case``)."""
+    msgs = _messages(t)
+    force, imu, wheels = (msgs[k] for k in (topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES))
+    if case == 'names':
+        wheels.name = ['left', 'right']
+    elif case == 'no-names':
+        wheels.name = []
+    elif case == 'one-wheel':
+        wheels.velocity = [1.0]
+    elif case == 'three-wheels':
+        wheels.name = [*topics.WHEEL_NAMES, 'caster']
+        wheels.velocity = [*wheels.velocity, 0.0]
+    elif case == 'no-positions':
+        wheels.position = []
+    elif case == 'nan-speed':
+        wheels.velocity = [math.nan, 1.0]
+    elif case == 'efforts':
+        wheels.effort = [1.5, -2.0]
+    elif case == 'zero-stamp':
+        force.header.stamp.sec = force.header.stamp.nanosec = 0
+    elif case == 'inf-force':
+        force.wrench.force.y = math.inf
+    elif case == 'frame':
+        imu.header.frame_id = 'imu_link_with_a_longer_name'
+        force.header.frame_id = 'h'
+    elif case == 'gyro':
+        imu.angular_velocity_covariance[0] = 1e-4
+        imu.angular_velocity.z = 0.05
+    elif case == 'upside-down':
+        imu.linear_acceleration.z = -9.81
+    return msgs
+
+
+@pytest.mark.parametrize('case', ['names', 'no-names', 'one-wheel', 'three-wheels', 'no-positions', 'nan-speed',
+                                  'efforts', 'zero-stamp', 'inf-force', 'frame', 'gyro', 'upside-down'])
+def test_unusual_valid_inputs_give_the_same_verdicts_as_cdr_and_as_objects(rigs, case: str) -> None:
+    """Valid but unusual inputs: as CDR (the parsed fields) and as messages, the same torques, states and reasons."""
+    a, b = rigs(), rigs()
+    for k in range(1, 80):
+        t = 1.0 + 0.005 * k
+        for rig, raw in ((a, True), (b, False)):
+            clock = rig.ctl.get_clock()
+            clock.set_ros_time_override(Time(nanoseconds=round(t * 1e9), clock_type=clock.clock_type))
+            for topic, msg in (_unusual(t, case) if 40 <= k < 50 else _messages(t)).items():
+                rig.subs[topic].callback(serialize_message(msg) if raw else msg)
+    assert len(a.torques) == len(b.torques) > 70
+    assert a.torques == b.torques
+    state = ('_force_ok', '_force_reason', '_imu_ok', '_imu_reason', '_wheel_ok', '_wheel_reason', '_alpha', '_errors')
+    assert [getattr(a.ctl, k) for k in state] == [getattr(b.ctl, k) for k in state]
+    levels = {s.name: (s.level, s.message) for s in a.ctl.diagnostics.statuses()}
+    assert levels == {s.name: (s.level, s.message) for s in b.ctl.diagnostics.statuses()}
+
+
 @pytest.mark.parametrize('topic', [topics.USER_FORCE, topics.IMU, topics.WHEEL_STATES])
 @pytest.mark.parametrize('data', [b'', b'\x00\x01\x00\x00\x01', b'\x01\x02\x03\x04' * 8],
                          ids=['empty', 'truncated', 'not-cdr'])

@@ -43,6 +43,7 @@ from walkassist_ros.control.odometry import WheelGyroOdometry
 from walkassist_ros.control.params import Config, Mode
 from walkassist_ros.control.path import Pose2D
 from walkassist_ros.nodes import topics
+from walkassist_ros.nodes.cdr_inputs import parse_imu, parse_wheel_states, parse_wrench
 from walkassist_ros.nodes.checks import now_sec, to_sec, to_time_msg
 from walkassist_ros.nodes.diagnostics import ERROR, OK, STALE, WARN, Diagnostics
 from walkassist_ros.nodes.mpc_guard import CallbackGuard
@@ -175,13 +176,14 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         guidance = MutuallyExclusiveCallbackGroup()
         # force and imu first: an executor that finds all three ready takes them in this order, so a
         # sample's torque uses the force and slope of the same instant
-        guard, cdr = self._guarded, self._from_cdr  # the 200 Hz inputs taken as CDR, decoded by bag/decode.py
-        self.create_subscription(WrenchStamped, topics.USER_FORCE, guard('user_force', cdr(
-            'user_force', WrenchStamped, self._on_force)), topics.CONTROL_QOS, callback_group=sensors, raw=True)
-        self.create_subscription(Imu, topics.IMU, guard('imu', cdr('imu', Imu, self._on_imu)), topics.CONTROL_QOS,
-                                 callback_group=sensors, raw=True)
-        self.create_subscription(JointState, topics.WHEEL_STATES, guard('wheel_states', cdr(
-            'wheel_states', JointState, self._on_wheel_states)), topics.CONTROL_QOS, callback_group=sensors, raw=True)
+        guard, cdr = self._guarded, self._from_cdr  # the 200 Hz inputs taken as CDR (nodes/cdr_inputs.py)
+        for cls, topic, what, on_msg, parse, take in (
+                (WrenchStamped, topics.USER_FORCE, 'user_force', self._on_force, parse_wrench, self._take_force),
+                (Imu, topics.IMU, 'imu', self._on_imu, parse_imu, self._take_imu),
+                (JointState, topics.WHEEL_STATES, 'wheel_states', self._on_wheel_states, parse_wheel_states,
+                 self._take_wheels)):
+            self.create_subscription(cls, topic, guard(what, cdr(what, cls, on_msg, parse, take)), topics.CONTROL_QOS,
+                                     callback_group=sensors, raw=True)
         self.create_subscription(Path, topics.WAYPOINTS, guard('waypoints', self._on_waypoints), topics.LATCHED_QOS,
                                  callback_group=guidance)
         # RViz's "2D Pose Estimate" publishes reliable; a volatile subscription matches it and the CLI
@@ -206,9 +208,9 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
         #: The robot of law (13) and the guidance step: the model with the applied mass.
         self._robot = self._config.robot
 
-    def _load_sample(self, stamp: float, msg: JointState) -> None:
-        """One sample of the load estimate, eq. (L1), at the wheel-state rate (see LoadTracker.add)."""
-        self._loads.add(stamp, msg.effort, self.last_command, self._force if self._force_ok else math.nan,
+    def _load_sample(self, stamp: float, effort: Sequence[float]) -> None:
+        """One sample of the load estimate, eq. (L1), at the wheel-state rate (efforts [N m]; LoadTracker.add)."""
+        self._loads.add(stamp, effort, self.last_command, self._force if self._force_ok else math.nan,
                         self._fx_raw if self._imu_ok else math.nan, self._odom.v, held=self._held)
 
     def _step_mass(self, t: float) -> float:
@@ -288,10 +290,14 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
     # -- the fast path: wheel states -> torque ----------------------------------------------------
 
     def _on_wheel_states(self, msg: JointState) -> None:
+        self._take_wheels(msg.header.stamp, msg.name, msg.position, msg.velocity, msg.effort)
+
+    def _take_wheels(self, header_stamp: Any, names: Sequence[str], position: Sequence[float],
+                     velocity: Sequence[float], effort: Sequence[float]) -> None:
+        """A wheel_states sample (stamp; positions [rad], speeds [rad/s], efforts [N m] of WHEEL_NAMES): the torque."""
         now = now_sec(self)
-        header_stamp = msg.header.stamp
         stamp = to_sec(header_stamp)
-        reason = self._check_wheels(msg, now, stamp)
+        reason = self._check_wheels(header_stamp, names, position, velocity, now, stamp)
         with self._lock:
             self._last_wheel_rx = now
             o = self._odom
@@ -303,7 +309,6 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
                 self._command(o.stamp, header_stamp, o.wheel_speeds, fault=not self._imu_ok)
                 return
             if reason is None:
-                velocity = msg.velocity
                 w_r, w_l = velocity[0], velocity[1]
                 reason = self._implausible(w_r, w_l, stamp)
             if reason is not None:
@@ -311,7 +316,6 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
                 self._wheel_fault(reason, now)
                 self._command(now, header_stamp, o.wheel_speeds, fault=True)
                 return
-            position = msg.position
             positions = (position[0], position[1]) if len(position) >= 2 else None
             if self._resume is not None and positions is not None:
                 self._try_resume(positions)
@@ -320,7 +324,7 @@ class MpcController(SensorInputs, ControllerParameters, CallbackGuard, Node):
             dt = stamp - t_prev
             known = math.isfinite(dt) and 0.0 < dt <= 10.0 * self._max_age_wheel
             self._acc = (o.v - v_prev) / dt if known else None
-            self._load_sample(stamp, msg)
+            self._load_sample(stamp, effort)
             if not self._wheel_ok:
                 self._wheel_ok, self._wheel_reason = True, 'ok'
                 self.diagnostics.set('wheel_states', OK, 'fresh')

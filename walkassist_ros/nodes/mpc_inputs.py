@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Path
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import Imu
 
 from walkassist_ros.bag.decode import message_decoder
 from walkassist_ros.bag.errors import ReaderError
@@ -95,27 +95,39 @@ class SensorInputs:
         self._wheel_ok = False
         self._wheel_reason = 'no wheel_states yet'
 
-    def _from_cdr(self, what: str, cls: type, callback: Callable[[Any], None]) -> Callable[[Any], None]:
-        """``callback`` of a raw subscription: the CDR decoded by the generated decoder (bag/decode.py).
+    def _from_cdr(self, what: str, cls: type, callback: Callable[[Any], None], parse: Callable[[bytes], Any],
+                  take_fields: Callable[..., None]) -> Callable[[Any], None]:
+        """``callback`` of a raw subscription: the fields ``parse`` reads from the CDR (nodes/cdr_inputs.py).
 
-        The same message as rclpy's own deserializer builds (tests hold them equal field by
-        field), in a fifth to a tenth of its time: the three 200 Hz inputs take some 28 us a
-        sample less on the executor's thread. Data that is not CDR of ``cls`` refuses the input
-        (:meth:`_refuse`) with the decoder's reason. A message object (a replay handing over
-        what it decoded, a test) goes to ``callback`` as it is.
+        ``parse`` reads the fields the callback uses straight from little-endian CDR and they go
+        to ``take_fields`` (what ``callback`` does with a message's fields), without building a
+        message: some 3 us a sample less than decoding the three 200 Hz inputs, some 10 us less
+        than rclpy's deserializer. Anything ``parse`` does not take (big-endian CDR, data cut
+        short or malformed) is decoded in full by bag/decode.py (the same message as rclpy
+        builds); data that is not CDR of ``cls`` refuses the input (:meth:`_refuse`) with the
+        decoder's reason. A message object (a test, the replay over topics) goes to ``callback``,
+        a tuple of the fields as ``parse`` returns them (the replay's direct transport) to
+        ``take_fields``.
         """
         decode = message_decoder(cls)
 
         def take(data: Any) -> None:
-            if type(data) is not bytes:
+            kind = type(data)
+            if kind is bytes:
+                fields = parse(data)
+                if fields is not None:
+                    take_fields(*fields)
+                    return
+                try:
+                    msg = decode(data)
+                except ReaderError as err:
+                    self._refuse(what, f'{what}: {err}')
+                    return
+                callback(msg)
+            elif kind is tuple:
+                take_fields(*data)
+            else:
                 callback(data)
-                return
-            try:
-                msg = decode(data)
-            except ReaderError as err:
-                self._refuse(what, f'{what}: {err}')
-                return
-            callback(msg)
         return take
 
     def _refuse(self, what: str, reason: str) -> None:
@@ -135,17 +147,19 @@ class SensorInputs:
 
     def _on_force(self, msg: WrenchStamped) -> None:
         force = msg.wrench.force
-        f = force.x
+        self._take_force(msg.header.stamp, force.x, force.y, force.z)
+
+    def _take_force(self, header_stamp: Any, f: float, fy: float, fz: float) -> None:
+        """A user_force sample: its stamp (builtin_interfaces/Time), force x, y, z [N] (handles' frame)."""
         now = now_sec(self)
-        header_stamp = msg.header.stamp
         stamp = to_sec(header_stamp)
         age = now - stamp
         reason = None
-        if not (math.isfinite(f) and math.isfinite(force.y) and math.isfinite(force.z) and abs(f) <= self._max_force
+        if not (math.isfinite(f) and math.isfinite(fy) and math.isfinite(fz) and abs(f) <= self._max_force
                 and (header_stamp.sec != 0 or header_stamp.nanosec != 0)
                 and -self._max_future <= age <= self._max_age_force):
             # a bad sample: the generic checks give its reason
-            reason = check_finite('user_force', (f, force.y, force.z))
+            reason = check_finite('user_force', (f, fy, fz))
             if reason is None and abs(f) > self._max_force:
                 reason = f'user_force: beyond +-{self._max_force:.6g} N'
             if reason is None:
@@ -170,9 +184,11 @@ class SensorInputs:
 
     def _on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
-        fx, fy, fz = a.x, a.y, a.z
+        self._take_imu(msg.header.stamp, a.x, a.y, a.z, msg.angular_velocity.z, msg.angular_velocity_covariance[0])
+
+    def _take_imu(self, header_stamp: Any, fx: float, fy: float, fz: float, rate: float, rate_var: float) -> None:
+        """An imu sample: stamp, specific force [m/s^2], yaw rate [rad/s] and its variance (-1: no gyro, REP 145)."""
         now = now_sec(self)
-        header_stamp = msg.header.stamp
         stamp = to_sec(header_stamp)
         reason = check_finite('imu', (fx, fy, fz))
         if reason is None:
@@ -193,8 +209,8 @@ class SensorInputs:
                 self._update_slope(stamp, fx, fy, fz, self._acc)
                 self._fx_raw = fx
                 self._imu_stamp = stamp
-                if msg.angular_velocity_covariance[0] != -1.0:  # -1: no gyro (REP 145)
-                    self._odom.add_gyro(self._imu_stamp, msg.angular_velocity.z)
+                if rate_var != -1.0:  # -1: no gyro (REP 145)
+                    self._odom.add_gyro(self._imu_stamp, rate)
                 if not self._imu_ok:
                     self.diagnostics.set('imu', OK, 'fresh')
                 self._imu_ok, self._imu_reason = True, 'ok'
@@ -255,21 +271,19 @@ class SensorInputs:
         else:
             self.diagnostics.set('route', WARN, 'empty route: idle')
 
-    def _check_wheels(self, msg: JointState, now: float, stamp: float) -> str | None:
+    def _check_wheels(self, header_stamp: Any, names: Sequence[str], position: Sequence[float],
+                      velocity: Sequence[float], now: float, stamp: float) -> str | None:
         """None if the sample is usable (two wheels, finite, in range, fresh at ``now`` [s]), else why.
 
         ``stamp`` [s] is the header stamp's ``to_sec``. A good sample passes the plain
         comparisons below; anything else gets its reason from the generic checks.
         """
-        velocity = msg.velocity
         if len(velocity) < 2:
             return f'wheel_states: {len(velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
-        names = msg.name
-        if names and (len(names) < 2 or names[0] != _WHEEL_0 or names[1] != _WHEEL_1):
+        if names and names is not topics.WHEEL_NAMES and (len(names) < 2 or names[0] != _WHEEL_0
+                                                          or names[1] != _WHEEL_1):
             return f'wheel_states: names {list(names)}, expected {list(topics.WHEEL_NAMES)}'
         w_r, w_l = velocity[0], velocity[1]
-        position = msg.position
-        header_stamp = msg.header.stamp
         age = now - stamp
         if (math.isfinite(w_r) and math.isfinite(w_l)
                 and (len(position) < 2 or (math.isfinite(position[0]) and math.isfinite(position[1])))

@@ -135,9 +135,14 @@ class ControllerSession:
         if missing:
             msg = f'the mpc_controller node subscribes no {", ".join(missing)} (its topics changed?)'
             raise ReplayError(msg)
+        from walkassist_ros.nodes.cdr_inputs import PARSERS, fields_decoder
+
         self.decoders = {rel: message_decoder(sub.msg_type) for rel, sub in self.subs.items()}
-        #: relative name -> (the subscription's callback, the decoder): what the direct transport calls
-        self._feed = {rel: (sub.callback, self.decoders[rel]) for rel, sub in self.subs.items()}
+        #: relative name -> (the subscription's callback, the decoder): what the direct transport calls; a raw
+        #: subscription of an input with a parser (nodes/cdr_inputs.py) takes the parsed fields, as it would
+        #: from its own bytes
+        self._feed = {rel: (sub.callback, fields_decoder(sub.msg_type) if sub.raw and sub.msg_type in PARSERS
+                            else self.decoders[rel]) for rel, sub in self.subs.items()}
 
     def _relative(self, name: str) -> str:
         return name[len(self.ns) + 1:] if name.startswith(self.ns + '/') else name
