@@ -168,6 +168,9 @@ def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapp
             progress(done, total)
     if group:
         flush(group)
+    sync = getattr(writer, 'sync', None)
+    if sync is not None:
+        sync()  # a writer in a child process: every record written, within the loop's time
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(total, total)
