@@ -23,7 +23,7 @@ from typing import Any, BinaryIO, NamedTuple
 from .errors import ReaderError
 from .storage_mcap import decompress
 
-__all__ = ['BagMessage', 'chunk_messages']
+__all__ = ['BagMessage', 'chunk_batches', 'chunk_messages']
 
 _CHUNK_HEAD = struct.Struct('<QQQII')  # message start, end, uncompressed size, crc, compression name length
 _MSG_HEAD = struct.Struct('<BQHIQQ')  # op, record length, channel, sequence, log time, publish time
@@ -82,12 +82,75 @@ def chunk_messages(fh: BinaryIO, path: Path, summary: Any, channels: Mapping[int
     chunks hold, checked when no time range is given): a caller may then read with the mcap
     library instead.
     """
+    for batch in chunk_batches(fh, path, summary, channels, start_ns, end_ns):
+        yield from batch
+
+
+def _take(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[BagMessage]) -> tuple[int, bool]:
+    """Append the messages of ``channels`` in chunk records ``data`` to ``pending``; (end offset, in order).
+
+    Raises struct.error on a record that runs past the end of ``data``.
+    """
+    head = _MSG_HEAD.unpack_from
+    oplen = _OP_LEN.unpack_from
+    new = tuple.__new__  # BagMessage(...) without its Python-level __new__
+    append = pending.append
+    ordered = True
+    last = -1
+    p, end = 0, len(data)
+    while p < end:
+        if data[p] == _OP_MESSAGE:
+            _, length, cid, _, log_time, pub = head(data, p)
+            topic = channels.get(cid)
+            if topic is not None:
+                if log_time < last:
+                    ordered = False
+                last = log_time
+                append(new(BagMessage, (topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub)))
+        else:
+            _, length = oplen(data, p)
+        p += 9 + length
+    return p, ordered
+
+
+def _take_range(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[BagMessage], lo: int,
+                hi: int) -> tuple[int, bool, int]:
+    """:func:`_take` of the messages with log time in [lo, hi); (end offset, in order, messages of ``channels``)."""
+    head = _MSG_HEAD.unpack_from
+    oplen = _OP_LEN.unpack_from
+    append = pending.append
+    ordered = True
+    last = -1
+    counter = 0
+    p, end = 0, len(data)
+    while p < end:
+        op, length = oplen(data, p)
+        if op == _OP_MESSAGE:
+            _, _, cid, _, log_time, pub = head(data, p)
+            topic = channels.get(cid)
+            if topic is not None:
+                counter += 1
+                if lo <= log_time < hi:
+                    if log_time < last:
+                        ordered = False
+                    last = log_time
+                    append(BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub))
+        p += 9 + length
+    return p, ordered, counter
+
+
+def chunk_batches(fh: BinaryIO, path: Path, summary: Any, channels: Mapping[int, tuple[str, str]],
+                  start_ns: int | None = None, end_ns: int | None = None) -> Iterator[list[BagMessage]]:
+    """:func:`chunk_messages` in lists (in order, each non-empty): what is final after each chunk read.
+
+    The same messages and errors at the same points of the stream, for a loop that takes
+    them a list at a time (the replay's).
+    """
+    whole = start_ns is None and end_ns is None
     lo = -1 if start_ns is None else start_ns
     hi = 1 << 64 if end_ns is None else end_ns
     pending: list[BagMessage] = []
     counter = 0
-    head = _MSG_HEAD.unpack_from
-    oplen = _OP_LEN.unpack_from
     for ci in sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
         if ci.message_end_time < lo or ci.message_start_time >= hi:
             continue
@@ -95,36 +158,28 @@ def chunk_messages(fh: BinaryIO, path: Path, summary: Any, channels: Mapping[int
             continue
         if pending and pending[0].log_time_ns < ci.message_start_time:
             k = bisect.bisect_left(pending, ci.message_start_time, key=_LOG_TIME)
-            yield from pending[:k]
+            yield pending[:k]
             del pending[:k]
         data = _chunk_records(fh, path, ci)
         ordered = not pending or pending[-1].log_time_ns <= ci.message_start_time
-        last = -1
-        append = pending.append
-        p, end = 0, len(data)
         try:
-            while p < end:
-                op, length = oplen(data, p)
-                if op == _OP_MESSAGE:
-                    _, _, cid, _, log_time, pub = head(data, p)
-                    topic = channels.get(cid)
-                    if topic is not None:
-                        counter += 1
-                        if lo <= log_time < hi:
-                            if log_time < last:
-                                ordered = False
-                            last = log_time
-                            append(BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub))
-                p += 9 + length
+            if whole:
+                before = len(pending)
+                end, in_order = _take(data, channels, pending)
+                counter += len(pending) - before
+            else:
+                end, in_order, n = _take_range(data, channels, pending, lo, hi)
+                counter += n
         except struct.error:
             raise ReaderError(_past_end(path, ci)) from None
-        if p != end:
+        if end != len(data):
             raise ReaderError(_past_end(path, ci))
-        if not ordered:
+        if not (ordered and in_order):
             pending.sort(key=_LOG_TIME)
-    yield from pending
+    if pending:
+        yield pending
     stats = summary.statistics
-    if stats is not None and start_ns is None and end_ns is None:
+    if whole and stats is not None:
         expected = sum(stats.channel_message_counts.get(cid, 0) for cid in channels)
         if counter != expected:
             msg = f'{path}: {expected - counter} messages outside chunks or unindexed'

@@ -21,7 +21,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-from .chunks import BagMessage, chunk_messages
+from .chunks import BagMessage, chunk_batches
 from .errors import BagError, ReaderError
 from .metadata import BagMetadata, TopicInfo, parse_metadata, qos_from_string
 from .msgdefs import normalize_type
@@ -256,8 +256,8 @@ class Reader:
 
     # -- messages -----------------------------------------------------------------------------
 
-    def _iter_file(self, f: _File, topics: list[str] | None, start_ns: int | None,
-                   end_ns: int | None) -> Iterator[BagMessage]:
+    def _file_batches(self, f: _File, topics: list[str] | None, start_ns: int | None,
+                      end_ns: int | None) -> Iterator[list[BagMessage]]:
         summary = f.summary
         channels = {cid: (ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else '')
                     for cid, ch in summary.channels.items() if topics is None or ch.topic in topics}
@@ -266,13 +266,13 @@ class Reader:
         indexed = {cid for ci in summary.chunk_indexes for cid in ci.message_index_offsets}
         if counted & set(channels) <= indexed:
             # every wanted channel's messages are in indexed chunks: the fast path (bag/chunks.py)
-            yield from chunk_messages(f.fh, f.path, summary, channels, start_ns, end_ns)
+            yield from chunk_batches(f.fh, f.path, summary, channels, start_ns, end_ns)
             return
         try:  # a file written without chunks or message indexes (another tool's): the mcap library
             for schema, channel, message in f.reader.iter_messages(
                     topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True):
-                yield BagMessage(channel.topic, schema.name if schema is not None else '', message.log_time,
-                                 message.data, message.publish_time)
+                yield [BagMessage(channel.topic, schema.name if schema is not None else '', message.log_time,
+                                  message.data, message.publish_time)]
         except BagError:
             raise
         except Exception as err:
@@ -282,9 +282,13 @@ class Reader:
                    '`walkassist bag recover` keeps every intact chunk')
             raise ReaderError(msg) from None
 
-    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[BagMessage]:
-        """Messages (of ``topics``, in [start_ns, end_ns)) in log-time order."""
+    def _iter_file(self, f: _File, topics: list[str] | None, start_ns: int | None,
+                   end_ns: int | None) -> Iterator[BagMessage]:
+        for batch in self._file_batches(f, topics, start_ns, end_ns):
+            yield from batch
+
+    def _wanted(self, topics: Iterable[str] | None) -> list[str] | None:
+        """``topics`` as a list (None: all), checked: the bag is open and holds each."""
         if not self._files:
             msg = f'{self.path}: the bag is not open'
             raise ReaderError(msg)
@@ -294,11 +298,28 @@ class Reader:
             if unknown:
                 msg = f'{self.path}: no topic {unknown[0]} in the bag (topics: {", ".join(sorted(self.topics))})'
                 raise ReaderError(msg)
+        return wanted
+
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[BagMessage]:
+        """Messages (of ``topics``, in [start_ns, end_ns)) in log-time order."""
+        wanted = self._wanted(topics)
         iters = [self._iter_file(f, wanted, start_ns, end_ns) for f in self._files]
         if len(iters) == 1:
             yield from iters[0]
         else:
             yield from heapq.merge(*iters, key=lambda m: m.log_time_ns)
+
+    def message_batches(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                        end_ns: int | None = None) -> Iterator[list[BagMessage]]:
+        """:meth:`messages` a list at a time (a hot loop): the same messages, order and errors, at the same places."""
+        wanted = self._wanted(topics)
+        if len(self._files) == 1:
+            yield from self._file_batches(self._files[0], wanted, start_ns, end_ns)
+            return
+        iters = [self._iter_file(f, wanted, start_ns, end_ns) for f in self._files]
+        for m in heapq.merge(*iters, key=lambda m: m.log_time_ns):
+            yield [m]  # several files: merged one message at a time
 
     def deserialize(self, message: BagMessage) -> Any:
         """The rclpy message object of ``message``."""

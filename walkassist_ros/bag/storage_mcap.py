@@ -23,7 +23,7 @@ import struct
 import time
 import zlib
 from collections import defaultdict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
@@ -39,7 +39,6 @@ OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
 
 _REC = struct.Struct('<BQ')
 _MSG = struct.Struct('<BQHIQQ')
-_PAIR = struct.Struct('<QQ')
 _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 
 
@@ -137,11 +136,13 @@ class McapWriter:
         self.chunk_count = 0
         self.metadata_count = 0
         self.message_count = 0
+        #: Messages per channel id in the closed chunks (all of them after :meth:`finish`).
         self.channel_counts: dict[int, int] = defaultdict(int)
         self.start_time = 0
         self.end_time = 0
         self._buf = bytearray()
-        self._index: dict[int, bytearray] = defaultdict(bytearray)
+        #: The open chunk's message index: channel id -> [log time, offset, log time, offset, ...].
+        self._index: dict[int, list[int]] = defaultdict(list)
         self._chunk_start = 0
         self._chunk_end = 0
         self._opened = 0.0
@@ -190,13 +191,49 @@ class McapWriter:
             self._chunk_start = log_time
         if log_time > self._chunk_end:
             self._chunk_end = log_time
-        self._index[channel_id] += _PAIR.pack(log_time, len(buf))
+        index = self._index[channel_id]
+        index.append(log_time)
+        index.append(len(buf))
         buf += _MSG.pack(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
-        self.channel_counts[channel_id] += 1
         self.message_count += 1
         if len(buf) >= self._chunk_size or (self._timed and time.monotonic() - self._opened >= self._flush_interval):
             self.flush()
+
+    def add_messages(self, channel_ids: Sequence[int], log_time: int, datas: Iterable[bytes]) -> None:
+        """Messages of one log time (their publish time too), the i-th of ``datas`` on ``channel_ids[i]``.
+
+        The records :meth:`add_message` would write for each in turn (the chunk closed where it
+        would close it), with the lookups done once.
+        """
+        if self._timed:
+            for channel_id, data in zip(channel_ids, datas):
+                self.add_message(channel_id, log_time, data, log_time)
+            return
+        buf, index = self._buf, self._index
+        if buf:
+            if log_time < self._chunk_start:
+                self._chunk_start = log_time
+            if log_time > self._chunk_end:
+                self._chunk_end = log_time
+        head, size = _MSG.pack, self._chunk_size
+        n = 0
+        for channel_id, data in zip(channel_ids, datas):
+            if not buf:
+                self._opened = time.monotonic()
+                self._chunk_start = self._chunk_end = log_time
+            pairs = index[channel_id]
+            pairs.append(log_time)
+            pairs.append(len(buf))
+            buf += head(OP_MESSAGE, 22 + len(data), channel_id, 0, log_time, log_time)
+            buf += data
+            n += 1
+            if len(buf) >= size:
+                self.message_count += n
+                n = 0
+                self.flush()
+                buf, index = self._buf, self._index
+        self.message_count += n
 
     def time_range(self) -> tuple[int, int]:
         """(first, last) log time written so far, the open chunk included; (0, 0) before any message."""
@@ -216,7 +253,7 @@ class McapWriter:
         """Close the open chunk (if any): write it and its message indexes, flush to the OS."""
         if not self._buf:
             return
-        raw = bytes(self._buf)
+        raw = self._buf  # (compressed and checked as it is: no copy)
         self._buf = bytearray()
         data = self._compress(raw)
         comp = _str(self._compression)
@@ -233,9 +270,11 @@ class McapWriter:
         for channel_id in sorted(self._index):
             pairs = self._index[channel_id]
             offsets += _U16.pack(channel_id) + _U64.pack(index_start + len(out))
-            out += _record(OP_MESSAGE_INDEX, _U16.pack(channel_id) + _U32.pack(len(pairs)) + bytes(pairs))
+            out += _record(OP_MESSAGE_INDEX, _U16.pack(channel_id) + _U32.pack(8 * len(pairs))
+                           + struct.pack(f'<{len(pairs)}Q', *pairs))
+            self.channel_counts[channel_id] += len(pairs) // 2
         self._write(out)
-        self._index = defaultdict(bytearray)
+        self._index = defaultdict(list)
         if self.chunk_count == 0:
             self.start_time, self.end_time = self._chunk_start, self._chunk_end
         else:

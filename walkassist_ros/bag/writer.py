@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -244,11 +244,13 @@ class Writer:
             mcap.add_message(entry.channel_id, log_time_ns, data,
                              log_time_ns if publish_time_ns is None else publish_time_ns)
 
-    def appender(self, topic: str) -> Callable[[int, bytes], None]:
+    def appender(self, topic: str, *, locked: bool = True) -> Callable[[int, bytes], None]:
         """``append(log_time_ns, data)``: :meth:`write` for one topic, its lookups done once (data stored as given).
 
         For a hot loop (replay writes every input it hands over). A topic whose data
-        :meth:`write` would trim gets :meth:`write` itself.
+        :meth:`write` would trim gets :meth:`write` itself. ``locked=False``: the caller's one
+        thread is the only one writing, so no lock is taken (a writer with ``autoflush``
+        locks all the same: its flush thread writes too).
         """
         with self._lock:
             mcap = self._writer()
@@ -266,7 +268,52 @@ class Writer:
                     raise WriterError(msg)
                 entry.message_count += 1
                 add(channel_id, log_time_ns, data, log_time_ns)
-        return append
+
+        def append_unlocked(log_time_ns: int, data: bytes) -> None:
+            if log_time_ns < 0:
+                raise self._negative(topic, log_time_ns)
+            if self._mcap is not mcap:
+                msg = f'bag {self.path} is closed'
+                raise WriterError(msg)
+            entry.message_count += 1
+            add(channel_id, log_time_ns, data, log_time_ns)
+        return append if locked or self.autoflush else append_unlocked
+
+    def batch_appender(self, topics: Sequence[str], *, locked: bool = True) -> Callable[[int, Sequence[bytes]], None]:
+        """``append(log_time_ns, datas)``: ``datas[i]`` to ``topics[i]``, all at that log time (:meth:`appender` each).
+
+        For messages of one instant, written together (replay). ``locked`` as for
+        :meth:`appender`; a topic :meth:`write` would trim makes it :meth:`write` each.
+        """
+        topics = list(topics)
+        with self._lock:
+            mcap = self._writer()
+            entries = [self._topic(t) for t in topics]
+        if any(self._lengths.get(t) is not None for t in topics):
+            def write_each(log_time_ns: int, datas: Sequence[bytes]) -> None:
+                for topic, data in zip(topics, datas, strict=True):
+                    self.write(topic, log_time_ns, data)
+            return write_each
+        lock, add, channel_ids = self._lock, mcap.add_messages, [e.channel_id for e in entries]
+        bumps = list({id(e): (e, topics.count(e.name)) for e in entries}.values())  # (topic entry, its messages)
+
+        def add_all(log_time_ns: int, datas: Sequence[bytes]) -> None:
+            if len(datas) != len(topics):
+                msg = f'{len(datas)} messages for {len(topics)} topics'
+                raise WriterError(msg)
+            if log_time_ns < 0 and topics:
+                raise self._negative(topics[0], log_time_ns)
+            if self._mcap is not mcap:
+                msg = f'bag {self.path} is closed'
+                raise WriterError(msg)
+            for entry, n in bumps:
+                entry.message_count += n
+            add(channel_ids, log_time_ns, datas)
+
+        def append(log_time_ns: int, datas: Sequence[bytes]) -> None:
+            with lock:
+                add_all(log_time_ns, datas)
+        return append if locked or self.autoflush else add_all
 
     def write_message(self, topic: str, message: Any, log_time_ns: int) -> None:
         """Serialize an rclpy message and append it."""

@@ -81,7 +81,8 @@ class ControllerSession:
             self._freeze_step_budget()
             self.clock: Any = self.node.get_clock()
             self._ros_time = ClockType.ROS_TIME
-            self._clock_handle = self.clock.handle
+            # (the override set without ``with handle``: the replay's one thread is the clock's only user)
+            self._set_override = self.clock.handle.set_ros_time_override
             self._time_point = rclpy_implementation.rcl_time_point_t
             self.now_ns = self.clock.now().nanoseconds
             self.executor = SingleThreadedExecutor(context=self.context)
@@ -118,7 +119,7 @@ class ControllerSession:
             self.counts[rel] = 0
             key = COMPARED.get(rel, (None,))[0]
             pub.publish = self._tap(  # type: ignore[method-assign,assignment]
-                rel, key, writer.appender(name), canonical_encoder(pub.msg_type))
+                rel, key, writer.appender(name, locked=False), canonical_encoder(pub.msg_type))
         missing = [t for t in out_names if t not in self.counts and t != '/diagnostics']
         if missing:
             msg = f'the mpc_controller node publishes no {", ".join(missing)} (its topics changed?)'
@@ -232,12 +233,12 @@ class ControllerSession:
                 raise handler.exception()
 
     def _watch_timers(self) -> None:
-        """The node's timers by clock, and the ROS-clock ones watched: a reset or cancel makes :attr:`_ros_due` stale.
+        """The node's timers by clock, all watched: a reset or cancel makes :attr:`_ros_due` and :attr:`_idle` stale.
 
         A ROS-clock timer falls due only when the node clock reaches its next call or when it is
         reset (a cancelled one never), so the time of the earliest (``_ros_due``, ns) tells when
         one can be ready; the others (the steady-clock step timer, armed by a reset) are asked
-        at every instant.
+        at every instant unless all are cancelled (``_idle``): then only a reset arms one.
         """
         self.timers = [t for t in self._timer_list if t.clock.clock_type == self._ros_time]
         steady = [t for t in self._timer_list if t.clock.clock_type != self._ros_time]
@@ -248,7 +249,8 @@ class ControllerSession:
                 tm.timer_period_ns = 0
         self._other_timers = [t.handle for t in steady]
         self._ros_due: int | None = None
-        for tm in self.timers:
+        self._idle = False
+        for tm in self._timer_list:
             if getattr(tm, '_replay_watched', False):
                 continue
             for name in ('reset', 'cancel'):
@@ -258,6 +260,7 @@ class ControllerSession:
     def _stale_after(self, method: Callable[..., Any]) -> Callable[..., Any]:
         def call(*args: Any, **kwargs: Any) -> Any:
             self._ros_due = None
+            self._idle = False
             return method(*args, **kwargs)
         return call
 
@@ -280,11 +283,13 @@ class ControllerSession:
                 if h.is_timer_ready():
                     break
             else:
+                self._idle = all(h.is_timer_canceled() for h in self._other_timers)
                 return
         timers = self._timer_list
         for _ in range(100_000):
             ready = [tm for tm in timers if tm.handle.is_timer_ready()]
             if not ready:
+                self._idle = all(h.is_timer_canceled() for h in self._other_timers)
                 return
             self._ros_due = None  # callbacks run: the next calls move on (or a timer was reset)
             for tm in ready:
@@ -296,9 +301,7 @@ class ControllerSession:
 
     def _set_clock(self, t_ns: int) -> None:
         """The node clock's ROS time override to ``t_ns`` (``ROSClock.set_ros_time_override`` without a Time)."""
-        handle = self._clock_handle
-        with handle:
-            handle.set_ros_time_override(self._time_point(t_ns, self._ros_time))
+        self._set_override(self._time_point(t_ns, self._ros_time))
 
     def _next_due(self) -> int | None:
         """Node-clock time [ns] at which the next ROS-clock timer falls due (None: none armed)."""
@@ -336,7 +339,7 @@ class ControllerSession:
         else:
             if t_ns > self.now_ns:
                 self.now_ns = t_ns
-                self._set_clock(t_ns)
+                self._set_override(self._time_point(t_ns, self._ros_time))  # (_set_clock)
             feed = self._feed
             for rel, m in messages:
                 callback, decode = feed[rel]
@@ -346,7 +349,9 @@ class ControllerSession:
                     raise self._corrupt(m, err) from None
                 callback(msg)
         if self.direct_timers:
-            self._run_timers()
+            due = self._ros_due
+            if due is None or self.now_ns >= due or not self._idle:
+                self._run_timers()  # (else none can be ready, see _watch_timers)
             return
         for tm in self.node.timers:
             left = tm.time_until_next_call()
