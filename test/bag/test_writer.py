@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -239,3 +240,44 @@ def test_compressions_are_readable(walker_bag: Callable[..., Path], compression:
     path = walker_bag(n=2, compression=compression, chunk_size=512)
     with AnyReader([path]) as reader:
         assert sum(1 for _ in reader.messages()) == 2 * len(WALKER_TYPES)
+
+
+@pytest.mark.parametrize(('compression', 'chunk_size', 'flush_interval'), [
+    ('zstd', 1 << 20, math.inf), ('', 500, math.inf), ('zstd', 200, math.inf), ('lz4', 200, 3600.0)])
+def test_batch_appender_writes_what_appenders_write(tmp_path: Path, compression: str, chunk_size: int,
+                                                    flush_interval: float) -> None:
+    """Messages of an instant written in one call give the bag that one appender call each gives, byte for byte."""
+    topics = ['/clock', '/imu', '/clock', '/wheel_states']
+    types = {'/clock': 'rosgraph_msgs/msg/Clock', '/imu': 'sensor_msgs/msg/Imu',
+             '/wheel_states': 'sensor_msgs/msg/JointState'}
+    instants = [(1_000_000 * k, [bytes([0, 1, 0, 0]) + bytes([k % 251, j]) * (3 + 17 * j) for j in range(4)])
+                for k in range(200)]
+    bags = []
+    for way in ('each', 'batch'):
+        path = tmp_path / way / 'bag'
+        with Writer(path, compression=compression, chunk_size=chunk_size, flush_interval=flush_interval,
+                    autoflush=False, trim=False) as writer:
+            for name in dict.fromkeys(topics):
+                writer.add_topic(name, types[name])
+            if way == 'each':
+                appenders = [writer.appender(name) for name in topics]
+                for t, datas in instants:
+                    for append, data in zip(appenders, datas):
+                        append(t, data)
+            else:
+                append_all = writer.batch_appender(topics, locked=False)
+                for t, datas in instants:
+                    append_all(t, datas)
+            counts = {name: topic.message_count for name, topic in writer.topics.items()}
+        assert counts == {'/clock': 400, '/imu': 200, '/wheel_states': 200}
+        bags.append(((path / 'bag_0.mcap').read_bytes(), (path / 'metadata.yaml').read_bytes()))
+    assert bags[0] == bags[1]
+    with Writer(tmp_path / 'misuse', trim=False) as writer:
+        writer.add_topic('/clock', types['/clock'])
+        append_all = writer.batch_appender(['/clock', '/clock'])
+        with pytest.raises(WriterError, match='1 messages for 2 channels'):
+            append_all(5, [b'\x00\x01\x00\x00'])
+        with pytest.raises(WriterError, match='negative log time'):
+            append_all(-1, [b'', b''])
+    with pytest.raises(WriterError, match='closed'):
+        append_all(5, [b'', b''])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -251,6 +252,56 @@ def test_chunk_reader_gives_the_readers_stream(session: Path, replayed) -> None:
         with Reader(bag) as r:
             for topics in (list(r.topics), ['/imu', '/clock']):
                 assert [tuple(m) for m in r.messages(topics)] == _mcap_stream(Path(bag), topics)
+
+
+def test_chunk_reader_batches_are_its_stream(session: Path, tmp_path: Path) -> None:
+    """Reader.message_batches() (the replay's) is messages() a list at a time, for overlapping chunks and ranges too."""
+    import random
+
+    from walkassist_ros.bag import BagMessage, Reader, Writer
+
+    rng = random.Random(5)
+    with Writer(tmp_path / 'bag', chunk_size=500) as writer:
+        writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+        writer.add_topic('/imu', 'sensor_msgs/msg/Imu')
+        for k in range(300):
+            t = 1_000_000 * (k + rng.randint(-20, 20)) + 5_000_000_000
+            writer.write('/clock' if k % 4 else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
+    for bag in (session, tmp_path / 'bag'):
+        with Reader(bag) as r:
+            for topics, window in ((None, {}), (['/imu', '/clock'], {}),
+                                   (None, {'start_ns': r.start_ns + 40_000_000, 'end_ns': r.end_ns - 30_000_000})):
+                batches = list(r.message_batches(topics, **window))
+                assert all(batches) and all(type(m) is BagMessage for b in batches for m in b)
+                assert [m for b in batches for m in b] == list(r.messages(topics, **window))
+                assert len(batches) > 1 or bag == session  # (the session may fit in one chunk)
+
+
+def test_clock_times_are_the_decoders(tmp_path: Path) -> None:
+    """The replay's /clock times read in place are the generated decoder's, and its errors for bad data."""
+    import random
+
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from walkassist_ros.bag import ReaderError
+    from walkassist_ros.bag.decode import message_decoder
+    from walkassist_ros.session.replay.loop import clock_decoder
+    from walkassist_ros.session.series import stamp_ns
+
+    clock_ns, decode = clock_decoder(), message_decoder(Clock)
+    rng = random.Random(7)
+    for _ in range(200):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = rng.randint(-2**31, 2**31 - 1), rng.randint(0, 2**32 - 1)
+        data = bytes(serialize_message(msg))
+        for raw in (data, data + bytes(4)):
+            assert clock_ns(raw) == stamp_ns(decode(raw).clock)
+    for bad in (data[:10], data[:3], b'\x01\x01' + data[2:], b''):
+        with pytest.raises(ReaderError) as expected:
+            decode(bad)
+        with pytest.raises(ReaderError, match=re.escape(str(expected.value))):
+            clock_ns(bad)
 
 
 def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:

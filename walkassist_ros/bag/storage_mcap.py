@@ -23,7 +23,7 @@ import struct
 import time
 import zlib
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
@@ -200,40 +200,41 @@ class McapWriter:
         if len(buf) >= self._chunk_size or (self._timed and time.monotonic() - self._opened >= self._flush_interval):
             self.flush()
 
-    def add_messages(self, channel_ids: Sequence[int], log_time: int, datas: Iterable[bytes]) -> None:
-        """Messages of one log time (their publish time too), the i-th of ``datas`` on ``channel_ids[i]``.
+    def add_messages(self, channel_ids: Sequence[int], log_time: int, datas: Sequence[bytes]) -> None:
+        """Messages of one log time (their publish time too), ``datas[i]`` on ``channel_ids[i]``.
 
         The records :meth:`add_message` would write for each in turn (the chunk closed where it
         would close it), with the lookups done once.
         """
+        if len(datas) != len(channel_ids):
+            msg = f'{len(datas)} messages for {len(channel_ids)} channels'
+            raise WriterError(msg)
         if self._timed:
             for channel_id, data in zip(channel_ids, datas):
                 self.add_message(channel_id, log_time, data, log_time)
             return
         buf, index = self._buf, self._index
-        if buf:
-            if log_time < self._chunk_start:
-                self._chunk_start = log_time
-            if log_time > self._chunk_end:
-                self._chunk_end = log_time
+        if not buf:
+            self._opened = time.monotonic()
+            self._chunk_start = self._chunk_end = log_time
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
         head, size = _MSG.pack, self._chunk_size
-        n = 0
+        self.message_count += len(datas)
         for channel_id, data in zip(channel_ids, datas):
-            if not buf:
-                self._opened = time.monotonic()
-                self._chunk_start = self._chunk_end = log_time
             pairs = index[channel_id]
             pairs.append(log_time)
             pairs.append(len(buf))
             buf += head(OP_MESSAGE, 22 + len(data), channel_id, 0, log_time, log_time)
             buf += data
-            n += 1
             if len(buf) >= size:
-                self.message_count += n
-                n = 0
                 self.flush()
                 buf, index = self._buf, self._index
-        self.message_count += n
+                # the next chunk opens here (set again by the next message if none of these follows)
+                self._opened = time.monotonic()
+                self._chunk_start = self._chunk_end = log_time
 
     def time_range(self) -> tuple[int, int]:
         """(first, last) log time written so far, the open chunk included; (0, 0) before any message."""

@@ -298,17 +298,14 @@ class Writer:
         bumps = list({id(e): (e, topics.count(e.name)) for e in entries}.values())  # (topic entry, its messages)
 
         def add_all(log_time_ns: int, datas: Sequence[bytes]) -> None:
-            if len(datas) != len(topics):
-                msg = f'{len(datas)} messages for {len(topics)} topics'
-                raise WriterError(msg)
             if log_time_ns < 0 and topics:
                 raise self._negative(topics[0], log_time_ns)
             if self._mcap is not mcap:
                 msg = f'bag {self.path} is closed'
                 raise WriterError(msg)
+            add(channel_ids, log_time_ns, datas)  # (WriterError unless one data a topic)
             for entry, n in bumps:
                 entry.message_count += n
-            add(channel_ids, log_time_ns, datas)
 
         def append(log_time_ns: int, datas: Sequence[bytes]) -> None:
             with lock:

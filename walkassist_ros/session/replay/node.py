@@ -253,16 +253,21 @@ class ControllerSession:
         for tm in self._timer_list:
             if getattr(tm, '_replay_watched', False):
                 continue
+            ros = tm.clock.clock_type == self._ros_time
             for name in ('reset', 'cancel'):
-                tm.__dict__[name] = self._stale_after(getattr(tm, name))
+                tm.__dict__[name] = self._stale_after(getattr(tm, name), ros)
             tm._replay_watched = True  # type: ignore[attr-defined]
 
-    def _stale_after(self, method: Callable[..., Any]) -> Callable[..., Any]:
-        def call(*args: Any, **kwargs: Any) -> Any:
+    def _stale_after(self, method: Callable[..., Any], ros: bool) -> Callable[..., Any]:
+        """``method`` (a timer's reset or cancel) that first marks :attr:`_ros_due` (``ros``) or :attr:`_idle` stale."""
+        def call_ros(*args: Any, **kwargs: Any) -> Any:
             self._ros_due = None
+            return method(*args, **kwargs)
+
+        def call_other(*args: Any, **kwargs: Any) -> Any:
             self._idle = False
             return method(*args, **kwargs)
-        return call
+        return call_ros if ros else call_other
 
     def _run_timers(self) -> None:
         """What the executor does with ready timers, without building a wait set for each round.
