@@ -95,13 +95,14 @@ def _take(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[Ba
     oplen = _OP_LEN.unpack_from
     new = tuple.__new__  # BagMessage(...) without its Python-level __new__
     append = pending.append
+    channel = channels.get
     ordered = True
     last = -1
     p, end = 0, len(data)
     while p < end:
-        if data[p] == _OP_MESSAGE:
+        if data[p] == 0x05:  # _OP_MESSAGE
             _, length, cid, _, log_time, pub = head(data, p)
-            topic = channels.get(cid)
+            topic = channel(cid)
             if topic is not None:
                 if log_time < last:
                     ordered = False
