@@ -54,6 +54,27 @@ def test_the_same_bytes_as_a_writer_here(tmp_path: Path) -> None:
         assert [(m.topic, m.log_time_ns, m.data) for m in reader.messages()] == records
 
 
+def test_batches_of_one_log_time_give_the_same_bytes(tmp_path: Path) -> None:
+    """batch_appender here and in the child: the same file (an instant's messages in one call), its errors at once."""
+    topics = [t for t, _ in WALKER_TYPES]
+    rng = random.Random(3)
+    instants = [(1_000 * k, [rng.randbytes(rng.randrange(4, 200)) for _ in topics]) for k in range(2 * BATCH)]
+    files = []
+    for name, cls in (('here', Writer), ('piped', PipedWriter)):
+        writer = cls(tmp_path / name / 'bag', **_OPTIONS)
+        writer.open()
+        for topic, msgtype in WALKER_TYPES:
+            writer.add_topic(topic, msgtype)
+        append = writer.batch_appender(topics, locked=False)
+        for t, datas in instants:
+            append(t, datas)
+        with pytest.raises(WriterError, match='messages for'):
+            append(5, [b''])
+        writer.close()
+        files.append((tmp_path / name / 'bag' / 'bag_0.mcap').read_bytes())
+    assert files[0] == files[1]
+
+
 def test_an_existing_bag_is_refused_at_open(tmp_path: Path) -> None:
     """Opening over an existing path raises the Writer's WriterError at once, and the path is left alone."""
     (tmp_path / 'b').mkdir()

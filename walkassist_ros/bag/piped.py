@@ -19,7 +19,7 @@ import pickle
 import struct
 import subprocess
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import IO, Any
 
 from .errors import WriterError
@@ -31,7 +31,8 @@ __all__ = ['PipedWriter']
 #: Records handed over in one batch.
 BATCH = 2048
 _LEN = struct.Struct('<Q')
-# operations (the first item of a tuple in a batch): a record is (channel index, log time ns, data)
+# operations (the first item of a tuple in a batch): a record is (channel index, log time ns, data), the
+# records of one log time (channel indexes, log time ns, datas)
 _OPEN, _TOPIC, _SYNC, _CLOSE = -1, -2, -3, -4
 
 
@@ -126,12 +127,18 @@ class PipedWriter:
         self._channels[name] = self._call((_TOPIC, name, msgtype, qos_dicts(qos), serialization_format,
                                            type_description_hash))
 
-    def appender(self, topic: str) -> Callable[[int, bytes], None]:
-        """``append(log_time_ns, data)``: the record handed to the child with the next batch (data as given)."""
+    def _channel(self, topic: str) -> int:
         if topic not in self._channels:
             msg = f'topic {topic} was not added to bag {self.path} (add_topic first)'
             raise WriterError(msg)
-        index = self._channels[topic]
+        return self._channels[topic]
+
+    def appender(self, topic: str, *, locked: bool = True) -> Callable[[int, bytes], None]:
+        """``append(log_time_ns, data)``: the record handed to the child with the next batch (data as given).
+
+        ``locked`` is accepted for :meth:`Writer.appender`'s signature (one thread hands records over).
+        """
+        index = self._channel(topic)
         self._pipe()
 
         def append(log_time_ns: int, data: bytes) -> None:
@@ -140,6 +147,26 @@ class PipedWriter:
                 raise WriterError(msg)
             batch = self._batch
             batch.append((index, log_time_ns, data))
+            if len(batch) >= BATCH:
+                self._batch = []
+                self._hand_over(batch)
+        return append
+
+    def batch_appender(self, topics: Sequence[str], *, locked: bool = True) -> Callable[[int, Sequence[bytes]], None]:
+        """``append(log_time_ns, datas)``: ``datas[i]`` to ``topics[i]``, at one log time (as Writer.batch_appender)."""
+        names = list(topics)
+        channels = tuple(self._channel(t) for t in names)
+        self._pipe()
+
+        def append(log_time_ns: int, datas: Sequence[bytes]) -> None:
+            if log_time_ns < 0 and names:
+                msg = f'{names[0]}: negative log time {log_time_ns} ns'
+                raise WriterError(msg)
+            if len(datas) != len(channels):
+                msg = f'{len(datas)} messages for {len(channels)} channels'
+                raise WriterError(msg)
+            batch = self._batch
+            batch.append((channels, log_time_ns, tuple(datas)))
             if len(batch) >= BATCH:
                 self._batch = []
                 self._hand_over(batch)
@@ -198,6 +225,14 @@ def _serve(inp: IO[bytes], out: IO[bytes]) -> None:
             return
         for op in ops:
             code = op[0]
+            if type(code) is tuple:  # the messages of one log time (batch_appender)
+                if failed is None:
+                    try:
+                        for channel, data in zip(code, op[2]):
+                            appenders[channel](op[1], data)
+                    except WriterError as err:
+                        failed = err
+                continue
             if code >= 0:
                 if failed is None:
                     try:
@@ -218,7 +253,7 @@ def _serve(inp: IO[bytes], out: IO[bytes]) -> None:
                 elif code == _TOPIC:
                     assert writer is not None
                     writer.add_topic(op[1], op[2], op[3], serialization_format=op[4], type_description_hash=op[5])
-                    appenders.append(writer.appender(op[1]))
+                    appenders.append(writer.appender(op[1], locked=False))
                     answer = len(appenders) - 1
                 elif code == _SYNC:
                     answer = None
