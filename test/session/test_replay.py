@@ -41,53 +41,6 @@ def test_topics_transport_gives_the_same_bytes(session: Path, replayed, tmp_path
     assert (over_dds.out / 'out_0.mcap').read_bytes() == (replayed.out / 'out_0.mcap').read_bytes()
 
 
-def _writer_children() -> list[int]:
-    """The writer processes (bag/piped.py) among this process's children (Linux /proc)."""
-    import os
-
-    me = os.getpid()
-    found = []
-    for task in Path(f'/proc/{me}/task').iterdir():
-        for pid in (task / 'children').read_text().split():
-            cmd = Path(f'/proc/{pid}/cmdline')
-            if cmd.exists() and b'walkassist_ros.bag.piped' in cmd.read_bytes():
-                found.append(int(pid))
-    return found
-
-
-def test_the_bag_written_here_and_in_a_writer_process_is_the_same(session: Path, tmp_path: Path) -> None:
-    """write_in='here' and 'process' (bag/piped.py) write the same files, byte for byte; a bad value is refused."""
-    from walkassist_ros.session.replay import ReplayError, replay
-
-    here = replay(session, out=tmp_path / 'a' / 'out', write_in='here')
-    piped = replay(session, out=tmp_path / 'b' / 'out', write_in='process')
-    for name in ('out_0.mcap', 'metadata.yaml'):
-        assert (here.out / name).read_bytes() == (piped.out / name).read_bytes()
-    assert here.identical and piped.identical
-    with pytest.raises(ReplayError, match='write_in must be one of'):
-        replay(session, out=tmp_path / 'c', write_in='elsewhere')
-
-
-def test_a_failed_replay_in_a_writer_process_leaves_no_bag(session: Path, tmp_path: Path) -> None:
-    """A corrupt input with the writer in a child process: the ReaderError, no output bag, no child left."""
-    from walkassist_ros.bag import ReaderError
-    from walkassist_ros.session.replay import replay
-
-    cut: list[int] = []
-
-    def damage(k: int, topic: str, data: bytes) -> bytes:
-        if topic == '/wheel_states' and not cut and k > 150:
-            cut.append(k)
-            return data[:30]
-        return data
-
-    bad = copy_bag(session, tmp_path / 'bad', damage=damage)
-    with pytest.raises(ReaderError, match='/wheel_states at log time'):
-        replay(bad, out=tmp_path / 'out', write_in='process')
-    assert not (tmp_path / 'out').exists()
-    assert not _writer_children()
-
-
 def test_replay_reproduces_the_recorded_commands(replayed) -> None:  # noqa: ANN001
     """With the recorded parameters the replayed torque commands match the recorded ones."""
     cmd = replayed.comparison('wheel_torque_cmd')

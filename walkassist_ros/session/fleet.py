@@ -406,13 +406,11 @@ def run_fleet(bags: Sequence[str | os.PathLike[str]], params: Sequence[str | os.
     ``out_dir``: keep the replayed bags there (the workers must see it); default: not kept.
     ``domains``: the ROS_DOMAIN_IDs the tasks claim from, one per running task and machine
     (default: ``$WALKASSIST_FLEET_DOMAINS``, else 1-101).
-    ``options``: replay()'s keyword arguments (transport, order, tolerance, overwrite; write_in
-    defaults to 'here').
+    ``options``: replay()'s keyword arguments (transport, order, tolerance, overwrite).
     ``progress(done, total, row)`` after each finished pair.
     """
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-    options.setdefault('write_in', 'here')  # the workers take the cores: no writer process beside each
     tasks = fleet_tasks(bags, params, out_dir, domains=tuple(domains) if domains is not None else default_domains(),
                         **options)
     t0 = time.perf_counter()

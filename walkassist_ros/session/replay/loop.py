@@ -238,9 +238,6 @@ def run_loop(reader: Reader, session: ControllerSession, writer: Any, feed: Mapp
                 group.append(m)
     if group:
         flush(group, group_ns)
-    sync = getattr(writer, 'sync', None)
-    if sync is not None:
-        sync()  # a writer in a child process: every record written, within the loop's time
     wall = time.perf_counter() - wall0
     if progress is not None:
         progress(total, total)

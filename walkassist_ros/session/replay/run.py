@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 from walkassist_ros.bag.errors import ReaderError
-from walkassist_ros.bag.piped import PipedWriter
 from walkassist_ros.bag.reader import Reader
 from walkassist_ros.bag.writer import Writer
 from walkassist_ros.runtime import gc_frozen
@@ -33,8 +32,6 @@ from walkassist_ros.session.series import find_topics
 __all__ = ['ORDERS', 'ReplayResult', 'default_output', 'replay']
 
 _TRANSPORTS = ('direct', 'topics')
-#: Where the output bag is written: 'process' (a child process, bag/piped.py), 'here', or 'auto'.
-WRITE_IN = ('auto', 'process', 'here')
 #: Order of the inputs within one instant (see the module doc, 1.).
 ORDERS = ('auto', 'contract', 'recorded')
 #: Output chunks are closed by size only (no wall-clock flush interval).
@@ -122,8 +119,7 @@ def default_output(bag: str | os.PathLike[str]) -> Path:
 def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = None,
            out: str | os.PathLike[str] | None = None, *, overwrite: bool = False, transport: str = 'direct',
            tolerance: float = 1e-6, timeout: float = 5.0, progress: ProgressFn | None = None,
-           quiet: bool = True, compression: str = 'zstd', order: str = 'auto', write_in: str = 'auto'
-           ) -> ReplayResult:
+           quiet: bool = True, compression: str = 'zstd', order: str = 'auto') -> ReplayResult:
     """Replay the session in ``bag`` through the mpc_controller node; write ``out``; compare (see the module doc).
 
     ``params``: a ROS 2 parameter YAML for the controller (overrides what the bag recorded).
@@ -136,19 +132,15 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
     ``tolerance`` [the compared unit: N m, m, N m s/rad] separates equal from diverging samples.
     ``timeout`` [s, wall]: how long the 'topics' transport waits for the controller to take a message.
     ``progress(done, total)`` is called with the messages handled so far.
-    ``write_in``: 'process' writes the output bag in a child process (bag/piped.py: the same
-    bytes, the loop hands records over), 'here' in this one; 'auto' (default) takes 'process'
-    on a machine with more than one core.
     Raises ReaderError (bag missing, corrupt, ...), ReplayError (missing topic or type, ...),
     WriterError (``out`` exists), ParameterError (a parameter the controller refuses).
     """
-    for name, value, choices in (('transport', transport, _TRANSPORTS), ('order', order, ORDERS),
-                                 ('write_in', write_in, WRITE_IN)):
-        if value not in choices:
-            msg = f'{name} must be one of {", ".join(choices)}, got {value!r}'
-            raise ReplayError(msg)
-    if write_in == 'auto':
-        write_in = 'process' if (os.cpu_count() or 1) > 1 else 'here'
+    if transport not in _TRANSPORTS:
+        msg = f'transport must be one of {", ".join(_TRANSPORTS)}, got {transport!r}'
+        raise ReplayError(msg)
+    if order not in ORDERS:
+        msg = f'order must be one of {", ".join(ORDERS)}, got {order!r}'
+        raise ReplayError(msg)
     bag = Path(bag)
     out_path = Path(out) if out is not None else default_output(bag)
     with Reader(bag) as reader:
@@ -168,9 +160,9 @@ def replay(bag: str | os.PathLike[str], params: str | os.PathLike[str] | None = 
         feed = {found[r]: r for r in (*INPUTS, '/clock') if r in found}
         recorded_out = {found[r]: r for r in COMPARED if r in found}
         # trim=False: the inputs are copied as recorded, the outputs are canonical (exact length) already
-        writer = (PipedWriter if write_in == 'process' else Writer)(
-            out_path, overwrite=overwrite, compression=compression, autoflush=False, flush_interval=_NO_TIME_FLUSH,
-            trim=False, custom_data={'walkassist.replay_of': str(reader.path.name)})
+        writer = Writer(out_path, overwrite=overwrite, compression=compression, autoflush=False,
+                        flush_interval=_NO_TIME_FLUSH, trim=False,
+                        custom_data={'walkassist.replay_of': str(reader.path.name)})
         writer.open()
         session: ControllerSession | None = None
         try:
