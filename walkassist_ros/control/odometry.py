@@ -78,6 +78,10 @@ Equations (per wheel sample k at time t_k [s], interval dt = t_k - t_{k-1} [s]; 
      with 1 / b; (O6): dth follows dth_w with the weight K). On a straight run of length s the
      along-track standard deviation is then sqrt(sigma_p^2 s + (sigma_r s / r)^2).
 
+The common wheel sample (positions now and before, dt <= max_gap, the 4x4 P, a SigmoidSlope) runs
+compiled where numba is installed (:mod:`~walkassist_ros.control.odometry_kernel`: (O1)-(O3),
+(O5)-(O11), the same floats as the methods here, bit for bit; WALKASSIST_NUMBA=0: these methods).
+
 No rclpy here; the node (mpc_controller) feeds the wheel states and the gyro and publishes
 ``odom`` with :meth:`WheelGyroOdometry.pose_covariance` and :meth:`WheelGyroOdometry.twist_variances`.
 """
@@ -93,6 +97,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from walkassist_ros.control import odometry_kernel
 from walkassist_ros.control.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -365,9 +370,15 @@ class WheelGyroOdometry:
     parameters' uncertainty (O12) is set (a property: a read-only array built at each read).
     """
 
+    #: The terrain the compiled sample's constants (odometry_kernel.constants) are for, and them (None: not
+    #: a SigmoidSlope); class defaults, so that an odometry restored by pickle from before starts without.
+    _k_terrain: Terrain | None = None
+    _k_consts: np.ndarray | None = None
+
     def __init__(self, params: OdometryParams, terrain: Terrain, x: float = 0.0, y: float = 0.0,
                  theta: float = 0.0) -> None:
         """Start at rest at (x [m], y [m], theta [rad]) on ``terrain`` (z and the slope come from it)."""
+        odometry_kernel.prepare()  # the compiled sample where numba is installed: compiled or loaded here, once
         self.params = params  # (the property: also the per-sample constants of the parameters)
         self.terrain = terrain
         self.x, self.y, self.theta = float(x), float(y), math.remainder(float(theta), _TWO_PI)
@@ -429,6 +440,7 @@ class WheelGyroOdometry:
         self._gyro_var = params.gyro_noise ** 2
         self._bias_walk_var = params.gyro_bias_walk ** 2
         self._turn_rate_var = params.turn_rate_stddev ** 2
+        self._k_terrain = None  # the compiled sample's constants: built again at the next sample
 
     def configure(self, params: OdometryParams, terrain: Terrain | None = None) -> None:
         """New parameters (and terrain) from now on; the pose, its covariance and the bias stay.
@@ -517,6 +529,9 @@ class WheelGyroOdometry:
         if phi is not None and not (math.isfinite(phi[0]) and math.isfinite(phi[1])):
             phi = None
         dt = t - self.stamp
+        if (odometry_kernel.compiled is not None and phi is not None and self._phi is not None
+                and 0.0 < dt <= p.max_gap and self._pc is not None and self._update_compiled(t, dt, phi, w)):
+            return True
         moved = False
         if math.isfinite(dt) and dt > 0.0:
             inc = self._increments(dt, phi, w)
@@ -540,6 +555,58 @@ class WheelGyroOdometry:
         if not moved:
             self._gam_prev, self._gam_segment = self._gamma(t), self._gyro.segment
         return moved
+
+    def _update_compiled(self, t: float, dt: float, phi: tuple[float, float], w: tuple[float, float]) -> bool:
+        """The update by odometry_kernel.sample (the same floats) where it applies; False: it did not, nothing changed.
+
+        The common sample: positions now and before, 0 < dt <= max_gap [s], the 4x4 P, a SigmoidSlope.
+        The gyro's increment (O4) and its newest rate are read here, the rest is the kernel's.
+        """
+        terrain = self.terrain
+        if self._k_terrain is not terrain:
+            self._k_terrain = terrain
+            self._k_consts = odometry_kernel.constants(self._params, (
+                self._v_q, self._heading_var, self._position_var, self._gyro_var, self._bias_walk_var,
+                self._turn_rate_var), terrain)
+        consts = self._k_consts
+        if consts is None:
+            return False
+        p = self._params
+        gyro = self._gyro
+        segment, samples = gyro.segment, gyro.samples
+        gam, rate = None, math.nan  # Gam(t) (O4) and the newest rate (O11) if the gyro is usable (fresh), as _gamma
+        if samples and p.use_gyro:
+            t_n, w_n, gam_n = samples[-1]
+            if not t - t_n > p.gyro_max_age:
+                gam, rate = gam_n + w_n * (t - t_n) if t >= t_n else gyro.integral(t), w_n
+        gam_prev = self._gam_prev
+        has_g = (gam is not None and gam_prev is not None and self._gam_segment == segment
+                 and gyro.start <= self.stamp + 1e-9)  # as _step
+        prev: tuple[float, float] = self._phi  # type: ignore[assignment] - not None here
+        w0, hat, unwrapped = self.wheel_speeds, self._phi_hat, self._phi_u
+        res = odometry_kernel.compiled(
+            consts, t, dt, phi[0], phi[1], w[0], w[1], prev[0], prev[1], w0[0], w0[1], hat[0], hat[1],
+            unwrapped[0], unwrapped[1], self.stamp, self._still_since, self.x, self.y, self.theta, self.bias,
+            self._win_w, self._win_g, self._win_var, self._pc, self.v, self.v_dot, self.distance,
+            has_g, gam - gam_prev if has_g else 0.0, rate)  # type: ignore[operator]
+        if not res[0]:
+            return False  # where the Python path raises (or may): it runs
+        (_, self.x, y_at, zupt, y, self.theta, self.z, z1, z2, z3, self.distance, self.bias, self._win_w, self._win_g,
+         self._win_var, self._pc, self._still_since, self._gain, hat[0], hat[1], unwrapped[0], unwrapped[1], jumps,
+         refused, self.v, self.omega, self._var_omega, self.v_dot) = res
+        self.y = y if zupt else y_at
+        self._terrain_at = (terrain, y_at, (self.z, z1, z2, z3))
+        if jumps:
+            self.jumps += jumps
+            self.speed_intervals += jumps
+        if refused:
+            self.zupt_refused += refused
+        self._gam_prev, self._gam_segment = gam, segment
+        self._gyro_used = has_g
+        self.positions = self._phi = phi
+        self.wheel_speeds = w
+        self.stamp = t
+        return True
 
     # -- the equations ------------------------------------------------------------------------------
 

@@ -157,6 +157,10 @@ class SigmoidSlope:
             ((dz * self._k2) * (q * -6.0 + 1.0)).reshape(shape),
         )
 
+    def scalar_constants(self) -> tuple[float, float, float, float, float, float]:
+        """The floats :meth:`eval_scalar` computes with: h [m], k [1/m], center [m], h k [1], h k^2 [1/m], h k^3."""
+        return self._h, self._k, self._c, self._hk, self._hk2, self._hk3
+
     def eval_scalar(self, y: float) -> TerrainScalars:
         """Return (z [m], z' [1], z'' [1/m], z''' [1/m^2]) at one y [m] as floats."""
         u = self._k * (y - self._c)
