@@ -183,3 +183,35 @@ def test_encoder_refuses_what_cdr_cannot_carry() -> None:
         canonical_encoder(JointState)(msg)
     with pytest.raises(WriterError, match='cannot serialize a Imu'):
         canonical_encoder(JointState)(Imu())
+
+
+#: Interface packages of ROS 2 beside the walker's: every message type of them is encoded too.
+_PACKAGES = ['action_msgs', 'builtin_interfaces', 'diagnostic_msgs', 'geometry_msgs', 'lifecycle_msgs', 'nav_msgs',
+             'rcl_interfaces', 'rosgraph_msgs', 'sensor_msgs', 'shape_msgs', 'std_msgs', 'stereo_msgs',
+             'trajectory_msgs', 'unique_identifier_msgs', 'visualization_msgs']
+#: Types whose CDR the canonical walk (bag/cdr.py) does not follow (it refuses it or does not end): read back.
+_NOT_WALKED = {'rcl_interfaces/msg/ParameterEventDescriptors'}
+
+
+@pytest.mark.parametrize('package', _PACKAGES)
+def test_encoder_equals_canonical_rclpy_for_every_message_type(package: str) -> None:
+    """Every message type of ``package`` (empty, booleans, octets, fixed arrays, nested sequences) byte for byte."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    module = pytest.importorskip(f'{package}.msg')
+    classes = [c for c in vars(module).values() if isinstance(c, type) and hasattr(c, 'SLOT_TYPES')]
+    assert classes
+    for cls in sorted(classes, key=lambda c: c.__name__):
+        msgtype = f'{package}/msg/{cls.__name__}'
+        encode = fast_encoder(cls)
+        assert encode is not None, msgtype
+        rng = random.Random(msgtype)
+        for msg in [cls(), *(random_message(cls, rng) for _ in range(4))]:
+            try:
+                data = serialize_message(msg)
+            except Exception:  # noqa: BLE001 - a random sequence beyond its bound: rclpy refuses, not compared
+                continue
+            if msgtype in _NOT_WALKED:
+                assert deserialize_message(encode(msg), cls) == msg, msgtype
+                continue
+            assert encode(msg) == canonical(data, msgtype), msgtype
