@@ -220,3 +220,36 @@ def test_check_finite_bound_and_evaluation() -> None:
     for k in ((0.1, math.nan), (math.inf, 0.1), (0.1, 2e12), (-2e12, 0.1)):
         with pytest.raises(PlanningError, match='gains that are not finite'):
             _check_finite(output([0.0, 0.3, 0.0, 0.0, 0.0, 0.0], k))
+
+
+def test_the_prediction_grid_is_numpys_linspace() -> None:
+    """_linspace gives np.linspace's floats bit for bit (steps of denormals, equal ends, inf and NaN ends too)."""
+    import random
+
+    from walkassist_ros.control.guidance import _linspace
+
+    rng = random.Random(13)
+    ends = [0.0, -0.0, 5e-324, 1e-310, 1.0, 2.5, 1e300, math.inf, -math.inf, math.nan]
+    for _ in range(5000):
+        a = rng.choice([*ends, rng.uniform(-10.0, 10.0), rng.uniform(0.0, 40.0)])
+        b = rng.choice([*ends, rng.uniform(-10.0, 10.0), a, a + 1e-300, np.nextafter(a, math.inf)])
+        n = rng.choice([0, 1, 2, 3, 20, 57])
+        with np.errstate(all='ignore'):
+            ours, numpy_s = _linspace(a, b, n), np.linspace(a, b, n)
+        assert ours.tobytes() == numpy_s.tobytes(), (a, b, n)
+
+
+def test_the_prediction_is_the_first_planned_piece() -> None:
+    """predicted(): t, x, y, theta, v of the first piece with a trajectory, as np.linspace and eval give them."""
+    g = _guidance()
+    out = g.step(_m())
+    piece = next(p for p in out.schedule.pieces if p.trajectory is not None)
+    for n in (20, 7, 2):
+        ts = np.linspace(max(piece.start - piece.origin, 0.0), piece.trajectory.tf, n)
+        f = piece.trajectory.eval(ts)
+        expected = {'t': piece.origin + ts, 'x': f.y1, 'y': f.y2, 'theta': np.arctan2(f.y2d, f.y1d),
+                    'v': np.hypot(f.y1d, f.y2d)}
+        pred = out.predicted(n)
+        assert list(pred) == list(expected)
+        assert all(pred[k].tobytes() == expected[k].tobytes() for k in expected)
+    assert all(len(v) == 0 for v in g.step(_m(force=0.0)).predicted().values())

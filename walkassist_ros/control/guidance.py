@@ -247,21 +247,38 @@ class GuidanceOutput:
 
     def predicted(self, samples_per_piece: int = 20) -> dict[str, NDArray]:
         """Predicted t [s], x, y [m], theta [rad], v [m/s] along the first planned piece, to its waypoint."""
-        keys = ('t', 'x', 'y', 'theta', 'v')
-        cols: dict[str, list[NDArray]] = {k: [] for k in keys}
         for piece in self.schedule.pieces:
             if piece.trajectory is None:
                 continue
-            tf = piece.trajectory.tf
-            ts = np.linspace(max(piece.start - piece.origin, 0.0), tf, samples_per_piece)
+            ts = _linspace(max(piece.start - piece.origin, 0.0), piece.trajectory.tf, samples_per_piece)
             out = piece.trajectory.eval(ts)
-            cols['t'].append(piece.origin + ts)
-            cols['x'].append(out.y1)
-            cols['y'].append(out.y2)
-            cols['theta'].append(np.arctan2(out.y2d, out.y1d))
-            cols['v'].append(np.hypot(out.y1d, out.y2d))
-            break
-        return {k: (np.concatenate(v) if v else np.empty(0)) for k, v in cols.items()}
+            return {'t': piece.origin + ts, 'x': out.y1, 'y': out.y2, 'theta': np.arctan2(out.y2d, out.y1d),
+                    'v': np.hypot(out.y1d, out.y2d)}
+        return {k: np.empty(0) for k in ('t', 'x', 'y', 'theta', 'v')}
+
+
+#: ``np.arange(n, dtype=float)`` for the plan's sample counts (read only).
+_RANGES: dict[int, NDArray] = {}
+
+
+def _linspace(start: float, stop: float, num: int) -> NDArray:
+    """``np.linspace(start, stop, num)`` [s] for floats, the same floats by numpy's own steps, without its overhead."""
+    grid = _RANGES.get(num)
+    if grid is None:
+        grid = _RANGES[num] = np.arange(num, dtype=float)
+        grid.flags.writeable = False
+    if num < 2:
+        return np.linspace(start, stop, num)
+    delta = float(stop) - float(start)
+    step = delta / (num - 1)
+    if step == 0:  # numpy's special case of denormal steps (gh-5437)
+        y = grid / (num - 1)
+        y *= delta
+    else:
+        y = grid * step
+    y += start
+    y[-1] = stop
+    return y
 
 
 class Guidance:
