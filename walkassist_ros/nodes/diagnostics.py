@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
+from operator import is_
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Header
 
 from walkassist_ros.nodes import topics
 
@@ -20,6 +22,9 @@ WARN: bytes = DiagnosticStatus.WARN
 ERROR: bytes = DiagnosticStatus.ERROR
 STALE: bytes = DiagnosticStatus.STALE
 _LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+_new = object.__new__
+#: What the messages' constructors set (ROS_PYTHON_CHECK_FIELDS), for the messages built without them.
+_CHECK_FIELDS: bool = KeyValue()._check_fields
 
 
 #: /diagnostics: reliable, keep the last 10, volatile (as diagnostic_updater does).
@@ -29,12 +34,23 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliabil
 
 def make_status(name: str, level: bytes, message: str, values: Mapping[str, Any] | None = None,
                 hardware_id: str = '') -> DiagnosticStatus:
-    """A DiagnosticStatus; values become KeyValue strings (floats with 6 significant digits)."""
+    """A DiagnosticStatus; values become KeyValue strings (floats with 6 significant digits).
+
+    The messages are filled through their slots (as the bag layer's decoder builds its
+    messages): the constructors' keyword handling and setters cost more than the formatting.
+    """
     kvs = []
     for key, value in (values or {}).items():
-        text = f'{value:.6g}' if isinstance(value, float) else str(value)
-        kvs.append(KeyValue(key=str(key), value=text))
-    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id, values=kvs)
+        kv = _new(KeyValue)
+        kv._check_fields = _CHECK_FIELDS
+        kv._key = str(key)
+        kv._value = f'{value:.6g}' if isinstance(value, float) else str(value)
+        kvs.append(kv)
+    status = _new(DiagnosticStatus)
+    status._check_fields = _CHECK_FIELDS
+    status._level, status._name, status._message, status._hardware_id = level, name, message, hardware_id
+    status._values = kvs
+    return status
 
 
 def _same_state(a: tuple[bytes, str, Mapping[str, Any] | None], b: tuple[bytes, str, Mapping[str, Any] | None]
@@ -45,7 +61,7 @@ def _same_state(a: tuple[bytes, str, Mapping[str, Any] | None], b: tuple[bytes, 
     if a[2] is None or b[2] is None:
         return True
     other = b[2]
-    return all(type(value) is type(other[key]) for key, value in a[2].items())
+    return all(map(is_, map(type, a[2].values()), map(type, map(other.__getitem__, a[2]))))
 
 
 class Diagnostics:
@@ -153,7 +169,7 @@ class Diagnostics:
         built = self._built
         for what, state in self._state.items():
             old = built.get(what)
-            if old is not None and _same_state(old[0], state):
+            if old is not None and (old[0] is state or _same_state(old[0], state)):
                 out.append(old[1])
                 continue
             level, message, values = state
@@ -166,9 +182,11 @@ class Diagnostics:
         """Publish all statuses in one DiagnosticArray stamped with the node's clock."""
         if not self._state:
             return
-        msg = DiagnosticArray()
-        msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = self.statuses()
+        header = _new(Header)  # (through the slots, as make_status builds its messages)
+        header._check_fields, header._frame_id = _CHECK_FIELDS, ''
+        header._stamp = self._node.get_clock().now().to_msg()
+        msg = _new(DiagnosticArray)
+        msg._check_fields, msg._header, msg._status = _CHECK_FIELDS, header, self.statuses()
         self._pub.publish(msg)
         self._last_publish = self.clock()
         self._pending = False

@@ -1,14 +1,19 @@
 """mpc_controller's output messages: the guidance status and plan of each step, the odometry and its diagnostic.
 
 Each message is filled in place and published (publish serializes at once): building one
-with its nested defaults costs more than the torque law.
+with its nested defaults costs more than the torque law. The fields the outputs change are
+written through the messages' slots (as the bag layer's decoder builds its messages; the
+values are Python ints and floats, the fields' types), the plan's stamps and the covariances
+in bulk; test/nodes/test_mpc_outputs.py holds every message to the bytes of one built anew.
 """
 
 from __future__ import annotations
 
 import math
+from math import cos, sin
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.publisher import Publisher
@@ -18,7 +23,7 @@ from walkassist_ros.control.odometry import WheelGyroOdometry
 from walkassist_ros.control.params import Mode
 from walkassist_ros.control.progress import Level
 from walkassist_ros.control.terrain import Terrain
-from walkassist_ros.nodes.checks import to_time_msg, yaw_quaternion
+from walkassist_ros.nodes.checks import time_parts, yaw_quaternion
 from walkassist_ros.nodes.diagnostics import ERROR, OK, WARN, Diagnostics, make_status
 from walkassist_ros.nodes.odom_tf import OdomTfBroadcaster
 
@@ -27,6 +32,9 @@ __all__ = ['OdometryOutput', 'StepOutput']
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
 #: Variance floor [m^2, rad^2] of the published pose (float rounding, the counts' last digit).
 _ODOM_FLOOR = 1e-6
+#: The pose covariance's entries of x, y and yaw (rows and columns 0, 1, 5 of 6), and their variance floor.
+_POSE_ENTRIES = np.array([6 * r + c for r in (0, 1, 5) for c in (0, 1, 5)])
+_POSE_FLOOR = np.eye(3) * _ODOM_FLOOR
 #: The progress monitor's levels as diagnostic levels.
 _PROGRESS_LEVELS = {Level.OK: OK, Level.WARN: WARN, Level.ERROR: ERROR}
 
@@ -42,6 +50,8 @@ class StepOutput:
         self._plan_pub = plan_pub
         self._plan_msg = plan_msg
         self._plan_poses: list[PoseStamped] = []
+        #: Each pose's header stamp, position and orientation (filled in place).
+        self._plan_slots: list[tuple[Any, Any, Any]] = []
         self._frame_odom = frame_odom
         self._diagnostics = diagnostics
 
@@ -84,26 +94,37 @@ class StepOutput:
             self._publish_plan(out, terrain, plan_samples)
 
     def _publish_plan(self, out: GuidanceOutput, terrain: Terrain, samples: int) -> None:
-        """The predicted poses [m, rad] of ``out`` (``samples`` of them, z on ``terrain``) on plan."""
+        """The predicted poses [m, rad] of ``out`` (``samples`` of them, z on ``terrain``) on plan.
+
+        The poses are this object's PoseStamped messages, filled through their slots (as the
+        bag layer's decoder fills its messages): Python ints and floats, the fields' types.
+        """
         pred = out.predicted(samples)
         path = self._plan_msg
-        path.header.stamp = to_time_msg(max(out.t, 0.0))
-        poses = self._plan_poses
-        n = len(pred['t'])
+        stamp = path.header.stamp
+        stamp._sec, stamp._nanosec = time_parts(max(out.t, 0.0))
+        cols = [pred['t'], pred['x'], pred['y'], pred['theta']]
+        t, x, y, theta = (c.tolist() for c in cols)
+        if not math.isfinite(sum(t) + sum(x) + sum(y) + sum(theta)):  # (finite only if every term is)
+            keep = np.isfinite(cols).all(axis=0)  # a non-finite prediction is left out, never published
+            cols = [c[keep] for c in cols]
+            t, x, y, theta = (c.tolist() for c in cols)
+        ns = np.rint(np.maximum(cols[0], 0.0) * 1e9).astype(np.int64)  # round(max(t, 0) * 1e9), half to even
+        secs, nsecs = (ns // 1_000_000_000).tolist(), (ns % 1_000_000_000).tolist()
+        n = len(t)
+        poses, slots = self._plan_poses, self._plan_slots
         while len(poses) < n:
             ps = PoseStamped()
             ps.header.frame_id = self._frame_odom
             poses.append(ps)
-        rows = [row for row in zip(pred['t'].tolist(), pred['x'].tolist(), pred['y'].tolist(),
-                                   pred['theta'].tolist()) if all(map(math.isfinite, row))]
-        n = len(rows)  # a non-finite prediction is left out, never published
-        for ps, (t, x, y, th) in zip(poses, rows):
-            ns = round(max(t, 0.0) * 1e9)
-            ps.header.stamp.sec, ps.header.stamp.nanosec = divmod(ns, 1_000_000_000)
-            pos, q = ps.pose.position, ps.pose.orientation
-            pos.x, pos.y, pos.z = x, y, float(terrain.eval_scalar(y)[0])
-            q.x, q.y, q.z, q.w = yaw_quaternion(th)
-        path.poses = poses[:n]
+            slots.append((ps.header.stamp, ps.pose.position, ps.pose.orientation))  # orientation x = y = 0
+        z_of = terrain.eval_scalar
+        for (st, pos, q), sec, nsec, xi, yi, th in zip(slots, secs, nsecs, x, y, theta):
+            st._sec, st._nanosec = sec, nsec
+            pos._x, pos._y, pos._z = xi, yi, float(z_of(yi)[0])
+            q._z, q._w = sin(0.5 * th), cos(0.5 * th)  # yaw_quaternion(th)
+        if len(path.poses) != n:
+            path.poses = poses[:n]
         self._plan_pub.publish(path)
 
 
@@ -118,36 +139,32 @@ class OdometryOutput:
         self._odom_tf = odom_tf
         self._diagnostics = diagnostics
         self._warned = False  # the odometry status is WARN (wheel/gyro disagreement)
+        # the parts filled in place (through their slots, as in the plan), and the covariances' constant entries
+        odom_msg.pose.covariance = np.zeros(36)
+        odom_msg.pose.covariance[[21, 28]] = _UNKNOWN_VARIANCE  # roll, pitch
+        odom_msg.twist.covariance = np.zeros(36)
+        odom_msg.twist.covariance[[7, 14]] = 1e-6  # no side slip, no vertical speed (nonholonomic)
+        odom_msg.twist.covariance[[21, 28]] = _UNKNOWN_VARIANCE
+        pose, twist = odom_msg.pose.pose, odom_msg.twist.twist
+        self._slots = (odom_msg.header, pose.position, pose.orientation, odom_msg.pose.covariance, twist.linear,
+                       twist.angular, odom_msg.twist.covariance)
 
     def publish(self, stamp_msg: Any, o: WheelGyroOdometry, terrain: Terrain, v_std: float) -> None:
         """Pose [m, rad] and twist [m/s, rad/s] of ``o`` with covariances (O8; z on ``terrain``; v_std [m/s])."""
-        msg = self._odom_msg
-        msg.header.stamp = stamp_msg
-        p = msg.pose.pose
-        p.position.x, p.position.y, p.position.z = o.x, o.y, o.z
-        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = yaw_quaternion(o.theta)
-        p3 = o.pose_covariance().tolist()  # x, y, yaw of the fused estimate (control/odometry.py, O8)
+        header, pos, q, cov, lin, ang, tcov = self._slots
+        header._stamp = stamp_msg
+        pos._x, pos._y, pos._z = o.x, o.y, o.z
+        q._x, q._y, q._z, q._w = yaw_quaternion(o.theta)
+        # x, y, yaw of the fused estimate (control/odometry.py, O8) with the floor on the diagonal
+        cov[_POSE_ENTRIES] = (o.pose_covariance() + _POSE_FLOOR).ravel()
         z1 = terrain.eval_scalar(o.y)[1]
-        cov = [0.0] * 36
-        for i, row in enumerate((0, 1, 5)):
-            p3_i = p3[i]
-            for j, col in enumerate((0, 1, 5)):
-                cov[6 * row + col] = p3_i[j] + (_ODOM_FLOOR if i == j else 0.0)
         cov[14] = cov[7] * z1 * z1 + _ODOM_FLOOR  # z = z(y): its variance follows y's
-        cov[21] = cov[28] = _UNKNOWN_VARIANCE
-        msg.pose.covariance = cov
-        msg.twist.twist.linear.x = o.v
-        msg.twist.twist.angular.z = o.omega
-        var_v, var_w = o.twist_variances(v_std)
-        tcov = [0.0] * 36
-        tcov[0] = var_v
-        tcov[7] = tcov[14] = 1e-6  # no side slip, no vertical speed (nonholonomic)
-        tcov[21] = tcov[28] = _UNKNOWN_VARIANCE
-        tcov[35] = var_w
-        msg.twist.covariance = tcov
-        self._odom_pub.publish(msg)
+        lin._x = o.v
+        ang._z = o.omega
+        tcov[0], tcov[35] = o.twist_variances(v_std)
+        self._odom_pub.publish(self._odom_msg)
         if self._odom_tf is not None:
-            self._odom_tf.publish(msg)
+            self._odom_tf.publish(self._odom_msg)
 
     def report(self, o: WheelGyroOdometry, warn_rate: float) -> None:
         """The wheel/gyro agreement of ``o``: WARN beyond ``warn_rate`` [rad/s] (odom.disagreement_warn)."""
