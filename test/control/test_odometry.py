@@ -633,6 +633,11 @@ def test_the_float_and_the_array_covariance_agree() -> None:
     assert floats.P[3, 3] < 1e-6  # the standstill taught the bias (O9)
     assert (floats.x, floats.y, floats.theta) == pytest.approx((arrays.x, arrays.y, arrays.theta), abs=1e-12)
     assert np.array_equal(floats.pose_covariance(), floats.P[:3, :3])
+    for odo in (floats, arrays):  # the upper triangle as floats: the same numbers, bit for bit
+        c = odo.pose_covariance()
+        upper = odo.pose_covariance_upper()
+        assert np.array([c[0, 0], c[0, 1], c[0, 2], c[1, 1], c[1, 2], c[2, 2]]).tobytes() == np.array(upper).tobytes()
+        assert all(type(v) is float for v in upper)
 
 
 def test_the_covariance_is_read_only() -> None:

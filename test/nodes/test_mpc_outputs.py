@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,7 @@ from nav_msgs.msg import Odometry, Path  # noqa: E402
 from walkassist_ros.bag.cdr import canonical  # noqa: E402
 from walkassist_ros.bag.encode import canonical_encoder  # noqa: E402
 from walkassist_ros.control.guidance import Guidance, GuidanceOutput, Measurement  # noqa: E402
+from walkassist_ros.control.odometry import OdometryParams, WheelGyroOdometry  # noqa: E402
 from walkassist_ros.control.params import Config  # noqa: E402
 from walkassist_ros.control.path import Pose2D  # noqa: E402
 from walkassist_ros.control.terrain import CubicSlope, FlatGround, SigmoidSlope, TableSlope, Terrain  # noqa: E402
@@ -202,12 +204,17 @@ class Estimate:
         self.x, self.y, self.z = rng.uniform(-10, 10), rng.uniform(-10, 10), rng.uniform(-1, 1)
         self.theta, self.v, self.omega = rng.uniform(-4, 4), rng.choice([0.0, rng.uniform(-1, 1)]), rng.uniform(-1, 1)
         c = [[rng.choice(pick) for _ in range(3)] for _ in range(3)]
-        self._cov = np.array([[abs(c[i][j]) if i == j else c[i][j] for j in range(3)] for i in range(3)])
+        self._cov = np.array([[abs(c[i][j]) if i == j else c[min(i, j)][max(i, j)] for j in range(3)]
+                              for i in range(3)])
         self._var = (rng.uniform(0, 1e-3), rng.choice([0.0, rng.uniform(0, 1e-2)]))
 
     def pose_covariance(self) -> np.ndarray:
-        """3x3 (x, y, theta)."""
+        """3x3 (x, y, theta), symmetric."""
         return self._cov.copy()
+
+    def pose_covariance_upper(self) -> tuple[float, ...]:
+        """Its upper triangle."""
+        return tuple(float(self._cov[i, j]) for i in range(3) for j in range(i, 3))
 
     def twist_variances(self, v_std: float) -> tuple[float, float]:
         """(v, omega) variances."""
@@ -256,4 +263,13 @@ def test_the_odometry_is_the_fresh_builds_byte_for_byte(terrain: Terrain) -> Non
         o, stamp, v_std = Estimate(rng), to_time_msg(0.005 * k), rng.choice([0.0, 0.01, 0.3])
         out.publish(stamp, o, terrain, v_std)  # type: ignore[arg-type]
         expected.append(old_odometry(stamp, o, terrain, v_std))
+    params = OdometryParams(wheel_radius=0.1, half_track=0.3)
+    for odo in (WheelGyroOdometry(params, terrain, 0.5, 0.2, 1.0),  # the 4x4 P and the 6x6 (O12)
+                WheelGyroOdometry(replace(params, wheel_radius_stddev=1e-3), terrain, 0.5, 0.2, 1.0)):
+        for k in range(1, 200):
+            t = 0.005 * k
+            odo.update(t, (3.0 * t + 0.1 * math.sin(t), 2.9 * t), (3.0, 2.9))
+            if k % 7 == 0:
+                out.publish(to_time_msg(t), odo, terrain, 0.01)
+                expected.append(old_odometry(to_time_msg(t), odo, terrain, 0.01))  # type: ignore[arg-type]
     assert sent.data == expected

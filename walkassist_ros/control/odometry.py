@@ -866,6 +866,15 @@ class WheelGyroOdometry:
         p00, p01, p02, _, p11, p12, _, p22, _, _ = self._pc
         return np.array(((p00, p01, p02), (p01, p11, p12), (p02, p12, p22)))
 
+    def pose_covariance_upper(self) -> tuple[float, float, float, float, float, float]:
+        """:meth:`pose_covariance`'s upper triangle as floats (the same numbers): xx, xy, x th, yy, y th, th th."""
+        if self._pc is None:
+            c = self._p6[:3, :3].tolist()  # type: ignore[index]
+            return (0.5 * (c[0][0] + c[0][0]), 0.5 * (c[0][1] + c[1][0]), 0.5 * (c[0][2] + c[2][0]),
+                    0.5 * (c[1][1] + c[1][1]), 0.5 * (c[1][2] + c[2][1]), 0.5 * (c[2][2] + c[2][2]))
+        p00, p01, p02, _, p11, p12, _, p22, _, _ = self._pc
+        return p00, p01, p02, p11, p12, p22
+
     def twist_variances(self, speed_stddev: float) -> tuple[float, float]:
         """Variances of v [(m/s)^2] (the drives' speed noise ``speed_stddev`` [m/s]) and omega [(rad/s)^2]."""
         return speed_stddev ** 2, self._var_omega

@@ -32,9 +32,6 @@ __all__ = ['OdometryOutput', 'StepOutput']
 _UNKNOWN_VARIANCE = 1e6  # roll and pitch are not estimated (REP 145 style "large variance")
 #: Variance floor [m^2, rad^2] of the published pose (float rounding, the counts' last digit).
 _ODOM_FLOOR = 1e-6
-#: The pose covariance's entries of x, y and yaw (rows and columns 0, 1, 5 of 6), and their variance floor.
-_POSE_ENTRIES = np.array([6 * r + c for r in (0, 1, 5) for c in (0, 1, 5)])
-_POSE_FLOOR = np.eye(3) * _ODOM_FLOOR
 #: The progress monitor's levels as diagnostic levels.
 _PROGRESS_LEVELS = {Level.OK: OK, Level.WARN: WARN, Level.ERROR: ERROR}
 
@@ -156,9 +153,14 @@ class OdometryOutput:
         pos._x, pos._y, pos._z = o.x, o.y, o.z
         q._x, q._y, q._z, q._w = yaw_quaternion(o.theta)
         # x, y, yaw of the fused estimate (control/odometry.py, O8) with the floor on the diagonal
-        cov[_POSE_ENTRIES] = (o.pose_covariance() + _POSE_FLOOR).ravel()
+        xx, xy, xt, yy, yt, tt = o.pose_covariance_upper()
+        floor = _ODOM_FLOOR
+        cov[0], cov[7], cov[35] = xx + floor, yy + floor, tt + floor
+        cov[1] = cov[6] = xy + 0.0  # (+ 0.0: -0.0 as 0.0, as the floor's zeros off the diagonal)
+        cov[5] = cov[30] = xt + 0.0
+        cov[11] = cov[31] = yt + 0.0
         z1 = terrain.eval_scalar(o.y)[1]
-        cov[14] = cov[7] * z1 * z1 + _ODOM_FLOOR  # z = z(y): its variance follows y's
+        cov[14] = (yy + floor) * z1 * z1 + floor  # z = z(y): its variance follows y's
         lin._x = o.v
         ang._z = o.omega
         tcov[0], tcov[35] = o.twist_variances(v_std)
