@@ -254,19 +254,26 @@ def test_chunk_reader_gives_the_readers_stream(session: Path, replayed) -> None:
                 assert [tuple(m) for m in r.messages(topics)] == _mcap_stream(Path(bag), topics)
 
 
-def test_chunk_reader_batches_are_its_stream(session: Path, tmp_path: Path) -> None:
-    """Reader.message_batches() (the replay's) is messages() a list at a time, for overlapping chunks and ranges too."""
+def _overlapping_bag(path: Path, n: int, *, chunk_size: int, jitter: int, seed: int, imu_every: int) -> None:
+    """A bag of ``n`` small /clock and /imu messages whose log times jitter by up to ``jitter`` ms (chunks overlap)."""
     import random
 
-    from walkassist_ros.bag import BagMessage, Reader, Writer
+    from walkassist_ros.bag import Writer
 
-    rng = random.Random(5)
-    with Writer(tmp_path / 'bag', chunk_size=500) as writer:
+    rng = random.Random(seed)
+    with Writer(path, chunk_size=chunk_size) as writer:
         writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
         writer.add_topic('/imu', 'sensor_msgs/msg/Imu')
-        for k in range(300):
-            t = 1_000_000 * (k + rng.randint(-20, 20)) + 5_000_000_000
-            writer.write('/clock' if k % 4 else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
+        for k in range(n):
+            t = 1_000_000 * (k + rng.randint(-jitter, jitter)) + 5_000_000_000
+            writer.write('/clock' if k % imu_every else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
+
+
+def test_chunk_reader_batches_are_its_stream(session: Path, tmp_path: Path) -> None:
+    """Reader.message_batches() (the replay's) is messages() a list at a time, for overlapping chunks and ranges too."""
+    from walkassist_ros.bag import BagMessage, Reader
+
+    _overlapping_bag(tmp_path / 'bag', 300, chunk_size=500, jitter=20, seed=5, imu_every=4)
     for bag in (session, tmp_path / 'bag'):
         with Reader(bag) as r:
             for topics, window in ((None, {}), (['/imu', '/clock'], {}),
@@ -306,17 +313,9 @@ def test_clock_times_are_the_decoders(tmp_path: Path) -> None:
 
 def test_chunk_reader_orders_overlapping_chunks(tmp_path: Path) -> None:
     """Chunks whose times overlap and messages out of order in a chunk come out as the mcap library gives them."""
-    import random
+    from walkassist_ros.bag import Reader
 
-    from walkassist_ros.bag import Reader, Writer
-
-    rng = random.Random(3)
-    with Writer(tmp_path / 'bag', chunk_size=700) as writer:
-        writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
-        writer.add_topic('/imu', 'sensor_msgs/msg/Imu')
-        for k in range(400):
-            t = 1_000_000 * (k + rng.randint(-30, 30)) + 5_000_000_000
-            writer.write('/clock' if k % 3 else '/imu', t, bytes([0, 1, 0, 0]) + k.to_bytes(8, 'little'))
+    _overlapping_bag(tmp_path / 'bag', 400, chunk_size=700, jitter=30, seed=3, imu_every=3)
     with Reader(tmp_path / 'bag') as r:
         got = list(r.messages(['/clock', '/imu']))
         assert [tuple(m) for m in got] == _mcap_stream(tmp_path / 'bag', ['/clock', '/imu'])

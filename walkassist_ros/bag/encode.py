@@ -260,9 +260,8 @@ class _Gen(CodeGen):
             lines.append(f'{ind}b += Z[:1]')
         return _aligned(min(nxt, 8))
 
-    def numbers(self, op: Op, k: Known, lines: list[str], ind: str) -> Known:
-        """The code of a sequence or array of numbers, booleans or octets (numbers by ``tobytes``)."""
-        _, expr, typename, size = op
+    def count(self, expr: str, size: int | None, k: Known, lines: list[str], ind: str) -> tuple[str, Known]:
+        """A sequence's uint32 length (``size`` None) or an array's length check: (``expr``'s variable, k after)."""
         q = f'q{next(self.ids)}'
         lines.append(f'{ind}{q} = {expr}')
         if size is None:
@@ -271,6 +270,12 @@ class _Gen(CodeGen):
         else:
             lines.append(f'{ind}if len({q}) != {size}:')
             lines.append(f'{ind}    raise ValueError("array of " + str(len({q})) + " elements, not {size}")')
+        return q, k
+
+    def numbers(self, op: Op, k: Known, lines: list[str], ind: str) -> Known:
+        """The code of a sequence or array of numbers, booleans or octets (numbers by ``tobytes``)."""
+        _, expr, typename, size = op
+        q, k = self.count(expr, size, k, lines, ind)
         if typename == 'boolean':
             lines.append(f'{ind}b += bytes([1 if v else 0 for v in {q}])')
             return _advance(k, size) if size is not None else _UNKNOWN
@@ -298,14 +303,7 @@ class _Gen(CodeGen):
     def loop(self, op: Op, k: Known, after: int, lines: list[str], ind: str) -> Known:
         """A sequence or array of strings or messages: its length, then the elements' code in one loop."""
         _, expr, size, x, body = op
-        q = f'q{next(self.ids)}'
-        lines.append(f'{ind}{q} = {expr}')
-        if size is None:
-            k = _advance(self.pad(4, k, lines, ind), 4)
-            lines.append(f'{ind}b += PU(len({q}))')
-        else:
-            lines.append(f'{ind}if len({q}) != {size}:')
-            lines.append(f'{ind}    raise ValueError("array of " + str(len({q})) + " elements, not {size}")')
+        q, k = self.count(expr, size, k, lines, ind)
         # an element ending in a string pads for the next element; the last one's padding is cut if not needed
         closing = [o for o in body if o[0] != 'bind'][-1][0] == 'str'
         nxt = min(self.first_align(body, 0, 1), 4) if closing else 1

@@ -181,8 +181,8 @@ class McapWriter:
         self._flush_os()
         return self.channel_count
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        """Add a message to the open chunk; close the chunk when it is full or old enough."""
+    def _span(self, log_time: int) -> bytearray:
+        """The open chunk's buffer, its time span widened to ``log_time`` [ns] (opened now if empty)."""
         buf = self._buf
         if not buf:
             self._opened = time.monotonic()
@@ -191,6 +191,11 @@ class McapWriter:
             self._chunk_start = log_time
         if log_time > self._chunk_end:
             self._chunk_end = log_time
+        return buf
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        """Add a message to the open chunk; close the chunk when it is full or old enough."""
+        buf = self._span(log_time)
         index = self._index[channel_id]
         index.append(log_time)
         index.append(len(buf))
@@ -213,14 +218,7 @@ class McapWriter:
             for channel_id, data in zip(channel_ids, datas):
                 self.add_message(channel_id, log_time, data, log_time)
             return
-        buf, index = self._buf, self._index
-        if not buf:
-            self._opened = time.monotonic()
-            self._chunk_start = self._chunk_end = log_time
-        elif log_time < self._chunk_start:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
+        buf, index = self._span(log_time), self._index
         head, size = _MSG.pack, self._chunk_size
         self.message_count += len(datas)
         for channel_id, data in zip(channel_ids, datas):

@@ -114,6 +114,10 @@ _GYRO_BUFFER = 64
 _GATE = 3.0
 #: Window turn [rad] below which the turn ratio (O10) is not defined (too little turned).
 _MIN_RATIO_TURN = 0.02
+#: (O8) on P's upper triangle in floats: one function, which odometry_kernel also compiles.
+_propagated = odometry_kernel.propagated
+#: (O1)-(O2) of one wheel in floats: one function, which odometry_kernel also compiles.
+_wheel_step = odometry_kernel.wheel_step
 
 
 def counts_resolution(counts_per_rev: int) -> float:
@@ -321,41 +325,6 @@ def _jacobians(dx_dthm: float, dy_dthm: float, ddth_db: float, f11: float, c_th:
                    0.0, 1.0,
                    0.0, 0.0)).reshape(4, 2)
     return f, gm
-
-
-def _propagated(pc: tuple[float, ...], f02: float, f12: float, f23: float, f11: float, g00: float, g10: float,
-                v_s: float, v_th: float, walk: float) -> tuple[float, ...]:
-    """(O8) on the upper triangle ``pc`` of the 4x4 P: F P F^T + G diag(V_s, V_th) G^T + diag(0, 0, 0, walk).
-
-    F and G from the entries :func:`_motion_terms` returns (``f02`` = F[0, 2], ...), V_s [m^2],
-    V_th [rad^2], ``walk`` = sigma_bw^2 dt [(rad/s)^2]. F is the identity but for F[0, 2:], F[1, 1:]
-    and F[2, 3], G zero but for its first two rows and G[2, 1] = 1: the products are written out
-    on the entries that are not 0 or 1, each sum in the order of the matrix product (A = F P, then
-    A F^T); the result is symmetric by construction.
-    """
-    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = pc
-    f03, f13 = 0.5 * f23 * f02, 0.5 * f23 * f12
-    a00 = p00 + f02 * p02 + f03 * p03  # A = F P, the entries that A F^T needs
-    a01 = p01 + f02 * p12 + f03 * p13
-    a02 = p02 + f02 * p22 + f03 * p23
-    a03 = p03 + f02 * p23 + f03 * p33
-    a11 = f11 * p11 + f12 * p12 + f13 * p13
-    a12 = f11 * p12 + f12 * p22 + f13 * p23
-    a13 = f11 * p13 + f12 * p23 + f13 * p33
-    a22 = p22 + f23 * p23
-    a23 = p23 + f23 * p33
-    h00, h01, h10, h11 = g00 * v_s, 0.5 * f02 * v_th, g10 * v_s, 0.5 * f12 * v_th  # G diag(V_s, V_th)
-    g01, g11 = 0.5 * f02, 0.5 * f12
-    return (a00 + f02 * a02 + f03 * a03 + (h00 * g00 + h01 * g01),
-            f11 * a01 + f12 * a02 + f13 * a03 + (h00 * g10 + h01 * g11),
-            a02 + f23 * a03 + h01,
-            a03,
-            f11 * a11 + f12 * a12 + f13 * a13 + (h10 * g10 + h11 * g11),
-            a12 + f23 * a13 + h11,
-            a13,
-            a22 + f23 * a23 + v_th,
-            a23,
-            p33 + walk)
 
 
 class WheelGyroOdometry:
@@ -657,26 +626,11 @@ class WheelGyroOdometry:
         ``pred`` [rad] is the speeds' trapezoid, ``allowed`` [rad] the plausibility bound of (O2).
         """
         hat, unwrapped = self._phi_hat, self._phi_u
-        if abs(d - pred) > allowed:
+        inc, hat[i], unwrapped[i], jumped = _wheel_step(d, pred, allowed, hat[i], unwrapped[i], self._params.resolution)
+        if jumped:
             self.jumps += 1
             self.speed_intervals += 1
-            hat[i] += pred
-            unwrapped[i] = hat[i]  # the encoder's new origin: go on from the speeds' estimate
-            return pred
-        u = unwrapped[i] + d
-        unwrapped[i] = u
-        res = self._params.resolution
-        old = hat[i]
-        # clamp(phi_hat + dphibar, u - delta, u + delta), as min(max(..., lo), hi)
-        new = old + pred
-        low = u - res
-        if low > new:
-            new = low
-        high = u + res
-        if high < new:
-            new = high
-        hat[i] = new
-        return new - old
+        return inc
 
     def _gamma(self, t: float) -> float | None:
         """Gam(t) [rad] if the gyro is usable at t (fresh, its segment begun), else None."""

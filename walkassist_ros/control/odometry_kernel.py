@@ -34,7 +34,7 @@ from walkassist_ros.control.kernels import AVAILABLE
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-__all__ = ['AVAILABLE', 'compiled', 'constants', 'prepare', 'prepare_seconds', 'sample']
+__all__ = ['AVAILABLE', 'compiled', 'constants', 'prepare', 'prepare_seconds', 'propagated', 'sample', 'wheel_step']
 
 log = logging.getLogger(__name__)
 
@@ -92,8 +92,15 @@ def _remainder(x):  # noqa: ANN001, ANN202
     return math.copysign(1.0, x) * r
 
 
-def _wheel(d, pred, allowed, hat, unwrapped, res):  # noqa: ANN001, ANN202, PLR0913
-    """(O1)-(O2) of one wheel: (increment of phi_hat [rad], new phi_hat, new u [rad], jumped 0/1)."""
+def wheel_step(d: float, pred: float, allowed: float, hat: float, unwrapped: float,
+               res: float) -> tuple[float, float, float, int]:
+    """(O1)-(O2) of one wheel: (increment of phi_hat [rad], new phi_hat, new u [rad], jumped 0/1).
+
+    ``d`` [rad] is the unwrapped change of the counts, ``pred`` [rad] the speeds' trapezoid,
+    ``allowed`` [rad] the plausibility bound of (O2), ``hat``, ``unwrapped`` [rad] phi_hat and u
+    before, ``res`` [rad] the count resolution delta. A jump: the encoder's new origin is the
+    speeds' estimate.
+    """
     if abs(d - pred) > allowed:
         hat = hat + pred
         return pred, hat, hat, 1  # the encoder's new origin: go on from the speeds' estimate
@@ -106,6 +113,9 @@ def _wheel(d, pred, allowed, hat, unwrapped, res):  # noqa: ANN001, ANN202, PLR0
     if high < new:
         new = high
     return new - hat, new, u, 0
+
+
+_wheel = wheel_step  # (compiled by prepare; odometry.py calls the Python function)
 
 
 def _motion(c, x, y, theta, ds, dth_w, g, dg_db, gain):  # noqa: ANN001, ANN202, PLR0913
@@ -131,11 +141,19 @@ def _motion(c, x, y, theta, ds, dth_w, g, dg_db, gain):  # noqa: ANN001, ANN202,
             1.0 + ds * s_th * dcm * dym_dy, c_th, s_th * cm + ds * s_th * dcm * 0.5 * s_th * c0)
 
 
-def _propagate(pc, f02, f12, f23, f11, g00, g10, v_s, v_th, walk):  # noqa: ANN001, ANN202, PLR0913
-    """(O8) on P's upper triangle, as odometry._propagated: F P F^T + G diag(V_s, V_th) G^T + diag(0, 0, 0, walk)."""
+def propagated(pc: tuple[float, ...], f02: float, f12: float, f23: float, f11: float, g00: float, g10: float,
+               v_s: float, v_th: float, walk: float) -> tuple[float, ...]:
+    """(O8) on the upper triangle ``pc`` of the 4x4 P: F P F^T + G diag(V_s, V_th) G^T + diag(0, 0, 0, walk).
+
+    F and G from the entries :func:`_motion_terms` returns (``f02`` = F[0, 2], ...), V_s [m^2],
+    V_th [rad^2], ``walk`` = sigma_bw^2 dt [(rad/s)^2]. F is the identity but for F[0, 2:], F[1, 1:]
+    and F[2, 3], G zero but for its first two rows and G[2, 1] = 1: the products are written out
+    on the entries that are not 0 or 1, each sum in the order of the matrix product (A = F P, then
+    A F^T); the result is symmetric by construction.
+    """
     p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = pc
     f03, f13 = 0.5 * f23 * f02, 0.5 * f23 * f12
-    a00 = p00 + f02 * p02 + f03 * p03
+    a00 = p00 + f02 * p02 + f03 * p03  # A = F P, the entries that A F^T needs
     a01 = p01 + f02 * p12 + f03 * p13
     a02 = p02 + f02 * p22 + f03 * p23
     a03 = p03 + f02 * p23 + f03 * p33
@@ -144,7 +162,7 @@ def _propagate(pc, f02, f12, f23, f11, g00, g10, v_s, v_th, walk):  # noqa: ANN0
     a13 = f11 * p13 + f12 * p23 + f13 * p33
     a22 = p22 + f23 * p23
     a23 = p23 + f23 * p33
-    h00, h01, h10, h11 = g00 * v_s, 0.5 * f02 * v_th, g10 * v_s, 0.5 * f12 * v_th
+    h00, h01, h10, h11 = g00 * v_s, 0.5 * f02 * v_th, g10 * v_s, 0.5 * f12 * v_th  # G diag(V_s, V_th)
     g01, g11 = 0.5 * f02, 0.5 * f12
     return (a00 + f02 * a02 + f03 * a03 + (h00 * g00 + h01 * g01),
             f11 * a01 + f12 * a02 + f13 * a03 + (h00 * g10 + h01 * g11),
@@ -156,6 +174,9 @@ def _propagate(pc, f02, f12, f23, f11, g00, g10, v_s, v_th, walk):  # noqa: ANN0
             a22 + f23 * a23 + v_th,
             a23,
             p33 + walk)
+
+
+_propagate = propagated  # (compiled by prepare; odometry.py calls the Python function)
 
 
 def _zupt(pc, z, var, x, y, theta, bias):  # noqa: ANN001, ANN202, PLR0913
@@ -335,8 +356,8 @@ def prepare() -> float | None:
         def jit(f):  # noqa: ANN001, ANN202
             return njit(cache=True, error_model='numpy')(f)
 
-        _sigmoid, _remainder, _wheel, _overflow = jit(_sigmoid), jit(_remainder), jit(_wheel), jit(_overflow)
-        _motion, _propagate, _zupt = jit(_motion), jit(_propagate), jit(_zupt)
+        _sigmoid, _remainder, _wheel, _overflow = jit(_sigmoid), jit(_remainder), jit(wheel_step), jit(_overflow)
+        _motion, _propagate, _zupt = jit(_motion), jit(propagated), jit(_zupt)
         _increments, _rates = jit(_increments), jit(_rates)
         f8, bl = types.float64, types.boolean
         signature = (types.float64[::1], *(f8,) * 23, types.UniTuple(f8, 10), f8, f8, f8, bl, f8, f8)
