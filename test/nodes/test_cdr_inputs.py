@@ -55,8 +55,9 @@ def same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
 
 
 _FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1.5, -9.81]))
+#: Strings as CDR carries them (UTF-8 C strings: no NUL inside, which rclpy would cut there; no surrogates).
 _TEXT = st.one_of(st.sampled_from(['', 'base_link', 'imu_link', 'wheel_right', 'Gehhilfe äöü', '歩行']),
-                  st.text(max_size=20))
+                  st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), max_size=20))
 _STAMPS = st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1))
 
 
