@@ -44,3 +44,31 @@ def test_canonical_is_rosbags_serialization_byte_for_byte(msgtype: str) -> None:
         canon = canonical(data, msgtype)
         assert len(canon) == cdr_length(data, msgtype)
         assert canon == bytes(store.serialize_cdr(store.deserialize_cdr(canon, msgtype), msgtype))
+
+
+@pytest.mark.parametrize('msgtype', ['geometry_msgs/msg/Polygon', 'rcl_interfaces/msg/ParameterEventDescriptors',
+                                     'sensor_msgs/msg/JointState'])
+def test_a_count_beyond_the_data_is_an_error_at_once(msgtype: str) -> None:
+    """A sequence count of 2**32 - 1 in a short message: BagError, not a walk of four billion elements."""
+    import signal
+
+    from walkassist_ros.bag.cdr import canonical
+
+    def hung(*_: object) -> None:
+        msg = 'the walker is still walking after 30 s'
+        raise AssertionError(msg)
+
+    head = b'\x00\x01\x00\x00'
+    if msgtype == 'sensor_msgs/msg/JointState':
+        head += bytes(8) + b'\x01\x00\x00\x00\x00\x00\x00\x00'  # stamp, an empty frame_id and its padding
+    data = head + b'\xff\xff\xff\xff' + bytes(40)  # (Polygon's Point32 and a descriptor's ranges read nothing)
+    previous = signal.signal(signal.SIGALRM, hung)  # a watchdog against a hang, not a speed bound
+    signal.alarm(30)
+    try:
+        with pytest.raises(BagError, match='truncated'):
+            cdr_length(data, msgtype)
+        with pytest.raises(BagError, match='truncated'):
+            canonical(data, msgtype)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)

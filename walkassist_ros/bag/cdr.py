@@ -142,6 +142,10 @@ class _Gen:
             self.align(size, lines, ind + '    ', (1, 0))
             lines.append(f'{ind}    p += {count} * {size}')
             return 1, 0
+        # every element takes at least one byte: a count beyond the data is damage, not a loop of 4e9 turns
+        # (a nested type of fixed-size fields reads nothing while it walks)
+        lines.append(f'{ind}if {count} > len(b) - 4 - p:')
+        lines.append(f'{ind}    raise E("a sequence of " + str({count}) + " elements beyond the data")')
         lines.append(f'{ind}for _ in range({count}):')
         if base in _STRINGS:
             self.align(4, lines, ind + '    ', (1, 0))
@@ -159,7 +163,7 @@ _BE = struct.Struct('>I').unpack_from
 def _walker(full: str, *, zero: bool) -> Callable[[Any, int, Any], int]:
     gen = _Gen(type_description(full), zero=zero)
     top = gen.func(full)
-    namespace: dict[str, Any] = {'Z': bytes(8)}
+    namespace: dict[str, Any] = {'Z': bytes(8), 'E': struct.error}
     exec('\n'.join(gen.sources), namespace)  # noqa: S102 - code generated from type descriptions
     return namespace[top]  # type: ignore[no-any-return]
 
