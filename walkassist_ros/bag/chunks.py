@@ -86,9 +86,11 @@ def chunk_messages(fh: BinaryIO, path: Path, summary: Any, channels: Mapping[int
         yield from batch
 
 
-def _take(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[BagMessage]) -> tuple[int, bool]:
-    """Append the messages of ``channels`` in chunk records ``data`` to ``pending``; (end offset, in order).
+def _take(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[BagMessage], lo: int,
+          hi: int) -> tuple[int, bool, int]:
+    """Append the messages of ``channels`` with log time in [lo, hi) in chunk records ``data`` to ``pending``.
 
+    Returns (end offset, in order, messages of ``channels`` in the chunk, in the range or not).
     Raises struct.error on a record that runs past the end of ``data``.
     """
     head = _MSG_HEAD.unpack_from
@@ -98,44 +100,21 @@ def _take(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[Ba
     channel = channels.get
     ordered = True
     last = -1
+    counter = 0
     p, end = 0, len(data)
     while p < end:
         if data[p] == 0x05:  # _OP_MESSAGE
             _, length, cid, _, log_time, pub = head(data, p)
             topic = channel(cid)
             if topic is not None:
-                if log_time < last:
-                    ordered = False
-                last = log_time
-                append(new(BagMessage, (topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub)))
-        else:
-            _, length = oplen(data, p)
-        p += 9 + length
-    return p, ordered
-
-
-def _take_range(data: bytes, channels: Mapping[int, tuple[str, str]], pending: list[BagMessage], lo: int,
-                hi: int) -> tuple[int, bool, int]:
-    """:func:`_take` of the messages with log time in [lo, hi); (end offset, in order, messages of ``channels``)."""
-    head = _MSG_HEAD.unpack_from
-    oplen = _OP_LEN.unpack_from
-    append = pending.append
-    ordered = True
-    last = -1
-    counter = 0
-    p, end = 0, len(data)
-    while p < end:
-        op, length = oplen(data, p)
-        if op == _OP_MESSAGE:
-            _, _, cid, _, log_time, pub = head(data, p)
-            topic = channels.get(cid)
-            if topic is not None:
                 counter += 1
                 if lo <= log_time < hi:
                     if log_time < last:
                         ordered = False
                     last = log_time
-                    append(BagMessage(topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub))
+                    append(new(BagMessage, (topic[0], topic[1], log_time, data[p + 31:p + 9 + length], pub)))
+        else:
+            _, length = oplen(data, p)
         p += 9 + length
     return p, ordered, counter
 
@@ -164,13 +143,8 @@ def chunk_batches(fh: BinaryIO, path: Path, summary: Any, channels: Mapping[int,
         data = _chunk_records(fh, path, ci)
         ordered = not pending or pending[-1].log_time_ns <= ci.message_start_time
         try:
-            if whole:
-                before = len(pending)
-                end, in_order = _take(data, channels, pending)
-                counter += len(pending) - before
-            else:
-                end, in_order, n = _take_range(data, channels, pending, lo, hi)
-                counter += n
+            end, in_order, n = _take(data, channels, pending, lo, hi)
+            counter += n
         except struct.error:
             raise ReaderError(_past_end(path, ci)) from None
         if end != len(data):

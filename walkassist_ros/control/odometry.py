@@ -540,14 +540,10 @@ class WheelGyroOdometry:
         consts = self._k_consts
         if consts is None:
             return False
-        p = self._params
         gyro = self._gyro
-        segment, samples = gyro.segment, gyro.samples
-        gam, rate = None, math.nan  # Gam(t) (O4) and the newest rate (O11) if the gyro is usable (fresh), as _gamma
-        if samples and p.use_gyro:
-            t_n, w_n, gam_n = samples[-1]
-            if not t - t_n > p.gyro_max_age:
-                gam, rate = gam_n + w_n * (t - t_n) if t >= t_n else gyro.integral(t), w_n
+        segment = gyro.segment
+        gam = self._gamma(t)  # Gam(t) (O4), and the newest rate (O11), if the gyro is usable (fresh)
+        rate = gyro.samples[-1][1] if gam is not None else math.nan
         gam_prev = self._gam_prev
         has_g = (gam is not None and gam_prev is not None and self._gam_segment == segment
                  and gyro.start <= self.stamp + 1e-9)  # as _step
@@ -823,9 +819,8 @@ class WheelGyroOdometry:
     def pose_covariance_upper(self) -> tuple[float, float, float, float, float, float]:
         """:meth:`pose_covariance`'s upper triangle as floats (the same numbers): xx, xy, x th, yy, y th, th th."""
         if self._pc is None:
-            c = self._p6[:3, :3].tolist()  # type: ignore[index]
-            return (0.5 * (c[0][0] + c[0][0]), 0.5 * (c[0][1] + c[1][0]), 0.5 * (c[0][2] + c[2][0]),
-                    0.5 * (c[1][1] + c[1][1]), 0.5 * (c[1][2] + c[2][1]), 0.5 * (c[2][2] + c[2][2]))
+            c = self.pose_covariance().tolist()
+            return c[0][0], c[0][1], c[0][2], c[1][1], c[1][2], c[2][2]
         p00, p01, p02, _, p11, p12, _, p22, _, _ = self._pc
         return p00, p01, p02, p11, p12, p22
 

@@ -280,8 +280,7 @@ class SensorInputs:
         """
         if len(velocity) < 2:
             return f'wheel_states: {len(velocity)} velocities, need 2 ({", ".join(topics.WHEEL_NAMES)})'
-        if names and names is not topics.WHEEL_NAMES and (len(names) < 2 or names[0] != _WHEEL_0
-                                                          or names[1] != _WHEEL_1):
+        if names and (len(names) < 2 or names[0] != _WHEEL_0 or names[1] != _WHEEL_1):
             return f'wheel_states: names {list(names)}, expected {list(topics.WHEEL_NAMES)}'
         w_r, w_l = velocity[0], velocity[1]
         age = now - stamp
